@@ -1,0 +1,531 @@
+"""Roles and command timing inside an MM/SS group (METHOD §6, §7; Eqs. 12, 20-23, 27).
+
+Theory of operation
+-------------------
+An MM/SS group has one *primary* console ``p``; every other group console ``q`` is an
+*auxiliary* (it may command, through the primary) or an *observer* (it may not)::
+
+    q is AUXILIARY  if  tau_p^q <  tau_T                      (Eq. 20)
+    q is OBSERVER   if  tau_p^q >= tau_T
+    tau_T = k_p * tau_p^u                                     (Eq. 21)
+    1 < k_p <= 1 + max_y(tau_p^y) / tau_p^u                   (Eq. 22, y: auxiliaries)
+
+``tau_p^q`` is the one-way delay primary -> q, ``tau_p^u`` the primary's uplink to
+the object. Eq. 22 depends on *who* is an auxiliary, and Eq. 20 depends on
+``tau_T``; :func:`assign_roles` resolves the circle with one fixed rule:
+
+1. ``tau_T = k_p * tau_p^u`` (Eq. 21) and classify every console with it (Eq. 20);
+2. validate ``k_p`` against Eq. 22 taken over the consoles step 1 made
+   auxiliaries; when step 1 made none, over *all* other group consoles.
+
+The fallback in step 2 keeps the upper bound finite (an infinite bound would
+make the observer classification meaningless). With no auxiliaries we have
+``tau_T <= min_q tau_p^q``, so the fallback bound never rejects a ``k_p > 1``: a
+small ``k_p`` is always allowed and simply yields a group of observers. What
+step 2 does reject is a threshold larger than the auxiliaries need:
+``tau_T > tau_p^u + max_y tau_p^y``. :func:`admissible_k_p` lists the resulting
+union of admissible intervals, for error messages and for choosing ``k_p``.
+
+Every function here is pure and linear in the number of consoles: re-evaluating
+roles as delay estimates change is just calling :func:`assign_roles` again.
+
+Execution times (Eq. 23): a primary command is due at ``t_send + tau_T``; an
+auxiliary command at ``t_send_to_primary + dt_p + tau_T`` (``dt_p``: the
+primary's processing time). An auxiliary command reaches the primary (and is
+processed) ``tau_T - tau_p^u - tau_p^y`` before the primary must send that tick
+to the object (:func:`auxiliary_slack_s`); ``dt_p`` cancels. The slack is >= 0
+only for ``k_p >= 1 + tau_p^y / tau_p^u``, so below the Eq. 22 upper bound the
+farthest auxiliaries are classified auxiliary yet arrive late for fusion; the
+fusion and the remote site have to treat such commands as late. A single-console group uses Eq. 12:
+``t_e = t_send + tau_T`` with ``tau_T >= tau_u`` (the uplink estimate).
+
+In the MM/SS *system* mode (§7) the primary also plays the mediation node and
+Eq. 27 bounds ``k_p`` by the primary's delays to *all* other consoles:
+:func:`k_p_bounds_system` and :func:`assign_roles_system`.
+
+All times and delays are in seconds, in the common time base.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from mmteleop.errors import ConfigError, ProtocolError
+
+__all__ = [
+    "Role",
+    "RoleAssignment",
+    "admissible_k_p",
+    "assign_roles",
+    "assign_roles_system",
+    "auxiliary_slack_s",
+    "classify",
+    "execution_time",
+    "execution_time_single_console",
+    "k_p_bounds",
+    "k_p_bounds_system",
+    "tau_threshold",
+    "validate_k_p",
+    "validate_k_p_system",
+]
+
+
+class Role(enum.Enum):
+    """What a console may do with respect to one MM/SS group's object."""
+
+    PRIMARY = "primary"
+    """Manages the group: commands directly, fuses auxiliary commands (Eq. 24) and
+    forwards auxiliary requests to the node."""
+
+    AUXILIARY = "auxiliary"
+    """Group console close enough to the primary (``tau_p^q < tau_T``, Eq. 20): its
+    commands go to the primary, which fuses them with its own."""
+
+    OBSERVER = "observer"
+    """Group console too far from the primary (``tau_p^q >= tau_T``): follows the
+    shared state but may not command."""
+
+    MONITOR = "monitor"
+    """Console outside the group: keeps a monitoring model of the object only."""
+
+    @property
+    def may_command(self) -> bool:
+        """Whether commands from a console in this role are accepted."""
+        return self in (Role.PRIMARY, Role.AUXILIARY)
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check_delay(name: str, value_s: float) -> float:
+    """A one-way delay: finite and >= 0 [s]."""
+    value = float(value_s)
+    if not math.isfinite(value) or value < 0.0:
+        raise ConfigError(f"{name} must be a finite delay >= 0 s, got {value_s!r}")
+    return value
+
+
+def _check_uplink(tau_pu_s: float) -> float:
+    """The primary's uplink delay: finite and > 0 [s] (it divides Eq. 22)."""
+    value = float(tau_pu_s)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ConfigError(f"tau_pu_s must be a finite uplink delay > 0 s, got {tau_pu_s!r}")
+    return value
+
+
+def _check_threshold(tau_T_s: float) -> float:
+    """A delay threshold: finite and > 0 [s]."""
+    value = float(tau_T_s)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ConfigError(f"tau_T_s must be a finite threshold > 0 s, got {tau_T_s!r}")
+    return value
+
+
+def _check_time(name: str, value_s: float) -> float:
+    """A time stamp in the common time base: finite [s]."""
+    value = float(value_s)
+    if not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite time in s, got {value_s!r}")
+    return value
+
+
+def _check_delays(name: str, delays_s: Mapping[str, float]) -> dict[str, float]:
+    return {cid: _check_delay(f"{name}[{cid!r}]", d) for cid, d in delays_s.items()}
+
+
+def _fmt_intervals(intervals: Iterable[tuple[float, float]]) -> str:
+    return " U ".join(f"({lo:.6g}, {hi:.6g}]" for lo, hi in intervals)
+
+
+# ------------------------------------------------------------------- Eqs. 21, 22, 27
+
+
+def tau_threshold(k_p: float, tau_pu_s: float) -> float:
+    """Delay threshold ``tau_T = k_p * tau_p^u`` (Eq. 21).
+
+    Args:
+        k_p: Threshold coefficient (finite, > 0; Eq. 22 is checked elsewhere).
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+
+    Returns:
+        ``tau_T`` [s].
+    """
+    k = float(k_p)
+    if not math.isfinite(k) or k <= 0.0:
+        raise ConfigError(f"k_p must be finite and > 0, got {k_p!r}")
+    return k * _check_uplink(tau_pu_s)
+
+
+def _bounds(tau_pu_s: float, delays_s: Mapping[str, float], what: str) -> tuple[float, float]:
+    tau_u = _check_uplink(tau_pu_s)
+    delays = _check_delays(what, delays_s)
+    if not delays:
+        raise ConfigError(
+            f"{what} is empty: the k_p upper bound needs at least one console delay "
+            "(pass all other group consoles' delays when no console is an auxiliary)"
+        )
+    return 1.0, 1.0 + max(delays.values()) / tau_u
+
+
+def k_p_bounds(tau_pu_s: float, tau_py_s: Mapping[str, float]) -> tuple[float, float]:
+    """Eq. 22 bounds on ``k_p``: ``(1, 1 + max_y tau_p^y / tau_p^u]``.
+
+    Args:
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+        tau_py_s: Primary -> auxiliary ``y`` delays [s]. With no auxiliaries pass the
+            delays to all other group consoles (the rule :func:`assign_roles` uses);
+            an empty mapping is refused because the bound would be infinite.
+
+    Returns:
+        ``(low_exclusive, high_inclusive)``.
+    """
+    return _bounds(tau_pu_s, tau_py_s, "tau_py_s")
+
+
+def k_p_bounds_system(tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> tuple[float, float]:
+    """Eq. 27 bounds on ``k_p`` in MM/SS system mode (§7).
+
+    Args:
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+        tau_p_all_s: Primary -> console delays [s] for *every other* console of the
+            system (the primary itself excluded), non-empty.
+
+    Returns:
+        ``(low_exclusive, high_inclusive)`` = ``(1, 1 + max_x tau_p^x / tau_p^u)``.
+    """
+    return _bounds(tau_pu_s, tau_p_all_s, "tau_p_all_s")
+
+
+def _check_in_bounds(k_p: float, bounds: tuple[float, float], eq: str, extra: str = "") -> None:
+    low, high = bounds
+    k = float(k_p)
+    if not (math.isfinite(k) and low < k <= high):
+        raise ConfigError(f"k_p = {k_p!r} is outside the {eq} range ({low:.6g}, {high:.6g}]{extra}")
+
+
+def validate_k_p(k_p: float, tau_pu_s: float, tau_py_s: Mapping[str, float]) -> None:
+    """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 22 for ``tau_py_s``."""
+    _check_in_bounds(k_p, k_p_bounds(tau_pu_s, tau_py_s), "Eq. 22")
+
+
+def validate_k_p_system(k_p: float, tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> None:
+    """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 27 for ``tau_p_all_s``."""
+    _check_in_bounds(k_p, k_p_bounds_system(tau_pu_s, tau_p_all_s), "Eq. 27")
+
+
+def admissible_k_p(tau_pu_s: float, tau_p_to_s: Mapping[str, float]) -> list[tuple[float, float]]:
+    """Every ``k_p`` that :func:`assign_roles` accepts, as disjoint intervals.
+
+    Let ``d_1 <= ... <= d_n`` be the primary -> console delays and ``u = tau_p^u``.
+    ``tau_T`` in ``(d_i, d_{i+1}]`` makes the ``i`` nearest consoles auxiliaries,
+    and Eq. 22 then caps ``tau_T`` at ``u + d_i``; ``tau_T <= d_1`` (no auxiliary)
+    is capped only by ``k_p > 1``.
+
+    Args:
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+        tau_p_to_s: Primary -> other group console delays [s], non-empty.
+
+    Returns:
+        Sorted, merged ``(low_exclusive, high_inclusive)`` intervals of ``k_p``.
+    """
+    tau_u = _check_uplink(tau_pu_s)
+    delays = sorted(set(_check_delays("tau_p_to_s", tau_p_to_s).values()))
+    if not delays:
+        raise ConfigError("tau_p_to_s is empty: an MM/SS group needs consoles besides the primary")
+    # Candidate tau_T intervals (lo, hi]: no auxiliary, then each prefix of nearest consoles.
+    candidates = [(0.0, delays[0])]
+    for i, d_i in enumerate(delays):
+        nxt = delays[i + 1] if i + 1 < len(delays) else math.inf
+        candidates.append((d_i, min(nxt, tau_u + d_i)))
+    intervals: list[tuple[float, float]] = []
+    for lo_s, hi_s in candidates:
+        lo, hi = max(lo_s / tau_u, 1.0), hi_s / tau_u
+        if hi <= lo:
+            continue
+        if intervals and intervals[-1][1] >= lo:
+            intervals[-1] = (intervals[-1][0], max(intervals[-1][1], hi))
+        else:
+            intervals.append((lo, hi))
+    return intervals
+
+
+# ------------------------------------------------------------------------- Eq. 20
+
+
+def _group_members(primary: str, consoles: Iterable[str], monitors: Iterable[str]) -> list[str]:
+    members = list(consoles)
+    seen: set[str] = set()
+    for cid in members:
+        if cid in seen:
+            raise ConfigError(f"console {cid!r} is listed twice in consoles {members!r}")
+        seen.add(cid)
+    for cid in monitors:
+        if cid == primary or cid in seen:
+            raise ConfigError(
+                f"console {cid!r} cannot be both in the group {[primary, *members]!r} "
+                "and a monitor (monitors are consoles outside the group)"
+            )
+    return [cid for cid in members if cid != primary]
+
+
+def classify(
+    primary: str,
+    consoles: Iterable[str],
+    tau_p_to_s: Mapping[str, float],
+    tau_T_s: float,
+    *,
+    monitors: Iterable[str] = (),
+) -> dict[str, Role]:
+    """Roles by Eq. 20: auxiliary if ``tau_p^q < tau_T``, else observer.
+
+    Args:
+        primary: The primary console's id (PRIMARY in the result).
+        consoles: The group's console ids; listing the primary is optional.
+        tau_p_to_s: Primary -> console delays [s]; needed for every non-primary group
+            console, other keys are ignored.
+        tau_T_s: Delay threshold [s], > 0 (Eq. 21).
+        monitors: Consoles outside the group; they get MONITOR.
+
+    Returns:
+        A new dict, console id -> role: the primary first, then the group consoles
+        in the given order, then the monitors.
+    """
+    tau_T = _check_threshold(tau_T_s)
+    monitor_list = list(monitors)
+    others = _group_members(primary, consoles, monitor_list)
+    roles: dict[str, Role] = {primary: Role.PRIMARY}
+    for cid in others:
+        if cid not in tau_p_to_s:
+            raise ConfigError(
+                f"no primary -> console delay for {cid!r}; tau_p_to_s has {sorted(tau_p_to_s)!r}"
+            )
+        delay = _check_delay(f"tau_p_to_s[{cid!r}]", tau_p_to_s[cid])
+        roles[cid] = Role.AUXILIARY if delay < tau_T else Role.OBSERVER
+    for cid in monitor_list:
+        roles[cid] = Role.MONITOR
+    return roles
+
+
+# ---------------------------------------------------------------- role assignment
+
+
+@dataclass(frozen=True)
+class RoleAssignment:
+    """Consistent roles of an MM/SS group for one set of delay estimates.
+
+    Attributes:
+        primary: The primary console's id.
+        roles: Console id -> role (read-only).
+        k_p: The threshold coefficient used.
+        tau_T_s: Delay threshold ``k_p * tau_p^u`` [s] (Eq. 21).
+        k_p_bounds: ``(low_exclusive, high_inclusive)`` that ``k_p`` was validated
+            against (Eq. 22 or Eq. 27).
+    """
+
+    primary: str
+    roles: Mapping[str, Role]
+    k_p: float
+    tau_T_s: float
+    k_p_bounds: tuple[float, float]
+    _by_role: Mapping[Role, tuple[str, ...]] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        roles = MappingProxyType(dict(self.roles))
+        object.__setattr__(self, "roles", roles)
+        by_role = {r: tuple(c for c, rc in roles.items() if rc is r) for r in Role}
+        object.__setattr__(self, "_by_role", MappingProxyType(by_role))
+
+    def with_role(self, role: Role) -> tuple[str, ...]:
+        """Console ids holding ``role``, in assignment order."""
+        return self._by_role[role]
+
+    @property
+    def auxiliaries(self) -> tuple[str, ...]:
+        """Auxiliary console ids."""
+        return self._by_role[Role.AUXILIARY]
+
+    @property
+    def observers(self) -> tuple[str, ...]:
+        """Observer console ids."""
+        return self._by_role[Role.OBSERVER]
+
+    def role_of(self, console: str) -> Role:
+        """The role of ``console``; unknown ids raise :class:`ConfigError`."""
+        try:
+            return self.roles[console]
+        except KeyError:
+            raise ConfigError(
+                f"console {console!r} has no role; known consoles: {list(self.roles)!r}"
+            ) from None
+
+
+def assign_roles(
+    primary: str,
+    consoles: Iterable[str],
+    tau_p_to_s: Mapping[str, float],
+    tau_pu_s: float,
+    k_p: float,
+    *,
+    monitors: Iterable[str] = (),
+) -> RoleAssignment:
+    """Roles and threshold of an MM/SS group, resolving Eqs. 20-22 together.
+
+    Rule: ``tau_T = k_p * tau_p^u``; classify with it (Eq. 20); validate ``k_p``
+    against Eq. 22 over the consoles classified auxiliary, or over all other group
+    consoles when none is (see the module docstring).
+
+    Args:
+        primary: The primary console's id.
+        consoles: The group's console ids (listing the primary is optional); at least
+            one console besides the primary (single-console groups use Eq. 12).
+        tau_p_to_s: Primary -> console delays [s] for every other group console.
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+        k_p: Threshold coefficient.
+        monitors: Consoles outside the group (MONITOR).
+
+    Raises:
+        ConfigError: Bad delays, ids, or a ``k_p`` outside Eq. 22; the message lists
+            the admissible ``k_p`` intervals for these delays.
+    """
+    monitor_list = list(monitors)
+    others = _group_members(primary, consoles, monitor_list)
+    if not others:
+        raise ConfigError(
+            f"MM/SS group of primary {primary!r} has no other console; "
+            "a single-console group uses Eq. 12 (execution_time_single_console)"
+        )
+    tau_T = tau_threshold(k_p, tau_pu_s)
+    roles = classify(primary, others, tau_p_to_s, tau_T, monitors=monitor_list)
+    auxiliaries = [cid for cid in others if roles[cid] is Role.AUXILIARY]
+    basis = auxiliaries or others
+    group_delays = {cid: tau_p_to_s[cid] for cid in others}
+    bounds = k_p_bounds(tau_pu_s, {cid: tau_p_to_s[cid] for cid in basis})
+    what = "auxiliaries" if auxiliaries else "all other group consoles (no auxiliary)"
+    _check_in_bounds(
+        k_p,
+        bounds,
+        "Eq. 22",
+        f" over {what} {basis!r}; admissible k_p for these delays: "
+        f"{_fmt_intervals(admissible_k_p(tau_pu_s, group_delays))}",
+    )
+    return RoleAssignment(primary, roles, float(k_p), tau_T, bounds)
+
+
+def assign_roles_system(
+    primary: str,
+    consoles: Iterable[str],
+    tau_p_to_s: Mapping[str, float],
+    tau_pu_s: float,
+    k_p: float,
+) -> RoleAssignment:
+    """Roles in MM/SS system mode (§7): Eq. 27 over all other consoles, then Eq. 20.
+
+    Args:
+        primary: The primary console's id (it also plays the mediation node).
+        consoles: Every console of the system (listing the primary is optional).
+        tau_p_to_s: Primary -> console delays [s] for every other console.
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+        k_p: Threshold coefficient.
+    """
+    others = _group_members(primary, consoles, ())
+    missing = [cid for cid in others if cid not in tau_p_to_s]
+    if missing:
+        raise ConfigError(
+            f"no primary -> console delay for {missing!r}; tau_p_to_s has {sorted(tau_p_to_s)!r}"
+        )
+    bounds = k_p_bounds_system(tau_pu_s, {cid: tau_p_to_s[cid] for cid in others})
+    _check_in_bounds(k_p, bounds, "Eq. 27", f" over consoles {others!r}")
+    tau_T = tau_threshold(k_p, tau_pu_s)
+    roles = classify(primary, others, tau_p_to_s, tau_T)
+    return RoleAssignment(primary, roles, float(k_p), tau_T, bounds)
+
+
+# ------------------------------------------------------------------ Eqs. 12, 23
+
+
+def execution_time(
+    role: Role,
+    t_plan_send_s: float,
+    tau_T_s: float,
+    primary_processing_s: float = 0.0,
+) -> float:
+    """Desired execution time ``t_e`` of an MM/SS group command (Eq. 23).
+
+    Args:
+        role: The commanding console's role.
+        t_plan_send_s: PRIMARY: planned send time to the object; AUXILIARY: planned
+            send time to the primary [s].
+        tau_T_s: Delay threshold [s], > 0.
+        primary_processing_s: The primary's processing time ``dt_p`` [s], >= 0;
+            auxiliary commands only (must stay 0 for the primary).
+
+    Returns:
+        ``t_e`` [s].
+
+    Raises:
+        ProtocolError: ``role`` may not command (observer, monitor).
+    """
+    if not isinstance(role, Role):
+        raise ConfigError(f"role must be one of {[r.name for r in Role]}, got {role!r}")
+    if not role.may_command:
+        raise ProtocolError(
+            f"a console in role {role.name} may not command; "
+            f"only {Role.PRIMARY.name} and {Role.AUXILIARY.name} consoles may"
+        )
+    t_send = _check_time("t_plan_send_s", t_plan_send_s)
+    tau_T = _check_threshold(tau_T_s)
+    dt_p = _check_delay("primary_processing_s", primary_processing_s)
+    if role is Role.PRIMARY:
+        if dt_p != 0.0:
+            raise ConfigError(
+                f"primary_processing_s = {primary_processing_s!r} applies to AUXILIARY "
+                "commands only (Eq. 23); it must be 0 for PRIMARY"
+            )
+        return t_send + tau_T
+    return t_send + dt_p + tau_T
+
+
+def auxiliary_slack_s(tau_T_s: float, tau_pu_s: float, tau_py_s: float) -> float:
+    """How early an auxiliary command is ready at the primary for fusion [s].
+
+    The command (Eq. 23 ``t_e``) reaches the primary at ``t_send + tau_p^y`` and is
+    ready at ``+ dt_p``; the primary must send tick ``t_e`` to the object by
+    ``t_e - tau_p^u``. The difference, ``tau_T - tau_p^u - tau_p^y``, does not depend
+    on ``t_send`` or ``dt_p``; negative means the command is late. (Link delays are
+    taken symmetric: auxiliary -> primary = ``tau_p^y``.)
+
+    Args:
+        tau_T_s: Delay threshold [s] (Eq. 21).
+        tau_pu_s: Primary -> object uplink delay [s], > 0.
+        tau_py_s: Primary <-> auxiliary one-way delay [s], >= 0.
+    """
+    tau_T = _check_threshold(tau_T_s)
+    return tau_T - _check_uplink(tau_pu_s) - _check_delay("tau_py_s", tau_py_s)
+
+
+def execution_time_single_console(
+    t_plan_send_s: float, tau_T_s: float, tau_u_estimate_s: float
+) -> float:
+    """Desired execution time in a single-console group (Eq. 12).
+
+    Args:
+        t_plan_send_s: Planned send time to the object(s) [s].
+        tau_T_s: The console's delay threshold [s]; at least the uplink estimate.
+        tau_u_estimate_s: Estimated console -> object uplink delay [s], >= 0.
+
+    Returns:
+        ``t_e = t_plan_send_s + tau_T_s`` [s].
+    """
+    t_send = _check_time("t_plan_send_s", t_plan_send_s)
+    tau_u = _check_delay("tau_u_estimate_s", tau_u_estimate_s)
+    tau_T = float(tau_T_s)
+    if not (math.isfinite(tau_T) and tau_T >= tau_u and tau_T > 0.0):
+        raise ConfigError(
+            f"tau_T_s = {tau_T_s!r} must be finite, > 0 and >= the uplink estimate "
+            f"tau_u_estimate_s = {tau_u:.6g} s (Eq. 12)"
+        )
+    return t_send + tau_T

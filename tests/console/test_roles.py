@@ -1,0 +1,304 @@
+"""Tests for console.roles: Eqs. 12, 20-23 and 27."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+from console.roles import (
+    Role,
+    admissible_k_p,
+    assign_roles,
+    assign_roles_system,
+    auxiliary_slack_s,
+    classify,
+    execution_time,
+    execution_time_single_console,
+    k_p_bounds,
+    k_p_bounds_system,
+    tau_threshold,
+    validate_k_p,
+    validate_k_p_system,
+)
+from mmteleop.errors import ConfigError, ProtocolError
+
+# The paper's group 4 (Table 1/2): c1 primary, uplink 2.75 s, c1->c2 3 s, c1->c3 6 s.
+G4_TAU_PU_S = 2.75
+G4_TAU_P_TO_S = {"c2": 3.0, "c3": 6.0}
+
+
+# ------------------------------------------------------------------ Eq. 21
+
+
+def test_tau_threshold_is_k_p_times_uplink() -> None:
+    """Eq. 21: tau_T = k_p * tau_p^u."""
+    assert tau_threshold(3.0, 2.75) == pytest.approx(8.25)
+
+
+def test_tau_threshold_rejects_zero_uplink() -> None:
+    """A zero uplink delay is refused, naming the value."""
+    with pytest.raises(ConfigError, match=r"tau_pu_s .* > 0 s, got 0\.0"):
+        tau_threshold(2.0, 0.0)
+
+
+# ------------------------------------------------------------------ Eq. 20
+
+
+def test_classify_at_threshold_is_observer() -> None:
+    """tau_p^q == tau_T makes q an observer (Eq. 20 is strict)."""
+    roles = classify("c1", ["c1", "c2"], {"c2": 6.0}, 6.0)
+    assert roles == {"c1": Role.PRIMARY, "c2": Role.OBSERVER}
+
+
+def test_classify_just_below_threshold_is_auxiliary() -> None:
+    """tau_p^q one ulp below tau_T makes q an auxiliary."""
+    roles = classify("c1", ["c2"], {"c2": math.nextafter(6.0, 0.0)}, 6.0)
+    assert roles["c2"] is Role.AUXILIARY
+
+
+def test_classify_marks_monitors() -> None:
+    """Consoles outside the group are MONITOR."""
+    roles = classify("c1", ["c2"], {"c2": 1.0}, 6.0, monitors=["c4"])
+    assert roles == {"c1": Role.PRIMARY, "c2": Role.AUXILIARY, "c4": Role.MONITOR}
+
+
+def test_classify_rejects_missing_delay() -> None:
+    """A group console without a primary -> console delay is refused by name."""
+    with pytest.raises(ConfigError, match=r"no primary -> console delay for 'c3'"):
+        classify("c1", ["c2", "c3"], {"c2": 1.0}, 6.0)
+
+
+def test_classify_rejects_monitor_in_group() -> None:
+    """A console cannot be both in the group and a monitor."""
+    with pytest.raises(ConfigError, match=r"'c2' cannot be both in the group"):
+        classify("c1", ["c2"], {"c2": 1.0}, 6.0, monitors=["c2"])
+
+
+def test_classify_rejects_duplicate_console() -> None:
+    """A console listed twice is refused."""
+    with pytest.raises(ConfigError, match=r"'c2' is listed twice"):
+        classify("c1", ["c2", "c2"], {"c2": 1.0}, 6.0)
+
+
+def test_classify_rejects_negative_delay() -> None:
+    """A negative delay is refused, naming the console and the value."""
+    with pytest.raises(ConfigError, match=r"tau_p_to_s\['c2'\] .* >= 0 s, got -1\.0"):
+        classify("c1", ["c2"], {"c2": -1.0}, 6.0)
+
+
+# ------------------------------------------------------------------ Eq. 22
+
+
+def test_k_p_bounds_group4() -> None:
+    """Eq. 22 over group 4's auxiliaries: (1, 1 + 6/2.75]."""
+    assert k_p_bounds(G4_TAU_PU_S, G4_TAU_P_TO_S) == (1.0, 1.0 + 6.0 / 2.75)
+
+
+def test_validate_k_p_rejects_one() -> None:
+    """k_p == 1 is refused (the lower bound is exclusive), naming value and range."""
+    with pytest.raises(ConfigError, match=r"k_p = 1\.0 is outside the Eq\. 22 range \(1, 3\.18"):
+        validate_k_p(1.0, G4_TAU_PU_S, G4_TAU_P_TO_S)
+
+
+def test_validate_k_p_accepts_upper_bound() -> None:
+    """k_p exactly at the upper bound is accepted (inclusive)."""
+    validate_k_p(1.0 + 6.0 / 2.75, G4_TAU_PU_S, G4_TAU_P_TO_S)
+
+
+def test_validate_k_p_rejects_above_upper_bound() -> None:
+    """k_p just above the upper bound is refused."""
+    with pytest.raises(ConfigError, match=r"outside the Eq\. 22 range"):
+        validate_k_p(math.nextafter(1.0 + 6.0 / 2.75, 10.0), G4_TAU_PU_S, G4_TAU_P_TO_S)
+
+
+def test_validate_k_p_rejects_nan() -> None:
+    """A NaN k_p is refused."""
+    with pytest.raises(ConfigError, match=r"k_p = nan"):
+        validate_k_p(math.nan, G4_TAU_PU_S, G4_TAU_P_TO_S)
+
+
+def test_k_p_bounds_refuses_empty_auxiliaries() -> None:
+    """Eq. 22 with no delays at all would be unbounded, so it is refused."""
+    with pytest.raises(ConfigError, match=r"tau_py_s is empty"):
+        k_p_bounds(2.75, {})
+
+
+# ------------------------------------------------------------- assign_roles
+
+
+def test_assign_roles_group4_both_auxiliary() -> None:
+    """Group 4 with tau_T = 8.25 s: c2 and c3 are auxiliaries, as in the paper."""
+    a = assign_roles("c1", ["c1", "c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 3.0)
+    assert a.auxiliaries == ("c2", "c3")
+    assert a.observers == ()
+    assert a.tau_T_s == pytest.approx(8.25)
+
+
+def test_assign_roles_group4_far_console_observer() -> None:
+    """Group 4 with tau_T = 5.5 s: c2 is auxiliary, c3 (6 s) an observer."""
+    a = assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 2.0)
+    assert a.roles == {"c1": Role.PRIMARY, "c2": Role.AUXILIARY, "c3": Role.OBSERVER}
+    assert a.k_p_bounds == (1.0, 1.0 + 3.0 / 2.75)
+
+
+def test_assign_roles_bound_uses_auxiliaries_only() -> None:
+    """A threshold far beyond what the auxiliaries need violates Eq. 22 over them."""
+    # tau_T = 3 s: aux = {c2 @ 0.1 s}, bound 1 + 0.1/1; c3 @ 5 s stays observer.
+    with pytest.raises(ConfigError, match=r"over auxiliaries \['c2'\]; admissible k_p"):
+        assign_roles("c1", ["c2", "c3"], {"c2": 0.1, "c3": 5.0}, 1.0, 3.0)
+
+
+def test_assign_roles_no_auxiliary_uses_all_consoles() -> None:
+    """With no auxiliary, the bound is Eq. 22 over all other group consoles."""
+    a = assign_roles("c1", ["c2", "c3"], {"c2": 10.0, "c3": 20.0}, 2.0, 1.5)
+    assert a.auxiliaries == ()
+    assert a.observers == ("c2", "c3")
+    assert a.k_p_bounds == (1.0, 11.0)
+
+
+def test_assign_roles_refuses_single_console_group() -> None:
+    """A group with only the primary must use Eq. 12 instead."""
+    with pytest.raises(ConfigError, match=r"has no other console; .* Eq\. 12"):
+        assign_roles("c1", ["c1"], {}, 2.75, 2.0)
+
+
+def test_assign_roles_is_repeatable_with_new_delays() -> None:
+    """Re-evaluating with new delay estimates is just another call."""
+    near = assign_roles("c1", ["c2"], {"c2": 3.0}, 2.75, 2.0)
+    far = assign_roles("c1", ["c2"], {"c2": 6.0}, 2.75, 2.0)
+    assert (near.role_of("c2"), far.role_of("c2")) == (Role.AUXILIARY, Role.OBSERVER)
+
+
+def test_role_of_unknown_console() -> None:
+    """Asking for the role of an unknown console names the known ones."""
+    a = assign_roles("c1", ["c2"], {"c2": 3.0}, 2.75, 2.0)
+    with pytest.raises(ConfigError, match=r"'c9' has no role; known consoles: \['c1', 'c2'\]"):
+        a.role_of("c9")
+
+
+def test_admissible_k_p_group4() -> None:
+    """Group 4: tau_T in (5.75, 6] s is refused (c2 alone caps tau_T at 2.75 + 3)."""
+    assert admissible_k_p(G4_TAU_PU_S, G4_TAU_P_TO_S) == [
+        (1.0, 1.0 + 3.0 / 2.75),
+        (6.0 / 2.75, 1.0 + 6.0 / 2.75),
+    ]
+
+
+def test_assign_roles_group4_gap_refused() -> None:
+    """Group 4 with tau_T = 5.9 s: c2 auxiliary, but Eq. 22 over c2 caps k_p at 2.09."""
+    with pytest.raises(ConfigError, match=r"outside the Eq\. 22 range \(1, 2\.09091\] over aux"):
+        assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 5.9 / 2.75)
+
+
+def test_admissible_k_p_has_gap() -> None:
+    """Far-apart consoles leave a gap of k_p that no assignment accepts."""
+    assert admissible_k_p(1.0, {"c2": 0.1, "c3": 5.0}) == [(1.0, 1.1), (5.0, 6.0)]
+
+
+delays_st = st.dictionaries(
+    st.sampled_from(["c2", "c3", "c4", "c5"]),
+    st.floats(0.0, 30.0, allow_nan=False),
+    min_size=1,
+)
+
+
+@given(
+    tau_pu_s=st.floats(0.1, 20.0),
+    tau_p_to_s=delays_st,
+    k_p=st.floats(1.0, 40.0, exclude_min=True),
+)
+def test_assign_roles_accepts_exactly_admissible_k_p(
+    tau_pu_s: float, tau_p_to_s: dict[str, float], k_p: float
+) -> None:
+    """assign_roles accepts a k_p iff it lies in admissible_k_p (away from endpoints)."""
+    intervals = admissible_k_p(tau_pu_s, tau_p_to_s)
+    edges = [e for iv in intervals for e in iv] + [d / tau_pu_s for d in tau_p_to_s.values()]
+    assume(all(abs(k_p - e) > 1e-9 * max(1.0, e) for e in edges))
+    inside = any(lo < k_p <= hi for lo, hi in intervals)
+    try:
+        assign_roles("c1", list(tau_p_to_s), tau_p_to_s, tau_pu_s, k_p)
+    except ConfigError:
+        accepted = False
+    else:
+        accepted = True
+    assert accepted == inside
+
+
+# ------------------------------------------------------------------ Eq. 27
+
+
+def test_k_p_bounds_system_uses_all_consoles() -> None:
+    """Eq. 27 bounds k_p by the primary's delays to all other consoles."""
+    assert k_p_bounds_system(6.0, {"c2": 10.0, "c3": 15.0}) == (1.0, 3.5)
+
+
+def test_validate_k_p_system_rejects_above_bound() -> None:
+    """Eq. 27 refuses k_p above 1 + max/tau_pu, naming value and range."""
+    with pytest.raises(ConfigError, match=r"k_p = 3\.6 is outside the Eq\. 27 range \(1, 3\.5\]"):
+        validate_k_p_system(3.6, 6.0, {"c2": 10.0, "c3": 15.0})
+
+
+def test_assign_roles_system_group5() -> None:
+    """Group 5 (c1 up 6 s, c1->c2 10 s, c1->c3 15 s) with k_p = 3.5: both auxiliary."""
+    a = assign_roles_system("c1", ["c1", "c2", "c3"], {"c2": 10.0, "c3": 15.0}, 6.0, 3.5)
+    assert a.auxiliaries == ("c2", "c3")
+    assert a.tau_T_s == pytest.approx(21.0)
+
+
+# ------------------------------------------------------------- Eqs. 12, 23
+
+
+def test_execution_time_primary_group4() -> None:
+    """Eq. 23 primary: t_e = t_send + tau_T (group 4, k_p = 3 -> tau_T = 8.25 s)."""
+    tau_T_s = tau_threshold(3.0, G4_TAU_PU_S)
+    assert execution_time(Role.PRIMARY, 100.0, tau_T_s) == pytest.approx(108.25)
+
+
+def test_execution_time_auxiliary_group4() -> None:
+    """Eq. 23 auxiliary: t_e = t_send_to_primary + dt_p + tau_T."""
+    tau_T_s = tau_threshold(3.0, G4_TAU_PU_S)
+    t_e_s = execution_time(Role.AUXILIARY, 100.0, tau_T_s, primary_processing_s=0.05)
+    assert t_e_s == pytest.approx(108.30)
+
+
+def test_auxiliary_slack_zero_at_upper_bound() -> None:
+    """At k_p = 1 + max/tau_pu the farthest auxiliary's commands are exactly on time."""
+    tau_T_s = tau_threshold(1.0 + 6.0 / 2.75, G4_TAU_PU_S)
+    assert auxiliary_slack_s(tau_T_s, G4_TAU_PU_S, 6.0) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_auxiliary_slack_negative_below_upper_bound() -> None:
+    """Group 4 with k_p = 3: c3 (6 s away) is an auxiliary but 0.5 s late."""
+    assert auxiliary_slack_s(8.25, G4_TAU_PU_S, 6.0) == pytest.approx(-0.5)
+
+
+def test_execution_time_observer_refused() -> None:
+    """Observers may not command; the error names the role."""
+    with pytest.raises(ProtocolError, match=r"role OBSERVER may not command"):
+        execution_time(Role.OBSERVER, 0.0, 8.25)
+
+
+def test_execution_time_monitor_refused() -> None:
+    """Monitors may not command; the error names the role."""
+    with pytest.raises(ProtocolError, match=r"role MONITOR may not command"):
+        execution_time(Role.MONITOR, 0.0, 8.25)
+
+
+def test_execution_time_primary_refuses_processing_time() -> None:
+    """A processing time on a primary command is refused: Eq. 23 has none there."""
+    with pytest.raises(ConfigError, match=r"primary_processing_s = 0\.1 applies to AUXILIARY"):
+        execution_time(Role.PRIMARY, 0.0, 8.25, primary_processing_s=0.1)
+
+
+def test_execution_time_single_console() -> None:
+    """Eq. 12: t_e = t_send + tau_T."""
+    assert execution_time_single_console(10.0, 3.0, 2.75) == pytest.approx(13.0)
+
+
+def test_execution_time_single_console_below_uplink() -> None:
+    """Eq. 12 refuses tau_T below the uplink estimate, naming both."""
+    with pytest.raises(ConfigError, match=r"tau_T_s = 2\.0 .* tau_u_estimate_s = 2\.75 s"):
+        execution_time_single_console(10.0, 2.0, 2.75)
