@@ -1,0 +1,164 @@
+"""Sub-task assignments and the time-sharing tree grouping (METHOD §2, Eqs. 1-3).
+
+:class:`Assignment` and :class:`SubtaskSchedule` describe what the mission needs;
+:class:`GroupTable` is what ``server.grouping.group`` makes of one assignment.
+The models check structure (times, cardinalities, disjointness); whether an
+assignment can be partitioned is decided by ``server.grouping``.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from mmteleop.messages._base import BaseMessage, Finite, PartyId, check_unique
+
+
+class GroupKind(StrEnum):
+    """The three kinds of group (Eqs. 1-3)."""
+
+    SM_SS = "SM/SS"
+    """Single master, single slave: one console, one object; no sharing inside."""
+    SM_MS = "SM/MS"
+    """Single master, multiple slaves: one console, two or more objects."""
+    MM_SS = "MM/SS"
+    """Multiple masters, single slave: two or more consoles share one object (§6)."""
+
+
+class Group(BaseMessage):
+    """One group of a sub-task: consoles, objects and (MM/SS only) the primary.
+
+    Direction: node -> consoles (inside a :class:`GroupTable`). The group's kind is
+    ``group_kind`` because ``kind`` is every message's discriminator.
+    """
+
+    kind: Literal["group"] = "group"
+    group_id: str = Field(min_length=1, description="Group id, e.g. 'G1'.")
+    group_kind: GroupKind = Field(description="SM/SS, SM/MS or MM/SS; must match the sizes.")
+    consoles: list[PartyId] = Field(min_length=1, description="Member consoles, unique.")
+    objects: list[PartyId] = Field(min_length=1, description="Member objects, unique.")
+    primary: PartyId | None = Field(
+        default=None, description="Primary console of an MM/SS group; None for SM groups."
+    )
+
+    @model_validator(mode="after")
+    def _shape(self) -> Group:
+        check_unique("consoles", self.consoles)
+        check_unique("objects", self.objects)
+        n_c, n_o = len(self.consoles), len(self.objects)
+        expected = {
+            GroupKind.SM_SS: n_c == 1 and n_o == 1,
+            GroupKind.SM_MS: n_c == 1 and n_o >= 2,
+            GroupKind.MM_SS: n_c >= 2 and n_o == 1,
+        }
+        if not expected[self.group_kind]:
+            raise ValueError(
+                f"group_kind {self.group_kind.value} does not fit {n_c} console(s) and "
+                f"{n_o} object(s); SM/SS is 1:1, SM/MS is 1:>=2, MM/SS is >=2:1"
+            )
+        if self.group_kind is GroupKind.MM_SS:
+            if self.primary not in self.consoles:
+                raise ValueError(
+                    f"primary {self.primary!r} of an MM/SS group must be one of {self.consoles}"
+                )
+        elif self.primary is not None:
+            raise ValueError(f"a {self.group_kind.value} group has no primary")
+        return self
+
+
+class GroupTable(BaseMessage):
+    """The grouping of one sub-task, and the requested pairs it could not honour.
+
+    Direction: node -> consoles.
+    """
+
+    kind: Literal["group_table"] = "group_table"
+    subtask_index: int = Field(ge=0, description="0-based position in the sub-task schedule.")
+    t_start: Finite = Field(description="Start of the sub-task window [s].")
+    t_end: Finite = Field(description="End of the sub-task window [s] (exclusive).")
+    groups: list[Group] = Field(default=[], description="Disjoint groups.")
+    unhonoured: list[tuple[PartyId, PartyId]] = Field(
+        default=[],
+        description="Requested (console, object) pairs outside the console's group; "
+        "the console only monitors those objects.",
+    )
+
+    @model_validator(mode="after")
+    def _disjoint(self) -> GroupTable:
+        if self.t_end <= self.t_start:
+            raise ValueError(f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
+        check_unique("groups' group_id", [g.group_id for g in self.groups])
+        check_unique("groups' consoles", [c for g in self.groups for c in g.consoles])
+        check_unique("groups' objects", [o for g in self.groups for o in g.objects])
+        check_unique("unhonoured", [f"{c}/{o}" for c, o in self.unhonoured])
+        for console, obj in self.unhonoured:
+            group = self.group_of_console(console)
+            if group is not None and obj in group.objects:
+                raise ValueError(
+                    f"unhonoured pair ({console}, {obj}) is inside group {group.group_id}"
+                )
+        return self
+
+    def group_of_console(self, console_id: str) -> Group | None:
+        """The group ``console_id`` belongs to, or ``None`` (it only monitors)."""
+        return next((g for g in self.groups if console_id in g.consoles), None)
+
+    def group_of_object(self, object_id: str) -> Group | None:
+        """The group ``object_id`` belongs to, or ``None`` (nobody operates it)."""
+        return next((g for g in self.groups if object_id in g.objects), None)
+
+
+class Assignment(BaseMessage):
+    """One sub-task ``w``: its window and which console must operate which objects.
+
+    Direction: scenario/operator -> node (configuration), node -> consoles.
+    """
+
+    kind: Literal["assignment"] = "assignment"
+    t_start: Finite = Field(description="Start of the window [t_w, t_w+1) [s].")
+    t_end: Finite = Field(description="End of the window [s] (exclusive).")
+    needs: dict[PartyId, list[PartyId]] = Field(
+        description="Console id -> ids of the objects it must operate."
+    )
+    primaries: dict[PartyId, PartyId] = Field(
+        default={}, description="Object id -> primary console, for shared objects."
+    )
+
+    @model_validator(mode="after")
+    def _window(self) -> Assignment:
+        if self.t_end <= self.t_start:
+            raise ValueError(f"t_end ({self.t_end}) must be after t_start ({self.t_start})")
+        return self
+
+    def contains(self, t: float) -> bool:
+        """Whether time ``t`` [s] is inside the window ``[t_start, t_end)``."""
+        return self.t_start <= t < self.t_end
+
+
+class SubtaskSchedule(BaseMessage):
+    """The mission's sub-tasks in time order, windows non-overlapping.
+
+    Direction: scenario -> node (configuration), node -> consoles.
+    """
+
+    kind: Literal["subtask_schedule"] = "subtask_schedule"
+    assignments: list[Assignment] = Field(
+        min_length=1, description="Sub-tasks with increasing, non-overlapping windows."
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SubtaskSchedule:
+        for pos in range(1, len(self.assignments)):
+            prev, cur = self.assignments[pos - 1], self.assignments[pos]
+            if cur.t_start < prev.t_end:
+                raise ValueError(
+                    f"assignments[{pos}] starts at {cur.t_start} before assignments[{pos - 1}] "
+                    f"ends at {prev.t_end}; windows must increase and not overlap"
+                )
+        return self
+
+    def index_at(self, t: float) -> int | None:
+        """Index of the sub-task whose window contains ``t`` [s], or ``None``."""
+        return next((i for i, a in enumerate(self.assignments) if a.contains(t)), None)
