@@ -116,10 +116,14 @@ class ArmModel:
         return _geometry(self.spec.name, kind)
 
 
-def _build(spec: ArmSpec, geometry: GeometryKind | None) -> tuple[pin.Model, pin.GeometryModel | None]:
+def _build(
+    spec: ArmSpec, geometry: GeometryKind | None
+) -> tuple[pin.Model, pin.GeometryModel | None]:
     urdf = robots_dir() / spec.urdf
     if not urdf.is_file():
-        raise ConfigError(f"URDF for arm {spec.name!r} not found in example-robot-data: {urdf.name}")
+        raise ConfigError(
+            f"URDF for arm {spec.name!r} not found in example-robot-data: {urdf.name}"
+        )
     if geometry is None:
         full = pin.buildModelFromUrdf(str(urdf))
         geom = None
@@ -148,7 +152,9 @@ def load_arm(name: str = "panda") -> ArmModel:
     spec = get_spec(name)
     model, _ = _build(spec, None)
     if model.nq != len(spec.home) or model.nv != model.nq:
-        raise ConfigError(f"arm {name!r}: expected {len(spec.home)} revolute joints, got {model.nq}")
+        raise ConfigError(
+            f"arm {name!r}: expected {len(spec.home)} revolute joints, got {model.nq}"
+        )
     model.armature[:] = np.asarray(spec.armature)
     limits = JointLimits(
         lower=_frozen(model.lowerPositionLimit),

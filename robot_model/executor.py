@@ -1,0 +1,283 @@
+"""Timestamped execution of command sequences at the remote site (METHOD Eqs. 10-11).
+
+Theory of operation
+-------------------
+A command sequence is a list of joint setpoints, each with the time ``t_e`` at which
+it must execute. :meth:`Executor.submit` receives a sequence at ``t_r = now`` and
+either queues its setpoints or rejects them, with a machine-readable reason, without
+touching the arm:
+
+* the whole sequence is rejected when any setpoint has the wrong joint count
+  (``WRONG_LENGTH``), a non-finite value (``NON_FINITE``), a joint outside its limits
+  (``OUT_OF_LIMITS``), ``t_e`` not strictly increasing (``MALFORMED``), or a step that
+  implies a speed above a joint's velocity limit (``TOO_FAST``; implied speed = step
+  between consecutive setpoints / ramp time, one command period; the first setpoint
+  is compared with the setpoint that will precede it);
+* a setpoint that arrives after its ``t_e`` is rejected alone (``LATE``, with how
+  late); the rest of its sequence still executes.
+
+Queued setpoints execute in ``t_e`` order, whatever order they arrived in, at the
+first plant tick at or after ``t_e`` (``t_E``). Each executed setpoint is either
+superseded by the next one or becomes *completed and stable* (``t'_E``: every joint
+within ``tol_q`` of the target and slower than ``tol_v``). With no more commands the
+arm holds the last accepted setpoint. A duplicate (same sequence id and index) is
+ignored.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from mmteleop.messages import RejectReason
+from robot_model.model import FloatArray, _frozen
+from robot_model.plant import Plant
+
+
+class ExecKind(StrEnum):
+    """What happened to one setpoint."""
+
+    RECEIVED = "received"  #: accepted and queued (stamp t_r)
+    EXECUTED = "executed"  #: applied to the controller (stamp t_E)
+    STABLE = "stable"  #: completed and stable (stamp t'_E)
+    SUPERSEDED = "superseded"  #: replaced by the next setpoint before it was stable
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One queued setpoint."""
+
+    seq_id: str
+    index: int
+    origin: str
+    t_e: float  # [s] desired execution time
+    q: FloatArray  # [rad]
+    t_r: float  # [s] receipt time
+
+
+@dataclass(frozen=True)
+class ExecEvent:
+    """A stamp for one setpoint (t_r, t_E or t'_E)."""
+
+    kind: ExecKind
+    seq_id: str
+    index: int
+    origin: str
+    t: float  # [s]
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why a setpoint (``index``) or a whole sequence (``index=None``) was refused."""
+
+    seq_id: str
+    index: int | None
+    reason: RejectReason
+    detail: str
+    late_by_s: float | None = None
+
+
+@dataclass(frozen=True)
+class SubmitResult:
+    """Outcome of one :meth:`Executor.submit`."""
+
+    accepted: tuple[int, ...]  # indices queued
+    rejected: tuple[Rejection, ...]
+    duplicates: int = 0
+    events: tuple[ExecEvent, ...] = ()
+
+
+class Executor:
+    """Queues timestamped setpoints and applies them to a :class:`Plant` on time."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.arm = plant.arm
+        self._heap: list[tuple[int, float, int, Setpoint]] = []
+        self._order = itertools.count()
+        self._seen: set[tuple[str, int]] = set()
+        self.active: Setpoint | None = None
+        self._active_stable = True
+        self.stretched = 0  # ramps slowed down by the velocity guard
+
+    @property
+    def pending(self) -> list[Setpoint]:
+        """Queued setpoints in execution order."""
+        return [item[3] for item in sorted(self._heap)]
+
+    @property
+    def goal(self) -> FloatArray:
+        """The setpoint the arm is tracking or holding."""
+        return self.plant.controller_state().q_goal
+
+    # -- receiving -----------------------------------------------------------
+    def submit(
+        self,
+        seq_id: str,
+        origin: str,
+        items: Sequence[tuple[float, npt.ArrayLike]],
+        now: float,
+        *,
+        first_index: int = 0,
+    ) -> SubmitResult:
+        """Receive a sequence ``[(t_e, q), ...]`` at ``now``; queue or reject it."""
+        if not items:
+            return SubmitResult(
+                (), (Rejection(seq_id, None, RejectReason.MALFORMED, "empty sequence"),)
+            )
+        qs: list[FloatArray] = []
+        for k, (t_e, q) in enumerate(items):
+            idx = first_index + k
+            bad = self._check_one(seq_id, idx, t_e, q)
+            if bad is not None:
+                return SubmitResult((), (bad,))
+            qs.append(np.asarray(q, dtype=np.float64))
+        t_es = [float(t) for t, _ in items]
+        for k in range(1, len(items)):
+            if not t_es[k] > t_es[k - 1]:
+                idx = first_index + k
+                detail = f"t_e must increase: index {idx} has t_e={t_es[k]} after {t_es[k - 1]}"
+                return SubmitResult(
+                    (), (Rejection(seq_id, first_index + k, RejectReason.MALFORMED, detail),)
+                )
+            fast = self._too_fast(qs[k - 1], qs[k])
+            if fast:
+                detail = f"step from index {first_index + k - 1} to {first_index + k}: {fast}"
+                return SubmitResult(
+                    (), (Rejection(seq_id, first_index + k, RejectReason.TOO_FAST, detail),)
+                )
+
+        rejected: list[Rejection] = []
+        fresh: list[int] = []
+        duplicates = 0
+        for k, t_e in enumerate(t_es):
+            idx = first_index + k
+            if (seq_id, idx) in self._seen:
+                duplicates += 1
+            elif t_e < now:
+                late = now - t_e
+                why = f"arrived at t_r={now:.6f} s, {late:.6f} s after its t_e={t_e:.6f} s"
+                rejected.append(Rejection(seq_id, idx, RejectReason.LATE, why, late))
+            else:
+                fresh.append(k)
+        if fresh:
+            k0 = fresh[0]
+            prev = self._predecessor(t_es[k0])
+            fast = self._too_fast(prev, qs[k0])
+            if fast:
+                detail = (
+                    f"first setpoint (index {first_index + k0}) from the preceding setpoint: {fast}"
+                )
+                return SubmitResult(
+                    (), (Rejection(seq_id, first_index + k0, RejectReason.TOO_FAST, detail),)
+                )
+        events = []
+        dt = self.plant.dt
+        for k in fresh:
+            sp = Setpoint(seq_id, first_index + k, origin, t_es[k], _frozen(qs[k]), now)
+            tick = int(np.ceil(sp.t_e / dt - 1e-9))
+            heapq.heappush(self._heap, (tick, now, next(self._order), sp))
+            self._seen.add((seq_id, sp.index))
+            events.append(ExecEvent(ExecKind.RECEIVED, seq_id, sp.index, origin, now))
+        return SubmitResult(
+            tuple(first_index + k for k in fresh), tuple(rejected), duplicates, tuple(events)
+        )
+
+    def submit_trusted(self, seq_id: str, origin: str, t_e: float, q: npt.ArrayLike) -> None:
+        """Queue one setpoint without checks (a predictor replaying what it expects to run)."""
+        sp = Setpoint(seq_id, 0, origin, float(t_e), _frozen(np.asarray(q, dtype=np.float64)), t_e)
+        tick = int(np.ceil(sp.t_e / self.plant.dt - 1e-9))
+        heapq.heappush(self._heap, (tick, sp.t_r, next(self._order), sp))
+
+    def _check_one(self, seq_id: str, idx: int, t_e: float, q: npt.ArrayLike) -> Rejection | None:
+        try:
+            arr = np.asarray(q, dtype=np.float64)
+        except (TypeError, ValueError):
+            return Rejection(
+                seq_id, idx, RejectReason.MALFORMED, f"index {idx}: q is not a number vector"
+            )
+        n = self.arm.nq
+        if arr.shape != (n,):
+            why = f"index {idx}: expected {n} joint values, got shape {arr.shape}"
+            return Rejection(seq_id, idx, RejectReason.WRONG_LENGTH, why)
+        if not np.all(np.isfinite(arr)) or not np.isfinite(t_e):
+            why = f"index {idx}: non-finite value in t_e={t_e!r} or q={arr.tolist()}"
+            return Rejection(seq_id, idx, RejectReason.NON_FINITE, why)
+        lim = self.arm.limits
+        out = np.flatnonzero((arr < lim.lower) | (arr > lim.upper))
+        if out.size:
+            j = int(out[0])
+            return Rejection(
+                seq_id, idx, RejectReason.OUT_OF_LIMITS,
+                f"index {idx}: {self.arm.joint_names[j]} = {arr[j]:.6f} rad is outside "
+                f"[{lim.lower[j]:.4f}, {lim.upper[j]:.4f}]",
+            )  # fmt: skip
+        return None
+
+    def _too_fast(self, q_from: FloatArray, q_to: FloatArray) -> str:
+        speed = np.abs(q_to - q_from) / self.plant.config.period_s
+        over = np.flatnonzero(speed > self.arm.limits.velocity * (1 + 1e-9))
+        if not over.size:
+            return ""
+        j = int(over[0])
+        return (f"{self.arm.joint_names[j]} would move at {speed[j]:.4f} rad/s, "
+                f"limit {self.arm.limits.velocity[j]:.4f} rad/s")  # fmt: skip
+
+    def _predecessor(self, t_e: float) -> FloatArray:
+        best: Setpoint | None = None
+        for _, _, _, sp in self._heap:
+            if sp.t_e < t_e and (best is None or sp.t_e > best.t_e):
+                best = sp
+        return best.q if best is not None else self.goal
+
+    # -- executing -----------------------------------------------------------
+    def advance_to(self, t: float) -> list[ExecEvent]:
+        """Run the arm to time ``t``, applying due setpoints; returns the stamps made."""
+        plant = self.plant
+        end = plant.tick_of(t)
+        events: list[ExecEvent] = []
+        while True:
+            while self._heap and self._heap[0][0] <= plant.tick:
+                self._apply(heapq.heappop(self._heap)[3], events)
+            if plant.tick >= end:
+                return events
+            stop = min(end, self._heap[0][0]) if self._heap else end
+            monitoring = self.active is not None and not self._active_stable
+            if plant.run(stop - plant.tick, stop_when_stable=monitoring) and self.active:
+                self._active_stable = True
+                a = self.active
+                events.append(ExecEvent(ExecKind.STABLE, a.seq_id, a.index, a.origin, plant.t))
+
+    def _apply(self, sp: Setpoint, events: list[ExecEvent]) -> None:
+        plant = self.plant
+        prev = self.active
+        if prev is not None and not self._active_stable:
+            events.append(
+                ExecEvent(ExecKind.SUPERSEDED, prev.seq_id, prev.index, prev.origin, plant.t)
+            )
+        ramp_end = plant.apply_setpoint(sp.q)
+        if ramp_end - plant.tick > plant.config.period_ticks:
+            self.stretched += 1
+        self.active = sp
+        self._active_stable = False
+        events.append(ExecEvent(ExecKind.EXECUTED, sp.seq_id, sp.index, sp.origin, plant.t))
+
+    def hold(self, now: float) -> list[Rejection]:
+        """Drop every queued setpoint and hold the arm where it is (e-stop)."""
+        dropped = [
+            Rejection(
+                sp.seq_id, sp.index, RejectReason.ESTOPPED, f"dropped by hold at t={now:.6f} s"
+            )
+            for _, _, _, sp in sorted(self._heap)
+        ]
+        self._heap.clear()
+        self.plant.hold()
+        self.active = None
+        self._active_stable = True
+        return dropped

@@ -1,0 +1,266 @@
+"""The simulated remote arm ("plant"): 1 kHz forward dynamics under its joint controller.
+
+The plant integrates the *true* dynamics (Pinocchio ABA on a perturbed model, true
+friction) with a fixed step, driven by the on-board controller of
+:mod:`robot_model.controller`, which only knows the *nominal* model. Measured states
+carry seeded Gaussian sensor noise; the controller's own (digital) state -- reference,
+slope, active goal, ramp end -- is reported exactly, as a real arm reports its
+commanded position.
+
+Time is an integer tick count; ``t = tick * dt`` in the common time base. Nothing here
+reads a clock: callers step the plant to the time they want.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from mmteleop.errors import ConfigError
+from robot_model import controller as ctl
+from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
+from robot_model.model import ArmModel, FloatArray, _frozen, load_arm
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything that defines one simulated arm."""
+
+    arm: str = "panda"
+    dt: float = 1e-3  # [s] plant step (1 kHz)
+    gravity: bool = True  # False: space arm
+    gains: ctl.Gains = field(default_factory=ctl.Gains)
+    mismatch: Mismatch = field(default_factory=Mismatch)
+    noise_q: float = 2e-5  # [rad] std of measured joint angles
+    noise_dq: float = 1e-3  # [rad/s] std of measured joint velocities
+    period_s: float = 0.05  # [s] command period = setpoint ramp duration
+    tol_q: float = 1e-3  # [rad] "completed and stable" joint error tolerance
+    tol_v: float = 1e-2  # [rad/s] "completed and stable" joint speed tolerance
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (1e-4 <= self.dt <= 1e-2):
+            raise ConfigError(f"plant dt must be in [1e-4, 1e-2] s, got {self.dt!r}")
+        if self.noise_q < 0 or self.noise_dq < 0:
+            raise ConfigError(f"sensor noise must be >= 0, got {self.noise_q!r}, {self.noise_dq!r}")
+        if self.tol_q <= 0 or self.tol_v <= 0:
+            raise ConfigError(
+                f"stability tolerances must be > 0, got {self.tol_q!r}, {self.tol_v!r}"
+            )
+        ticks = self.period_s / self.dt
+        if self.period_s <= 0 or abs(ticks - round(ticks)) > 1e-6:
+            raise ConfigError(
+                f"period_s must be a positive multiple of dt={self.dt}, got {self.period_s!r}"
+            )
+
+    @property
+    def period_ticks(self) -> int:
+        return round(self.period_s / self.dt)
+
+    def nominal(self) -> PlantConfig:
+        """Same arm and controller, nominal parameters, no sensor noise."""
+        return PlantConfig(
+            arm=self.arm, dt=self.dt, gravity=self.gravity, gains=self.gains,
+            mismatch=Mismatch.none(), noise_q=0.0, noise_dq=0.0, period_s=self.period_s,
+            tol_q=self.tol_q, tol_v=self.tol_v, seed=self.seed,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One measured state sample of the arm (noisy q, dq; exact controller state)."""
+
+    t_m: float  # [s] measurement time
+    q: FloatArray  # [rad] measured joint angles (noisy)
+    dq: FloatArray  # [rad/s] measured joint velocities (noisy)
+    q_ref: FloatArray  # [rad] controller reference at t_m
+    dq_ref: FloatArray  # [rad/s] reference slope at t_m
+    q_goal: FloatArray  # [rad] active setpoint target
+    t_ramp_end: float  # [s] end of the active ramp (<= t_m when holding)
+    w: FloatArray  # [rad s] controller integral state at t_m
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """The controller's digital state at one tick (what a predictor starts from)."""
+
+    tick: int
+    q_ref: FloatArray
+    dq_ref: FloatArray
+    q_goal: FloatArray
+    ramp_end_tick: int
+    w: FloatArray  # [rad s] integral of the reference error
+
+
+class Plant:
+    """One simulated arm at the remote site."""
+
+    def __init__(
+        self,
+        config: PlantConfig | None = None,
+        q0: npt.ArrayLike | None = None,
+        *,
+        tick0: int = 0,
+        true: Dynamics | None = None,
+    ) -> None:
+        self.config = cfg = config or PlantConfig()
+        self.arm: ArmModel = load_arm(cfg.arm)
+        self.nominal = nominal_dynamics(self.arm, gravity=cfg.gravity)
+        self.true = true or true_dynamics(self.arm, cfg.mismatch, cfg.seed, gravity=cfg.gravity)
+        self._nom_data = self.nominal.model.createData()
+        self._true_data = self.true.model.createData()
+        self._rng = np.random.default_rng([cfg.seed, 1])
+        n = self.arm.nq
+        lim = self.arm.limits
+        p = np.zeros((ctl.N_P, n))
+        p[ctl.PKP] = cfg.gains.kp
+        p[ctl.PKD] = cfg.gains.kd
+        p[ctl.PKI] = cfg.gains.ki
+        p[ctl.PFVN] = self.nominal.viscous
+        p[ctl.PFCN] = self.nominal.coulomb
+        p[ctl.PFVT] = self.true.viscous
+        p[ctl.PFCT] = self.true.coulomb
+        p[ctl.PLIM] = lim.effort
+        p[ctl.PLO] = lim.lower
+        p[ctl.PHI] = lim.upper
+        p[ctl.PTOLQ] = cfg.tol_q
+        p[ctl.PTOLV] = cfg.tol_v
+        self._p = p
+        self._x = np.zeros((ctl.N_X, n))
+        q_start = self.arm.home if q0 is None else self.arm.check_q(q0, "q0")
+        self.tick = tick0
+        self.ramp_end_tick = tick0
+        self._ramping = False
+        self.reset_state(q_start, np.zeros(n))
+
+    # -- state ---------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    @property
+    def t(self) -> float:
+        """[s] current time."""
+        return self.tick * self.config.dt
+
+    @property
+    def q(self) -> FloatArray:
+        return _frozen(self._x[ctl.XQ])
+
+    @property
+    def dq(self) -> FloatArray:
+        return _frozen(self._x[ctl.XV])
+
+    @property
+    def tau(self) -> FloatArray:
+        """[N m] last commanded (saturated) joint torque."""
+        return _frozen(self._x[ctl.XCMD])
+
+    def controller_state(self) -> ControllerState:
+        x = self._x
+        return ControllerState(
+            self.tick, _frozen(x[ctl.XR]), _frozen(x[ctl.XS]), _frozen(x[ctl.XGOAL]),
+            self.ramp_end_tick, _frozen(x[ctl.XW]),
+        )  # fmt: skip
+
+    def reset_state(
+        self, q: npt.ArrayLike, dq: npt.ArrayLike, ctrl: ControllerState | None = None
+    ) -> None:
+        """Put the arm at ``(q, dq)``; without ``ctrl`` it holds ``q``."""
+        x = self._x
+        x[ctl.XQ] = q
+        x[ctl.XV] = dq
+        x[ctl.XW] = 0.0 if ctrl is None else ctrl.w
+        if ctrl is None:
+            x[ctl.XGOAL] = q
+            ctl.set_reference_kernel(x, self._p, x[ctl.XQ].copy(), np.zeros(self.arm.nq))
+            self.ramp_end_tick = self.tick
+            self._ramping = False
+        else:
+            if ctrl.tick != self.tick:
+                raise ConfigError(
+                    f"controller state is for tick {ctrl.tick}, plant is at {self.tick}"
+                )
+            x[ctl.XGOAL] = ctrl.q_goal
+            ctl.set_reference_kernel(x, self._p, np.array(ctrl.q_ref), np.array(ctrl.dq_ref))
+            self.ramp_end_tick = ctrl.ramp_end_tick
+            self._ramping = ctrl.ramp_end_tick > self.tick
+
+    # -- commanding ----------------------------------------------------------
+    def apply_setpoint(self, goal: npt.ArrayLike) -> int:
+        """Start a ramp to ``goal`` at the current tick; returns the ramp's end tick."""
+        g = self.arm.check_q(goal, "setpoint")
+        x = self._x
+        r = x[ctl.XR].copy()
+        n = ctl.ramp_ticks(r, g, self.arm.limits.velocity, self.config.period_ticks, self.dt)
+        x[ctl.XGOAL] = g
+        ctl.set_reference_kernel(x, self._p, r, (g - r) / (n * self.dt))
+        self.ramp_end_tick = self.tick + n
+        self._ramping = True
+        return self.ramp_end_tick
+
+    def hold(self) -> None:
+        """Stop any ramp and hold the current position (e-stop)."""
+        x = self._x
+        x[ctl.XGOAL] = x[ctl.XQ]
+        ctl.set_reference_kernel(x, self._p, x[ctl.XQ].copy(), np.zeros(self.arm.nq))
+        self.ramp_end_tick = self.tick
+        self._ramping = False
+
+    # -- stepping ------------------------------------------------------------
+    def run(self, n_ticks: int, *, stop_when_stable: bool = False) -> bool:
+        """Step ``n_ticks`` (or until stable, if asked); returns whether it stopped stable."""
+        end = self.tick + n_ticks
+        while True:
+            if self._ramping and self.tick >= self.ramp_end_tick:
+                self._end_ramp()
+            if self.tick >= end:
+                return False
+            stop = min(end, self.ramp_end_tick) if self._ramping else end
+            if self._run_raw(stop - self.tick, stop_when_stable):
+                return True
+
+    def advance_to(self, t: float) -> None:
+        """Step until the plant's time is ``t`` (rounded down to the tick grid)."""
+        self.run(self.tick_of(t) - self.tick)
+
+    def tick_of(self, t: float) -> int:
+        """The tick at or just before time ``t``."""
+        return int(np.floor(t / self.dt + 1e-9))
+
+    def _end_ramp(self) -> None:
+        x = self._x
+        self._ramping = False
+        ctl.set_reference_kernel(x, self._p, x[ctl.XGOAL].copy(), np.zeros(self.arm.nq))
+
+    def _run_raw(self, n: int, stop_when_stable: bool) -> bool:
+        # The hot loop: two Pinocchio calls and two numba kernels per tick.
+        x, p, dt = self._x, self._p, self.dt
+        q, v, a, tau = x[ctl.XQ], x[ctl.XV], x[ctl.XA], x[ctl.XTAU]
+        nom, nd = self.nominal.model, self._nom_data
+        tru, td = self.true.model, self._true_data
+        rnea, aba = pin.rnea, pin.aba
+        torque, integrate = ctl.torque_kernel, ctl.integrate_kernel
+        for i in range(n):
+            torque(rnea(nom, nd, q, v, a), x, p)
+            if integrate(aba(tru, td, q, v, tau), x, p, dt) and stop_when_stable:
+                self.tick += i + 1
+                return True
+        self.tick += n
+        return False
+
+    # -- sensing -------------------------------------------------------------
+    def measure(self) -> Measurement:
+        """A measured state sample at the current time."""
+        cfg, x = self.config, self._x
+        n = self.arm.nq
+        q = x[ctl.XQ] + (self._rng.normal(0.0, cfg.noise_q, n) if cfg.noise_q else 0.0)
+        dq = x[ctl.XV] + (self._rng.normal(0.0, cfg.noise_dq, n) if cfg.noise_dq else 0.0)
+        return Measurement(
+            t_m=self.t, q=_frozen(q), dq=_frozen(dq), q_ref=_frozen(x[ctl.XR]),
+            dq_ref=_frozen(x[ctl.XS]), q_goal=_frozen(x[ctl.XGOAL]),
+            t_ramp_end=self.ramp_end_tick * self.dt, w=_frozen(x[ctl.XW]),
+        )  # fmt: skip

@@ -1,0 +1,501 @@
+"""Accelerated prediction of an arm from measured states and a known setpoint schedule.
+
+Theory of operation
+-------------------
+A console sees the arm's state measured at ``t_m`` (one downlink delay ago) and knows
+a schedule of setpoints with their execution times (its own, and the fused / shared
+ones it received). It must show the arm *as it is now* and plan ahead to ``t'_E``.
+
+Two predictors roll the console's *nominal* model (same controller, nominal
+parameters, no noise):
+
+* :class:`ReferencePredictor` steps the 1 kHz plant itself (Pinocchio ABA) on the
+  nominal model. It is the definition of "the nominal prediction" and the fallback.
+* :class:`FastPredictor` uses the fact that the controller's inverse-dynamics law
+  cancels the nominal dynamics exactly: in error coordinates
+  ``z = [q - r, dq - s, w]`` every joint follows ``z_{k+1} = A z_k`` between
+  reference events (setpoint applications, ramp ends), and at an event only ``dq - s``
+  jumps by the change of slope. So the nominal 1 kHz rollout is reproduced by
+  jumping from event to event with precomputed powers ``A^n`` (one 3x3 product per
+  event instead of ``n`` ABA steps), to round-off.
+
+Keeping "predicted now" current. The trajectory is stored as a *base* (segments from
+the last rebuild) plus a *deviation* ``D`` at the last measurement. Two trajectories
+under the same reference differ by an error that obeys the same ``A`` across events,
+so a new measurement at ``t_m`` whose controller state matches the base's reference
+costs O(1): ``D = z_measured - z_base(t_m)`` and ``pred(t) = base(t) + A^(t - t_m) D``.
+Only when the measured reference disagrees with the schedule (a command the console
+did not know) or a setpoint is added before the last measurement is the base rebuilt
+from the measurement. Segments are built lazily, up to the latest time asked for.
+
+Torque feasibility. The linear law holds while the controller torque stays inside
+the effort limits and the joints inside their limits. Each segment's start (where
+the acceleration jumps) is checked with Pinocchio RNEA; a prediction that crosses an
+infeasible segment falls back to :class:`ReferencePredictor` and says so
+(``Prediction.linear`` is False then).
+"""
+
+from __future__ import annotations
+
+import bisect
+import itertools
+import math
+from collections.abc import Hashable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+from numba import njit
+
+from mmteleop.errors import ConfigError
+from robot_model import controller as ctl
+from robot_model.dynamics import nominal_dynamics
+from robot_model.executor import Executor
+from robot_model.model import FloatArray, _frozen, load_arm
+from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
+
+_POW_TABLE = 4096  # ticks of A^n kept in the direct table
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """A predicted trajectory sampled at ``t``."""
+
+    t: FloatArray  # [s] (n,)
+    q: FloatArray  # [rad] (n, nq)
+    dq: FloatArray  # [rad/s] (n, nq)
+    linear: bool  # True: the linear shortcut (torques and joints stayed inside limits)
+
+
+class _Schedule:
+    """Known setpoints ordered by execution tick, then by insertion."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[int, int, Hashable, FloatArray]] = []
+        self._keys: dict[Hashable, tuple[int, int]] = {}
+        self._order = itertools.count()
+        self.version = 0
+
+    def add(self, key: Hashable, tick: int, q: FloatArray) -> int | None:
+        if key in self._keys:
+            return None
+        item = (tick, next(self._order), key, q)
+        bisect.insort(self.items, item, key=lambda it: (it[0], it[1]))
+        self._keys[key] = (tick, item[1])
+        self.version += 1
+        return tick
+
+    def remove(self, key: Hashable) -> int | None:
+        found = self._keys.pop(key, None)
+        if found is None:
+            return None
+        pos = bisect.bisect_left(self.items, found, key=lambda it: (it[0], it[1]))
+        del self.items[pos]
+        self.version += 1
+        return found[0]
+
+    def prune_before(self, tick: int) -> None:
+        """Forget setpoints that executed before ``tick`` (they can no longer matter)."""
+        cut = bisect.bisect_left(self.items, tick, key=lambda it: it[0])
+        if cut:
+            for it in self.items[:cut]:
+                del self._keys[it[2]]
+            del self.items[:cut]
+            self.version += 1
+
+    def first_after(self, tick: int) -> int:
+        """Index of the first setpoint with execution tick > ``tick``."""
+        return bisect.bisect_right(self.items, tick, key=lambda it: it[0])
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+
+class _Powers:
+    """``A^n`` for any ``n >= 0``: a direct table, then powers of the table's span."""
+
+    def __init__(self, a: FloatArray, size: int = _POW_TABLE) -> None:
+        table = np.empty((size, 3, 3))
+        table[0] = np.eye(3)
+        for n in range(1, size):
+            table[n] = a @ table[n - 1]
+        self.table = table
+        self.size = size
+        self.span = a @ table[-1]  # A^size
+        self._big: list[FloatArray] = [np.eye(3)]
+
+    def __call__(self, n: int) -> FloatArray:
+        if n < self.size:
+            return self.table[n]
+        hi, lo = divmod(n, self.size)
+        while len(self._big) <= hi:
+            self._big.append(self.span @ self._big[-1])
+        return self._big[hi] @ self.table[lo]
+
+    def many(self, n: npt.NDArray[np.int64]) -> FloatArray:
+        if n.size and int(n.max()) < self.size:
+            return self.table[n]
+        return np.stack([self(int(k)) for k in n])
+
+
+@njit(cache=True)
+def _extend_kernel(
+    tick,
+    z,
+    r,
+    s,
+    goal,
+    ramp_end,
+    ramping,
+    n,
+    next_sp,
+    sched_ticks,
+    sched_goals,
+    vmax,
+    period,
+    dt,
+    k_target,
+    table,
+    span,
+):  # pragma: no cover  (numba; tested through FastPredictor)
+    """Append segments from event to event until the next event is after ``k_target``.
+
+    Returns ``(n, next_sp)``; stops early when the arrays are full.
+    """
+    nq = r.shape[1]
+    size = table.shape[0]
+    m = sched_ticks.shape[0]
+    cap = tick.shape[0]
+    pw = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    while n < cap:
+        i = n - 1
+        has_sp = next_sp < m
+        t_sp = sched_ticks[next_sp] if has_sp else 0
+        ev = -1
+        if has_sp:
+            ev = t_sp
+        if ramping[i] and (ev < 0 or ramp_end[i] < ev):
+            ev = ramp_end[i]
+        if ev < 0 or ev > k_target:
+            break
+        steps = ev - tick[i]
+        hi, lo = steps // size, steps % size
+        pw[:, :] = table[lo]
+        for _ in range(hi):
+            for a in range(3):
+                for b in range(3):
+                    tmp[a, b] = (
+                        span[a, 0] * pw[0, b] + span[a, 1] * pw[1, b] + span[a, 2] * pw[2, b]
+                    )
+            pw[:, :] = tmp
+        for j in range(nq):
+            z0, z1, z2 = z[i, 0, j], z[i, 1, j], z[i, 2, j]
+            z[n, 0, j] = pw[0, 0] * z0 + pw[0, 1] * z1 + pw[0, 2] * z2
+            z[n, 1, j] = pw[1, 0] * z0 + pw[1, 1] * z1 + pw[1, 2] * z2
+            z[n, 2, j] = pw[2, 0] * z0 + pw[2, 1] * z1 + pw[2, 2] * z2
+            r[n, j] = r[i, j] + s[i, j] * (steps * dt)
+            s[n, j] = s[i, j]
+            goal[n, j] = goal[i, j]
+        tick[n] = ev
+        ramp_end[n] = ramp_end[i]
+        ramping[n] = ramping[i]
+        if has_sp and t_sp == ev:
+            while next_sp < m and sched_ticks[next_sp] == ev:
+                need = 0.0
+                for j in range(nq):
+                    need = max(need, abs(sched_goals[next_sp, j] - r[n, j]) / vmax[j])
+                n_r = max(period, math.ceil(need / dt - 1e-9))
+                for j in range(nq):
+                    s_new = (sched_goals[next_sp, j] - r[n, j]) / (n_r * dt)
+                    z[n, 1, j] += s[n, j] - s_new
+                    s[n, j] = s_new
+                    goal[n, j] = sched_goals[next_sp, j]
+                ramp_end[n] = ev + n_r
+                ramping[n] = True
+                next_sp += 1
+        else:  # ramp end: the reference lands exactly on the goal
+            for j in range(nq):
+                z[n, 0, j] += r[n, j] - goal[n, j]
+                z[n, 1, j] += s[n, j]
+                r[n, j] = goal[n, j]
+                s[n, j] = 0.0
+            ramping[n] = False
+        n += 1
+    return n, next_sp
+
+
+class _Segments:
+    """Growable arrays of base segments (one row per reference event)."""
+
+    def __init__(self, nq: int, cap: int = 1024) -> None:
+        self.n = 0
+        self.nq = nq
+        self._alloc(cap)
+
+    def _alloc(self, cap: int) -> None:
+        nq = self.nq
+        self.tick = np.zeros(cap, dtype=np.int64)
+        self.z = np.zeros((cap, 3, nq))
+        self.r = np.zeros((cap, nq))
+        self.s = np.zeros((cap, nq))
+        self.goal = np.zeros((cap, nq))
+        self.ramp_end = np.zeros(cap, dtype=np.int64)
+        self.ramping = np.zeros(cap, dtype=np.bool_)
+        self.feasible = np.ones(cap, dtype=np.bool_)
+
+    _FIELDS = ("tick", "z", "r", "s", "goal", "ramp_end", "ramping", "feasible")
+
+    def grow(self) -> None:
+        old = {f: getattr(self, f) for f in self._FIELDS}
+        self._alloc(2 * old["tick"].shape[0])
+        for f, arr in old.items():
+            getattr(self, f)[: self.n] = arr[: self.n]
+
+    def drop_before(self, i: int) -> None:
+        for f in self._FIELDS:
+            arr = getattr(self, f)
+            arr[: self.n - i] = arr[i : self.n].copy()
+        self.n -= i
+
+    def index(self, k: int) -> int:
+        """Row of the segment containing tick ``k``."""
+        return int(np.searchsorted(self.tick[: self.n], k, side="right")) - 1
+
+
+class FastPredictor:
+    """Event-to-event prediction of the nominal closed loop, updated per measurement.
+
+    Args:
+        config: the arm's configuration; only its nominal side is used.
+        check_limits: check torque/joint feasibility of each new segment (RNEA);
+            off for cheap shadow predictors that only score baselines.
+    """
+
+    def __init__(self, config: PlantConfig, *, check_limits: bool = True) -> None:
+        self.config = config
+        self.arm = load_arm(config.arm)
+        self.dt = config.dt
+        self.check_limits = check_limits
+        self.nominal = nominal_dynamics(self.arm, gravity=config.gravity)
+        self._data = self.nominal.model.createData()
+        self._pow = _Powers(np.array(ctl.error_transition(config.gains, config.dt)))
+        self._gains = config.gains
+        self._vmax = np.array(self.arm.limits.velocity)
+        self.schedule = _Schedule()
+        self._sched_version = -1
+        self._sched_ticks = np.zeros(0, dtype=np.int64)
+        self._sched_goals = np.zeros((0, self.arm.nq))
+        self._seg = _Segments(self.arm.nq)
+        self._next_sp = 0
+        self._dev_tick = 0
+        self._dev: FloatArray = np.zeros((3, self.arm.nq))
+        self._last: Measurement | None = None
+        self.rebuilds = 0  # base rebuilds from a measurement (diagnostics)
+        self.fallbacks = 0  # predictions that needed the reference rollout
+
+    # -- inputs --------------------------------------------------------------
+    def tick_of(self, t: float) -> int:
+        return round(t / self.dt)
+
+    @property
+    def last_measurement(self) -> Measurement | None:
+        return self._last
+
+    def add_setpoint(self, key: Hashable, t_e: float, q: npt.ArrayLike) -> None:
+        """A setpoint that will execute at ``t_e`` (duplicates by key are ignored)."""
+        qa = self.arm.check_q(q, "setpoint")
+        tick = int(np.ceil(t_e / self.dt - 1e-9))
+        if self.schedule.add(key, tick, _frozen(qa)) is not None:
+            self._invalidate(tick)
+
+    def remove_setpoint(self, key: Hashable) -> None:
+        """Forget a setpoint (rejected, or replaced by a fused one)."""
+        tick = self.schedule.remove(key)
+        if tick is not None:
+            self._invalidate(tick)
+
+    def update(self, m: Measurement) -> None:
+        """Anchor on a new measured state (older-than-latest samples are ignored)."""
+        if self._last is not None and m.t_m <= self._last.t_m:
+            return
+        self._last = m
+        k = self.tick_of(m.t_m)
+        seg = self._seg
+        if seg.n and seg.tick[0] <= k:
+            self._extend(k)
+            i = seg.index(k)
+            r = seg.r[i] + seg.s[i] * ((k - seg.tick[i]) * self.dt)
+            ramp_end = self.tick_of(m.t_ramp_end)
+            same = (
+                np.allclose(r, m.q_ref, rtol=0, atol=1e-9)
+                and np.allclose(seg.s[i], m.dq_ref, rtol=0, atol=1e-9)
+                and np.allclose(seg.goal[i], m.q_goal, rtol=0, atol=1e-12)
+                and (seg.ramp_end[i] == ramp_end or (not seg.ramping[i] and ramp_end <= k))
+            )
+            if same:
+                self._dev = self._z_of(m) - self._pow(k - int(seg.tick[i])) @ seg.z[i]
+                self._dev_tick = k
+                if i > 256:  # older segments can never be asked for again
+                    seg.drop_before(i)
+                return
+        self._rebuild(m)
+
+    # -- outputs -------------------------------------------------------------
+    def state_at(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """Predicted ``(q, dq)`` at time ``t`` (>= the last measurement)."""
+        p = self.predict(np.array([t]))
+        return p.q[0], p.dq[0]
+
+    def predict(self, times: npt.ArrayLike) -> Prediction:
+        """Predicted states at ``times`` (each >= the last measurement time)."""
+        if self._last is None:
+            raise ConfigError("no measured state yet: call update() first")
+        ts = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        ticks = np.rint(ts / self.dt).astype(np.int64)
+        if ticks.size and int(ticks.min()) < self._dev_tick:
+            raise ConfigError(
+                f"cannot predict at t={ts.min():.3f} s, before the last measurement "
+                f"t_m={self._dev_tick * self.dt:.3f} s"
+            )
+        k_max = int(ticks.max()) if ticks.size else self._dev_tick
+        self._extend(k_max)
+        seg = self._seg
+        lo, hi = seg.index(self._dev_tick), seg.index(k_max)
+        if not seg.feasible[lo : hi + 1].all():
+            self.fallbacks += 1
+            ref = ReferencePredictor(self.config)
+            return ref.predict(self._last, self._schedule_items(), ts)
+        idx = np.searchsorted(seg.tick[: seg.n], ticks, side="right") - 1
+        steps = ticks - seg.tick[idx]
+        z = np.einsum("nij,njk->nik", self._pow.many(steps), seg.z[idx])
+        z += np.einsum("nij,jk->nik", self._pow.many(ticks - self._dev_tick), self._dev)
+        s0 = seg.s[idx]
+        q = seg.r[idx] + s0 * (steps * self.dt)[:, None] + z[:, 0, :]
+        dq = s0 + z[:, 1, :]
+        return Prediction(ts, q, dq, True)
+
+    def trajectory(self, t0: float, t1: float, step_s: float = 0.05) -> Prediction:
+        """Predicted states from ``t0`` to ``t1`` every ``step_s``."""
+        if step_s <= 0 or t1 < t0:
+            raise ConfigError(f"need t1 >= t0 and step_s > 0, got {t0}, {t1}, {step_s}")
+        n = int(np.floor((t1 - t0) / step_s + 1e-9)) + 1
+        return self.predict(t0 + step_s * np.arange(n))
+
+    def last_setpoint_time(self) -> float | None:
+        """[s] execution time of the latest known setpoint."""
+        return self.schedule.items[-1][0] * self.dt if len(self.schedule) else None
+
+    # -- internals -----------------------------------------------------------
+    def _schedule_items(self) -> list[tuple[float, FloatArray]]:
+        return [(tick * self.dt, q) for tick, _, _, q in self.schedule.items]
+
+    def _z_of(self, m: Measurement) -> FloatArray:
+        return np.stack([m.q - m.q_ref, m.dq - m.dq_ref, m.w])
+
+    def _sched_arrays(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        if self._sched_version != self.schedule.version:
+            items = self.schedule.items
+            self._sched_ticks = np.array([it[0] for it in items], dtype=np.int64)
+            self._sched_goals = (
+                np.stack([it[3] for it in items]) if items else np.zeros((0, self.arm.nq))
+            )
+            self._sched_version = self.schedule.version
+        return self._sched_ticks, self._sched_goals
+
+    def _rebuild(self, m: Measurement) -> None:
+        k = self.tick_of(m.t_m)
+        self.schedule.prune_before(k - 1)
+        seg = self._seg
+        seg.n = 1
+        ramp_end = self.tick_of(m.t_ramp_end)
+        seg.tick[0] = k
+        seg.z[0] = self._z_of(m)
+        seg.r[0], seg.s[0], seg.goal[0] = m.q_ref, m.dq_ref, m.q_goal
+        seg.ramp_end[0] = ramp_end
+        seg.ramping[0] = ramp_end > k
+        self._check(0, 1)
+        self._next_sp = self.schedule.first_after(k)
+        self._dev = np.zeros((3, self.arm.nq))
+        self._dev_tick = k
+        self.rebuilds += 1
+
+    def _invalidate(self, tick: int) -> None:
+        seg = self._seg
+        if not seg.n or self._last is None:
+            return
+        if tick <= self._dev_tick:
+            # The last measurement already shows whatever ran before it.
+            self._rebuild(self._last)
+            return
+        seg.n = seg.index(tick - 1) + 1
+        self._next_sp = self.schedule.first_after(int(seg.tick[seg.n - 1]))
+
+    def _extend(self, k_target: int) -> None:
+        """Build segments until the one containing ``k_target`` is known."""
+        ticks, goals = self._sched_arrays()
+        seg = self._seg
+        while True:
+            n0 = seg.n
+            seg.n, self._next_sp = _extend_kernel(
+                seg.tick, seg.z, seg.r, seg.s, seg.goal, seg.ramp_end, seg.ramping, seg.n,
+                self._next_sp, ticks, goals, self._vmax, self.config.period_ticks, self.dt,
+                k_target, self._pow.table, self._pow.span,
+            )  # fmt: skip
+            self._check(n0, seg.n)
+            if seg.n < seg.tick.shape[0]:
+                return
+            seg.grow()
+
+    def _check(self, lo: int, hi: int) -> None:
+        seg = self._seg
+        if not self.check_limits:
+            seg.feasible[lo:hi] = True
+            return
+        g, lim, nom = self._gains, self.arm.limits, self.nominal
+        z = seg.z[lo:hi]
+        q = seg.r[lo:hi] + z[:, 0]
+        v = seg.s[lo:hi] + z[:, 1]
+        a = -g.kp * z[:, 0] - g.kd * z[:, 1] + g.ki * z[:, 2]
+        tau = np.empty_like(q)
+        for i in range(hi - lo):
+            tau[i] = pin.rnea(nom.model, self._data, q[i], v[i], a[i])
+        tau += nom.viscous * v + nom.coulomb * np.tanh(v / ctl.COULOMB_EPS)
+        ok = (np.abs(tau) <= lim.effort).all(axis=1)
+        ok &= ((q >= lim.lower) & (q <= lim.upper)).all(axis=1)
+        seg.feasible[lo:hi] = ok
+
+
+class ReferencePredictor:
+    """The 1 kHz nominal rollout: the plant itself, nominal parameters, no noise."""
+
+    def __init__(self, config: PlantConfig) -> None:
+        self.config = config.nominal()
+
+    def plant_from(self, m: Measurement) -> Plant:
+        """A noise-free nominal plant in the measured state."""
+        cfg = self.config
+        tick = round(m.t_m / cfg.dt)
+        plant = Plant(cfg, m.q, tick0=tick)
+        ctrl = ControllerState(tick, m.q_ref, m.dq_ref, m.q_goal, round(m.t_ramp_end / cfg.dt), m.w)
+        plant.reset_state(m.q, m.dq, ctrl)
+        return plant
+
+    def predict(
+        self, m: Measurement, schedule: list[tuple[float, FloatArray]], times: npt.ArrayLike
+    ) -> Prediction:
+        """Roll forward from ``m`` through the setpoints executing after ``t_m``."""
+        plant = self.plant_from(m)
+        ex = Executor(plant)
+        for i, (t_e, q) in enumerate(schedule):
+            if round(np.ceil(t_e / plant.dt - 1e-9)) > plant.tick:
+                ex.submit_trusted(f"p{i}", "predictor", t_e, q)
+        ts = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        order = np.argsort(ts)
+        q_out = np.empty((ts.size, plant.arm.nq))
+        dq_out = np.empty_like(q_out)
+        for i in order:
+            ex.advance_to(float(ts[i]))
+            q_out[i], dq_out[i] = plant.q, plant.dq
+        return Prediction(ts, q_out, dq_out, False)
