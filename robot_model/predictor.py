@@ -40,8 +40,9 @@ from __future__ import annotations
 import bisect
 import itertools
 import math
-from collections.abc import Hashable
+from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import numpy.typing as npt
@@ -112,14 +113,24 @@ class _Schedule:
         return len(self.items)
 
 
+@cache
+def _powers(gains: ctl.Gains, dt: float) -> _Powers:
+    """The shared power table for one controller (built once per process)."""
+    return _Powers(np.array(ctl.error_transition(gains, dt)))
+
+
 class _Powers:
     """``A^n`` for any ``n >= 0``: a direct table, then powers of the table's span."""
 
     def __init__(self, a: FloatArray, size: int = _POW_TABLE) -> None:
         table = np.empty((size, 3, 3))
         table[0] = np.eye(3)
-        for n in range(1, size):
-            table[n] = a @ table[n - 1]
+        filled = 1
+        while filled < size:  # doubling: A^(filled + i) = A^filled @ A^i
+            m = min(filled, size - filled)
+            table[filled : filled + m] = table[filled - 1] @ a @ table[:m]
+            filled += m
+        table.setflags(write=False)
         self.table = table
         self.size = size
         self.span = a @ table[-1]  # A^size
@@ -280,7 +291,7 @@ class FastPredictor:
         self.check_limits = check_limits
         self.nominal = nominal_dynamics(self.arm, gravity=config.gravity)
         self._data = self.nominal.model.createData()
-        self._pow = _Powers(np.array(ctl.error_transition(config.gains, config.dt)))
+        self._pow = _powers(config.gains, config.dt)
         self._gains = config.gains
         self._vmax = np.array(self.arm.limits.velocity)
         self.schedule = _Schedule()
@@ -309,6 +320,17 @@ class FastPredictor:
         tick = int(np.ceil(t_e / self.dt - 1e-9))
         if self.schedule.add(key, tick, _frozen(qa)) is not None:
             self._invalidate(tick)
+
+    def add_setpoints(self, items: Iterable[tuple[Hashable, float, npt.ArrayLike]]) -> None:
+        """Several setpoints ``(key, t_e, q)`` at once (one invalidation)."""
+        first: int | None = None
+        for key, t_e, q in items:
+            qa = self.arm.check_q(q, "setpoint")
+            tick = self.schedule.add(key, int(np.ceil(t_e / self.dt - 1e-9)), _frozen(qa))
+            if tick is not None and (first is None or tick < first):
+                first = tick
+        if first is not None:
+            self._invalidate(first)
 
     def remove_setpoint(self, key: Hashable) -> None:
         """Forget a setpoint (rejected, or replaced by a fused one)."""
