@@ -1,0 +1,439 @@
+"""Scenario files: the schema of ``scenarios/*.toml`` and its loader.
+
+A scenario fixes everything one run needs: the objects (simulated arms), the
+consoles (operators and how they behave), the method's settings (METHOD §5-§7),
+the emulated links (METHOD §3) and the sub-task schedule (METHOD §2). All times
+are seconds in the common time base.
+
+:func:`load_scenario` reads a TOML file, :func:`parse_scenario` a table already in
+memory. Both validate with the frozen pydantic models below and turn any problem
+into one :class:`~mmteleop.errors.ConfigError` whose lines each give the source,
+the dotted key path (``consoles[2].weight``), what is wrong and the bad value;
+unknown keys list the valid keys and enum values the valid choices. Cross-key
+rules (unique ids, known parties, ordered sub-task windows, sub-tasks that
+``server.grouping`` can partition, plant settings) are checked at load time.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BeforeValidator,
+    Field,
+    StrictBool,
+    StrictInt,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from mmteleop.errors import ConfigError
+from mmteleop.messages import Assignment, SubtaskSchedule
+from robot_model.arms import available_arms
+from robot_model.controller import Gains
+from robot_model.dynamics import Mismatch
+from robot_model.plant import PlantConfig
+from scenarios._config_links import (
+    NODE_ID,
+    NUMBER_TABLE,
+    ConfigModel,
+    Float,
+    KeyPathError,
+    LinksConfig,
+    NonNegative,
+    PartyName,
+    Positive,
+    derive_seed,
+    format_errors,
+    strict_table,
+)
+from server.delays import EstimatorPolicy
+from server.grouping import group
+from server.links import LinkTable
+
+SCENARIO_DIR = Path(__file__).resolve().parent
+"""Folder of the scenario files shipped with the package."""
+
+_PLANT_STREAM, _BEHAVIOUR_STREAM = 1, 2  # seed streams derived from the scenario seed
+
+
+class Behaviour(StrEnum):
+    """Scripted operator behaviours a console can run."""
+
+    WAYPOINTS = "waypoints"
+    """Move through seeded joint-space waypoints, one command sequence per start."""
+    SINUSOID = "sinusoid"
+    """Sinusoidal joint motion around home."""
+    RANDOM = "random"
+    """Seeded random joint targets."""
+    IDLE = "idle"
+    """Send nothing (an observer, or a human at a live console)."""
+
+
+class Arbiter(StrEnum):
+    """Who arbitrates operation requests (METHOD §5.2, §7)."""
+
+    NODE = "node"
+    """The mediation node ``S``."""
+    PRIMARY = "primary"
+    """The primary console takes the node's functions (MM/SS system, METHOD §7)."""
+
+
+class ShareRoute(StrEnum):
+    """How shared intent travels between the consoles of an MM/SS group."""
+
+    DIRECT = "direct"
+    """Over the console -> console link (the paper's ``tau_c``)."""
+    NODE = "node"
+    """Via the node: console -> S -> console."""
+    FASTEST = "fastest"
+    """Whichever of the two the delay matrix says is faster, per pair."""
+
+
+def _mismatch_or_none(value: object) -> object:
+    if value == "none":
+        return Mismatch.none()
+    if isinstance(value, str):
+        raise ValueError("must be a table of mismatch fields or the string 'none'")
+    return value
+
+
+class ObjectConfig(ConfigModel):
+    """One ``[[objects]]`` entry: a simulated arm."""
+
+    id: PartyName
+    arm: str
+    """Arm name, one of :func:`robot_model.arms.available_arms`."""
+    gravity: StrictBool = True
+    """False for a space manipulator (the paper's arm)."""
+    noise_q: NonNegative = PlantConfig.noise_q
+    """Std of measured joint angles [rad]."""
+    noise_dq: NonNegative = PlantConfig.noise_dq
+    """Std of measured joint velocities [rad/s]."""
+    mismatch: Annotated[Mismatch, strict_table(Mismatch), BeforeValidator(_mismatch_or_none)] = (
+        Mismatch()
+    )
+    """Plant/model mismatch: fields of :class:`~robot_model.dynamics.Mismatch`, or "none"."""
+    controller: Annotated[Gains, strict_table(Gains)] = Gains()
+    """Joint controller gains: fields of :class:`~robot_model.controller.Gains`."""
+
+    @field_validator("arm")
+    @classmethod
+    def _known_arm(cls, arm: str) -> str:
+        if arm not in available_arms():
+            raise ValueError(f"unknown arm; available arms: {', '.join(available_arms())}")
+        return arm
+
+
+class ConsoleConfig(ConfigModel):
+    """One ``[[consoles]]`` entry: an operator's console."""
+
+    id: PartyName
+    uses_method: StrictBool = True
+    """False: a Type 2 console that does not share (METHOD §8 Table 2)."""
+    weight: NonNegative = 1.0
+    """Fusion weight (Eq. 24)."""
+    behaviour: Behaviour = Behaviour.WAYPOINTS
+    behaviour_seed: Annotated[StrictInt, Field(ge=0)] | None = None
+    """Seed of the behaviour; derived from the scenario seed if not given."""
+    behaviour_params: Annotated[dict[str, int | float | list[float]], NUMBER_TABLE] = Field(
+        default_factory=dict
+    )
+    """Free-form behaviour settings, e.g. ``{offset_rad = 0.01}``."""
+
+
+def _check_kp(value: object) -> object:
+    if value == "auto":
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 1:
+        raise ValueError("must be a number > 1 or the string 'auto' (Eq. 22)")
+    if not np.isfinite(value):
+        raise ValueError("must be finite")
+    return float(value)
+
+
+class MethodConfig(ConfigModel):
+    """The ``[method]`` table: settings of METHOD §5-§7."""
+
+    k_p: Annotated[float | Literal["auto"], BeforeValidator(_check_kp)] = 2.0
+    """Threshold factor of Eq. 21, > 1, or ``"auto"`` (chosen inside Eq. 22's bounds)."""
+    estimator: EstimatorPolicy = EstimatorPolicy.RUNNING_MAX
+    window_s: Positive = 30.0
+    """Window of ``sliding_window_max`` [s]."""
+    arbiter: Arbiter = Arbiter.NODE
+    command_period_s: Positive = 0.05
+    sample_period_s: Positive = 0.05
+    """State downlink period [s]."""
+    probe_period_s: Positive = 1.0
+    lease_s: Positive = 10.0
+    chunk_s: Positive = 1.0
+    """Commands are sent in chunks of this length [s]."""
+    primary_processing_s: NonNegative = 0.01
+    """``dt_p`` of Eq. 23 [s]."""
+    share_route: ShareRoute = ShareRoute.NODE
+
+    @model_validator(mode="after")
+    def _periods(self) -> MethodConfig:
+        ticks = self.command_period_s / PlantConfig.dt
+        if abs(ticks - round(ticks)) > 1e-6:
+            raise KeyPathError(
+                ["command_period_s"],
+                f"must be a multiple of the plant step ({PlantConfig.dt} s)",
+                self.command_period_s,
+            )
+        if self.chunk_s < self.command_period_s:
+            raise KeyPathError(
+                ["chunk_s"], f"must be >= command_period_s ({self.command_period_s})", self.chunk_s
+            )
+        return self
+
+
+class SubtaskConfig(ConfigModel):
+    """One ``[[subtasks]]`` entry: window ``[t_start, t_end)`` and assignment."""
+
+    t_start: NonNegative
+    t_end: Float
+    needs: Annotated[dict[PartyName, list[PartyName]], Field(min_length=1)]
+    """Console id -> ids of the objects it must operate."""
+    primaries: dict[PartyName, PartyName] = Field(default_factory=dict)
+    """Object id -> its primary console."""
+    sequence_starts: list[Float] | None = None
+    """Times new command sequences start; default ``[t_start]``."""
+
+    @model_validator(mode="after")
+    def _window(self) -> SubtaskConfig:
+        if self.t_end <= self.t_start:
+            raise KeyPathError(["t_end"], f"must be after t_start ({self.t_start})", self.t_end)
+        starts = self.sequence_starts or []
+        for i, t in enumerate(starts):
+            if not self.t_start <= t < self.t_end:
+                raise KeyPathError(
+                    ["sequence_starts", i],
+                    f"must be inside the window [{self.t_start}, {self.t_end})",
+                    t,
+                )
+            if i and t <= starts[i - 1]:
+                raise KeyPathError(["sequence_starts", i], "must be increasing", t)
+        return self
+
+    @property
+    def starts(self) -> tuple[float, ...]:
+        """Times [s] new command sequences start in this window."""
+        return tuple(self.sequence_starts) if self.sequence_starts else (self.t_start,)
+
+    def assignment(self) -> Assignment:
+        """The window as a :class:`~mmteleop.messages.Assignment`."""
+        return Assignment(
+            t_start=self.t_start, t_end=self.t_end, needs=self.needs, primaries=self.primaries
+        )
+
+
+class Scenario(ConfigModel):
+    """A whole scenario file. Build with :func:`load_scenario` or :func:`parse_scenario`."""
+
+    name: Annotated[str, Field(min_length=1)]
+    description: str = ""
+    seed: Annotated[StrictInt, Field(ge=0)] = 0
+    duration_s: Positive
+    objects: Annotated[list[ObjectConfig], Field(min_length=1)]
+    consoles: Annotated[list[ConsoleConfig], Field(min_length=1)]
+    method: MethodConfig = MethodConfig()
+    links: LinksConfig = LinksConfig()
+    subtasks: Annotated[list[SubtaskConfig], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Scenario:
+        ids = [("consoles", i, c.id) for i, c in enumerate(self.consoles)]
+        seen: dict[str, str] = {}
+        for kind, i, party in ids + [("objects", i, o.id) for i, o in enumerate(self.objects)]:
+            if party == NODE_ID:
+                raise KeyPathError([kind, i, "id"], "'S' is reserved for the node", party)
+            if party in seen:
+                raise KeyPathError([kind, i, "id"], f"already used by {seen[party]}", party)
+            seen[party] = f"{kind}[{i}]"
+        try:
+            self.links.check_parties(self.party_ids)
+        except KeyPathError as err:
+            raise KeyPathError(["links", *err.parts], str(err)) from None
+        for i, sub in enumerate(self.subtasks):
+            self._check_subtask(i, sub)
+        for i, obj in enumerate(self.objects):
+            try:
+                self.plant_config(obj.id)
+            except ConfigError as err:
+                raise KeyPathError(["objects", i], str(err)) from None
+        return self
+
+    def _check_subtask(self, i: int, sub: SubtaskConfig) -> None:
+        if i and sub.t_start < self.subtasks[i - 1].t_end:
+            prev = self.subtasks[i - 1]
+            raise KeyPathError(
+                ["subtasks", i, "t_start"],
+                f"overlaps subtasks[{i - 1}] = [{prev.t_start}, {prev.t_end}); windows must "
+                "be sorted and not overlap",
+                sub.t_start,
+            )
+        if sub.t_end > self.duration_s:
+            raise KeyPathError(
+                ["subtasks", i, "t_end"], f"is after duration_s ({self.duration_s})", sub.t_end
+            )
+        consoles, objects = self.console_ids, self.object_ids
+        refs: list[tuple[list[str | int], str, str]]
+        refs = [(["needs", c], c, "console") for c in sub.needs]
+        for c, objs in sub.needs.items():
+            refs += [(["needs", c, k], o, "object") for k, o in enumerate(objs)]
+        refs += [(["primaries", o], o, "object") for o in sub.primaries]
+        refs += [(["primaries", o], c, "console") for o, c in sub.primaries.items()]
+        for parts, party, kind in refs:
+            known = consoles if kind == "console" else objects
+            if party not in known:
+                raise KeyPathError(
+                    ["subtasks", i, *parts], f"unknown {kind}; {kind}s: {', '.join(known)}", party
+                )
+        try:
+            group(sub.assignment(), consoles, objects, subtask_index=i)
+        except ConfigError as err:
+            raise KeyPathError(["subtasks", i], f"cannot be grouped: {err}") from None
+
+    @property
+    def console_ids(self) -> list[str]:
+        """Console ids in file order."""
+        return [c.id for c in self.consoles]
+
+    @property
+    def object_ids(self) -> list[str]:
+        """Object ids in file order."""
+        return [o.id for o in self.objects]
+
+    @property
+    def party_ids(self) -> list[str]:
+        """Consoles then objects, in file order (the node ``S`` is not included)."""
+        return self.console_ids + self.object_ids
+
+    def console(self, console_id: str) -> ConsoleConfig:
+        """The console ``console_id``. Raises ConfigError listing the known ones."""
+        for c in self.consoles:
+            if c.id == console_id:
+                return c
+        raise ConfigError(f"unknown console {console_id!r}; consoles: {self.console_ids}")
+
+    def object(self, object_id: str) -> ObjectConfig:
+        """The object ``object_id``. Raises ConfigError listing the known ones."""
+        for o in self.objects:
+            if o.id == object_id:
+                return o
+        raise ConfigError(f"unknown object {object_id!r}; objects: {self.object_ids}")
+
+    def link_config(self) -> dict[str, Any]:
+        """The ``[links]`` table as :meth:`server.links.LinkTable.from_config` takes it."""
+        return self.links.link_config(self.party_ids)
+
+    def link_table(self) -> LinkTable:
+        """A fresh :class:`~server.links.LinkTable` seeded with the scenario seed."""
+        return LinkTable.from_config(self.link_config(), seed=self.seed)
+
+    def schedule(self) -> SubtaskSchedule:
+        """The sub-tasks as a :class:`~mmteleop.messages.SubtaskSchedule`."""
+        return SubtaskSchedule(assignments=[s.assignment() for s in self.subtasks])
+
+    def plant_config(self, object_id: str) -> PlantConfig:
+        """The simulated arm of ``object_id``; its seed derives from the scenario seed."""
+        obj = self.object(object_id)
+        return PlantConfig(
+            arm=obj.arm,
+            gravity=obj.gravity,
+            gains=obj.controller,
+            mismatch=obj.mismatch,
+            noise_q=obj.noise_q,
+            noise_dq=obj.noise_dq,
+            period_s=self.method.command_period_s,
+            seed=derive_seed(self.seed, _PLANT_STREAM, self.object_ids.index(object_id)),
+        )
+
+    def behaviour_seed(self, console_id: str) -> int:
+        """The console's ``behaviour_seed``, or one derived from the scenario seed."""
+        console = self.console(console_id)
+        if console.behaviour_seed is not None:
+            return console.behaviour_seed
+        return derive_seed(self.seed, _BEHAVIOUR_STREAM, self.console_ids.index(console_id))
+
+    def with_duration(self, duration_s: float) -> Scenario:
+        """A copy lasting ``duration_s`` [s], sub-task windows scaled by new/old."""
+        if not duration_s > 0 or not np.isfinite(duration_s):
+            raise ConfigError(f"duration_s must be a finite number > 0, got {duration_s!r}")
+        old = self.duration_s
+
+        def scale(t: float) -> float:
+            return duration_s if t == old else min(t * duration_s / old, duration_s)
+
+        data = self.model_dump(mode="json", exclude_unset=True)
+        data["duration_s"] = float(duration_s)
+        for sub in data["subtasks"]:
+            sub["t_start"], sub["t_end"] = scale(sub["t_start"]), scale(sub["t_end"])
+            if sub.get("sequence_starts") is not None:
+                sub["sequence_starts"] = [scale(t) for t in sub["sequence_starts"]]
+        return parse_scenario(data, source=f"{self.name} (duration {duration_s} s)")
+
+
+def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
+    """Validate a scenario table.
+
+    Args:
+        data: the parsed TOML (or an equivalent dict).
+        source: where it came from, named in error messages.
+
+    Raises:
+        ConfigError: every problem, one per line, with key path and bad value.
+    """
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_errors(err, source, Scenario)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Raises:
+        ConfigError: unreadable file, bad TOML, or an invalid scenario.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = tomllib.load(f)
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read scenario file: {err.strerror}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return parse_scenario(data, source=str(path))
+
+
+def builtin_scenarios() -> dict[str, Path]:
+    """Shipped scenario files by name (``"default"``, ``"paper/group4"``, ...)."""
+    files = sorted(SCENARIO_DIR.glob("*.toml")) + sorted(SCENARIO_DIR.glob("paper/*.toml"))
+    return {p.relative_to(SCENARIO_DIR).with_suffix("").as_posix(): p for p in files}
+
+
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """A scenario file from a path or a shipped name (see :func:`builtin_scenarios`).
+
+    Raises:
+        ConfigError: neither an existing file nor a shipped name; lists the names.
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped = builtin_scenarios()
+    name = str(name_or_path).removesuffix(".toml")
+    if name in shipped:
+        return shipped[name]
+    raise ConfigError(
+        f"scenario {str(name_or_path)!r} is not a file or a shipped scenario; "
+        f"shipped scenarios: {', '.join(shipped)}"
+    )
