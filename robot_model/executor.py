@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -69,7 +69,9 @@ class ExecEvent:
     seq_id: str
     index: int
     origin: str
-    t: float  # [s]
+    t: float  # [s] time of this stamp
+    t_r: float  # [s] receipt time of the setpoint
+    t_E: float | None = None  # [s] execution time (for STABLE and SUPERSEDED)
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,7 @@ class Rejection:
     reason: RejectReason
     detail: str
     late_by_s: float | None = None
+    origin: str = ""
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,7 @@ class Executor:
         self._seen: set[tuple[str, int]] = set()
         self.active: Setpoint | None = None
         self._active_stable = True
+        self._t_E: float | None = None
         self.stretched = 0  # ramps slowed down by the velocity guard
 
     @property
@@ -125,8 +129,17 @@ class Executor:
         now: float,
         *,
         first_index: int = 0,
+        indices: Sequence[int] | None = None,
     ) -> SubmitResult:
-        """Receive a sequence ``[(t_e, q), ...]`` at ``now``; queue or reject it."""
+        """Receive a sequence ``[(t_e, q), ...]`` at ``now``; queue or reject it.
+
+        Setpoints are numbered ``first_index, first_index + 1, ...`` unless
+        ``indices`` gives their numbers (a chunk of a longer sequence).
+        """
+        if indices is not None and len(indices) == len(items) and items:
+            if any(b - a != 1 for a, b in zip(indices, indices[1:], strict=False)):
+                raise ValueError("indices of one submission must be consecutive")
+            first_index = int(indices[0])
         if not items:
             return SubmitResult(
                 (), (Rejection(seq_id, None, RejectReason.MALFORMED, "empty sequence"),)
@@ -184,7 +197,7 @@ class Executor:
             tick = int(np.ceil(sp.t_e / dt - 1e-9))
             heapq.heappush(self._heap, (tick, now, next(self._order), sp))
             self._seen.add((seq_id, sp.index))
-            events.append(ExecEvent(ExecKind.RECEIVED, seq_id, sp.index, origin, now))
+            events.append(ExecEvent(ExecKind.RECEIVED, seq_id, sp.index, origin, now, now))
         return SubmitResult(
             tuple(first_index + k for k in fresh), tuple(rejected), duplicates, tuple(events)
         )
@@ -252,31 +265,46 @@ class Executor:
             if plant.run(stop - plant.tick, stop_when_stable=monitoring) and self.active:
                 self._active_stable = True
                 a = self.active
-                events.append(ExecEvent(ExecKind.STABLE, a.seq_id, a.index, a.origin, plant.t))
+                events.append(
+                    ExecEvent(ExecKind.STABLE, a.seq_id, a.index, a.origin, plant.t, a.t_r, self._t_E)
+                )
 
     def _apply(self, sp: Setpoint, events: list[ExecEvent]) -> None:
         plant = self.plant
         prev = self.active
         if prev is not None and not self._active_stable:
             events.append(
-                ExecEvent(ExecKind.SUPERSEDED, prev.seq_id, prev.index, prev.origin, plant.t)
-            )
+                ExecEvent(ExecKind.SUPERSEDED, prev.seq_id, prev.index, prev.origin, plant.t,
+                          prev.t_r, self._t_E)
+            )  # fmt: skip
         ramp_end = plant.apply_setpoint(sp.q)
         if ramp_end - plant.tick > plant.config.period_ticks:
             self.stretched += 1
         self.active = sp
         self._active_stable = False
-        events.append(ExecEvent(ExecKind.EXECUTED, sp.seq_id, sp.index, sp.origin, plant.t))
+        self._t_E = plant.t
+        events.append(ExecEvent(ExecKind.EXECUTED, sp.seq_id, sp.index, sp.origin, plant.t, sp.t_r))
+
+    def drop(
+        self, which: Callable[[Setpoint], bool], reason: RejectReason, now: float
+    ) -> list[Rejection]:
+        """Remove queued setpoints selected by ``which``; returns their rejections."""
+        keep, dropped = [], []
+        for item in self._heap:
+            (dropped if which(item[3]) else keep).append(item)
+        if not dropped:
+            return []
+        heapq.heapify(keep)
+        self._heap = keep
+        why = f"dropped at t={now:.6f} s ({reason.value})"
+        return [
+            Rejection(sp.seq_id, sp.index, reason, why, origin=sp.origin)
+            for _, _, _, sp in sorted(dropped)
+        ]
 
     def hold(self, now: float) -> list[Rejection]:
         """Drop every queued setpoint and hold the arm where it is (e-stop)."""
-        dropped = [
-            Rejection(
-                sp.seq_id, sp.index, RejectReason.ESTOPPED, f"dropped by hold at t={now:.6f} s"
-            )
-            for _, _, _, sp in sorted(self._heap)
-        ]
-        self._heap.clear()
+        dropped = self.drop(lambda sp: True, RejectReason.ESTOPPED, now)
         self.plant.hold()
         self.active = None
         self._active_stable = True

@@ -66,7 +66,7 @@ class Prediction:
     t: FloatArray  # [s] (n,)
     q: FloatArray  # [rad] (n, nq)
     dq: FloatArray  # [rad/s] (n, nq)
-    linear: bool  # True: the linear shortcut (torques and joints stayed inside limits)
+    linear: bool  # True: exact shortcut (torques and joints stayed inside limits)
 
 
 class _Schedule:
@@ -332,6 +332,16 @@ class FastPredictor:
         if first is not None:
             self._invalidate(first)
 
+    def clear_after(self, t: float) -> int:
+        """Forget every setpoint due after ``t`` (a permission ended); returns how many."""
+        tick = int(np.ceil(t / self.dt - 1e-9))
+        gone = [it[2] for it in self.schedule.items if it[0] > tick]
+        for key in gone:
+            self.schedule.remove(key)
+        if gone:
+            self._invalidate(tick + 1)
+        return len(gone)
+
     def remove_setpoint(self, key: Hashable) -> None:
         """Forget a setpoint (rejected, or replaced by a fused one)."""
         tick = self.schedule.remove(key)
@@ -370,8 +380,13 @@ class FastPredictor:
         p = self.predict(np.array([t]))
         return p.q[0], p.dq[0]
 
-    def predict(self, times: npt.ArrayLike) -> Prediction:
-        """Predicted states at ``times`` (each >= the last measurement time)."""
+    def predict(self, times: npt.ArrayLike, *, fallback: bool = False) -> Prediction:
+        """Predicted states at ``times`` (each >= the last measurement time).
+
+        When a segment on the way saturates the torque or leaves the joint limits the
+        linear shortcut is approximate (``Prediction.linear`` False); with
+        ``fallback`` the 1 kHz reference rollout is used instead.
+        """
         if self._last is None:
             raise ConfigError("no measured state yet: call update() first")
         ts = np.atleast_1d(np.asarray(times, dtype=np.float64))
@@ -385,7 +400,8 @@ class FastPredictor:
         self._extend(k_max)
         seg = self._seg
         lo, hi = seg.index(self._dev_tick), seg.index(k_max)
-        if not seg.feasible[lo : hi + 1].all():
+        linear = bool(seg.feasible[lo : hi + 1].all())
+        if not linear and fallback:
             self.fallbacks += 1
             ref = ReferencePredictor(self.config)
             return ref.predict(self._last, self._schedule_items(), ts)
@@ -396,7 +412,7 @@ class FastPredictor:
         s0 = seg.s[idx]
         q = seg.r[idx] + s0 * (steps * self.dt)[:, None] + z[:, 0, :]
         dq = s0 + z[:, 1, :]
-        return Prediction(ts, q, dq, True)
+        return Prediction(ts, q, dq, linear)
 
     def trajectory(self, t0: float, t1: float, step_s: float = 0.05) -> Prediction:
         """Predicted states from ``t0`` to ``t1`` every ``step_s``."""

@@ -23,12 +23,20 @@ from mmteleop.messages.commands import (
     PredictedTrajectory,
 )
 from mmteleop.messages.delay import DelayEcho, DelayProbe, DelayRow
-from mmteleop.messages.groups import Assignment, Group, GroupKind, GroupTable, SubtaskSchedule
+from mmteleop.messages.groups import (
+    Assignment,
+    Group,
+    GroupKind,
+    GroupRoles,
+    GroupTable,
+    SubtaskSchedule,
+)
 from mmteleop.messages.operation import (
     Deny,
     DenyReason,
     Grant,
     OperationRequest,
+    Permission,
     Queued,
     Release,
     Released,
@@ -53,9 +61,11 @@ __all__ = [
     "Grant",
     "Group",
     "GroupKind",
+    "GroupRoles",
     "GroupTable",
     "Message",
     "OperationRequest",
+    "Permission",
     "PartyId",
     "PredictedTrajectory",
     "Queued",

@@ -20,11 +20,18 @@ from mmteleop.messages.commands import (
     PredictedTrajectory,
 )
 from mmteleop.messages.delay import DelayEcho, DelayProbe, DelayRow
-from mmteleop.messages.groups import Assignment, Group, GroupTable, SubtaskSchedule
+from mmteleop.messages.groups import (
+    Assignment,
+    Group,
+    GroupRoles,
+    GroupTable,
+    SubtaskSchedule,
+)
 from mmteleop.messages.operation import (
     Deny,
     Grant,
     OperationRequest,
+    Permission,
     Queued,
     Release,
     Released,
@@ -39,6 +46,7 @@ Message = Annotated[
     | PredictedTrajectory
     | ExecutionReport
     | OperationRequest
+    | Permission
     | Grant
     | Deny
     | Queued
@@ -46,6 +54,7 @@ Message = Annotated[
     | Released
     | Group
     | GroupTable
+    | GroupRoles
     | Assignment
     | SubtaskSchedule
     | DelayProbe
@@ -63,6 +72,7 @@ MESSAGE_TYPES: tuple[type[BaseMessage], ...] = (
     PredictedTrajectory,
     ExecutionReport,
     OperationRequest,
+    Permission,
     Grant,
     Deny,
     Queued,
@@ -70,6 +80,7 @@ MESSAGE_TYPES: tuple[type[BaseMessage], ...] = (
     Released,
     Group,
     GroupTable,
+    GroupRoles,
     Assignment,
     SubtaskSchedule,
     DelayProbe,

@@ -162,3 +162,19 @@ class SubtaskSchedule(BaseMessage):
     def index_at(self, t: float) -> int | None:
         """Index of the sub-task whose window contains ``t`` [s], or ``None``."""
         return next((i for i, a in enumerate(self.assignments) if a.contains(t)), None)
+
+
+class GroupRoles(BaseMessage):
+    """The primary's current role assignment and threshold (Eqs. 20-22).
+
+    Direction: primary -> the other consoles of its MM/SS group. Consoles use
+    ``tau_T`` for their execution times (Eq. 23).
+    """
+
+    kind: Literal["group_roles"] = "group_roles"
+    group_id: str = Field(min_length=1, description="The MM/SS group.")
+    primary: PartyId = Field(description="The group's primary console.")
+    roles: dict[PartyId, str] = Field(description="Console -> role name (primary/auxiliary/observer).")
+    k_p: float = Field(gt=1.0, allow_inf_nan=False, description="Threshold factor (Eq. 21).")
+    tau_T_s: float = Field(gt=0.0, allow_inf_nan=False, description="Delay threshold tau_T [s].")
+    t_s: Finite = Field(description="Time the primary sent it [s].")

@@ -143,3 +143,22 @@ class Released(BaseMessage):
     group_id: str = Field(min_length=1, description="Group the permission was for.")
     reason: ReleaseReason = Field(description="Why the permission ended.")
     t_s: Finite = Field(description="Time the node sent this notice [s].")
+
+
+class Permission(BaseMessage):
+    """Which consoles may command an object now (ζ bits for that object).
+
+    Direction: node -> object (or primary -> object when the primary arbitrates, §7).
+    The object refuses commands from any console not listed.
+    """
+
+    kind: Literal["permission"] = "permission"
+    object_id: PartyId = Field(description="Object the permission is for.")
+    consoles: list[PartyId] = Field(default=[], description="Consoles allowed to command it.")
+    t_s: Finite = Field(description="Time the node issued it [s].")
+    serial: int = Field(ge=0, description="Increases with every change; older ones are ignored.")
+
+    @model_validator(mode="after")
+    def _unique(self) -> Permission:
+        check_unique("consoles", self.consoles)
+        return self

@@ -33,6 +33,9 @@ class StateSample(BaseMessage):
     t_ramp_end: Finite | None = Field(
         default=None, description="Time the active ramp to q_goal ends [s]; None if holding."
     )
+    w: JointVector | None = Field(
+        default=None, description="Controller integral state [rad s] (None: no integral term)."
+    )
     last_seq_id: SeqId | None = Field(
         default=None, description="Sequence of the last executed command, if any."
     )

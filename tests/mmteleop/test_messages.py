@@ -27,8 +27,10 @@ from mmteleop.messages import (
     Grant,
     Group,
     GroupKind,
+    GroupRoles,
     GroupTable,
     OperationRequest,
+    Permission,
     PredictedTrajectory,
     Queued,
     Rejection,
@@ -136,6 +138,9 @@ def _samples() -> list[BaseMessage]:
         Queued(console_id="c2", group_id="G1", position=1, t_s=2.0),
         Release(console_id="c1", group_id="G1", t_s=50.0),
         Released(console_id="c1", group_id="G1", reason=ReleaseReason.LEASE_EXPIRED, t_s=51.0),
+        Permission(object_id="g1", consoles=["c1"], t_s=2.0, serial=3),
+        GroupRoles(group_id="G1", primary="c1", roles={"c1": "primary", "c2": "auxiliary"},
+                   k_p=2.0, tau_T_s=5.5, t_s=3.0),  # fmt: skip
         _group(),
         GroupTable(
             subtask_index=0,

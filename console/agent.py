@@ -1,0 +1,607 @@
+"""A console's operator logic c_i (METHOD §5, §6): requests, planning, fusion, prediction.
+
+Theory of operation
+-------------------
+A sans-IO party (``handle(msg, src, now)``, ``on_timer(now)``, ``next_timer()``)
+that plays one operator station:
+
+* Groups and roles. The node's :class:`GroupTable` says which group the console is
+  in. In an MM/SS group the primary computes the roles and ``tau_T`` (Eqs. 20-22)
+  from its own delay estimates and announces them (:class:`GroupRoles`); the others
+  take ``tau_T`` from it. A single-console group uses Eq. 12 with
+  ``tau_T = k_p * tau_u``.
+* Permission. SM consoles and the primary ask the node; an auxiliary asks the
+  primary, which forwards the request and relays the answer (METHOD §6).
+  Observers do not command.
+* Planning. While it may command, the console samples its operator's intent
+  (a :mod:`behaviour <console.behaviours>`) on the 50 ms grid, rate-limited inside
+  the velocity limits, and sends chunks of setpoints whose ``t_e`` follow Eq. 12 / 23
+  (primary: ``t_plan + tau_T``; auxiliary: ``t_plan + dt_p + tau_T``). A new
+  ``seq_id`` starts at every sequence start of the schedule.
+* Fusion (primary, Eq. 24). The primary keeps its own and the auxiliaries'
+  setpoints per tick; a tick is sent as soon as every recently active auxiliary
+  has contributed, or at its deadline ``t_e - tau_u - margin``. The fused chunk
+  goes to the object and, as shared intent, to the other group consoles.
+  Auxiliary setpoints for a tick already sent are counted late.
+* Prediction. A :class:`FastPredictor` per group object knows the console's own
+  setpoints and replaces them with the fused ones as they arrive; it re-anchors on
+  every measured state. A shadow predictor that knows only the console's own
+  setpoints gives the no-sharing baseline; the last measured state is the naive
+  baseline. Sharing consoles send their predicted trajectory to the node (σ).
+* A console that does not use the shared method (Type 2, METHOD §8) sends its
+  own setpoints straight to the arm, shares nothing and fuses nothing, but still
+  takes the fused setpoints it receives into its prediction.
+* Delays. The console probes the other consoles and the objects, measures the
+  downlink passively from every state sample, and reports its row ``T_i``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from console.behaviours import Behaviour
+from console.fusion import fuse
+from console.roles import Role, assign_roles
+from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.messages import (
+    BaseMessage,
+    Command,
+    CommandSequence,
+    DelayEcho,
+    DelayProbe,
+    DelayRow,
+    Deny,
+    ExecutionReport,
+    Grant,
+    Group,
+    GroupKind,
+    GroupRoles,
+    GroupTable,
+    OperationRequest,
+    PredictedTrajectory,
+    Queued,
+    Rejection,
+    Released,
+    ReleaseReason,
+    StateSample,
+)
+from robot_model.model import FloatArray
+from robot_model.plant import Measurement, PlantConfig
+from robot_model.predictor import FastPredictor
+from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
+
+Outgoing = tuple[str, BaseMessage]
+NODE_ID = "S"
+
+
+@dataclass(frozen=True)
+class ConsoleConfig:
+    """Settings of one console."""
+
+    uses_method: bool = True  # False: Type 2 (no sharing, no fusion)
+    k_p: float | None = None  # None: automatic (Eq. 22 upper bound; 1.2 in SM groups)
+    command_period_s: float = 0.05
+    chunk_s: float = 1.0  # setpoints are sent in chunks of this length
+    primary_processing_s: float = 0.01  # dt_p of Eq. 23
+    probe_period_s: float = 1.0
+    row_period_s: float = 2.0
+    predict_step_s: float = 0.5  # sampling of the trajectory sent to the node
+    send_margin_s: float = 0.05  # the primary sends a tick this long before its deadline
+    active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
+    share_route: str = "direct"  # "direct" (console -> console) or "node" (via S)
+
+    def __post_init__(self) -> None:
+        if self.k_p is not None and not self.k_p > 1.0:
+            raise ConfigError(f"k_p must be > 1 (Eq. 22) or None for automatic, got {self.k_p!r}")
+        if self.share_route not in ("direct", "node"):
+            raise ConfigError(f"share_route must be 'direct' or 'node', got {self.share_route!r}")
+
+
+def measurement_of(s: StateSample) -> Measurement:
+    """The predictor's view of a state sample."""
+    n = len(s.q)
+    return Measurement(
+        t_m=s.t_m, q=np.asarray(s.q), dq=np.asarray(s.dq), q_ref=np.asarray(s.q_ref),
+        dq_ref=np.asarray(s.dq_ref), q_goal=np.asarray(s.q_goal),
+        t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
+        w=np.asarray(s.w) if s.w is not None else np.zeros(n),
+    )  # fmt: skip
+
+
+REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
+SPEED_FRAC = 0.5  # planned setpoints move at most at this fraction of the velocity limits
+ACCEL_MAX = 2.0  # [rad/s^2] and accelerate at most this much
+
+
+def track(
+    q: FloatArray, v: FloatArray, target: FloatArray, vlim: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """One step of a velocity- and acceleration-bounded approach of ``target``.
+
+    The speed towards the target never exceeds the braking curve ``sqrt(2 a |e|)``,
+    so the setpoints arrive without overshoot and the reference slope never jumps
+    by more than ``ACCEL_MAX * dt`` (the arm's controller stays far from saturation).
+    """
+    e = target - q
+    vmax = SPEED_FRAC * vlim
+    v_want = np.sign(e) * np.minimum(np.minimum(vmax, np.sqrt(2.0 * ACCEL_MAX * np.abs(e))),
+                                     np.abs(e) / dt)  # fmt: skip
+    v_new = v + np.clip(v_want - v, -ACCEL_MAX * dt, ACCEL_MAX * dt)
+    return q + v_new * dt, v_new
+
+
+class ConsoleAgent:
+    """Operator station ``c_i`` (sans-IO)."""
+
+    def __init__(
+        self,
+        console_id: str,
+        consoles: Sequence[str],
+        objects: Mapping[str, PlantConfig],
+        behaviour: Behaviour,
+        *,
+        config: ConsoleConfig | None = None,
+        weights: Mapping[str, float] | None = None,
+        sequence_starts: Sequence[float] = (0.0,),
+        estimator: Callable[[], DelayEstimator] = RunningMax,
+        node_id: str = NODE_ID,
+    ) -> None:
+        self.id = console_id
+        self.consoles = tuple(consoles)
+        self.objects = dict(objects)
+        self.behaviour = behaviour
+        self.config = cfg = config or ConsoleConfig()
+        self.weights = dict(weights or {c: 1.0 for c in self.consoles})
+        self.node_id = node_id
+        self.delays = DelayMatrix(self.consoles, list(self.objects), node_id, estimator=estimator)
+        peers = [c for c in self.consoles if c != console_id] + list(self.objects)
+        self.prober = DelayProber(console_id, peers, cfg.probe_period_s)
+        self._seq_starts = sorted(sequence_starts)
+        self.table: GroupTable | None = None
+        self.group: Group | None = None
+        self.roles: GroupRoles | None = None
+        self.holding = False
+        self._requested_at: float | None = None
+        self.pred: dict[str, FastPredictor] = {}
+        self.shadow: dict[str, FastPredictor] = {}
+        self.latest: dict[str, StateSample] = {}
+        self.counts: Counter[str] = Counter()
+        self.aux_late: Counter[str] = Counter()  # primary: late auxiliary setpoints by origin
+        self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
+        self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
+        self._next_tick: int | None = None
+        self._last_q: FloatArray | None = None
+        self._last_v: FloatArray | None = None
+        self._seq_no = 0
+        self._seq_index = 0
+        self._seq_tick: dict[tuple[str, int], int] = {}
+        self._own: dict[int, FloatArray] = {}
+        self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
+        self._aux_seen: dict[str, float] = {}
+        self._joined: set[str] = set()
+        self._sent_tick: int | None = None
+        self._fused_no = 0
+        self._fq: FloatArray | None = None  # last fused setpoint sent, and its rate
+        self._fv: FloatArray | None = None
+        self._fq_tick = -1
+        self._next_wake = 0.0
+        self._next_row = 0.0
+        self._last_roles_sent = -math.inf
+
+    # -- queries for the runtime, the metrics and the viewer ----------------------
+    @property
+    def role(self) -> Role:
+        """This console's role in its group now."""
+        g = self.group
+        if g is None:
+            return Role.MONITOR
+        if g.group_kind is not GroupKind.MM_SS or g.primary == self.id:
+            return Role.PRIMARY
+        if self.roles is None:
+            return Role.OBSERVER  # no announcement yet: may not command
+        return Role.AUXILIARY if self.roles.roles.get(self.id) == "auxiliary" else Role.OBSERVER
+
+    @property
+    def object_id(self) -> str | None:
+        """The object this console predicts and commands (its group's first)."""
+        return self.group.objects[0] if self.group else None
+
+    def predicted_now(self, t: float, shadow: bool = False) -> FloatArray | None:
+        """Predicted-now joint angles of the group's object (None before any sample)."""
+        obj = self.object_id
+        table = self.shadow if shadow else self.pred
+        if obj is None or obj not in table or table[obj].last_measurement is None:
+            return None
+        if t < table[obj].last_measurement.t_m:  # type: ignore[union-attr]
+            return None
+        return table[obj].state_at(t)[0]
+
+    def tau_T(self) -> float | None:
+        """The delay threshold this console uses now [s] (None: not known yet)."""
+        g, obj = self.group, self.object_id
+        if g is None or obj is None:
+            return None
+        if g.group_kind is GroupKind.MM_SS and g.primary != self.id:
+            return self.roles.tau_T_s if self.roles else None
+        if g.group_kind is GroupKind.MM_SS:
+            return self.roles.tau_T_s if self.roles else None
+        tau_u = self.delays.get(self.id, obj)
+        return None if tau_u is None else (self.config.k_p or 1.2) * tau_u
+
+    def next_timer(self) -> float:
+        return self._next_wake
+
+    # -- messages --------------------------------------------------------------------
+    def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
+        if isinstance(msg, StateSample):
+            return self._on_sample(msg, now)
+        if isinstance(msg, CommandSequence):
+            return self._on_commands(msg, src, now)
+        if isinstance(msg, DelayProbe):
+            self.delays.observe(src, self.id, msg.t_send, now, now)
+            return [(src, DelayEcho.answer(msg, t_recv=now, t_reply=now))]
+        if isinstance(msg, DelayEcho):
+            result = self.prober.on_echo(src, msg.probe_id, msg.t_recv, now, msg.t_reply)
+            if result is not None:
+                self.delays.observe_probe(result, now)
+            return []
+        if isinstance(msg, GroupTable):
+            return self._on_table(msg, now)
+        if isinstance(msg, GroupRoles):
+            if self.group is not None and msg.group_id == self.group.group_id:
+                self.roles = msg
+            return []
+        if isinstance(msg, Grant | Queued | Deny | Released):
+            return self._on_answer(msg, now)
+        if isinstance(msg, OperationRequest):
+            return self._forward_request(msg, src, now)
+        if isinstance(msg, Rejection):
+            return self._on_rejection(msg)
+        if isinstance(msg, ExecutionReport):
+            self.counts["stable"] += 1
+            return []
+        raise MMTeleopError(f"console {self.id}: unexpected {type(msg).__name__} from {src}")
+
+    def _on_table(self, table: GroupTable, now: float) -> list[Outgoing]:
+        self.table = table
+        self.group = table.group_of_console(self.id)
+        self.roles = None
+        self.holding = False
+        self._requested_at = None
+        self._next_tick = None
+        self._own.clear()
+        self._aux.clear()
+        self._joined.clear()
+        self._sent_tick = None
+        self._fq = None
+        for p in [*self.pred.values(), *self.shadow.values()]:
+            # A new sub-task resets every permission: nothing queued will execute.
+            p.clear_after(now)
+        for obj in self.group.objects if self.group else ():
+            if obj not in self.pred:
+                cfg = self.objects[obj]
+                self.pred[obj] = FastPredictor(cfg)
+                self.shadow[obj] = FastPredictor(cfg, check_limits=False)
+                if obj in self.latest:
+                    m = measurement_of(self.latest[obj])
+                    self.pred[obj].update(m)
+                    self.shadow[obj].update(m)
+        return []
+
+    def _request(self, now: float) -> list[Outgoing]:
+        g = self.group
+        if g is None or self.holding:
+            return []
+        if self._requested_at is not None and now - self._requested_at < REQUEST_RETRY_S:
+            return []
+        mm = g.group_kind is GroupKind.MM_SS
+        if mm and g.primary != self.id and self.role is not Role.AUXILIARY:
+            return []
+        self._requested_at = now
+        req = OperationRequest(console_id=self.id, group_id=g.group_id,
+                               object_ids=list(g.objects), t_s=now)  # fmt: skip
+        dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
+        return [(dst, req)]
+
+    def _forward_request(self, req: OperationRequest, src: str, now: float) -> list[Outgoing]:
+        g = self.group
+        if g is None or g.primary != self.id or req.console_id != src:
+            return []
+        return [(self.node_id, req)]
+
+    def _on_answer(self, msg: Grant | Queued | Deny | Released, now: float) -> list[Outgoing]:
+        switch = isinstance(msg, Released) and msg.reason is ReleaseReason.SUBTASK_SWITCH
+        if (
+            self.table is None
+            or msg.t_s < self.table.t_start
+            or (switch and msg.t_s <= self.table.t_start)
+            or (self.group is not None and msg.group_id != self.group.group_id)
+        ):
+            return []  # an answer about an earlier sub-task, relayed late
+        if msg.console_id != self.id:  # the primary relays answers to its auxiliaries
+            if isinstance(msg, Grant):
+                self._joined.add(msg.console_id)
+            elif isinstance(msg, Released):
+                self._joined.discard(msg.console_id)
+            return [(msg.console_id, msg)]
+        self.last_answer = msg
+        if isinstance(msg, Grant):
+            self.holding = True
+            for s in msg.states:  # reload the monitoring model of the other groups' objects
+                self._on_sample(s, now, record=False)
+        elif isinstance(msg, Released):
+            self.holding = False
+            self._requested_at = None
+            self._next_tick = None
+            for p in [*self.pred.values(), *self.shadow.values()]:
+                p.clear_after(now)
+        elif isinstance(msg, Deny):
+            self._requested_at = now + 3.0  # back off before asking again
+        return []
+
+    def _on_sample(self, s: StateSample, now: float, record: bool = True) -> list[Outgoing]:
+        old = self.latest.get(s.object_id)
+        if old is not None and old.t_m >= s.t_m:
+            return []
+        self.latest[s.object_id] = s
+        if record:
+            self.delays.observe(s.object_id, self.id, s.t_m, now, now)
+        if s.object_id in self.pred:
+            p = self.pred[s.object_id]
+            if record and p.last_measurement is not None and s.t_m > p.last_measurement.t_m:
+                self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
+            m = measurement_of(s)
+            p.update(m)
+            self.shadow[s.object_id].update(m)
+        return []
+
+    def _on_commands(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
+        g = self.group
+        if g is None or seq.object_id not in g.objects:
+            return []
+        if seq.shared and g.primary != self.id:
+            # Shared intent from the primary: it replaces this console's own guesses.
+            p = self.pred.get(seq.object_id)
+            if p is not None:
+                period = self.config.command_period_s
+                for c in seq.commands:
+                    k = round(c.t_e / period)
+                    p.remove_setpoint(("own", k))
+                    p.add_setpoint(("fused", k), c.t_e, c.q)
+            return []
+        if g.primary == self.id and not seq.shared and self.config.uses_method:
+            period = self.config.command_period_s
+            self._aux_seen[src] = now
+            for c in seq.commands:
+                k = round(c.t_e / period)
+                if self._sent_tick is not None and k <= self._sent_tick:
+                    self.aux_late[src] += 1
+                else:
+                    self._aux[src][k] = np.asarray(c.q)
+        return []
+
+    def _on_rejection(self, rej: Rejection) -> list[Outgoing]:
+        self.counts["rejected"] += 1
+        if rej.reason.value == "late":
+            self.counts["late"] += 1
+        if rej.reason.value == "too_fast":
+            self._last_q = None  # re-plan the next chunk from the (re-anchored) prediction
+        if rej.seq_id is not None and rej.index is not None:
+            k = self._seq_tick.get((rej.seq_id, rej.index))
+            if k is not None and self.object_id in self.pred:
+                self.pred[self.object_id].remove_setpoint(("own", k))  # type: ignore[index]
+                self.shadow[self.object_id].remove_setpoint(("own", k))  # type: ignore[index]
+        return []
+
+    # -- timer -------------------------------------------------------------------------
+    def on_timer(self, now: float) -> list[Outgoing]:
+        period = self.config.command_period_s
+        self._next_wake = (math.floor(now / period + 1e-9) + 1) * period
+        out: list[Outgoing] = []
+        for probe in self.prober.poll(now):
+            out.append((probe.dst, DelayProbe(sender=self.id, receiver=probe.dst,
+                                              probe_id=probe.probe_id, t_send=probe.t_send_s)))  # fmt: skip
+        if now >= self._next_row:
+            self._next_row = now + self.config.row_period_s
+            out.append((self.node_id, self._row(now)))
+        g = self.group
+        if g is None:
+            return out
+        if g.group_kind is GroupKind.MM_SS and g.primary == self.id:
+            out += self._announce_roles(now)
+        out += self._request(now)
+        if self.holding and self.role in (Role.PRIMARY, Role.AUXILIARY):
+            out += self._plan(now)
+        if (g.group_kind is GroupKind.MM_SS and g.primary == self.id and self.config.uses_method
+                and self.holding):  # fmt: skip
+            out += self._fuse_and_send(now)
+        return out
+
+    def _row(self, now: float) -> DelayRow:
+        d = self.delays
+        to_c = {k: v for k in self.consoles if k != self.id and (v := d.get(self.id, k)) is not None}
+        to_o = {g: v for g in self.objects if (v := d.get(self.id, g)) is not None}
+        from_o = {g: v for g in self.objects if (v := d.get(g, self.id)) is not None}
+        return DelayRow(console_id=self.id, t_m=now, to_consoles=to_c, to_objects=to_o,
+                        from_objects=from_o, to_node=d.get(self.id, self.node_id))  # fmt: skip
+
+    def _announce_roles(self, now: float) -> list[Outgoing]:
+        g = self.group
+        obj = self.object_id
+        if g is None or obj is None:
+            return []
+        tau_pu = self.delays.get(self.id, obj)
+        others = [c for c in g.consoles if c != self.id]
+        tau_pq = {c: self.delays.get(self.id, c) for c in others}
+        if tau_pu is None or not tau_pu > 0 or any(v is None for v in tau_pq.values()):
+            return []
+        tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
+        k_p = self.config.k_p or 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
+        try:
+            ra = assign_roles(self.id, g.consoles, tau_p, tau_pu, k_p)
+        except MMTeleopError:
+            ra = assign_roles(self.id, g.consoles, tau_p, tau_pu, 1.0 + max(tau_p.values()) / tau_pu)
+        old = self.roles
+        roles = {c: ra.role_of(c).name.lower() for c in g.consoles}
+        changed = old is None or old.roles != roles or abs(old.tau_T_s - ra.tau_T_s) > 0.05
+        if not changed and now - self._last_roles_sent < 5.0:
+            return []
+        self.roles = GroupRoles(group_id=g.group_id, primary=self.id, roles=roles, k_p=ra.k_p,
+                                tau_T_s=ra.tau_T_s, t_s=now)  # fmt: skip
+        self._last_roles_sent = now
+        return [(c, self.roles) for c in others]
+
+    def _starts_new_sequence(self, t_from: float, t_to: float) -> bool:
+        return any(t_from < s <= t_to for s in self._seq_starts)
+
+    def _plan(self, now: float) -> list[Outgoing]:
+        cfg = self.config
+        tau_T = self.tau_T()
+        obj = self.object_id
+        if tau_T is None or obj is None:
+            return []
+        period = cfg.command_period_s
+        aux = self.role is Role.AUXILIARY
+        lead = tau_T + (cfg.primary_processing_s if aux else 0.0)
+        # Tick k is planned to be sent at t_plan(k) = k * period - lead (Eqs. 12, 23).
+        first_due = math.ceil((now + lead) / period - 1e-9)
+        if self._next_tick is None or self._next_tick * period - lead < now - period - 1e-9:
+            if self._next_tick is not None:
+                self.counts["skipped"] += max(0, first_due - self._next_tick)
+            self._next_tick = first_due
+            self._last_q = None
+        k0 = self._next_tick
+        if k0 * period - lead > now + 1e-9:
+            return []  # the next chunk's planned send time has not come
+        k1 = math.floor((now + cfg.chunk_s + lead) / period + 1e-9)
+        if self._last_q is None or self._starts_new_sequence((k0 - 1) * period - lead, now):
+            self._seq_no += 1
+            self._seq_index = 0
+        if self._last_q is None:
+            p = self.pred.get(obj)
+            t_first = k0 * period
+            if p is not None and p.last_measurement is not None:
+                q0, v0 = p.state_at(max(t_first - period, p.last_measurement.t_m))
+                self._last_q, self._last_v = q0, v0
+            elif obj in self.latest:
+                self._last_q = np.asarray(self.latest[obj].q)
+                self._last_v = np.zeros_like(self._last_q)
+            else:
+                return []
+        vlim = self.pred[obj].arm.limits.velocity
+        seq_id = f"{self.id}-{self._seq_no}"
+        cmds: list[Command] = []
+        q_prev, v_prev = self._last_q, self._last_v
+        for k in range(k0, k1 + 1):
+            q_prev, v_prev = track(q_prev, v_prev, self.behaviour.target(k * period), vlim, period)
+            cmds.append(Command(index=self._seq_index, q=q_prev.tolist(), t_e=k * period, t_s=now))
+            self._seq_tick[(seq_id, self._seq_index)] = k
+            self._seq_index += 1
+        self._last_v = v_prev
+        self._last_q = q_prev
+        self._next_tick = k1 + 1
+        for c in cmds:
+            k = round(c.t_e / period)
+            self.pred[obj].add_setpoint(("own", k), c.t_e, c.q)
+            self.shadow[obj].add_setpoint(("own", k), c.t_e, c.q)
+        self.counts["sent"] += len(cmds)
+        seq = CommandSequence(seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds,
+                              shared=False)  # fmt: skip
+        g = self.group
+        assert g is not None
+        out: list[Outgoing] = []
+        mm = g.group_kind is GroupKind.MM_SS
+        if not mm or not cfg.uses_method:
+            out.append((obj, seq))  # SM group or Type 2: straight to the arm
+        elif g.primary == self.id:
+            for c in cmds:
+                self._own[round(c.t_e / period)] = np.asarray(c.q)
+        else:
+            out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
+        if cfg.uses_method:
+            out += self._share_prediction(obj, seq_id, now, cmds[-1].t_e)
+        return out
+
+    def _share_prediction(self, obj: str, seq_id: str, now: float, t_last: float) -> list[Outgoing]:
+        p = self.pred[obj]
+        if p.last_measurement is None:
+            return []
+        t0 = max(now, p.last_measurement.t_m)
+        t1 = max(t0, t_last + 1.0)
+        traj = p.trajectory(t0, t1, self.config.predict_step_s)
+        msg = PredictedTrajectory(console_id=self.id, object_id=obj, seq_id=seq_id,
+                                  t=traj.t.tolist(), q=traj.q.tolist(), t_s=now,
+                                  t_E_stable_pred=t1)  # fmt: skip
+        return [(self.node_id, msg)]
+
+    def _fuse_and_send(self, now: float) -> list[Outgoing]:
+        obj = self.object_id
+        g = self.group
+        if obj is None or g is None or not self._own:
+            return []
+        cfg = self.config
+        period = cfg.command_period_s
+        tau_u = self.delays.get(self.id, obj) or 0.0
+        active = [c for c, t in self._aux_seen.items()
+                  if now - t <= cfg.active_aux_s and c in g.consoles]  # fmt: skip
+        ready: list[int] = []
+        for k in sorted(self._own):
+            complete = all(k in self._aux[c] for c in active)
+            if complete or now >= k * period - tau_u - cfg.send_margin_s:
+                ready.append(k)
+            else:
+                break
+        if not ready:
+            return []
+        streams: dict[str, dict[int, FloatArray]] = {self.id: {k: self._own.pop(k) for k in ready}}
+        for c, cmds in self._aux.items():
+            mine = {k: cmds.pop(k) for k in ready if k in cmds}
+            if mine:
+                streams[c] = mine
+        weights = {c: self.weights.get(c, 1.0) for c in streams}
+        result = fuse(self.id, streams, weights)
+        self._sent_tick = max(ready) if self._sent_tick is None else max(self._sent_tick, *ready)
+        for c in list(self._aux):  # anything older than what was sent can only be late now
+            stale = [k for k in self._aux[c] if k <= self._sent_tick]
+            for k in stale:
+                del self._aux[c][k]
+                self.aux_late[c] += 1
+        self._fused_no += 1
+        contributors: set[str] = set()
+        cmds = []
+        p = self.pred[obj]
+        ticks = result.ticks.tolist()
+        if self._fq is None or self._fq_tick != ticks[0] - 1:
+            t0 = (ticks[0] - 1) * period
+            anchor = p.last_measurement.t_m if p.last_measurement else t0
+            self._fq, self._fv = p.state_at(max(t0, anchor))
+        vlim = p.arm.limits.velocity
+        for i, k in enumerate(ticks):
+            who = result.fused_from(k)
+            if len(who) > 1:
+                self.counts["fused"] += 1
+            contributors.update(who)
+            # Safety stage: the fused stream stays inside the same speed/acceleration
+            # bounds as each console's own plan, also when contributors join or leave.
+            self._fq, self._fv = track(self._fq, self._fv, result.command_at(k), vlim, period)
+            cmds.append(Command(index=i, q=self._fq.tolist(), t_e=k * period, t_s=now))
+        self._fq_tick = ticks[-1]
+        seq = CommandSequence(seq_id=f"{self.id}-F{self._fused_no}", origin=self.id, object_id=obj,
+                              commands=cmds, shared=True,
+                              fused_from=sorted(contributors))  # fmt: skip
+        for c in cmds:
+            k = round(c.t_e / period)
+            p.remove_setpoint(("own", k))
+            p.add_setpoint(("fused", k), c.t_e, c.q)
+        out: list[Outgoing] = [(obj, seq)]
+        others = [c for c in g.consoles if c != self.id]
+        if cfg.share_route == "node":
+            out.append((self.node_id, seq))
+        else:
+            out += [(c, seq) for c in others]
+        return out

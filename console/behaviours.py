@@ -1,0 +1,155 @@
+"""Scripted operator behaviours: what a headless operator wants the arm to do.
+
+A behaviour is a pure function of time ``target(t) -> q`` [rad], smooth, inside the
+joint limits (with a margin) and slower than a fraction of the velocity limits,
+starting at the arm's home pose. The console's planner samples it on the command
+grid. Behaviours are seeded, so a scenario replays exactly.
+
+* ``waypoints``: a tour of random waypoints around home (``amplitude_rad``), each
+  reached with a minimum-jerk move at ``speed_frac`` of the velocity limit and held
+  for ``dwell_s``;
+* ``sinusoid``: every joint swings ``amplitude_rad`` with period ``period_s`` (phase
+  shifted per joint);
+* ``random``: like waypoints without dwell, new random target every ``hold_s``;
+* ``idle``: stay at home.
+
+``offset_rad`` (all behaviours) adds a constant offset to every joint, faded in over
+``fade_s``: operators of one team pursue the same task but never agree exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from mmteleop.errors import ConfigError
+from robot_model.model import ArmModel, FloatArray
+
+BEHAVIOURS = ("waypoints", "sinusoid", "random", "idle")
+_MARGIN = 0.05  # [rad] distance kept from the joint limits
+
+
+class Behaviour(Protocol):
+    """Operator intent as a function of time."""
+
+    def target(self, t: float) -> FloatArray: ...
+
+
+@dataclass(frozen=True)
+class _Base:
+    home: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+    offset: float
+    fade_s: float
+
+    def _finish(self, q: FloatArray, t: float) -> FloatArray:
+        fade = min(1.0, max(0.0, t / self.fade_s)) if self.fade_s > 0 else 1.0
+        return np.clip(q + self.offset * fade, self.lower + _MARGIN, self.upper - _MARGIN)
+
+
+@dataclass(frozen=True)
+class Idle(_Base):
+    def target(self, t: float) -> FloatArray:
+        return self._finish(self.home.copy(), t)
+
+
+@dataclass(frozen=True)
+class Sinusoid(_Base):
+    amplitude: float
+    period_s: float
+
+    def target(self, t: float) -> FloatArray:
+        n = self.home.size
+        phase = np.linspace(0.0, np.pi, n)
+        ramp = min(1.0, t / 3.0) if t > 0 else 0.0
+        swing = self.amplitude * ramp * np.sin(2 * np.pi * t / self.period_s + phase)
+        return self._finish(self.home + swing - self.amplitude * ramp * np.sin(phase), t)
+
+
+@dataclass(frozen=True)
+class Tour(_Base):
+    """Minimum-jerk moves through a list of waypoints (waypoints and random)."""
+
+    points: npt.NDArray[np.float64]  # (m, nq), points[0] = home
+    starts: npt.NDArray[np.float64]  # (m,) start time of the move to points[i]
+    durations: npt.NDArray[np.float64]  # (m,)
+
+    def target(self, t: float) -> FloatArray:
+        i = int(np.searchsorted(self.starts, t, side="right")) - 1
+        if i < 1:
+            return self._finish(self.points[0].copy(), t)
+        i = min(i, len(self.points) - 1)
+        s = min(1.0, (t - self.starts[i]) / self.durations[i])
+        blend = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum jerk
+        q = self.points[i - 1] + (self.points[i] - self.points[i - 1]) * blend
+        return self._finish(q, t)
+
+
+def _tour(base: dict, arm: ArmModel, rng: np.random.Generator, amplitude: float,
+          speed_frac: float, dwell_s: float, horizon_s: float) -> Tour:  # fmt: skip
+    lo = np.maximum(arm.limits.lower + _MARGIN, arm.home - amplitude)
+    hi = np.minimum(arm.limits.upper - _MARGIN, arm.home + amplitude)
+    points = [np.array(arm.home)]
+    starts = [0.0]
+    durations = [1.0]
+    t = dwell_s
+    vmax = arm.limits.velocity * speed_frac
+    while t < horizon_s:
+        p = rng.uniform(lo, hi)
+        # minimum jerk peaks at 1.875 x the mean speed
+        dur = max(1.0, float(np.max(1.875 * np.abs(p - points[-1]) / vmax)))
+        points.append(p)
+        starts.append(t)
+        durations.append(dur)
+        t += dur + dwell_s
+    return Tour(**base, points=np.array(points), starts=np.array(starts),
+                durations=np.array(durations))  # fmt: skip
+
+
+def make_behaviour(
+    name: str,
+    arm: ArmModel,
+    *,
+    seed: int = 0,
+    params: Mapping[str, object] | None = None,
+    horizon_s: float = 3600.0,
+) -> Behaviour:
+    """Build a behaviour by name; unknown names and parameters are refused."""
+    p = dict(params or {})
+
+    def take(key: str, default: float) -> float:
+        value = p.pop(key, default)
+        if not isinstance(value, int | float) or not np.isfinite(value):
+            raise ConfigError(f"behaviour {name!r}: {key} must be a finite number, got {value!r}")
+        return float(value)
+
+    base = {
+        "home": np.array(arm.home),
+        "lower": np.array(arm.limits.lower),
+        "upper": np.array(arm.limits.upper),
+        "offset": take("offset_rad", 0.0),
+        "fade_s": take("fade_s", 5.0),
+    }
+    rng = np.random.default_rng(seed)
+    behaviour: Behaviour
+    if name == "idle":
+        behaviour = Idle(**base)
+    elif name == "sinusoid":
+        behaviour = Sinusoid(**base, amplitude=take("amplitude_rad", 0.3),
+                             period_s=take("period_s", 20.0))  # fmt: skip
+    elif name == "waypoints":
+        behaviour = _tour(base, arm, rng, take("amplitude_rad", 0.4), take("speed_frac", 0.1),
+                          take("dwell_s", 2.0), horizon_s)  # fmt: skip
+    elif name == "random":
+        behaviour = _tour(base, arm, rng, take("amplitude_rad", 0.5), take("speed_frac", 0.15),
+                          0.0, horizon_s)  # fmt: skip
+    else:
+        raise ConfigError(f"unknown behaviour {name!r}; choose one of {', '.join(BEHAVIOURS)}")
+    if p:
+        raise ConfigError(f"behaviour {name!r}: unknown parameter(s) {sorted(p)}")
+    return behaviour

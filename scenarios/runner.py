@@ -1,0 +1,236 @@
+"""The virtual-time runtime: node, remote sites and consoles over emulated links.
+
+Theory of operation
+-------------------
+Every party is a sans-IO object with ``handle(msg, src, now)``, ``on_timer(now)`` and
+``next_timer()``. The runtime owns the only clock (a :class:`Scheduler` of virtual
+time) and the emulated links: each message a party returns is given to the link
+``(src, dst)``, whose seeded delay model yields zero (lost), one or two (duplicated)
+delivery times; deliveries are events, so messages reorder as the delays say.
+A party's timer is an event at its ``next_timer()``; a stale timer event (the
+party's wish changed since) is skipped. A recorder event every sample period reads
+the ground truth of each arm and every console's predicted-now state into the
+:class:`Trace` (ground truth is used only for scoring).
+
+Same scenario and seed -> the same event sequence, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from console.agent import ConsoleAgent, ConsoleConfig
+from console.behaviours import make_behaviour
+from mmteleop.messages import BaseMessage
+from mmteleop.vtime import Scheduler
+from robot_model.model import load_arm
+from scenarios.config import Scenario
+from scenarios.trace import ConsoleSample, Trace
+from server.delays import make_estimator
+from server.links import LinkTable
+from server.node import MediationNode, NodeConfig
+from server.remote import RemoteSite
+
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class _Deliver:
+    dst: str
+    src: str
+    msg: BaseMessage
+
+
+@dataclass(frozen=True)
+class _Timer:
+    party: str
+
+
+@dataclass(frozen=True)
+class _Record:
+    pass
+
+
+@dataclass
+class RunStats:
+    """What the run cost."""
+
+    events: int = 0
+    messages: int = 0
+    lost: int = 0
+    wall_s: float = 0.0
+    plant_wall_s: float = 0.0
+    by_kind: dict[str, int] = field(default_factory=dict)
+
+
+class VirtualRun:
+    """One scenario in virtual time."""
+
+    def __init__(self, scenario: Scenario, *, duration_s: float | None = None,
+                 seed: int | None = None, event_log: bool = False) -> None:  # fmt: skip
+        self.scenario = sc = scenario if duration_s is None else scenario.with_duration(duration_s)
+        self.seed = sc.seed if seed is None else seed
+        self.duration_s = sc.duration_s
+        m = sc.method
+        console_ids = [c.id for c in sc.consoles]
+        object_ids = [o.id for o in sc.objects]
+        policy = str(m.estimator)
+        estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
+        node_cfg = NodeConfig(lease_s=m.lease_s, probe_period_s=m.probe_period_s,
+                              arbitrate_mm_ss=True)  # fmt: skip
+        self.node = MediationNode(console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator)
+        plant_cfgs = {o.id: sc.plant_config(o.id) for o in sc.objects}
+        self.remotes = {
+            g: RemoteSite(g, cfg, console_ids, sample_period_s=m.sample_period_s)
+            for g, cfg in plant_cfgs.items()
+        }
+        starts = sorted(t for st in sc.subtasks for t in st.starts)
+        weights = {c.id: c.weight for c in sc.consoles}
+        k_p = None if m.k_p == "auto" else float(m.k_p)
+        self.consoles: dict[str, ConsoleAgent] = {}
+        for c in sc.consoles:
+            arm = load_arm(plant_cfgs[object_ids[0]].arm)
+            behaviour = make_behaviour(str(c.behaviour), arm, seed=sc.behaviour_seed(c.id),
+                                       params=c.behaviour_params, horizon_s=sc.duration_s + 60)  # fmt: skip
+            cfg = ConsoleConfig(
+                uses_method=c.uses_method, k_p=k_p, command_period_s=m.command_period_s,
+                chunk_s=m.chunk_s, primary_processing_s=m.primary_processing_s,
+                probe_period_s=m.probe_period_s,
+                share_route="node" if str(m.share_route) == "node" else "direct",
+            )  # fmt: skip
+            self.consoles[c.id] = ConsoleAgent(c.id, console_ids, plant_cfgs, behaviour, config=cfg,
+                                               weights=weights, sequence_starts=starts,
+                                               estimator=estimator)  # fmt: skip
+        self.parties: dict[str, Any] = {self.node.id: self.node, **self.remotes, **self.consoles}
+        self.links = LinkTable.from_config(sc.link_config(), seed=self.seed)
+        self.sched: Scheduler[_Deliver | _Timer | _Record] = Scheduler()
+        self._timer_at: dict[str, float] = {}
+        self.trace = Trace(sc.name, self.seed, self.duration_s, console_ids, object_ids)
+        self.trace.set_periods([(st.t_start, st.t_end, (st.primaries or {}).get(object_ids[0]))
+                                for st in sc.subtasks], starts)  # fmt: skip
+        self.stats = RunStats()
+        self.log: list[tuple[float, str, str, str]] | None = [] if event_log else None
+        self._sample_dt = m.sample_period_s
+        self._next_delay_sample = 0.0
+        self._truth_hist: dict[str, dict[int, np.ndarray]] = {g: {} for g in self.remotes}
+        # Paper-style error: prediction for t_m held when the measurement of t_m arrived.
+        self.arrival_err: dict[str, list[tuple[float, float, float]]] = {c: [] for c in console_ids}
+
+    # -- plumbing ---------------------------------------------------------------------
+    def _send(self, src: str, outs: list[tuple[str, BaseMessage]], now: float) -> None:
+        for dst, msg in outs:
+            if dst not in self.parties:
+                continue
+            times = self.links.transmit(src, dst, now)
+            self.stats.messages += 1
+            kind = getattr(msg, "kind", type(msg).__name__)
+            self.stats.by_kind[kind] = self.stats.by_kind.get(kind, 0) + 1
+            if not times:
+                self.stats.lost += 1
+            for t in times:
+                self.sched.schedule(max(t, now), _Deliver(dst, src, msg))
+
+    def _arm_timer(self, pid: str) -> None:
+        t = self.parties[pid].next_timer()
+        if t is None or not math.isfinite(t):
+            return
+        t = max(t, self.sched.now)
+        if t < self._timer_at.get(pid, math.inf) - _EPS:
+            self._timer_at[pid] = t
+            self.sched.schedule(t, _Timer(pid))
+
+    def _handle(self, now: float, ev: _Deliver | _Timer | _Record) -> None:
+        if isinstance(ev, _Deliver):
+            party = self.parties[ev.dst]
+            if self.log is not None:
+                self.log.append((now, ev.src, ev.dst, getattr(ev.msg, "kind", "")))
+            self._send(ev.dst, party.handle(ev.msg, ev.src, now), now)
+            self._arm_timer(ev.dst)
+        elif isinstance(ev, _Timer):
+            if abs(self._timer_at.get(ev.party, math.inf) - now) > _EPS:
+                return  # superseded by an earlier wish
+            del self._timer_at[ev.party]
+            self._send(ev.party, self.parties[ev.party].on_timer(now), now)
+            self._arm_timer(ev.party)
+        else:
+            self._record(now)
+            nxt = now + self._sample_dt
+            if nxt <= self.duration_s + _EPS:
+                self.sched.schedule(nxt, _Record())
+
+    def _record(self, now: float) -> None:
+        truth = {}
+        t0 = time.perf_counter()
+        for g, r in self.remotes.items():
+            self._send(g, r._run_to(now), now)
+            truth[g] = np.array(r.plant.q)
+        self.stats.plant_wall_s += time.perf_counter() - t0
+        samples = {}
+        for cid, c in self.consoles.items():
+            obj = c.object_id
+            if obj is None:
+                samples[cid] = ConsoleSample(None, None, None, None)
+                continue
+            last = c.latest.get(obj)
+            samples[cid] = ConsoleSample(obj, c.predicted_now(now), None if last is None else
+                                         np.asarray(last.q), c.predicted_now(now, shadow=True))  # fmt: skip
+            for o, t_m, q_pred in c.arrivals:
+                q_true = self._truth_hist[o].get(round(t_m / self._sample_dt))
+                if q_true is not None:
+                    e = q_pred - q_true
+                    self.arrival_err[cid].append((t_m, float(e.mean()), float(np.abs(e).mean())))
+            c.arrivals.clear()
+        self.trace.add_sample(now, truth, samples)
+        k = round(now / self._sample_dt)
+        for g in self.remotes:
+            hist = self._truth_hist[g]
+            hist[k] = truth[g]
+            hist.pop(k - 2000, None)  # keep 100 s of history
+        if now >= self._next_delay_sample:
+            self._next_delay_sample = now + 1.0
+            for cid, c in self.consoles.items():
+                self._record_delays(cid, c, now)
+
+    def _record_delays(self, cid: str, c: ConsoleAgent, now: float) -> None:
+        obj, g = c.object_id, c.group
+        if obj is None or g is None:
+            return
+        up, down = c.delays.stat(cid, obj), c.delays.stat(obj, cid)
+        peers = [c.delays.stat(cid, k) for k in g.consoles if k != cid]
+        if up is None or down is None or (peers and any(p is None for p in peers)):
+            return
+        tau_c = float(np.mean([p.mean_s for p in peers if p is not None])) if peers else 0.0
+        self.trace.add_delay(cid, now, tau_c, up.mean_s, down.mean_s)
+
+    # -- running ----------------------------------------------------------------------
+    def run(self, progress: Callable[[float], None] | None = None) -> Trace:
+        """Run to the end of the scenario; returns the recorded trace."""
+        t_wall = time.perf_counter()
+        for pid in self.parties:
+            self._arm_timer(pid)
+        self.sched.schedule(0.0, _Record())
+        step = max(1.0, self.duration_s / 100)
+        t = 0.0
+        while t < self.duration_s:
+            t = min(self.duration_s, t + step)
+            self.stats.events += self.sched.run_until(t, self._handle)
+            if progress is not None:
+                progress(t)
+        self._finish()
+        self.stats.wall_s = time.perf_counter() - t_wall
+        return self.trace
+
+    def _finish(self) -> None:
+        for cid, c in self.consoles.items():
+            self.trace.add_count(cid, "sent", c.counts["sent"])
+            self.trace.add_count(cid, "rejected", c.counts["rejected"])
+            self.trace.add_count(cid, "fused", c.counts["fused"])
+            self.trace.add_count(cid, "late", c.counts["late"])
+            for aux, n in c.aux_late.items():
+                self.trace.add_count(aux, "late", n)

@@ -1,0 +1,173 @@
+"""The remote site of one object g_j: the simulated arm, its executor, its downlink.
+
+Theory of operation
+-------------------
+A sans-IO party like the node. Before handling anything at ``now`` it runs the arm
+up to ``now``. It
+
+* accepts :class:`CommandSequence` messages only from consoles the node currently
+  permits (:class:`Permission`) and only for sequences whose ``origin`` is the
+  sender (a console cannot act for another); everything else is refused with a
+  :class:`Rejection` naming the reason, the arm unaffected;
+* passes accepted sequences to the :class:`~robot_model.executor.Executor`
+  (which refuses late, non-finite, out-of-limit, too-fast setpoints);
+* drops the queued setpoints of a console whose permission ends (the arm holds);
+* samples the arm every ``sample_period_s`` and sends the :class:`StateSample` to
+  the node and every console (downlink), and reports each command that became
+  completed-and-stable (``t'_E``) to its origin;
+* answers delay probes; latches an e-stop until reset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from mmteleop.messages import (
+    BaseMessage,
+    CommandSequence,
+    DelayEcho,
+    DelayProbe,
+    ExecutionReport,
+    ExecutionStatus,
+    Permission,
+    Rejection,
+    RejectReason,
+    StateSample,
+)
+from robot_model.executor import ExecKind, Executor
+from robot_model.executor import Rejection as ExecRejection
+from robot_model.plant import Plant, PlantConfig
+
+Outgoing = tuple[str, BaseMessage]
+
+
+class RemoteSite:
+    """Object ``g_j``: plant + executor + downlink (sans-IO)."""
+
+    def __init__(
+        self,
+        object_id: str,
+        plant_config: PlantConfig,
+        consoles: Sequence[str],
+        *,
+        sample_period_s: float = 0.05,
+        node_id: str = "S",
+        q0: npt.ArrayLike | None = None,
+        t0: float = 0.0,
+    ) -> None:
+        self.id = object_id
+        self.plant = Plant(plant_config, q0, tick0=round(t0 / plant_config.dt))
+        self.executor = Executor(self.plant)
+        self.consoles = tuple(consoles)
+        self.node_id = node_id
+        self.sample_period_s = sample_period_s
+        self.permitted: set[str] = set()
+        self._perm_serial = -1
+        self._next_sample = t0
+        self.estop_by: str | None = None
+        self.rejections: list[Rejection] = []
+        self.accepted = 0
+
+    def next_timer(self) -> float:
+        return self._next_sample
+
+    # -- time -----------------------------------------------------------------
+    def _run_to(self, now: float) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        for ev in self.executor.advance_to(now):
+            if ev.kind is ExecKind.STABLE:
+                rep = ExecutionReport(object_id=self.id, seq_id=ev.seq_id, index=ev.index,
+                                      status=ExecutionStatus.STABLE, t_r=ev.t_r, t_E=ev.t_E,
+                                      t_E_stable=ev.t)  # fmt: skip
+                out.append((ev.origin, rep))
+        return out
+
+    def on_timer(self, now: float) -> list[Outgoing]:
+        out = self._run_to(now)
+        if now + 1e-9 >= self._next_sample:
+            sample = self.sample()
+            out += [(self.node_id, sample)] + [(c, sample) for c in self.consoles]
+            n = math.floor((now - self._next_sample) / self.sample_period_s + 1e-9) + 1
+            self._next_sample += n * self.sample_period_s
+        return out
+
+    def sample(self) -> StateSample:
+        """The measured state now (noisy q, dq; exact controller state)."""
+        m = self.plant.measure()
+        last = self.executor.active
+        return StateSample(
+            object_id=self.id, t_m=m.t_m, q=m.q.tolist(), dq=m.dq.tolist(), q_ref=m.q_ref.tolist(),
+            dq_ref=m.dq_ref.tolist(), q_goal=m.q_goal.tolist(), t_ramp_end=m.t_ramp_end,
+            w=m.w.tolist(), last_seq_id=last.seq_id if last else None,
+            last_index=last.index if last else None,
+        )  # fmt: skip
+
+    # -- messages -----------------------------------------------------------------
+    def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
+        out = self._run_to(now)
+        if isinstance(msg, CommandSequence):
+            return out + self._on_commands(msg, src, now)
+        if isinstance(msg, Permission):
+            return out + self._on_permission(msg, now)
+        if isinstance(msg, DelayProbe):
+            return out + [(src, DelayEcho.answer(msg, t_recv=now, t_reply=now))]
+        return out  # anything else is not for the arm; ignore
+
+    def _reject(self, src: str, seq: CommandSequence, index: int | None, reason: RejectReason,
+                detail: str, now: float, late_by: float | None = None) -> Outgoing:  # fmt: skip
+        rej = Rejection(rejected_by=self.id, console_id=src, rejected_kind="command_sequence",
+                        seq_id=seq.seq_id, index=index, reason=reason, detail=detail,
+                        late_by_s=late_by, t_s=now)  # fmt: skip
+        self.rejections.append(rej)
+        return (src, rej)
+
+    def _on_commands(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
+        if self.estop_by is not None:
+            why = f"e-stop latched by {self.estop_by}; reset first"
+            return [self._reject(src, seq, None, RejectReason.ESTOPPED, why, now)]
+        if seq.object_id != self.id:
+            why = f"sequence is for {seq.object_id}, this is {self.id}"
+            return [self._reject(src, seq, None, RejectReason.MALFORMED, why, now)]
+        if seq.origin != src:
+            why = f"{src} sent a sequence whose origin is {seq.origin}; a console acts only for itself"
+            return [self._reject(src, seq, None, RejectReason.NO_PERMISSION, why, now)]
+        if src not in self.permitted:
+            why = f"{src} has no permission for {self.id}; permitted: {sorted(self.permitted)}"
+            return [self._reject(src, seq, None, RejectReason.NO_PERMISSION, why, now)]
+        items = [(c.t_e, np.asarray(c.q)) for c in seq.commands]
+        res = self.executor.submit(seq.seq_id, src, items, now, indices=[c.index for c in seq.commands])
+        self.accepted += len(res.accepted)
+        return [self._from_exec(src, seq, r, now) for r in res.rejected]
+
+    def _from_exec(self, src: str, seq: CommandSequence, r: ExecRejection, now: float) -> Outgoing:
+        return self._reject(src, seq, r.index, r.reason, r.detail, now, r.late_by_s)
+
+    def _on_permission(self, perm: Permission, now: float) -> list[Outgoing]:
+        if perm.object_id != self.id or perm.serial <= self._perm_serial:
+            return []
+        self._perm_serial = perm.serial
+        gone = self.permitted - set(perm.consoles)
+        self.permitted = set(perm.consoles)
+        out: list[Outgoing] = []
+        for r in self.executor.drop(lambda sp: sp.origin in gone, RejectReason.NO_PERMISSION, now):
+            dummy = CommandSequence.model_construct(seq_id=r.seq_id)
+            out.append(self._reject(r.origin, dummy, r.index, r.reason, r.detail, now))
+        return out
+
+    # -- safety -----------------------------------------------------------------
+    def estop(self, by: str, now: float) -> list[Outgoing]:
+        """Latch an e-stop: drop the queue, hold the arm, refuse commands until reset."""
+        out = self._run_to(now)
+        self.estop_by = by
+        for r in self.executor.hold(now):
+            dummy = CommandSequence.model_construct(seq_id=r.seq_id)
+            out.append(self._reject(r.origin, dummy, r.index, r.reason, r.detail, now))
+        return out
+
+    def reset(self) -> None:
+        """Clear a latched e-stop."""
+        self.estop_by = None
