@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -81,6 +84,48 @@ def up(
             table.add_row(f"{t:.1f}", f"{t - last.t_m:.2f}", f"{err:.3f}", f"{naive:.1f}")
     out.print(f"[bold]{arm}[/]: {len(result.accepted)} setpoints queued, {len(result.rejected)} rejected")
     out.print(table)
+
+
+_REPORT_DIR = Path("report")
+
+
+@app.command()
+def report(
+    out_dir: Annotated[
+        Path, typer.Option("--out", help="Folder of report.md, CSVs, PNGs.")
+    ] = _REPORT_DIR,
+    duration: float | None = typer.Option(
+        None, help="Length of each paper run in s (default: the files' 700 s; --quick: 120 s)."
+    ),
+    sweep_duration: float | None = typer.Option(
+        None, help="Length of each sweep run in s (default 300 s; --quick: 60 s)."
+    ),
+    workers: int | None = typer.Option(
+        None, help="Worker processes (local) or Ray CPUs (default: all cores)."
+    ),
+    executor: str = typer.Option("local", help="Where runs execute: local, serial or ray."),
+    ray_address: str | None = typer.Option(None, help="Ray cluster address (default: local Ray)."),
+    quick: bool = typer.Option(False, "--quick", help="Short runs, small sweeps (~2 min)."),
+) -> None:
+    """Reproduce the paper's Tables 1-2 side by side with it, plus figures and sweeps."""
+    from mmteleop.errors import MMTeleopError
+    from scenarios.executors import make_executor
+    from scenarios.report import ReportConfig, run_report
+
+    try:
+        config = (ReportConfig.quick() if quick else ReportConfig.full()).with_durations(
+            duration, sweep_duration
+        )
+        ex = make_executor(executor, workers, ray_address=ray_address)
+        out.print(f"running the report ({config.mode}) on the {ex.name} executor ...")
+        result = run_report(config, out_dir, ex)
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
+    out.print(
+        f"wrote {result.report_path} ({len(result.files)} files, {len(result.outcomes)} runs) "
+        f"in {result.wall_s:.1f} s"
+    )
 
 
 def main() -> None:

@@ -1,0 +1,369 @@
+"""``report.md``: the report's text, tables, findings and figures.
+
+Called by :func:`scenarios.report.run_report` with the CSV rows it wrote, so a
+number in the Markdown is the CSV's number rounded (``_f``), nothing recomputed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from scenarios import figures
+from scenarios.findings import (
+    DISTURB_FACTOR,
+    FLAT_LEVEL_MDEG,
+    Finding,
+    check_buildups,
+    check_flat,
+    check_nonsharing_disturbs,
+    check_sharing_spares,
+)
+from scenarios.jobs import RunOutcome
+from scenarios.paper_tables import PAPER_ROWS
+from scenarios.sweeps import NODE_SPOKES_S
+
+if TYPE_CHECKING:
+    from scenarios.report import ReportConfig
+
+Row = dict[str, Any]
+
+
+def _f(v: Any, digits: int = 2) -> str:
+    """A cell: ``-`` for missing, numbers to ``digits`` decimals."""
+    if v is None or v == "":
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _pair(paper: Any, ours: Any, digits: int = 2) -> str:
+    return f"{_f(paper, digits)} / {_f(ours, digits)}"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def paper_markdown(rows: Sequence[Row]) -> str:
+    """Table 1/2 rows: paper / ours per metric, then the baselines."""
+    main = []
+    base = []
+    for r in rows:
+        who = [str(r["group"]), r["console"] + ("" if r["uses_method"] else " (no sharing)")]
+        main.append(
+            [
+                *who,
+                _pair(r["R_paper"], r["R"], 3),
+                f"{r['tau_u_paper_s']:g}({r['loop_fluct_paper_s']:g}) / {_f(r['tau_u_s'])}",
+                f"{r['tau_d_paper_s']:g}({r['loop_fluct_paper_s']:g}) / {_f(r['tau_d_s'])}",
+                f"{r['tau_c_paper_s']} ({r['tau_c_fluct_paper_s']:g}) / {_f(r['tau_c_mean_s'])}",
+                _pair(r["E_paper"], r["E_signed_mdeg"]),
+                *(_pair(r[f"E_ma{i}_paper"], r[f"E_ma{i}_signed_mdeg"]) for i in (1, 2, 3)),
+                _pair(r["E_p_paper"], r["E_p_mdeg"], 1),
+                _pair(r["t_p_paper_s"], r["t_p_s"]),
+            ]
+        )
+        base.append(
+            [
+                *who,
+                _f(r["E_abs_mdeg"]),
+                *(_f(r[f"E_ma{i}_abs_mdeg"]) for i in (1, 2, 3)),
+                _f(r["E_arr_signed_mdeg"]),
+                _f(r["E_arr_abs_mdeg"]),
+                _f(r["E_arr_p_mdeg"], 1),
+                _f(r["naive_E_abs_mdeg"]),
+                _f(r["noshare_E_abs_mdeg"]),
+                f"{r['n_peaks']} ({r['n_peaks_unsettled']})",
+                str(r["late"]),
+                str(r["fused"]),
+            ]
+        )
+    head = [
+        "group",
+        "console",
+        "R",
+        "tau_u [s]",
+        "tau_d [s]",
+        "tau_c c1/c2/c3 [s]",
+        "E",
+        "E_ma c1",
+        "E_ma c2",
+        "E_ma c3",
+        "E_p",
+        "t_p [s]",
+    ]
+    head2 = [
+        "group",
+        "console",
+        "|E|",
+        "|E_ma| c1",
+        "|E_ma| c2",
+        "|E_ma| c3",
+        "E_arr",
+        "|E_arr|",
+        "E_arr_p",
+        "naive |E|",
+        "no-share |E|",
+        "peaks (unsettled)",
+        "late",
+        "fused",
+    ]
+    return (
+        "Each cell is *paper / ours*. Errors in mdeg (1e-3 deg), signed like the paper's; "
+        "delays: the paper's base(fluctuation) / our measured mean.\n\n"
+        + _table(head, main)
+        + "\n\nOurs only: absolute errors, the paper-style arrival error, and the baselines "
+        "(naive: the last measured state; no-share: own commands only).\n\n" + _table(head2, base)
+    )
+
+
+def _sweep_markdown(rows: Sequence[Row], cols: Sequence[tuple[str, str, int]]) -> str:
+    return _table([c[1] for c in cols], [[_f(r.get(k), d) for k, _, d in cols] for r in rows])
+
+
+def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> list[Finding]:
+    runs = {
+        int(str(o.params["group"])): o.metrics for o in outcomes.values() if "group" in o.params
+    }
+    nonsharing = {r.group: r.console for r in PAPER_ROWS if not r.uses_method}
+    return [
+        check_flat(runs),
+        check_buildups(runs.get(5), ratio_rows),
+        check_nonsharing_disturbs(runs, nonsharing),
+        check_sharing_spares(runs, nonsharing),
+    ]
+
+
+def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
+    text: dict[str, str] = {}
+    ratio = tables["sweep_ratio.csv"]
+    by = {(r["estimator"], r["R_set"]): r for r in ratio}
+    wins = [
+        (rs, by[("sliding_window_max", rs)]["E_abs_mdeg"], by[("running_max", rs)]["E_abs_mdeg"])
+        for (est, rs) in by
+        if est == "running_max" and ("sliding_window_max", rs) in by
+    ]
+    wins = [w for w in wins if w[1] is not None and w[2] is not None]
+    if wins:
+        n = sum(s < r for _, s, r in wins)
+        text["ratio"] = (
+            f"The sliding-window estimator has the lower mean |E| at {n} of {len(wins)} ratios "
+            + "("
+            + ", ".join(f"R {rs:g}: {s:.2f} vs {r:.2f} mdeg" for rs, s, r in wins)
+            + ")."
+        )
+    team = tables["sweep_team.csv"]
+    if team:
+        lo, hi = min(team, key=lambda r: r["consoles"]), max(team, key=lambda r: r["consoles"])
+        text["team"] = (
+            f"From {lo['consoles']} consoles on {lo['arms']} arm(s) to {hi['consoles']} on "
+            f"{hi['arms']}: mean |E| {_f(lo['E_abs_mdeg'])} -> {_f(hi['E_abs_mdeg'])} mdeg, late "
+            f"commands per console {_f(lo['late_per_console'], 1)} -> "
+            f"{_f(hi['late_per_console'], 1)}, fused per console {_f(lo['fused_per_console'], 1)}"
+            f" -> {_f(hi['fused_per_console'], 1)}, wall time per virtual second "
+            f"{_f(lo['wall_per_virtual_s'], 3)} -> {_f(hi['wall_per_virtual_s'], 3)} s."
+        )
+    route = tables["sweep_route.csv"]
+    cases = sorted({(r["R_set"], r["node"]) for r in route})
+    parts = []
+    for rs, node in cases:
+        rows = {r["route"]: r for r in route if (r["R_set"], r["node"]) == (rs, node)}
+        if "direct" in rows and "node" in rows:
+            f = rows["direct"]["fastest"]
+            d, v = rows["direct"]["E_abs_mdeg"], rows["node"]["E_abs_mdeg"]
+            if d is not None and v is not None:
+                better = "direct" if d < v else "node"
+                parts.append(
+                    f"R {rs:g}, {node} node: fastest = {f}; mean |E| direct {d:.2f}, via node "
+                    f"{v:.2f} mdeg, so the fastest route is {'' if f == better else 'not '}the "
+                    "one with the lower error"
+                )
+    if parts:
+        text["route"] = "; ".join(parts) + "."
+    return text
+
+
+def _config_text(config: ReportConfig, executor: str, wall_s: float) -> str:
+    paper = (
+        "as in the files (700 s)"
+        if config.paper_duration_s is None
+        else (f"{config.paper_duration_s:g} s (sub-task windows scaled)")
+    )
+    return (
+        f"Mode **{config.mode}**: paper runs {paper}; sweeps {config.sweep_duration_s:g} s each. "
+        f"Executor `{executor}`; all runs took {wall_s:.1f} s of wall time."
+    )
+
+
+def write_report(
+    out: Path,
+    config: ReportConfig,
+    outcomes: Mapping[str, RunOutcome],
+    tables: Mapping[str, Sequence[Row]],
+    *,
+    executor: str,
+    wall_s: float,
+) -> tuple[Path, list[Path]]:
+    """Draw the figures and write ``out/report.md``; returns it and the figure paths."""
+    figs: list[Path] = []
+    g5, g6, g7 = (outcomes.get(f"paper/group{g}") for g in (5, 6, 7))
+    if g5 is not None and g5.figures is not None:
+        figs.append(
+            figures.delay_figure(
+                g5.figures,
+                out / "fig5_delays.png",
+                "Group 5: simulated time-varying delays (cf. Fig. 5)",
+            )
+        )
+        figs.append(
+            figures.joints_figure(
+                g5.figures,
+                "c1",
+                "g1",
+                out / "fig6_joints.png",
+                "Group 5: joint angles of console c1 (cf. Fig. 6)",
+            )
+        )
+    for g, o, name in (
+        (5, g5, "fig7_group5_errors.png"),
+        (6, g6, "fig8_group6_errors.png"),
+        (7, g7, "fig9_group7_errors.png"),
+    ):
+        if o is not None and o.figures is not None:
+            title = f"Group {g}: prediction error of each console (cf. Fig. {g + 2})"
+            figs.append(figures.errors_figure(o.figures, out / name, title))
+    figs.append(figures.ratio_sweep_figure(tables["sweep_ratio.csv"], out / "sweep_ratio.png"))
+    figs.append(figures.team_sweep_figure(tables["sweep_team.csv"], out / "sweep_team.png"))
+    figs.append(figures.route_sweep_figure(tables["sweep_route.csv"], out / "sweep_route.png"))
+
+    finds = _findings(outcomes, tables["sweep_ratio.csv"])
+    beyond = _beyond_text(tables)
+    md = [
+        "# Reproduction report: Li, Zhang & Feng (2021), Tables 1-2 and beyond",
+        "",
+        _config_text(config, executor, wall_s),
+        "",
+        "**Our error** `E` is `compute_metrics`' predicted-now error: each console's predicted "
+        "joint angles minus the true ones, mean over joints, sampled on the recorder grid. "
+        "`E_arr` is the paper-style error: the prediction for time `t_m` that the console held "
+        "when the measurement of `t_m` arrived. `E_ma c1/c2/c3` are the periods where c1, c2, "
+        "c3 are primary. `t_p` is the mean time a peak (|e| > 50 mdeg) takes to settle.",
+        "",
+        "## Table 1 (Type 1: every console shares)",
+        "",
+        paper_markdown(tables["table1.csv"]),
+        "",
+        "## Table 2 (Type 2: one console does not share)",
+        "",
+        "The paper gives Table 2's conditions only (its results are Figs. 8-9), so the paper "
+        "side of the result cells is empty.",
+        "",
+        paper_markdown(tables["table2.csv"]),
+        "",
+        "## Findings",
+        "",
+        f"Criteria: flat = every period's mean |e| below {FLAT_LEVEL_MDEG:g} mdeg; a "
+        f"disturbance = a period's mean |e| at least x{DISTURB_FACTOR:g} the same console's in "
+        "group 4 (same delays, everyone sharing). See `scenarios/findings.py`.",
+        "",
+    ]
+    for k, fnd in enumerate(finds, 1):
+        md += [f"{k}. **{fnd.claim}** — *{fnd.verdict}*. {fnd.evidence}", ""]
+    md += ["## Figures", ""]
+    md += [f"![{p.stem}]({p.name})" for p in figs if p.name.startswith("fig")]
+    md += [
+        "",
+        "## Beyond the paper",
+        "",
+        "### Delay ratio R from 0 to 2, running max vs sliding window",
+        "",
+        "Three consoles, one arm, `tau_u` 6(2) s, `tau_d` 11(2) s, every console link "
+        "`tau_c = R (tau_u + tau_d)` (0.5 s fluctuation). Means over the consoles; E_p is the "
+        "largest console peak.",
+        "",
+        _sweep_markdown(
+            tables["sweep_ratio.csv"],
+            [
+                ("estimator", "estimator", 0),
+                ("R_set", "R set", 2),
+                ("R", "R measured", 3),
+                ("E_abs_mdeg", "|E|", 2),
+                ("E_p_mdeg", "E_p", 1),
+                ("t_p_s", "t_p [s]", 2),
+                ("n_peaks_unsettled", "unsettled", 0),
+                ("E_arr_abs_mdeg", "|E_arr|", 2),
+                ("naive_E_abs_mdeg", "naive |E|", 1),
+            ],
+        ),
+        "",
+        beyond.get("ratio", ""),
+        "",
+        "![sweep_ratio](sweep_ratio.png)",
+        "",
+        "### Team size",
+        "",
+        "`n` consoles on `k` arms, each arm an MM/SS group of `n/k` consoles with rotating "
+        "primary; console sites cycle through group 4's delays, console links 3(0.5) s.",
+        "",
+        _sweep_markdown(
+            tables["sweep_team.csv"],
+            [
+                ("consoles", "consoles", 0),
+                ("arms", "arms", 0),
+                ("E_abs_mdeg", "|E|", 2),
+                ("E_p_mdeg", "E_p", 1),
+                ("fused", "fused", 0),
+                ("late", "late", 0),
+                ("rejected", "rejected", 0),
+                ("messages", "messages", 0),
+                ("wall_s", "wall [s]", 1),
+                ("wall_per_virtual_s", "wall / virtual s", 3),
+            ],
+        ),
+        "",
+        beyond.get("team", ""),
+        "",
+        "![sweep_team](sweep_team.png)",
+        "",
+        "### Routing shared intent at R > 1",
+        "",
+        'Shared intent over the direct console links (`share_route = "direct"`) or through '
+        f'the node (`"node"`), with the node near ({NODE_SPOKES_S["near"]:g} s spokes) or '
+        f'far ({NODE_SPOKES_S["far"]:g} s). The runner treats `"fastest"` as direct, so the '
+        "*fastest* policy is chosen here per scenario from the delay matrix: the route whose "
+        "mean configured delay over console pairs is smaller (`fastest` column).",
+        "",
+        _sweep_markdown(
+            tables["sweep_route.csv"],
+            [
+                ("R_set", "R set", 2),
+                ("node", "node", 0),
+                ("route", "route", 0),
+                ("fastest", "fastest", 0),
+                ("E_abs_mdeg", "|E|", 2),
+                ("E_p_mdeg", "E_p", 1),
+                ("t_p_s", "t_p [s]", 2),
+                ("late", "late", 0),
+            ],
+        ),
+        "",
+        beyond.get("route", ""),
+        "",
+        "![sweep_route](sweep_route.png)",
+        "",
+        "## Files",
+        "",
+        "`table1.csv`, `table2.csv` (paper beside ours, exact values), `sweep_*.csv`, "
+        "`runs/<run>/metrics.json|csv` (each run's `compute_metrics`), the PNG figures.",
+        "",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(md), encoding="utf-8")
+    return path, figs
