@@ -43,6 +43,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from console.behaviours import Behaviour
 from console.fusion import fuse
@@ -90,8 +91,10 @@ class ConsoleConfig:
     primary_processing_s: float = 0.01  # dt_p of Eq. 23
     probe_period_s: float = 1.0
     row_period_s: float = 2.0
-    predict_step_s: float = 0.5  # sampling of the trajectory sent to the node
-    send_margin_s: float = 0.05  # the primary sends a tick this long before its deadline
+    predict_step_s: float = 1.0  # sampling of the trajectory sent to the node
+    share_prediction_s: float = 5.0  # how often the predicted trajectory goes to the node
+    passive_delay_s: float = 0.5  # downlink delay measured from a state sample this often
+    send_margin_s: float = 0.5  # the primary sends a tick this long before its deadline
     active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
     share_route: str = "direct"  # "direct" (console -> console) or "node" (via S)
 
@@ -100,6 +103,13 @@ class ConsoleConfig:
             raise ConfigError(f"k_p must be > 1 (Eq. 22) or None for automatic, got {self.k_p!r}")
         if self.share_route not in ("direct", "node"):
             raise ConfigError(f"share_route must be 'direct' or 'node', got {self.share_route!r}")
+
+
+def _command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
+    # Built from finite arrays this console just computed: validation would only
+    # repeat what is known. Messages are validated where they are received from a
+    # network (the live server decodes every frame).
+    return Command.model_construct(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
 
 
 def measurement_of(s: StateSample) -> Measurement:
@@ -113,26 +123,53 @@ def measurement_of(s: StateSample) -> Measurement:
     )  # fmt: skip
 
 
+ROLES_PERIOD_S = 1.0  # [s] the primary re-evaluates roles and tau_T (Eqs. 20-22)
+REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whether to ask
 REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
 SPEED_FRAC = 0.5  # planned setpoints move at most at this fraction of the velocity limits
 ACCEL_MAX = 2.0  # [rad/s^2] and accelerate at most this much
 
 
+@njit(cache=True)
+def _track_kernel(q, v, targets, vlim, dt, accel, speed_frac, out_q, out_v):  # pragma: no cover
+    for k in range(targets.shape[0]):
+        for j in range(q.shape[0]):
+            e = targets[k, j] - q[j]
+            ae = abs(e)
+            want = min(min(speed_frac * vlim[j], math.sqrt(2.0 * accel * ae)), ae / dt)
+            want = want if e >= 0 else -want
+            dv = min(max(want - v[j], -accel * dt), accel * dt)
+            v[j] += dv
+            q[j] += v[j] * dt
+            out_q[k, j] = q[j]
+            out_v[k, j] = v[j]
+
+
+def track_many(
+    q: FloatArray, v: FloatArray, targets: FloatArray, vlim: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """Velocity- and acceleration-bounded approach of a stream of targets.
+
+    Each step moves towards its target no faster than ``SPEED_FRAC`` of the velocity
+    limit and never faster than the braking curve ``sqrt(2 a |e|)``, so setpoints
+    arrive without overshoot and the reference slope never jumps by more than
+    ``ACCEL_MAX * dt`` (the arm's controller stays far from saturation).
+    Returns the setpoints ``(n, nq)`` and their rates ``(n, nq)``.
+    """
+    out_q = np.empty_like(targets)
+    out_v = np.empty_like(targets)
+    _track_kernel(np.array(q, dtype=np.float64), np.array(v, dtype=np.float64),
+                  np.ascontiguousarray(targets, dtype=np.float64), np.asarray(vlim, dtype=np.float64),
+                  dt, ACCEL_MAX, SPEED_FRAC, out_q, out_v)  # fmt: skip
+    return out_q, out_v
+
+
 def track(
     q: FloatArray, v: FloatArray, target: FloatArray, vlim: FloatArray, dt: float
 ) -> tuple[FloatArray, FloatArray]:
-    """One step of a velocity- and acceleration-bounded approach of ``target``.
-
-    The speed towards the target never exceeds the braking curve ``sqrt(2 a |e|)``,
-    so the setpoints arrive without overshoot and the reference slope never jumps
-    by more than ``ACCEL_MAX * dt`` (the arm's controller stays far from saturation).
-    """
-    e = target - q
-    vmax = SPEED_FRAC * vlim
-    v_want = np.sign(e) * np.minimum(np.minimum(vmax, np.sqrt(2.0 * ACCEL_MAX * np.abs(e))),
-                                     np.abs(e) / dt)  # fmt: skip
-    v_new = v + np.clip(v_want - v, -ACCEL_MAX * dt, ACCEL_MAX * dt)
-    return q + v_new * dt, v_new
+    """One step of :func:`track_many`."""
+    out_q, out_v = track_many(q, v, np.asarray(target, dtype=np.float64)[None, :], vlim, dt)
+    return out_q[0], out_v[0]
 
 
 class ConsoleAgent:
@@ -192,6 +229,10 @@ class ConsoleAgent:
         self._next_wake = 0.0
         self._next_row = 0.0
         self._last_roles_sent = -math.inf
+        self._next_roles = 0.0
+        self._next_share = 0.0
+        self._next_passive: dict[str, float] = {}
+        self._shadow_pending: dict[str, Measurement] = {}
 
     # -- queries for the runtime, the metrics and the viewer ----------------------
     @property
@@ -215,6 +256,8 @@ class ConsoleAgent:
         """Predicted-now joint angles of the group's object (None before any sample)."""
         obj = self.object_id
         table = self.shadow if shadow else self.pred
+        if shadow and obj in self._shadow_pending:
+            self.shadow[obj].update(self._shadow_pending.pop(obj))
         if obj is None or obj not in table or table[obj].last_measurement is None:
             return None
         if t < table[obj].last_measurement.t_m:  # type: ignore[union-attr]
@@ -349,7 +392,8 @@ class ConsoleAgent:
         if old is not None and old.t_m >= s.t_m:
             return []
         self.latest[s.object_id] = s
-        if record:
+        if record and now >= self._next_passive.get(s.object_id, 0.0):
+            self._next_passive[s.object_id] = now + self.config.passive_delay_s
             self.delays.observe(s.object_id, self.id, s.t_m, now, now)
         if s.object_id in self.pred:
             p = self.pred[s.object_id]
@@ -357,7 +401,7 @@ class ConsoleAgent:
                 self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
             m = measurement_of(s)
             p.update(m)
-            self.shadow[s.object_id].update(m)
+            self._shadow_pending[s.object_id] = m  # the baseline is brought up to date lazily
         return []
 
     def _on_commands(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
@@ -369,10 +413,10 @@ class ConsoleAgent:
             p = self.pred.get(seq.object_id)
             if p is not None:
                 period = self.config.command_period_s
-                for c in seq.commands:
-                    k = round(c.t_e / period)
-                    p.remove_setpoint(("own", k))
-                    p.add_setpoint(("fused", k), c.t_e, c.q)
+                p.replace_setpoints(
+                (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
+                for c in seq.commands
+            )
             return []
         if g.primary == self.id and not seq.shared and self.config.uses_method:
             period = self.config.command_period_s
@@ -383,44 +427,87 @@ class ConsoleAgent:
                     self.aux_late[src] += 1
                 else:
                     self._aux[src][k] = np.asarray(c.q)
+            if self._fuses():
+                out = self._fuse_and_send(now)
+                self._next_wake = self._wake_time(now)
+                return out
         return []
 
     def _on_rejection(self, rej: Rejection) -> list[Outgoing]:
         self.counts["rejected"] += 1
         if rej.reason.value == "late":
             self.counts["late"] += 1
-        if rej.reason.value == "too_fast":
-            self._last_q = None  # re-plan the next chunk from the (re-anchored) prediction
-        if rej.seq_id is not None and rej.index is not None:
-            k = self._seq_tick.get((rej.seq_id, rej.index))
-            if k is not None and self.object_id in self.pred:
-                self.pred[self.object_id].remove_setpoint(("own", k))  # type: ignore[index]
-                self.shadow[self.object_id].remove_setpoint(("own", k))  # type: ignore[index]
+        if rej.reason.value in ("too_fast", "late"):
+            # Re-plan the next chunk (own and fused) from the re-anchored prediction.
+            self._last_q = None
+            self._fq = None
+        obj = self.object_id
+        if rej.seq_id is not None and obj in self.pred:
+            ticks = (
+                [self._seq_tick.get((rej.seq_id, rej.index))]
+                if rej.index is not None
+                else [k for (sid, _), k in self._seq_tick.items() if sid == rej.seq_id]
+            )
+            for k in ticks:
+                if k is not None:
+                    for key in (("own", k), ("fused", k)):
+                        self.pred[obj].remove_setpoint(key)  # type: ignore[index]
+                        self.shadow[obj].remove_setpoint(key)  # type: ignore[index]
         return []
 
     # -- timer -------------------------------------------------------------------------
     def on_timer(self, now: float) -> list[Outgoing]:
-        period = self.config.command_period_s
-        self._next_wake = (math.floor(now / period + 1e-9) + 1) * period
         out: list[Outgoing] = []
         for probe in self.prober.poll(now):
-            out.append((probe.dst, DelayProbe(sender=self.id, receiver=probe.dst,
-                                              probe_id=probe.probe_id, t_send=probe.t_send_s)))  # fmt: skip
+            msg = DelayProbe(sender=self.id, receiver=probe.dst, probe_id=probe.probe_id,
+                             t_send=probe.t_send_s)  # fmt: skip
+            out.append((probe.dst, msg))
         if now >= self._next_row:
             self._next_row = now + self.config.row_period_s
             out.append((self.node_id, self._row(now)))
         g = self.group
-        if g is None:
-            return out
-        if g.group_kind is GroupKind.MM_SS and g.primary == self.id:
-            out += self._announce_roles(now)
-        out += self._request(now)
-        if self.holding and self.role in (Role.PRIMARY, Role.AUXILIARY):
-            out += self._plan(now)
-        if (g.group_kind is GroupKind.MM_SS and g.primary == self.id and self.config.uses_method
-                and self.holding):  # fmt: skip
-            out += self._fuse_and_send(now)
+        if g is not None:
+            if self._is_primary_mm() and now >= self._next_roles:
+                self._next_roles = now + ROLES_PERIOD_S
+                out += self._announce_roles(now)
+            out += self._request(now)
+            if self.holding and self.role in (Role.PRIMARY, Role.AUXILIARY):
+                out += self._plan(now)
+            if self._fuses():
+                out += self._fuse_and_send(now)
+        self._next_wake = self._wake_time(now)
         return out
+
+    def _is_primary_mm(self) -> bool:
+        g = self.group
+        return g is not None and g.group_kind is GroupKind.MM_SS and g.primary == self.id
+
+    def _fuses(self) -> bool:
+        return self._is_primary_mm() and self.config.uses_method and self.holding
+
+    def _wake_time(self, now: float) -> float:
+        """When this console next has something to do (timers are events, not polls)."""
+        cfg = self.config
+        period = cfg.command_period_s
+        times = [self.prober.next_due_s, self._next_row]
+        if self.group is not None:
+            if self._is_primary_mm():
+                times.append(self._next_roles)
+            if not self.holding:
+                times.append(now + REQUEST_POLL_S)
+            elif self.role in (Role.PRIMARY, Role.AUXILIARY):
+                tau_T = self.tau_T()
+                if tau_T is None or self._next_tick is None:
+                    times.append(now + period)
+                else:
+                    aux = self.role is Role.AUXILIARY
+                    lead = tau_T + (cfg.primary_processing_s if aux else 0.0)
+                    times.append(self._next_tick * period - lead)
+            if self._fuses() and self._own and self.object_id is not None:
+                tau_u = self.delays.get(self.id, self.object_id) or 0.0
+                times.append(min(self._own) * period - tau_u - cfg.send_margin_s)
+        t = min(times)
+        return max(t, now + 1e-6) if t <= now else t
 
     def _row(self, now: float) -> DelayRow:
         d = self.delays
@@ -495,22 +582,23 @@ class ConsoleAgent:
                 return []
         vlim = self.pred[obj].arm.limits.velocity
         seq_id = f"{self.id}-{self._seq_no}"
+        ks = np.arange(k0, k1 + 1)
+        qs, vs = track_many(self._last_q, self._last_v, self.behaviour.targets(ks * period),
+                            vlim, period)  # fmt: skip
         cmds: list[Command] = []
-        q_prev, v_prev = self._last_q, self._last_v
-        for k in range(k0, k1 + 1):
-            q_prev, v_prev = track(q_prev, v_prev, self.behaviour.target(k * period), vlim, period)
-            cmds.append(Command(index=self._seq_index, q=q_prev.tolist(), t_e=k * period, t_s=now))
+        for k, q in zip(ks.tolist(), qs, strict=True):
+            cmds.append(_command(self._seq_index, q, k * period, now))
             self._seq_tick[(seq_id, self._seq_index)] = k
             self._seq_index += 1
+        q_prev, v_prev = qs[-1], vs[-1]
         self._last_v = v_prev
         self._last_q = q_prev
         self._next_tick = k1 + 1
-        for c in cmds:
-            k = round(c.t_e / period)
-            self.pred[obj].add_setpoint(("own", k), c.t_e, c.q)
-            self.shadow[obj].add_setpoint(("own", k), c.t_e, c.q)
+        rows = [(("own", round(c.t_e / period)), c.t_e, c.q) for c in cmds]
+        self.pred[obj].add_setpoints(rows)
+        self.shadow[obj].add_setpoints(rows)
         self.counts["sent"] += len(cmds)
-        seq = CommandSequence(seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds,
+        seq = CommandSequence.model_construct(seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds,
                               shared=False)  # fmt: skip
         g = self.group
         assert g is not None
@@ -523,7 +611,8 @@ class ConsoleAgent:
                 self._own[round(c.t_e / period)] = np.asarray(c.q)
         else:
             out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
-        if cfg.uses_method:
+        if cfg.uses_method and now >= self._next_share:
+            self._next_share = now + cfg.share_prediction_s
             out += self._share_prediction(obj, seq_id, now, cmds[-1].t_e)
         return out
 
@@ -581,23 +670,26 @@ class ConsoleAgent:
             anchor = p.last_measurement.t_m if p.last_measurement else t0
             self._fq, self._fv = p.state_at(max(t0, anchor))
         vlim = p.arm.limits.velocity
+        # Safety stage: the fused stream stays inside the same speed/acceleration
+        # bounds as each console's own plan, also when contributors join or leave.
+        fq, fv = track_many(self._fq, self._fv, np.asarray(result.commands), vlim, period)
+        self._fq, self._fv = fq[-1], fv[-1]
+        sid = f"{self.id}-F{self._fused_no}"
         for i, k in enumerate(ticks):
             who = result.fused_from(k)
             if len(who) > 1:
                 self.counts["fused"] += 1
             contributors.update(who)
-            # Safety stage: the fused stream stays inside the same speed/acceleration
-            # bounds as each console's own plan, also when contributors join or leave.
-            self._fq, self._fv = track(self._fq, self._fv, result.command_at(k), vlim, period)
-            cmds.append(Command(index=i, q=self._fq.tolist(), t_e=k * period, t_s=now))
+            cmds.append(_command(i, fq[i], k * period, now))
+            self._seq_tick[(sid, i)] = k
         self._fq_tick = ticks[-1]
-        seq = CommandSequence(seq_id=f"{self.id}-F{self._fused_no}", origin=self.id, object_id=obj,
+        seq = CommandSequence.model_construct(seq_id=f"{self.id}-F{self._fused_no}", origin=self.id, object_id=obj,
                               commands=cmds, shared=True,
                               fused_from=sorted(contributors))  # fmt: skip
-        for c in cmds:
-            k = round(c.t_e / period)
-            p.remove_setpoint(("own", k))
-            p.add_setpoint(("fused", k), c.t_e, c.q)
+        p.replace_setpoints(
+            (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
+            for c in cmds
+        )
         out: list[Outgoing] = [(obj, seq)]
         others = [c for c in g.consoles if c != self.id]
         if cfg.share_route == "node":

@@ -38,6 +38,10 @@ class Behaviour(Protocol):
 
     def target(self, t: float) -> FloatArray: ...
 
+    def targets(self, t: FloatArray) -> FloatArray:
+        """``target`` at many times at once: ``(n,) -> (n, nq)``."""
+        ...
+
 
 @dataclass(frozen=True)
 class _Base:
@@ -47,15 +51,24 @@ class _Base:
     offset: float
     fade_s: float
 
-    def _finish(self, q: FloatArray, t: float) -> FloatArray:
-        fade = min(1.0, max(0.0, t / self.fade_s)) if self.fade_s > 0 else 1.0
+    def _finish(self, q: FloatArray, t: float | FloatArray) -> FloatArray:
+        tt = np.asarray(t, dtype=np.float64)
+        fade = np.clip(tt / self.fade_s, 0.0, 1.0) if self.fade_s > 0 else np.ones_like(tt)
+        if fade.ndim:
+            fade = fade[:, None]
         return np.clip(q + self.offset * fade, self.lower + _MARGIN, self.upper - _MARGIN)
+
+    def target(self, t: float) -> FloatArray:
+        return self.targets(np.array([t]))[0]
+
+    def targets(self, t: FloatArray) -> FloatArray:
+        raise NotImplementedError
 
 
 @dataclass(frozen=True)
 class Idle(_Base):
-    def target(self, t: float) -> FloatArray:
-        return self._finish(self.home.copy(), t)
+    def targets(self, t: FloatArray) -> FloatArray:
+        return self._finish(np.tile(self.home, (len(t), 1)), t)
 
 
 @dataclass(frozen=True)
@@ -63,12 +76,13 @@ class Sinusoid(_Base):
     amplitude: float
     period_s: float
 
-    def target(self, t: float) -> FloatArray:
+    def targets(self, t: FloatArray) -> FloatArray:
         n = self.home.size
         phase = np.linspace(0.0, np.pi, n)
-        ramp = min(1.0, t / 3.0) if t > 0 else 0.0
-        swing = self.amplitude * ramp * np.sin(2 * np.pi * t / self.period_s + phase)
-        return self._finish(self.home + swing - self.amplitude * ramp * np.sin(phase), t)
+        tt = np.asarray(t, dtype=np.float64)[:, None]
+        ramp = np.clip(tt / 3.0, 0.0, 1.0)
+        swing = self.amplitude * ramp * (np.sin(2 * np.pi * tt / self.period_s + phase) - np.sin(phase))
+        return self._finish(self.home + swing, t)
 
 
 @dataclass(frozen=True)
@@ -79,15 +93,15 @@ class Tour(_Base):
     starts: npt.NDArray[np.float64]  # (m,) start time of the move to points[i]
     durations: npt.NDArray[np.float64]  # (m,)
 
-    def target(self, t: float) -> FloatArray:
-        i = int(np.searchsorted(self.starts, t, side="right")) - 1
-        if i < 1:
-            return self._finish(self.points[0].copy(), t)
-        i = min(i, len(self.points) - 1)
-        s = min(1.0, (t - self.starts[i]) / self.durations[i])
-        blend = 10 * s**3 - 15 * s**4 + 6 * s**5  # minimum jerk
-        q = self.points[i - 1] + (self.points[i] - self.points[i - 1]) * blend
-        return self._finish(q, t)
+    def targets(self, t: FloatArray) -> FloatArray:
+        tt = np.asarray(t, dtype=np.float64)
+        i = np.clip(np.searchsorted(self.starts, tt, side="right") - 1, 0, len(self.points) - 1)
+        s = np.clip((tt - self.starts[i]) / self.durations[i], 0.0, 1.0)
+        s = np.where(i < 1, 0.0, s)
+        blend = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]  # minimum jerk
+        prev = self.points[np.maximum(i - 1, 0)]
+        q = prev + (self.points[i] - prev) * blend
+        return self._finish(q, tt)
 
 
 def _tour(base: dict, arm: ArmModel, rng: np.random.Generator, amplitude: float,

@@ -145,12 +145,15 @@ class Executor:
                 (), (Rejection(seq_id, None, RejectReason.MALFORMED, "empty sequence"),)
             )
         qs: list[FloatArray] = []
-        for k, (t_e, q) in enumerate(items):
-            idx = first_index + k
-            bad = self._check_one(seq_id, idx, t_e, q)
-            if bad is not None:
-                return SubmitResult((), (bad,))
-            qs.append(np.asarray(q, dtype=np.float64))
+        if self._all_valid(items):
+            qs = list(np.array([q for _, q in items], dtype=np.float64))
+        else:  # find and name the first problem
+            for k, (t_e, q) in enumerate(items):
+                idx = first_index + k
+                bad = self._check_one(seq_id, idx, t_e, q)
+                if bad is not None:
+                    return SubmitResult((), (bad,))
+                qs.append(np.asarray(q, dtype=np.float64))
         t_es = [float(t) for t, _ in items]
         for k in range(1, len(items)):
             if not t_es[k] > t_es[k - 1]:
@@ -207,6 +210,24 @@ class Executor:
         sp = Setpoint(seq_id, 0, origin, float(t_e), _frozen(np.asarray(q, dtype=np.float64)), t_e)
         tick = int(np.ceil(sp.t_e / self.plant.dt - 1e-9))
         heapq.heappush(self._heap, (tick, sp.t_r, next(self._order), sp))
+
+    def _all_valid(self, items: Sequence[tuple[float, npt.ArrayLike]]) -> bool:
+        """Vectorised check of the common case: every setpoint well-formed and in limits."""
+        try:
+            arr = np.array([q for _, q in items], dtype=np.float64)
+            t = np.array([t for t, _ in items], dtype=np.float64)
+        except (TypeError, ValueError):
+            return False
+        lim = self.arm.limits
+        return bool(
+            arr.shape == (len(items), self.arm.nq)
+            and np.isfinite(arr).all()
+            and np.isfinite(t).all()
+            and ((arr >= lim.lower) & (arr <= lim.upper)).all()
+            and (np.diff(t) > 0).all()
+            and (np.abs(np.diff(arr, axis=0)) <= lim.velocity * self.plant.config.period_s
+                 * (1 + 1e-9)).all()
+        )  # fmt: skip
 
     def _check_one(self, seq_id: str, idx: int, t_e: float, q: npt.ArrayLike) -> Rejection | None:
         try:

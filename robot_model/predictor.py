@@ -70,47 +70,156 @@ class Prediction:
 
 
 class _Schedule:
-    """Known setpoints ordered by execution tick, then by insertion."""
+    """Known setpoints ordered by execution tick, then by insertion (numpy-native).
 
-    def __init__(self) -> None:
-        self.items: list[tuple[int, int, Hashable, FloatArray]] = []
-        self._keys: dict[Hashable, tuple[int, int]] = {}
-        self._order = itertools.count()
-        self.version = 0
+    ``ticks``, ``goals`` and the sort keys live in arrays the kernel reads directly;
+    an insertion or removal is one ``searchsorted`` plus a memmove.
+    """
+
+    def __init__(self, nq: int) -> None:
+        self.ticks = np.zeros(0, dtype=np.int64)
+        self.goals = np.zeros((0, nq))
+        self._sort = np.zeros(0, dtype=np.int64)  # tick * 2**31 + insertion order
+        self._keys: list[Hashable] = []
+        self._where: dict[Hashable, int] = {}  # key -> sort value
+        self._order = 0
 
     def add(self, key: Hashable, tick: int, q: FloatArray) -> int | None:
-        if key in self._keys:
+        if key in self._where:
             return None
-        item = (tick, next(self._order), key, q)
-        bisect.insort(self.items, item, key=lambda it: (it[0], it[1]))
-        self._keys[key] = (tick, item[1])
-        self.version += 1
+        sv = tick * 2**31 + self._order
+        self._order += 1
+        pos = len(self._keys)
+        if pos and sv < self._sort[-1]:
+            pos = int(np.searchsorted(self._sort, sv))
+        self.ticks = np.insert(self.ticks, pos, tick)
+        self.goals = np.insert(self.goals, pos, q, axis=0)
+        self._sort = np.insert(self._sort, pos, sv)
+        self._keys.insert(pos, key)
+        self._where[key] = sv
         return tick
 
-    def remove(self, key: Hashable) -> int | None:
-        found = self._keys.pop(key, None)
-        if found is None:
+    def extend(self, keys: list[Hashable], ticks: npt.NDArray[np.int64], goals: FloatArray) -> int | None:
+        """Append several new setpoints at once; returns the earliest tick added."""
+        fresh = [i for i, k in enumerate(keys) if k not in self._where]
+        if not fresh:
             return None
-        pos = bisect.bisect_left(self.items, found, key=lambda it: (it[0], it[1]))
-        del self.items[pos]
-        self.version += 1
-        return found[0]
+        t = ticks[fresh]
+        if (len(self._keys) and t[0] < self.ticks[-1]) or np.any(np.diff(t) < 0):
+            first = None
+            for i in fresh:
+                tick = self.add(keys[i], int(ticks[i]), goals[i])
+                first = tick if first is None or (tick is not None and tick < first) else first
+            return first
+        sv = t * 2**31 + self._order + np.arange(len(fresh))
+        self._order += len(fresh)
+        self.ticks = np.concatenate([self.ticks, t])
+        self.goals = np.concatenate([self.goals, goals[fresh]])
+        self._sort = np.concatenate([self._sort, sv])
+        for i, v in zip(fresh, sv.tolist(), strict=True):
+            self._keys.append(keys[i])
+            self._where[keys[i]] = v
+        return int(t[0])
+
+    def replace(self, old: Hashable, new: Hashable, tick: int, q: FloatArray) -> bool:
+        """Swap setpoint ``old`` for ``new`` at the same tick in place (False if absent)."""
+        sv = self._where.get(old)
+        if sv is None or new in self._where or sv >> 31 != tick:
+            return False
+        pos = int(np.searchsorted(self._sort, sv))
+        del self._where[old]
+        self._where[new] = sv
+        self._keys[pos] = new
+        self.goals = self.goals.copy() if not self.goals.flags.writeable else self.goals
+        self.goals[pos] = q
+        return True
+
+    def remove(self, key: Hashable) -> int | None:
+        sv = self._where.pop(key, None)
+        if sv is None:
+            return None
+        pos = int(np.searchsorted(self._sort, sv))
+        tick = int(self.ticks[pos])
+        self.ticks = np.delete(self.ticks, pos)
+        self.goals = np.delete(self.goals, pos, axis=0)
+        self._sort = np.delete(self._sort, pos)
+        del self._keys[pos]
+        return tick
 
     def prune_before(self, tick: int) -> None:
         """Forget setpoints that executed before ``tick`` (they can no longer matter)."""
-        cut = bisect.bisect_left(self.items, tick, key=lambda it: it[0])
+        cut = int(np.searchsorted(self.ticks, tick, side="left"))
         if cut:
-            for it in self.items[:cut]:
-                del self._keys[it[2]]
-            del self.items[:cut]
-            self.version += 1
+            for key in self._keys[:cut]:
+                del self._where[key]
+            del self._keys[:cut]
+            self.ticks, self.goals, self._sort = self.ticks[cut:], self.goals[cut:], self._sort[cut:]
+
+    def keys_after(self, tick: int) -> list[Hashable]:
+        return self._keys[self.first_after(tick) :]
 
     def first_after(self, tick: int) -> int:
         """Index of the first setpoint with execution tick > ``tick``."""
-        return bisect.bisect_right(self.items, tick, key=lambda it: it[0])
+        return int(np.searchsorted(self.ticks, tick, side="right"))
 
     def __len__(self) -> int:
-        return len(self.items)
+        return len(self._keys)
+
+
+@njit(cache=True)
+def _anchor_kernel(seg_tick, seg_z, seg_r, seg_s, seg_goal, seg_ramp_end, seg_ramping, i, k,
+                   dt, q, dq, q_ref, dq_ref, q_goal, w, ramp_end, table, span, dev):  # fmt: skip  # pragma: no cover
+    """Does the measured controller state match segment ``i`` at tick ``k``?
+
+    If so, write the deviation ``z_measured - z_base(k)`` into ``dev`` and return True.
+    """
+    steps = k - seg_tick[i]
+    nq = q.shape[0]
+    for j in range(nq):
+        r = seg_r[i, j] + seg_s[i, j] * (steps * dt)
+        if abs(r - q_ref[j]) > 1e-9 or abs(seg_s[i, j] - dq_ref[j]) > 1e-9:
+            return False
+        if abs(seg_goal[i, j] - q_goal[j]) > 1e-12:
+            return False
+    if not (seg_ramp_end[i] == ramp_end or (not seg_ramping[i] and ramp_end <= k)):
+        return False
+    pw = _power(steps, table, span)
+    for j in range(nq):
+        z0, z1, z2 = seg_z[i, 0, j], seg_z[i, 1, j], seg_z[i, 2, j]
+        zm = (q[j] - q_ref[j], dq[j] - dq_ref[j], w[j])
+        for a in range(3):
+            dev[a, j] = zm[a] - (pw[a, 0] * z0 + pw[a, 1] * z1 + pw[a, 2] * z2)
+    return True
+
+
+@njit(cache=True)
+def _power(steps, table, span):  # pragma: no cover
+    size = table.shape[0]
+    hi, lo = steps // size, steps % size
+    pw = table[lo].copy()
+    tmp = np.empty((3, 3))
+    for _ in range(hi):
+        for a in range(3):
+            for b in range(3):
+                tmp[a, b] = span[a, 0] * pw[0, b] + span[a, 1] * pw[1, b] + span[a, 2] * pw[2, b]
+        pw[:, :] = tmp
+    return pw
+
+
+@njit(cache=True)
+def _eval_kernel(seg_tick, seg_z, seg_r, seg_s, i, k, dt, dev, dev_tick, table, span, q_out,
+                 dq_out):  # fmt: skip  # pragma: no cover
+    """Predicted q, dq at tick ``k`` in segment ``i``, plus the propagated deviation."""
+    steps = k - seg_tick[i]
+    pa = _power(steps, table, span)
+    pd = _power(k - dev_tick, table, span)
+    for j in range(q_out.shape[0]):
+        z0, z1, z2 = seg_z[i, 0, j], seg_z[i, 1, j], seg_z[i, 2, j]
+        d0, d1, d2 = dev[0, j], dev[1, j], dev[2, j]
+        e = pa[0, 0] * z0 + pa[0, 1] * z1 + pa[0, 2] * z2 + pd[0, 0] * d0 + pd[0, 1] * d1 + pd[0, 2] * d2
+        ed = pa[1, 0] * z0 + pa[1, 1] * z1 + pa[1, 2] * z2 + pd[1, 0] * d0 + pd[1, 1] * d1 + pd[1, 2] * d2
+        q_out[j] = seg_r[i, j] + seg_s[i, j] * (steps * dt) + e
+        dq_out[j] = seg_s[i, j] + ed
 
 
 @cache
@@ -237,6 +346,10 @@ def _extend_kernel(
     return n, next_sp
 
 
+def _close(a: FloatArray, b: FloatArray, tol: float) -> bool:
+    return bool(np.max(np.abs(a - b)) <= tol)
+
+
 class _Segments:
     """Growable arrays of base segments (one row per reference event)."""
 
@@ -254,7 +367,7 @@ class _Segments:
         self.goal = np.zeros((cap, nq))
         self.ramp_end = np.zeros(cap, dtype=np.int64)
         self.ramping = np.zeros(cap, dtype=np.bool_)
-        self.feasible = np.ones(cap, dtype=np.bool_)
+        self.feasible = np.full(cap, -1, dtype=np.int8)  # -1 unchecked, 0 no, 1 yes
 
     _FIELDS = ("tick", "z", "r", "s", "goal", "ramp_end", "ramping", "feasible")
 
@@ -294,10 +407,7 @@ class FastPredictor:
         self._pow = _powers(config.gains, config.dt)
         self._gains = config.gains
         self._vmax = np.array(self.arm.limits.velocity)
-        self.schedule = _Schedule()
-        self._sched_version = -1
-        self._sched_ticks = np.zeros(0, dtype=np.int64)
-        self._sched_goals = np.zeros((0, self.arm.nq))
+        self.schedule = _Schedule(self.arm.nq)
         self._seg = _Segments(self.arm.nq)
         self._next_sp = 0
         self._dev_tick = 0
@@ -323,19 +433,51 @@ class FastPredictor:
 
     def add_setpoints(self, items: Iterable[tuple[Hashable, float, npt.ArrayLike]]) -> None:
         """Several setpoints ``(key, t_e, q)`` at once (one invalidation)."""
-        first: int | None = None
-        for key, t_e, q in items:
-            qa = self.arm.check_q(q, "setpoint")
-            tick = self.schedule.add(key, int(np.ceil(t_e / self.dt - 1e-9)), _frozen(qa))
-            if tick is not None and (first is None or tick < first):
-                first = tick
+        rows = list(items)
+        if not rows:
+            return
+        keys = [r[0] for r in rows]
+        goals = np.array([np.asarray(r[2], dtype=np.float64) for r in rows])
+        if goals.ndim != 2 or goals.shape[1] != self.arm.nq or not np.isfinite(goals).all():
+            for _, _, q in rows:
+                self.arm.check_q(q, "setpoint")  # raises with the offending vector
+        ticks = np.ceil(np.array([r[1] for r in rows]) / self.dt - 1e-9).astype(np.int64)
+        first = self.schedule.extend(keys, ticks, goals)
         if first is not None:
             self._invalidate(first)
+
+    def replace_setpoints(
+        self, rows: Iterable[tuple[Hashable, Hashable, float, npt.ArrayLike]]
+    ) -> None:
+        """Several :meth:`replace_setpoint` at once (one invalidation)."""
+        first: int | None = None
+        for old, new, t_e, q in rows:
+            qa = np.asarray(q, dtype=np.float64)
+            if qa.shape != (self.arm.nq,) or not np.isfinite(qa).all():
+                self.arm.check_q(qa, "setpoint")
+            tick = int(np.ceil(t_e / self.dt - 1e-9))
+            if not self.schedule.replace(old, new, tick, qa):
+                self.schedule.remove(old)
+                if self.schedule.add(new, tick, _frozen(qa)) is None:
+                    continue
+            first = tick if first is None else min(first, tick)
+        if first is not None:
+            self._invalidate(first)
+
+    def replace_setpoint(self, old: Hashable, new: Hashable, t_e: float, q: npt.ArrayLike) -> None:
+        """Replace setpoint ``old`` by ``new`` (e.g. own guess -> fused command), same tick."""
+        qa = self.arm.check_q(q, "setpoint")
+        tick = int(np.ceil(t_e / self.dt - 1e-9))
+        if self.schedule.replace(old, new, tick, qa):
+            self._invalidate(tick)
+        else:
+            self.remove_setpoint(old)
+            self.add_setpoint(new, t_e, qa)
 
     def clear_after(self, t: float) -> int:
         """Forget every setpoint due after ``t`` (a permission ended); returns how many."""
         tick = int(np.ceil(t / self.dt - 1e-9))
-        gone = [it[2] for it in self.schedule.items if it[0] > tick]
+        gone = self.schedule.keys_after(tick)
         for key in gone:
             self.schedule.remove(key)
         if gone:
@@ -358,16 +500,12 @@ class FastPredictor:
         if seg.n and seg.tick[0] <= k:
             self._extend(k)
             i = seg.index(k)
-            r = seg.r[i] + seg.s[i] * ((k - seg.tick[i]) * self.dt)
-            ramp_end = self.tick_of(m.t_ramp_end)
-            same = (
-                np.allclose(r, m.q_ref, rtol=0, atol=1e-9)
-                and np.allclose(seg.s[i], m.dq_ref, rtol=0, atol=1e-9)
-                and np.allclose(seg.goal[i], m.q_goal, rtol=0, atol=1e-12)
-                and (seg.ramp_end[i] == ramp_end or (not seg.ramping[i] and ramp_end <= k))
-            )
+            same = _anchor_kernel(
+                seg.tick, seg.z, seg.r, seg.s, seg.goal, seg.ramp_end, seg.ramping, i, k, self.dt,
+                m.q, m.dq, m.q_ref, m.dq_ref, m.q_goal, m.w, self.tick_of(m.t_ramp_end),
+                self._pow.table, self._pow.span, self._dev,
+            )  # fmt: skip
             if same:
-                self._dev = self._z_of(m) - self._pow(k - int(seg.tick[i])) @ seg.z[i]
                 self._dev_tick = k
                 if i > 256:  # older segments can never be asked for again
                     seg.drop_before(i)
@@ -376,9 +514,21 @@ class FastPredictor:
 
     # -- outputs -------------------------------------------------------------
     def state_at(self, t: float) -> tuple[FloatArray, FloatArray]:
-        """Predicted ``(q, dq)`` at time ``t`` (>= the last measurement)."""
-        p = self.predict(np.array([t]))
-        return p.q[0], p.dq[0]
+        """Predicted ``(q, dq)`` at time ``t`` (>= the last measurement); linear shortcut."""
+        if self._last is None:
+            raise ConfigError("no measured state yet: call update() first")
+        k = round(t / self.dt)
+        if k < self._dev_tick:
+            raise ConfigError(
+                f"cannot predict at t={t:.3f} s, before the last measurement "
+                f"t_m={self._dev_tick * self.dt:.3f} s"
+            )
+        self._extend(k)
+        seg = self._seg
+        q, dq = np.empty(self.arm.nq), np.empty(self.arm.nq)
+        _eval_kernel(seg.tick, seg.z, seg.r, seg.s, seg.index(k), k, self.dt, self._dev,
+                     self._dev_tick, self._pow.table, self._pow.span, q, dq)  # fmt: skip
+        return q, dq
 
     def predict(self, times: npt.ArrayLike, *, fallback: bool = False) -> Prediction:
         """Predicted states at ``times`` (each >= the last measurement time).
@@ -400,11 +550,13 @@ class FastPredictor:
         self._extend(k_max)
         seg = self._seg
         lo, hi = seg.index(self._dev_tick), seg.index(k_max)
-        linear = bool(seg.feasible[lo : hi + 1].all())
+        self._check(lo, hi + 1)
+        linear = bool((seg.feasible[lo : hi + 1] == 1).all())
         if not linear and fallback:
             self.fallbacks += 1
             ref = ReferencePredictor(self.config)
-            return ref.predict(self._last, self._schedule_items(), ts)
+            items = list(zip((self.schedule.ticks * self.dt).tolist(), self.schedule.goals, strict=True))
+            return ref.predict(self._last, items, ts)
         idx = np.searchsorted(seg.tick[: seg.n], ticks, side="right") - 1
         steps = ticks - seg.tick[idx]
         z = np.einsum("nij,njk->nik", self._pow.many(steps), seg.z[idx])
@@ -423,24 +575,11 @@ class FastPredictor:
 
     def last_setpoint_time(self) -> float | None:
         """[s] execution time of the latest known setpoint."""
-        return self.schedule.items[-1][0] * self.dt if len(self.schedule) else None
+        return float(self.schedule.ticks[-1]) * self.dt if len(self.schedule) else None
 
     # -- internals -----------------------------------------------------------
-    def _schedule_items(self) -> list[tuple[float, FloatArray]]:
-        return [(tick * self.dt, q) for tick, _, _, q in self.schedule.items]
-
     def _z_of(self, m: Measurement) -> FloatArray:
         return np.stack([m.q - m.q_ref, m.dq - m.dq_ref, m.w])
-
-    def _sched_arrays(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
-        if self._sched_version != self.schedule.version:
-            items = self.schedule.items
-            self._sched_ticks = np.array([it[0] for it in items], dtype=np.int64)
-            self._sched_goals = (
-                np.stack([it[3] for it in items]) if items else np.zeros((0, self.arm.nq))
-            )
-            self._sched_version = self.schedule.version
-        return self._sched_ticks, self._sched_goals
 
     def _rebuild(self, m: Measurement) -> None:
         k = self.tick_of(m.t_m)
@@ -453,7 +592,7 @@ class FastPredictor:
         seg.r[0], seg.s[0], seg.goal[0] = m.q_ref, m.dq_ref, m.q_goal
         seg.ramp_end[0] = ramp_end
         seg.ramping[0] = ramp_end > k
-        self._check(0, 1)
+        seg.feasible[0] = -1
         self._next_sp = self.schedule.first_after(k)
         self._dev = np.zeros((3, self.arm.nq))
         self._dev_tick = k
@@ -472,8 +611,14 @@ class FastPredictor:
 
     def _extend(self, k_target: int) -> None:
         """Build segments until the one containing ``k_target`` is known."""
-        ticks, goals = self._sched_arrays()
         seg = self._seg
+        last = seg.n - 1
+        sched = self.schedule
+        nxt = int(sched.ticks[self._next_sp]) if self._next_sp < len(sched) else None
+        due = [t for t in (nxt, seg.ramp_end[last] if seg.ramping[last] else None) if t is not None]
+        if not due or min(due) > k_target:
+            return  # no event before k_target: the last segment already covers it
+        ticks, goals = sched.ticks, sched.goals
         while True:
             n0 = seg.n
             seg.n, self._next_sp = _extend_kernel(
@@ -481,28 +626,32 @@ class FastPredictor:
                 self._next_sp, ticks, goals, self._vmax, self.config.period_ticks, self.dt,
                 k_target, self._pow.table, self._pow.span,
             )  # fmt: skip
-            self._check(n0, seg.n)
+            seg.feasible[n0 : seg.n] = -1
             if seg.n < seg.tick.shape[0]:
                 return
             seg.grow()
 
     def _check(self, lo: int, hi: int) -> None:
+        """Torque and joint-limit feasibility of segments ``lo..hi-1`` not yet checked."""
         seg = self._seg
+        todo = lo + np.flatnonzero(seg.feasible[lo:hi] < 0)
+        if not todo.size:
+            return
         if not self.check_limits:
-            seg.feasible[lo:hi] = True
+            seg.feasible[todo] = 1
             return
         g, lim, nom = self._gains, self.arm.limits, self.nominal
-        z = seg.z[lo:hi]
-        q = seg.r[lo:hi] + z[:, 0]
-        v = seg.s[lo:hi] + z[:, 1]
+        z = seg.z[todo]
+        q = seg.r[todo] + z[:, 0]
+        v = seg.s[todo] + z[:, 1]
         a = -g.kp * z[:, 0] - g.kd * z[:, 1] + g.ki * z[:, 2]
         tau = np.empty_like(q)
-        for i in range(hi - lo):
+        for i in range(todo.size):
             tau[i] = pin.rnea(nom.model, self._data, q[i], v[i], a[i])
         tau += nom.viscous * v + nom.coulomb * np.tanh(v / ctl.COULOMB_EPS)
         ok = (np.abs(tau) <= lim.effort).all(axis=1)
         ok &= ((q >= lim.lower) & (q <= lim.upper)).all(axis=1)
-        seg.feasible[lo:hi] = ok
+        seg.feasible[todo] = ok
 
 
 class ReferencePredictor:

@@ -73,7 +73,8 @@ class VirtualRun:
     """One scenario in virtual time."""
 
     def __init__(self, scenario: Scenario, *, duration_s: float | None = None,
-                 seed: int | None = None, event_log: bool = False) -> None:  # fmt: skip
+                 seed: int | None = None, event_log: bool = False,
+                 record_period_s: float = 0.2) -> None:  # fmt: skip
         self.scenario = sc = scenario if duration_s is None else scenario.with_duration(duration_s)
         self.seed = sc.seed if seed is None else seed
         self.duration_s = sc.duration_s
@@ -116,7 +117,8 @@ class VirtualRun:
                                 for st in sc.subtasks], starts)  # fmt: skip
         self.stats = RunStats()
         self.log: list[tuple[float, str, str, str]] | None = [] if event_log else None
-        self._sample_dt = m.sample_period_s
+        # Recording grid: a multiple of the downlink period (truth is kept per sample).
+        self._sample_dt = m.sample_period_s * max(1, round(record_period_s / m.sample_period_s))
         self._next_delay_sample = 0.0
         self._truth_hist: dict[str, dict[int, np.ndarray]] = {g: {} for g in self.remotes}
         # Paper-style error: prediction for t_m held when the measurement of t_m arrived.
@@ -181,7 +183,8 @@ class VirtualRun:
             samples[cid] = ConsoleSample(obj, c.predicted_now(now), None if last is None else
                                          np.asarray(last.q), c.predicted_now(now, shadow=True))  # fmt: skip
             for o, t_m, q_pred in c.arrivals:
-                q_true = self._truth_hist[o].get(round(t_m / self._sample_dt))
+                kf = t_m / self._sample_dt
+                q_true = self._truth_hist[o].get(round(kf)) if abs(kf - round(kf)) < 1e-6 else None
                 if q_true is not None:
                     e = q_pred - q_true
                     self.arrival_err[cid].append((t_m, float(e.mean()), float(np.abs(e).mean())))

@@ -99,7 +99,7 @@ class RemoteSite:
         """The measured state now (noisy q, dq; exact controller state)."""
         m = self.plant.measure()
         last = self.executor.active
-        return StateSample(
+        return StateSample.model_construct(  # from the plant's finite arrays
             object_id=self.id, t_m=m.t_m, q=m.q.tolist(), dq=m.dq.tolist(), q_ref=m.q_ref.tolist(),
             dq_ref=m.dq_ref.tolist(), q_goal=m.q_goal.tolist(), t_ramp_end=m.t_ramp_end,
             w=m.w.tolist(), last_seq_id=last.seq_id if last else None,

@@ -1,0 +1,7 @@
+"""The live mediation server: the sans-IO parties on the wall clock, over HTTP and WebSockets.
+
+``create_app(settings, clock)`` (:mod:`server.live.app`) builds the FastAPI app;
+:mod:`server.live.engine` drives the node and the remote sites and emulates the
+links; :mod:`server.live.sessionlog` is the crash-safe session log;
+:mod:`server.live.client` runs a scripted console over the network.
+"""

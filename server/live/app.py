@@ -1,0 +1,241 @@
+"""``create_app(settings, clock)``: the live mediation server as a FastAPI app.
+
+The lifespan (no import-time globals) loads the scenario, opens the session log
+(resuming it if it has runs: the session time continues after the last logged
+time, permissions start empty, each arm starts holding at its last logged
+state), creates or reuses the operator tokens, builds the
+:class:`~server.live.engine.LiveEngine` and, on a real-time clock, starts the one
+driver task that pumps it when its earliest item is due.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import sys
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from mmteleop.clock import Clock, WallClock, is_realtime
+from mmteleop.errors import ConfigError, MessageError
+from scenarios.config import load_scenario, resolve_scenario
+from server.live.auth import AuthError, TokenStore, token_hash
+from server.live.engine import LiveEngine
+from server.live.guard import IngressError
+from server.live.routes import auth, control, health, session, timesync, ws
+from server.live.sessionlog import SessionLog
+from server.live.settings import Settings
+from server.live.state import LiveState
+
+
+async def drive(state: LiveState) -> None:
+    """Pump the engine whenever its earliest item is due (one task for everything)."""
+    loop = asyncio.get_running_loop()
+    eng = state.engine
+
+    def on_schedule(t: float) -> None:
+        if t < state.wake_at and state.wake is not None and not state.wake.done():
+            state.wake.set_result(None)
+
+    eng.on_schedule = on_schedule
+    try:
+        while True:
+            eng.pump(state.now())
+            delay = eng.next_due() - state.now()
+            if delay <= 0:
+                await asyncio.sleep(0)
+                continue
+            fut: asyncio.Future[None] = loop.create_future()
+            state.wake, state.wake_at = fut, eng.next_due()
+            handle = loop.call_later(min(delay, 1.0), _resolve, fut)
+            try:
+                await fut
+            finally:
+                handle.cancel()
+                state.wake, state.wake_at = None, math.inf
+    finally:
+        eng.on_schedule = None
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+def build_state(settings: Settings, clock: Clock) -> LiveState:
+    """Everything a server run needs (the lifespan's work, callable from tests)."""
+    scenario = load_scenario(resolve_scenario(settings.scenario))
+    log = SessionLog(settings.log_path, settings.log_synchronous)
+    offset, resume = 0.0, None
+    if log.resumed:
+        if log.get("scenario") not in (None, scenario.name):
+            raise ConfigError(
+                f"{settings.log_path} is a log of scenario {log.get('scenario')!r}, "
+                f"not {scenario.name!r}; use another --log"
+            )
+        last = log.last_time() or 0.0
+        offset = max(0.0, last + 1e-3 - clock.now)
+        resume = log.last_samples()
+    log.set("scenario", scenario.name)
+    t0 = clock.now + offset
+    engine = LiveEngine(
+        scenario,
+        log,
+        emulate=settings.emulate_delays,
+        lease_s=settings.lease_s,
+        seed=settings.seed,
+        t0=t0,
+        resume=resume,
+        plant_step_s=settings.plant_step_s,
+        lag_warn_s=settings.lag_warn_s,
+    )
+    token_file = settings.resolved_token_file()
+    reuse = None
+    if log.resumed:  # same session: keep the tokens the launcher already has
+        old = TokenStore.read(token_file)
+        hashes = log.get("token_hashes")
+        if old and hashes and {n: token_hash(t) for n, t in old.items()} == json.loads(hashes):
+            reuse = old
+    tokens = TokenStore.create(
+        scenario.console_ids, list(settings.observers), dict(settings.tokens), reuse
+    )
+    tokens.write(token_file)
+    log.set("token_hashes", json.dumps(tokens.hashes()))
+    kind = "resume" if log.resumed else "start"
+    log.append(
+        t0,
+        "event",
+        kind=kind,
+        body={
+            "run": log.run,
+            "scenario": scenario.name,
+            "emulate_delays": settings.emulate_delays,
+            "resumed_arms": sorted(resume or {}),
+        },
+    )
+    log.flush()
+    return LiveState(settings, scenario, clock, offset, log, engine, tokens)
+
+
+class BodyLimit:
+    """Refuse request bodies larger than ``limit`` bytes with 413 (by Content-Length)."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            length = dict(scope["headers"]).get(b"content-length")
+            if length is not None and length.isdigit() and int(length) > self.limit:
+                resp = JSONResponse(
+                    {
+                        "code": "too_large",
+                        "detail": f"body of {int(length)} bytes; the limit is {self.limit}",
+                    },
+                    status_code=413,
+                )
+                await resp(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
+class OriginCheck:
+    """Refuse HTTP requests whose ``Origin`` is not on the allowlist (403)."""
+
+    def __init__(self, app: ASGIApp, allowed: list[str]) -> None:
+        self.app = app
+        self.allowed = set(allowed)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            origin = dict(scope["headers"]).get(b"origin")
+            if origin is not None and origin.decode("latin-1") not in self.allowed:
+                resp = JSONResponse(
+                    {"code": "origin", "detail": f"origin {origin.decode()!r} is not allowed"},
+                    status_code=403,
+                )
+                await resp(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
+def create_app(settings: Settings | None = None, clock: Clock | None = None) -> FastAPI:
+    """The live server app. ``clock`` defaults to a :class:`WallClock` (real time)."""
+    settings = settings or Settings()
+    clock = clock or WallClock()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        state = build_state(settings, clock)
+        app.state.live = state
+        if is_realtime(clock):
+            state.driver = asyncio.create_task(drive(state), name="mmteleop-engine")
+        try:
+            yield
+        finally:
+            for conn in list(state.closers.values()):
+                conn.close(1001)
+            if state.driver is not None:
+                state.driver.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await state.driver
+            state.log.append(state.now(), "event", kind="stop", body={"run": state.log.run})
+            state.log.close()
+
+    app = FastAPI(
+        title="mmteleop live mediation server",
+        version="1",
+        lifespan=lifespan,
+        description="Shared teleoperation under large delays: the mediation node and the "
+        "simulated arms on the wall clock. Authenticate with 'Authorization: Bearer <token>'; "
+        "WebSocket /ws: first frame {'type': 'auth', 'token' | 'ticket': ...}.",
+    )
+    for r in (
+        health.router,
+        session.router,
+        auth.router,
+        timesync.router,
+        control.router,
+        control.safety,
+        ws.router,
+    ):
+        app.include_router(r)
+    app.add_middleware(
+        CORSMiddleware,
+        allow_origins=list(settings.allowed_origins),
+        allow_methods=["GET", "POST"],
+        allow_headers=["Authorization", "Content-Type"],
+    )
+    app.add_middleware(OriginCheck, allowed=list(settings.allowed_origins))
+    app.add_middleware(BodyLimit, limit=settings.body_max_bytes)
+
+    @app.exception_handler(AuthError)
+    async def _auth(_: Request, err: AuthError) -> JSONResponse:
+        headers = {"WWW-Authenticate": "Bearer"} if err.status == 401 else None
+        return JSONResponse({"code": err.code, "detail": err.detail}, err.status, headers=headers)
+
+    @app.exception_handler(IngressError)
+    async def _ingress(_: Request, err: IngressError) -> JSONResponse:
+        body = {"code": err.code, "detail": err.detail, "field": err.field}
+        return JSONResponse(body, err.status)
+
+    @app.exception_handler(MessageError)
+    async def _message(_: Request, err: MessageError) -> JSONResponse:
+        return JSONResponse({"code": "malformed", "detail": str(err), "field": err.field}, 422)
+
+    return app
+
+
+def print_tokens(state: LiveState) -> None:
+    """Print the operator tokens and where they are stored (for the launcher)."""
+    print(f"tokens written to {state.settings.resolved_token_file()}", file=sys.stderr)
+    for name, tok in state.tokens.by_name().items():
+        print(f"  {name}: {tok}", file=sys.stderr)

@@ -1,0 +1,52 @@
+"""FastAPI dependencies as ``Annotated`` aliases: the server state and the caller."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Header, Request
+
+from server.live.auth import AuthError, Principal
+from server.live.state import LiveState
+
+
+def get_state(request: Request) -> LiveState:
+    """The running server's state."""
+    state: LiveState = request.app.state.live
+    return state
+
+
+StateDep = Annotated[LiveState, Depends(get_state)]
+
+
+def get_principal(
+    state: StateDep,
+    authorization: Annotated[str | None, Header(description="Bearer <operator token>")] = None,
+) -> Principal:
+    """The caller from ``Authorization: Bearer <token>``; 401 missing/unknown, 429 flooding."""
+    token = None
+    if authorization:
+        scheme, _, value = authorization.partition(" ")
+        if scheme.lower() != "bearer" or not value.strip():
+            raise AuthError(401, "bad_scheme", "use 'Authorization: Bearer <token>'")
+        token = value.strip()
+    p = state.tokens.check(token)
+    if not state.limiter(p).allow(state.now()):
+        raise AuthError(
+            429,
+            "rate_limited",
+            f"{p.name} is over {state.settings.rate_limit_per_s:g} requests per second",
+        )
+    return p
+
+
+PrincipalDep = Annotated[Principal, Depends(get_principal)]
+
+
+def get_operator(p: PrincipalDep) -> Principal:
+    """The caller, who must be an operator (403 for observers)."""
+    p.require_console()
+    return p
+
+
+OperatorDep = Annotated[Principal, Depends(get_operator)]

@@ -1,0 +1,511 @@
+"""The live runtime: the node and the remote sites on a clock, links emulated, consoles on sockets.
+
+Theory of operation
+-------------------
+The engine hosts the sans-IO parties of the server side (the mediation node ``S``
+and one :class:`~server.remote.RemoteSite` per object) exactly as
+:class:`scenarios.runner.VirtualRun` does, and stands in for the network between
+every pair of parties. The consoles are remote: their messages come in through
+:meth:`LiveEngine.ingress` (WebSocket or REST), and messages for them go out
+through a *sink* registered by their socket (:meth:`connect`).
+
+One scheduler: a heap of ``(t_due, seq, item)``. Items are
+
+* deliveries: a message ``src -> dst`` due at ``t_send + delay`` where the delay
+  comes from the scenario's emulated link ``(src, dst)`` (:class:`LinkTable`; lost
+  or duplicated as the link says); zero when emulation is off. Console <->
+  console messages (shared intent, roles, auxiliary commands, probes) are relayed
+  the same way with that pair's delay;
+* party timers at each party's ``next_timer()`` (a stale one is skipped);
+* plant steps every ``plant_step_s``, so the arms stay in step with the clock.
+
+:meth:`pump` processes every item due at or before ``now`` in time order, each at
+its own due time (so emulated delays are exact in every stamp), records how late
+it ran (lag), and flushes the session log. The asyncio driver in
+:mod:`server.live.app` calls it when the earliest item is due; tests call it
+after moving a virtual clock.
+
+What the engine adds around the protocol objects (without changing them):
+
+* a (re)connecting console is sent the current :class:`GroupTable` from ``S`` (the
+  node sends it only at sub-task switches);
+* e-stop: latched on every arm at once (the server hosts the arms: a local,
+  undelayed safety channel), every socket told who pressed it; operation
+  requests reaching ``S`` while latched are denied (``estopped``); only
+  :meth:`reset` clears it;
+* the roles each primary announces are remembered (observers may not command).
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from mmteleop.errors import MMTeleopError
+from mmteleop.messages import (
+    BaseMessage,
+    Deny,
+    DenyReason,
+    GroupKind,
+    GroupRoles,
+    OperationRequest,
+    StateSample,
+    encode,
+)
+from scenarios.config import Scenario
+from server.delays import make_estimator
+from server.links import LinkTable
+from server.live import frames
+from server.live.sessionlog import SessionLog
+from server.node import NODE_ID, MediationNode, NodeConfig
+from server.remote import RemoteSite
+
+Sink = Callable[[str], None]
+"""Writes one text frame to a console's socket (non-blocking)."""
+
+_EPS = 1e-9
+
+
+class _Kind(Enum):
+    DELIVER = 0
+    TIMER = 1
+    STEP = 2
+
+
+@dataclass(frozen=True)
+class _Delivery:
+    src: str
+    dst: str
+    msg: BaseMessage
+    text: str  # the message's JSON, encoded once
+    t_sent: float
+
+
+@dataclass(frozen=True)
+class Estop:
+    """A latched emergency stop."""
+
+    by: str
+    t: float
+    reason: str = ""
+
+
+@dataclass
+class LagStats:
+    """How late the engine ran items (processing time minus due time) [s]."""
+
+    items: int = 0
+    late: int = 0  # items later than ``warn_s``
+    max_s: float = 0.0
+    last_s: float = 0.0
+    recent: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+
+    def add(self, lag_s: float, warn_s: float) -> None:
+        self.items += 1
+        self.last_s = lag_s
+        self.recent.append(lag_s)
+        self.max_s = max(self.max_s, lag_s)
+        if lag_s > warn_s:
+            self.late += 1
+
+    def summary(self) -> dict[str, float | int]:
+        """Counts and p50/p99/max of the recent lags [s]."""
+        arr = np.asarray(self.recent) if self.recent else np.zeros(1)
+        return {
+            "items": self.items,
+            "late": self.late,
+            "max_s": self.max_s,
+            "p50_s": float(np.percentile(arr, 50)),
+            "p99_s": float(np.percentile(arr, 99)),
+            "last_s": self.last_s,
+        }
+
+
+class LiveEngine:
+    """Node + remote sites + emulated links, driven by whoever owns the clock.
+
+    Args:
+        scenario: the scenario (parties, links, schedule, method settings).
+        log: the session log.
+        emulate: apply the links' emulated delays (False: deliver at once).
+        lease_s: permission lease [s] (default: the scenario's).
+        seed: link seed (default: the scenario's).
+        t0: session time at start [s] (a resumed session continues).
+        resume: latest logged state sample per object; the arms start there.
+        plant_step_s: plant stepping period [s].
+        lag_warn_s: lags above this are counted and logged [s].
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        log: SessionLog,
+        *,
+        emulate: bool = True,
+        lease_s: float | None = None,
+        seed: int | None = None,
+        t0: float = 0.0,
+        resume: dict[str, dict[str, Any]] | None = None,
+        plant_step_s: float = 0.01,
+        lag_warn_s: float = 0.02,
+    ) -> None:
+        self.scenario = sc = scenario
+        m = sc.method
+        self.log = log
+        self.emulate = emulate
+        self.console_ids = sc.console_ids
+        policy = str(m.estimator)
+        estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
+        cfg = NodeConfig(
+            lease_s=lease_s or m.lease_s, probe_period_s=m.probe_period_s, arbitrate_mm_ss=True
+        )
+        self.node = MediationNode(
+            sc.console_ids, sc.object_ids, sc.schedule(), cfg, estimator=estimator
+        )
+        resume = resume or {}
+        self.remotes: dict[str, RemoteSite] = {}
+        for g in sc.object_ids:
+            q0 = resume.get(g, {}).get("q")
+            self.remotes[g] = RemoteSite(
+                g,
+                sc.plant_config(g),
+                sc.console_ids,
+                sample_period_s=m.sample_period_s,
+                q0=q0,
+                t0=t0,
+            )
+        self.parties: dict[str, Any] = {NODE_ID: self.node, **self.remotes}
+        self.links = LinkTable.from_config(
+            sc.link_config(), seed=sc.seed if seed is None else seed, t0_s=t0
+        )
+        self.t = t0
+        self.t0 = t0
+        self.plant_step_s = plant_step_s
+        self.lag_warn_s = lag_warn_s
+        self.lag = LagStats()
+        self.sinks: dict[str, Sink] = {}
+        self.viewers: dict[int, Sink] = {}
+        self.roles: dict[str, GroupRoles] = {}
+        self.estop: Estop | None = None
+        self.released_at: dict[str, float] = {}
+        self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
+        self.on_schedule: Callable[[float], None] | None = None  # the driver's wake-up
+        self._heap: list[tuple[float, int, _Kind, Any]] = []
+        self._seq = 0
+        self._timer_at: dict[str, float] = {}
+        self._node_log_seen = 0
+        self._last_sample: dict[str, int] = {}
+        self._lag_logged = -math.inf
+        for pid in self.parties:
+            self._arm_timer(pid)
+        self._push(t0 + plant_step_s, _Kind.STEP, None)
+
+    # -- scheduling ---------------------------------------------------------------------
+    def _push(self, t: float, kind: _Kind, item: Any) -> None:
+        self._seq += 1
+        heapq.heappush(self._heap, (t, self._seq, kind, item))
+        if self.on_schedule is not None:
+            self.on_schedule(t)
+
+    def next_due(self) -> float:
+        """Time of the earliest scheduled item [s] (inf if none)."""
+        return self._heap[0][0] if self._heap else math.inf
+
+    def _arm_timer(self, pid: str) -> None:
+        t = self.parties[pid].next_timer()
+        if t is None or not math.isfinite(t):
+            return
+        t = max(t, self.t)
+        if t < self._timer_at.get(pid, math.inf) - _EPS:
+            self._timer_at[pid] = t
+            self._push(t, _Kind.TIMER, pid)
+
+    def _transmit(self, src: str, dst: str, msg: BaseMessage, text: str, t: float) -> list[float]:
+        times = [max(td, t) for td in self.links.transmit(src, dst, t)] if self.emulate else [t]
+        if not times:
+            self.counts["lost"] += 1
+            self.log.append(
+                t, "event", src=src, dst=dst, kind="lost", body={"kind": frames.kind_of(msg)}
+            )
+        for td in times:
+            self._push(td, _Kind.DELIVER, _Delivery(src, dst, msg, text, t))
+        return times
+
+    # -- the pump ---------------------------------------------------------------------------
+    def pump(self, now: float) -> int:
+        """Process everything due at or before ``now`` [s]; returns how many items ran."""
+        n = 0
+        while self._heap and self._heap[0][0] <= now:
+            t_due, _, kind, item = heapq.heappop(self._heap)
+            t = max(t_due, self.t)
+            self.t = t
+            lag = now - t_due
+            self.lag.add(lag, self.lag_warn_s)
+            if lag > self.lag_warn_s and now - self._lag_logged > 1.0:
+                self._lag_logged = now
+                self.log.append(now, "event", kind="lag", body={"lag_s": lag, "due": t_due})
+            if kind is _Kind.DELIVER:
+                self._deliver(item, t)
+            elif kind is _Kind.TIMER:
+                if abs(self._timer_at.get(item, math.inf) - t_due) <= _EPS:
+                    del self._timer_at[item]
+                    self._route(item, self.parties[item].on_timer(t), t)
+                    self._arm_timer(item)
+            else:
+                for g, r in self.remotes.items():
+                    self._route(g, r._run_to(t), t)
+                self._push(t_due + self.plant_step_s, _Kind.STEP, None)
+            n += 1
+        self.t = max(self.t, now)
+        self.log.flush()
+        return n
+
+    def _deliver(self, d: _Delivery, t: float) -> None:
+        if d.dst in self.parties:
+            party = self.parties[d.dst]
+            if d.dst == NODE_ID and self.estop is not None and isinstance(d.msg, OperationRequest):
+                deny = Deny(
+                    console_id=d.msg.console_id,
+                    group_id=d.msg.group_id,
+                    reason=DenyReason.ESTOPPED,
+                    t_s=t,
+                    detail=f"e-stop latched by {self.estop.by}; reset first",
+                )
+                self._route(NODE_ID, [(d.src, deny)], t)
+                return
+            self._route(d.dst, party.handle(d.msg, d.src, t), t)
+            self._arm_timer(d.dst)
+            return
+        sink = self.sinks.get(d.dst)
+        sample = isinstance(d.msg, StateSample)
+        if sink is None:
+            self.counts["dropped"] += 1
+            self.log.append(
+                t,
+                "drop",
+                src=d.src,
+                dst=d.dst,
+                kind=frames.kind_of(d.msg),
+                body=None if sample else d.text,
+                t_due=t,
+            )
+            return
+        self.counts["out"] += 1
+        self.log.append(
+            t,
+            "out",
+            src=d.src,
+            dst=d.dst,
+            kind=frames.kind_of(d.msg),
+            body=None if sample else d.text,
+            t_due=t,
+        )
+        sink(frames.deliver(d.src, d.text, d.t_sent, t))
+
+    def _route(self, src: str, outs: list[tuple[str, BaseMessage]], t: float) -> None:
+        """Send what a hosted party returned, over the emulated links."""
+        cache: dict[int, str] = {}
+        for dst, msg in outs:
+            if dst not in self.parties and dst not in self.console_ids:
+                continue
+            key = id(msg)
+            text = cache.get(key)
+            if text is None:
+                text = cache[key] = encode(msg)
+            self.counts["emitted"] += 1
+            if isinstance(msg, StateSample):
+                if self._last_sample.get(src) != key:
+                    self._last_sample[src] = key
+                    self.log.append(t, "sample", src=src, kind=frames.kind_of(msg), body=text)
+            else:
+                self.log.append(t, "emit", src=src, dst=dst, kind=frames.kind_of(msg), body=text)
+            self._transmit(src, dst, msg, text, t)
+        if src == NODE_ID:
+            self._tail_node_log()
+
+    def _tail_node_log(self) -> None:
+        for t, event, detail in self.node.log[self._node_log_seen :]:
+            self.log.append(t, "event", src=NODE_ID, kind=event, body={"detail": detail})
+            if event == "released":
+                self.released_at[detail.split()[0]] = t
+        self._node_log_seen = len(self.node.log)
+
+    # -- consoles -----------------------------------------------------------------------------
+    def ingress(self, console: str, dst: str, msg: BaseMessage, now: float) -> float | None:
+        """A checked message from ``console`` for ``dst`` at ``now``; returns the first due time.
+
+        The caller has run :func:`server.live.guard.check`. The message is logged
+        (committed) before this returns.
+        """
+        self.pump(now)
+        text = encode(msg)
+        self.counts["in"] += 1
+        self.log.append(now, "in", src=console, dst=dst, kind=frames.kind_of(msg), body=text)
+        if isinstance(msg, GroupRoles):
+            self.roles[msg.group_id] = msg
+        times = self._transmit(console, dst, msg, text, now)
+        self.pump(now)
+        return min(times) if times else None
+
+    def reject(self, who: str, now: float, code: str, detail: str, raw: str | None = None) -> None:
+        """Log refused input (committed at once)."""
+        body = {"code": code, "detail": detail, "raw": None if raw is None else raw[:2000]}
+        self.log.append(now, "reject", src=who, kind=code, body=body)
+        self.log.flush()
+
+    def connect(self, console: str, sink: Sink, now: float) -> bool:
+        """Register ``console``'s socket; returns True if it replaced an older one."""
+        self.pump(now)
+        replaced = console in self.sinks
+        self.sinks[console] = sink
+        self.log.append(now, "event", src=console, kind="connect", body={"replaced": replaced})
+        if self.node.table is not None:
+            self._route(NODE_ID, [(console, self.node.table)], now)
+        if self.estop is not None:
+            sink(json.dumps(self._estop_notice()))
+        self.pump(now)
+        return replaced
+
+    def disconnect(self, console: str, sink: Sink, now: float) -> None:
+        """Forget ``console``'s socket (if it is still this one); the lease runs on."""
+        if self.sinks.get(console) is sink:
+            del self.sinks[console]
+            self.log.append(now, "event", src=console, kind="disconnect")
+            self.log.flush()
+
+    def add_viewer(self, key: int, sink: Sink | None) -> None:
+        """Register (or with None, remove) an observer's socket for notices."""
+        if sink is None:
+            self.viewers.pop(key, None)
+        else:
+            self.viewers[key] = sink
+
+    # -- queries used by the guard ----------------------------------------------------------------
+    def is_primary_of(self, console: str, other: str | None, group_id: str | None = None) -> bool:
+        """Whether ``console`` is the primary of the MM/SS group of ``other`` (or ``group_id``)."""
+        table = self.node.table
+        if table is None:
+            return False
+        grp = table.group_of_console(console)
+        if grp is None or grp.group_kind is not GroupKind.MM_SS or grp.primary != console:
+            return False
+        if group_id is not None and grp.group_id != group_id:
+            return False
+        return other is None or other in grp.consoles
+
+    def may_command(self, console: str, object_id: str, now: float) -> bool:
+        """Whether ``console`` holds (or just held) a grant covering ``object_id``.
+
+        A release leaves the node ahead of its notice; commands sent before the
+        notice could arrive (within the node -> console delay bound) are left to
+        the arm, which refuses them on arrival with the reason.
+        """
+        table = self.node.table
+        if table is None:
+            return False
+        grp = table.group_of_console(console)
+        if grp is None or object_id not in grp.objects:
+            return False
+        if self.node.zeta()["o"].get(console):
+            return True
+        t_rel = self.released_at.get(console)
+        if t_rel is None:
+            return False
+        hi = self.links.spec(NODE_ID, console).bounds_s[1] if self.emulate else 0.0
+        return now - t_rel <= min(hi, 5.0) + 0.5
+
+    # -- safety -----------------------------------------------------------------------------------
+    def _estop_notice(self) -> dict[str, Any]:
+        e = self.estop
+        assert e is not None
+        return {
+            "type": "notice",
+            "event": "estop",
+            "by": e.by,
+            "t": e.t,
+            "reason": e.reason,
+            "detail": f"e-stop latched by {e.by}: every arm holds; reset to restart",
+        }
+
+    def _broadcast(self, frame: dict[str, Any]) -> None:
+        text = json.dumps(frame)
+        for sink in [*self.sinks.values(), *self.viewers.values()]:
+            sink(text)
+
+    def press_estop(self, by: str, now: float, reason: str = "") -> Estop:
+        """Latch the e-stop on every arm; every console and viewer is told who pressed it."""
+        self.pump(now)
+        if self.estop is None:
+            self.estop = Estop(by, now, reason)
+        for g, r in self.remotes.items():
+            self._route(g, r.estop(by, now), now)
+        self.log.append(
+            now, "event", src=by, kind="estop", body={"reason": reason, "latched_by": self.estop.by}
+        )
+        self.pump(now)
+        self._broadcast(self._estop_notice())
+        return self.estop
+
+    def reset(self, by: str, now: float) -> None:
+        """Clear a latched e-stop on every arm."""
+        if self.estop is None:
+            raise MMTeleopError("no e-stop is latched; nothing to reset")
+        self.pump(now)
+        was = self.estop
+        for r in self.remotes.values():
+            r.reset()
+        self.estop = None
+        self.log.append(now, "event", src=by, kind="reset", body={"estop_by": was.by})
+        self.log.flush()
+        self._broadcast(
+            {
+                "type": "notice",
+                "event": "reset",
+                "by": by,
+                "t": now,
+                "detail": f"e-stop by {was.by} cleared by {by}",
+            }
+        )
+
+    # -- state for the API ------------------------------------------------------------
+    def snapshot(self, now: float) -> dict[str, Any]:
+        """Session state: parties, groups, ζ, queues, delays, schedule, arms, faults."""
+        node = self.node
+        arms = {}
+        for g, r in self.remotes.items():
+            latest = node.sigma[g].latest
+            arms[g] = {
+                "estop_by": r.estop_by,
+                "permitted": sorted(r.permitted),
+                "accepted": r.accepted,
+                "rejected": len(r.rejections),
+                "t_sim": r.plant.tick * r.plant.config.dt,
+                "latest": None if latest is None else latest.model_dump(mode="json"),
+            }
+        return {
+            "t": now,
+            "consoles": self.console_ids,
+            "objects": list(self.remotes),
+            "node": NODE_ID,
+            "connected": sorted(self.sinks),
+            "subtask": node.subtask,
+            "groups": None if node.table is None else node.table.model_dump(mode="json"),
+            "roles": {k: v.model_dump(mode="json") for k, v in self.roles.items()},
+            "zeta": node.zeta(),
+            "queues": node.queues(),
+            "delays": node.delays.to_dict(now),
+            "schedule": node.schedule.model_dump(mode="json"),
+            "arms": arms,
+            "estop": None if self.estop is None else self.estop.__dict__,
+            "emulate_delays": self.emulate,
+            "counts": dict(self.counts),
+            "lag": self.lag.summary(),
+        }

@@ -1,0 +1,226 @@
+"""Ingress checks: what a console may send, refused before it touches any state.
+
+Rules (each refusal names the problem; nothing is scheduled or changed):
+
+=====================================  ======  =====================================
+input                                   status  code
+=====================================  ======  =====================================
+not JSON / wrong types / NaN, inf       422     ``malformed`` (field named)
+too large                               413     ``too_large``
+unknown destination or object           404     ``unknown_party``
+a kind consoles do not send             403     ``forbidden_kind``
+acting for another console              403     ``other_console``
+relaying answers when not the primary   403     ``not_primary``
+an observer commanding (Eq. 20)         403     ``observer``
+commanding without a grant              403     ``no_permission``
+wrong joint count                       422     ``wrong_length``
+target outside the joint limits         422     ``out_of_limits``
+``t_e`` not in the future               422     ``late``
+over the rate limit                     429     ``rate_limited``
+e-stop latched, commanding              409     ``estopped``
+=====================================  ======  =====================================
+
+The arm's own checks (speed, late on arrival, permission on arrival) still apply
+after the emulated delay and come back as :class:`~mmteleop.messages.Rejection`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mmteleop.errors import MessageError, MMTeleopError
+from mmteleop.messages import (
+    BaseMessage,
+    CommandSequence,
+    DelayEcho,
+    DelayProbe,
+    DelayRow,
+    Deny,
+    Grant,
+    GroupKind,
+    GroupRoles,
+    OperationRequest,
+    PredictedTrajectory,
+    Queued,
+    Release,
+    Released,
+)
+from server.live import frames
+
+if TYPE_CHECKING:
+    from server.live.engine import LiveEngine
+
+RELAYED_ANSWERS = (Grant, Queued, Deny, Released)
+
+
+class IngressError(MMTeleopError):
+    """Input refused at the server's door.
+
+    Attributes:
+        status: HTTP status for REST (and in the WS error frame).
+        code: machine-readable reason (see the table above).
+        field: offending field path, if one.
+    """
+
+    def __init__(self, status: int, code: str, detail: str, field: str | None = None) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.code = code
+        self.detail = detail
+        self.field = field
+
+    @classmethod
+    def from_message_error(cls, err: MessageError) -> IngressError:
+        return cls(422, "malformed", str(err), err.field)
+
+
+def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: float) -> None:
+    """Raise :class:`IngressError` unless console ``console`` may send ``msg`` to ``dst``."""
+    if dst == console:
+        raise IngressError(422, "unknown_party", f"{console} cannot send to itself")
+    if dst not in engine.parties and dst not in engine.console_ids:
+        known = [*engine.parties, *engine.console_ids]
+        raise IngressError(
+            404, "unknown_party", f"unknown destination {dst!r}; parties: {known}", "dst"
+        )
+    if isinstance(msg, CommandSequence):
+        _check_commands(engine, console, dst, msg, now)
+    elif isinstance(msg, OperationRequest):
+        _check_request(engine, console, msg)
+    elif isinstance(msg, Release):
+        if msg.console_id != console and not engine.is_primary_of(console, msg.console_id):
+            raise IngressError(
+                403,
+                "other_console",
+                f"{console} may not release for {msg.console_id}",
+                "console_id",
+            )
+    elif isinstance(msg, DelayProbe):
+        _same(console, msg.sender, "sender")
+    elif isinstance(msg, DelayEcho):
+        _same(console, msg.receiver, "receiver")
+    elif isinstance(msg, DelayRow | PredictedTrajectory):
+        _same(console, msg.console_id, "console_id")
+    elif isinstance(msg, GroupRoles):
+        _same(console, msg.primary, "primary")
+        if not engine.is_primary_of(console, None, group_id=msg.group_id):
+            raise IngressError(
+                403,
+                "not_primary",
+                f"{console} is not the primary of group {msg.group_id}; only it announces roles",
+            )
+    elif isinstance(msg, RELAYED_ANSWERS):
+        if dst != msg.console_id or not engine.is_primary_of(console, msg.console_id):
+            raise IngressError(
+                403,
+                "not_primary",
+                f"{console} may relay a {frames.kind_of(msg)} only to an "
+                "auxiliary of its own MM/SS group as its primary",
+            )
+    else:
+        raise IngressError(
+            403, "forbidden_kind", f"consoles may not send {frames.kind_of(msg)!r} messages"
+        )
+
+
+def _same(console: str, claimed: str, field: str) -> None:
+    if claimed != console:
+        raise IngressError(
+            403, "other_console", f"{console} may not send as {claimed} ({field})", field
+        )
+
+
+def _check_request(engine: LiveEngine, console: str, req: OperationRequest) -> None:
+    if req.console_id != console and not engine.is_primary_of(console, req.console_id):
+        raise IngressError(
+            403, "other_console", f"{console} may not request for {req.console_id}", "console_id"
+        )
+    unknown = [g for g in req.object_ids if g not in engine.remotes]
+    if unknown:
+        raise IngressError(
+            404,
+            "unknown_party",
+            f"unknown objects {unknown}; objects: {list(engine.remotes)}",
+            "object_ids",
+        )
+
+
+def _check_commands(
+    engine: LiveEngine, console: str, dst: str, seq: CommandSequence, now: float
+) -> None:
+    _same(console, seq.origin, "origin")
+    remote = engine.remotes.get(seq.object_id)
+    if remote is None:
+        raise IngressError(
+            404,
+            "unknown_party",
+            f"unknown object {seq.object_id!r}; objects: {list(engine.remotes)}",
+            "object_id",
+        )
+    if dst in engine.remotes and dst != seq.object_id:
+        raise IngressError(
+            422, "unknown_party", f"sequence for {seq.object_id} sent to {dst}", "object_id"
+        )
+    arm = remote.plant.arm
+    lo, hi = arm.limits.lower, arm.limits.upper
+    for i, c in enumerate(seq.commands):
+        if len(c.q) != arm.nq:
+            raise IngressError(
+                422,
+                "wrong_length",
+                f"commands[{i}].q has {len(c.q)} joints; {seq.object_id} has {arm.nq}",
+                f"commands[{i}].q",
+            )
+        q = np.asarray(c.q)
+        bad = np.flatnonzero((q < lo) | (q > hi))
+        if bad.size:
+            j = int(bad[0])
+            raise IngressError(
+                422,
+                "out_of_limits",
+                f"commands[{i}].q[{j}] = {q[j]:.4f} rad is outside "
+                f"[{lo[j]:.4f}, {hi[j]:.4f}] ({arm.joint_names[j]})",
+                f"commands[{i}].q[{j}]",
+            )
+        if not c.t_e > now:
+            raise IngressError(
+                422,
+                "late",
+                f"commands[{i}].t_e = {c.t_e:.3f} s is not in the future (server time {now:.3f} s)",
+                f"commands[{i}].t_e",
+            )
+    if engine.estop is not None:
+        raise IngressError(409, "estopped", f"e-stop latched by {engine.estop.by}; reset first")
+    grp = engine.node.table.group_of_console(console) if engine.node.table else None
+    if grp is not None and grp.group_kind is GroupKind.MM_SS:
+        roles = engine.roles.get(grp.group_id)
+        if roles is not None and roles.roles.get(console) == "observer":
+            raise IngressError(
+                403,
+                "observer",
+                f"{console} is an observer of MM/SS group "
+                f"{grp.group_id} (Eq. 20) and may not command",
+            )
+    if seq.shared and (grp is None or grp.primary != console):
+        raise IngressError(
+            403,
+            "not_primary",
+            f"{console} is not a primary; only the primary sends shared (fused) sequences",
+        )
+    if not engine.may_command(console, seq.object_id, now):
+        holders = engine.node.zeta()["o"]
+        raise IngressError(
+            403,
+            "no_permission",
+            f"{console} holds no permission for "
+            f"{seq.object_id}; holding now: "
+            f"{sorted(c for c, b in holders.items() if b)}",
+        )
+
+
+def finite_or_none(x: float | None) -> float | None:
+    """``x`` if finite, else None (for JSON answers)."""
+    return x if x is not None and math.isfinite(x) else None

@@ -1,0 +1,118 @@
+"""``/consoles/{console_id}``: requests, releases and commands; ``/safety``: e-stop and reset.
+
+Everything an operator does over REST enters the system exactly like a message
+from its console's socket: checked (:mod:`server.live.guard`), logged, then sent
+over the console's emulated links. Answers (grants, rejections) come back over
+the console's WebSocket; the REST answer says where the message went and when it
+is due there.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, status
+from pydantic import BaseModel, Field
+
+from mmteleop.errors import MMTeleopError
+from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
+from server.live import frames, guard
+from server.live.deps import OperatorDep, StateDep
+from server.live.guard import IngressError
+from server.live.state import LiveState
+from server.node import NODE_ID
+
+router = APIRouter(prefix="/consoles/{console_id}", tags=["control"])
+safety = APIRouter(prefix="/safety", tags=["safety"])
+
+
+class Accepted(BaseModel):
+    """Where a message went and when it is due there."""
+
+    kind: str = Field(description="Message kind.")
+    dst: str = Field(description="Party it was sent to.")
+    t_sent: float = Field(description="Session time it entered the system [s].")
+    t_due: float | None = Field(description="Emulated arrival time [s]; None if the link lost it.")
+
+
+def _send(state: LiveState, console: str, dst: str, msg: BaseMessage) -> Accepted:
+    now = state.now()
+    try:
+        guard.check(state.engine, console, dst, msg, now)
+    except IngressError as err:
+        state.engine.reject(console, now, err.code, err.detail, msg.model_dump_json())
+        raise
+    due = state.engine.ingress(console, dst, msg, now)
+    return Accepted(kind=frames.kind_of(msg), dst=dst, t_sent=now, t_due=due)
+
+
+def _group(state: LiveState, console: str) -> Any:
+    state.engine.pump(state.now())
+    table = state.engine.node.table
+    grp = table.group_of_console(console) if table else None
+    if grp is None:
+        sub = state.engine.node.subtask
+        raise IngressError(
+            409, "not_in_group", f"{console} is in no group of the current sub-task ({sub})"
+        )
+    return grp
+
+
+class RequestBody(BaseModel):
+    """Optional: which objects (default: all of the console's group)."""
+
+    object_ids: list[str] | None = None
+
+
+@router.post("/request", status_code=status.HTTP_202_ACCEPTED, summary="Ask to operate")
+def request(
+    console_id: str, state: StateDep, who: OperatorDep, body: RequestBody | None = None
+) -> Accepted:
+    """Send an operation request (via the primary for an MM/SS auxiliary, METHOD §6)."""
+    who.require_console(console_id)
+    grp = _group(state, console_id)
+    objs = body.object_ids if body and body.object_ids else list(grp.objects)
+    req = OperationRequest(
+        console_id=console_id, group_id=grp.group_id, object_ids=objs, t_s=state.now()
+    )
+    mm_aux = grp.group_kind is GroupKind.MM_SS and grp.primary not in (None, console_id)
+    dst = grp.primary if mm_aux and grp.primary in state.engine.sinks else NODE_ID
+    return _send(state, console_id, dst, req)
+
+
+@router.post("/release", status_code=status.HTTP_202_ACCEPTED, summary="Give the permission back")
+def release(console_id: str, state: StateDep, who: OperatorDep) -> Accepted:
+    who.require_console(console_id)
+    grp = _group(state, console_id)
+    rel = Release(console_id=console_id, group_id=grp.group_id, t_s=state.now())
+    return _send(state, console_id, NODE_ID, rel)
+
+
+@router.post("/commands", status_code=status.HTTP_202_ACCEPTED, summary="Submit a command sequence")
+def commands(console_id: str, seq: CommandSequence, state: StateDep, who: OperatorDep) -> Accepted:
+    """To the arm (SM groups, MM/SS primary) or to the primary (MM/SS auxiliary, Eq. 23)."""
+    who.require_console(console_id)
+    grp = _group(state, console_id)
+    aux = grp.group_kind is GroupKind.MM_SS and grp.primary not in (None, console_id)
+    dst = grp.primary if aux else seq.object_id
+    return _send(state, console_id, dst, seq)
+
+
+class EstopBody(BaseModel):
+    reason: str = Field(default="", max_length=500)
+
+
+@safety.post("/estop", summary="Emergency stop: latch on every arm")
+def estop(state: StateDep, who: OperatorDep, body: EstopBody | None = None) -> dict[str, Any]:
+    """Every arm holds and refuses commands; every console is told who pressed it."""
+    e = state.engine.press_estop(who.name, state.now(), body.reason if body else "")
+    return {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name}
+
+
+@safety.post("/reset", summary="Clear a latched e-stop")
+def reset(state: StateDep, who: OperatorDep) -> dict[str, Any]:
+    try:
+        state.engine.reset(who.name, state.now())
+    except MMTeleopError as err:
+        raise IngressError(409, "not_estopped", str(err)) from None
+    return {"latched": False, "by": who.name, "t": state.now()}

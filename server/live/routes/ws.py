@@ -1,0 +1,261 @@
+"""``/ws``: one WebSocket per console (or observer).
+
+Protocol: see :mod:`server.live.frames`. The first frame authenticates (token or
+ticket, never the URL); an ``Origin`` header must be on the allowlist. Every frame
+after that is size-checked, rate-limited, validated by the shared message models
+and the ingress guard; a refused frame gets an ``error`` frame naming the problem
+and changes nothing. Close codes: 4401 not authenticated, 4403 forbidden origin,
+4409 replaced by a newer connection of the same console, 4429 too slow a reader.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from typing import Any
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from mmteleop.errors import MessageError, MMTeleopError
+from mmteleop.messages import decode
+from server.live import frames, guard
+from server.live.auth import AuthError, Principal, RateLimiter, Role
+from server.live.frames import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
+from server.live.guard import IngressError
+from server.live.state import LiveState
+
+router = APIRouter(tags=["websocket"])
+
+OUTBOX_LIMIT = 20000  # frames queued for one socket before it counts as stuck
+
+
+def origin_allowed(state: LiveState, origin: str | None) -> bool:
+    """No Origin (not a browser) or one on the allowlist."""
+    return origin is None or origin in state.settings.allowed_origins
+
+
+def _validation_text(err: ValidationError) -> tuple[str | None, str]:
+    e = err.errors(include_url=False)[0]
+    loc = ".".join(str(p) for p in e["loc"]) or None
+    return loc, f"{loc}: {e['msg']}" if loc else e["msg"]
+
+
+class Connection:
+    """One authenticated socket."""
+
+    def __init__(self, state: LiveState, ws: WebSocket, who: Principal) -> None:
+        self.state = state
+        self.ws = ws
+        self.who = who
+        self.outbox: asyncio.Queue[str | None] = asyncio.Queue()
+        self.limiter = RateLimiter(state.settings.rate_limit_per_s, state.settings.rate_burst)
+        self.closed = False
+        self.close_code = 1000
+
+    def sink(self, text: str) -> None:
+        if self.closed:
+            return
+        if self.outbox.qsize() > OUTBOX_LIMIT:
+            self.close_code = 4429
+            self.closed = True
+            self.outbox.put_nowait(None)
+            return
+        self.outbox.put_nowait(text)
+
+    def send(self, frame: dict[str, Any]) -> None:
+        self.sink(json.dumps(frame))
+
+    async def writer(self) -> None:
+        while True:
+            text = await self.outbox.get()
+            if text is None:
+                with contextlib.suppress(Exception):
+                    await self.ws.close(self.close_code)
+                return
+            await self.ws.send_text(text)
+
+    def close(self, code: int) -> None:
+        """Close from the server side (the writer sends the close frame)."""
+        self.close_code = code
+        self.closed = True
+        self.outbox.put_nowait(None)
+
+    def refuse(self, err: IngressError, raw: str | None, id: int | None = None) -> None:
+        self.state.engine.reject(self.who.name, self.state.now(), err.code, err.detail, raw)
+        self.send(frames.error(err.code, err.detail, status=err.status, field=err.field, id=id))
+
+    # -- frames ----------------------------------------------------------------------
+    def on_text(self, raw: str) -> None:
+        s = self.state
+        now = s.now()
+        if len(raw.encode()) > s.settings.frame_max_bytes:
+            detail = (
+                f"frame of {len(raw.encode())} bytes; the limit is {s.settings.frame_max_bytes}"
+            )
+            self.refuse(IngressError(413, "too_large", detail), raw[:200])
+            return
+        if not self.limiter.allow(now):
+            if self.limiter.refused % 100 == 1:  # log a flood, not every frame of it
+                s.engine.reject(
+                    self.who.name,
+                    now,
+                    "rate_limited",
+                    f"{self.limiter.refused} frames refused so far",
+                    None,
+                )
+            self.send(
+                frames.error(
+                    "rate_limited",
+                    f"over {s.settings.rate_limit_per_s:g} frames per second; frame dropped",
+                    status=429,
+                )
+            )
+            return
+        try:
+            frame = CLIENT_FRAME.validate_json(raw)
+        except ValidationError as err:
+            field, text = _validation_text(err)
+            self.refuse(IngressError(422, "malformed", f"bad frame: {text}", field), raw)
+            return
+        if isinstance(frame, SyncFrame):
+            t2 = s.now()
+            self.send({"type": "sync_reply", "t1": frame.t1, "t2": t2, "t3": s.now()})
+            return
+        if isinstance(frame, AuthFrame):
+            self.refuse(IngressError(409, "already_authenticated", "already authenticated"), None)
+            return
+        if self.who.role is not Role.OPERATOR:
+            self.refuse(
+                IngressError(
+                    403, "observer", f"{self.who.name} is an observer token and may not send"
+                ),
+                raw,
+            )
+            return
+        console = self.who.name
+        if isinstance(frame, EstopFrame):
+            s.engine.press_estop(console, now, frame.reason)
+        elif isinstance(frame, ResetFrame):
+            try:
+                s.engine.reset(console, now)
+            except MMTeleopError as err:
+                self.refuse(IngressError(409, "not_estopped", str(err)), None)
+        elif isinstance(frame, SendFrame):
+            self.on_send(frame, raw, now)
+
+    def on_send(self, frame: SendFrame, raw: str, now: float) -> None:
+        try:
+            msg = decode(json.dumps(frame.msg))
+        except MessageError as err:
+            self.refuse(IngressError.from_message_error(err), raw, frame.id)
+            return
+        except ValueError as err:  # NaN cannot even be re-encoded in some payloads
+            self.refuse(IngressError(422, "malformed", str(err)), raw, frame.id)
+            return
+        try:
+            guard.check(self.state.engine, self.who.name, frame.dst, msg, now)
+        except IngressError as err:
+            self.refuse(err, raw, frame.id)
+            return
+        due = self.state.engine.ingress(self.who.name, frame.dst, msg, now)
+        if frame.id is not None:
+            self.send({"type": "ack", "id": frame.id, "t": now, "t_due": due})
+
+
+async def _authenticate(state: LiveState, ws: WebSocket) -> Principal | None:
+    try:
+        raw = await asyncio.wait_for(ws.receive_text(), state.settings.auth_timeout_s)
+    except TimeoutError:
+        await _deny(ws, AuthError(401, "auth_timeout", "no auth frame in time"))
+        return None
+    except (WebSocketDisconnect, KeyError, RuntimeError):
+        return None
+    try:
+        frame = CLIENT_FRAME.validate_json(raw)
+    except ValidationError:
+        await _deny(
+            ws,
+            AuthError(
+                401,
+                "auth_required",
+                'first frame must be {"type": "auth", "token": ...} or {"ticket": ...}',
+            ),
+        )
+        return None
+    try:
+        if not isinstance(frame, AuthFrame):
+            raise AuthError(401, "auth_required", f"first frame must be 'auth', got {frame.type!r}")
+        if frame.ticket:
+            return state.tokens.redeem(frame.ticket, state.now())
+        return state.tokens.check(frame.token)
+    except AuthError as err:
+        await _deny(ws, err)
+        return None
+
+
+async def _deny(ws: WebSocket, err: AuthError) -> None:
+    with contextlib.suppress(Exception):
+        await ws.send_text(json.dumps(frames.error(err.code, err.detail, status=err.status)))
+        await ws.close(4401 if err.status == 401 else 4403, err.code)
+
+
+@router.websocket("/ws")
+async def websocket(ws: WebSocket) -> None:
+    """A console's stream: commands in; states, grants, shared commands, rejections out."""
+    state: LiveState = ws.app.state.live
+    origin = ws.headers.get("origin")
+    if not origin_allowed(state, origin):
+        await ws.close(4403, "origin not allowed")
+        return
+    await ws.accept()
+    who = await _authenticate(state, ws)
+    if who is None:
+        return
+    conn = Connection(state, ws, who)
+    key = id(conn)
+    now = state.now()
+    info = {
+        "time_base": state.time_base(),
+        "scenario": state.scenario.name,
+        "estop": None if state.engine.estop is None else state.engine.estop.__dict__,
+    }
+    conn.send(frames.welcome(who.name, who.role.value, now, info))  # first in the outbox
+    if who.role is Role.OPERATOR:
+        old = state.closers.get(who.name)
+        state.closers[who.name] = conn
+        state.engine.connect(who.name, conn.sink, now)
+        if old is not None:
+            old.close(4409)
+    else:
+        state.engine.add_viewer(key, conn.sink)
+    writer = asyncio.create_task(conn.writer())
+    try:
+        while not conn.closed:
+            event = await ws.receive()
+            if event["type"] == "websocket.disconnect":
+                break
+            text = event.get("text")
+            if text is None and event.get("bytes") is not None:
+                try:
+                    text = event["bytes"].decode()
+                except UnicodeDecodeError:
+                    conn.refuse(IngressError(422, "malformed", "binary frame is not UTF-8"), None)
+                    continue
+            if text is not None:
+                conn.on_text(text)
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        conn.closed = True
+        if who.role is Role.OPERATOR:
+            state.engine.disconnect(who.name, conn.sink, state.now())
+            if state.closers.get(who.name) is conn:
+                del state.closers[who.name]
+        else:
+            state.engine.add_viewer(key, None)
+        conn.outbox.put_nowait(None)
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await asyncio.wait_for(writer, 1.0)
+        writer.cancel()

@@ -1,0 +1,204 @@
+"""The session log: every message in and out, every grant, every state sample, in SQLite.
+
+Theory of operation
+-------------------
+One SQLite database in WAL mode. Rows are appended to an in-memory batch as they
+happen and :meth:`SessionLog.flush` commits the batch; the live server flushes
+before anything leaves it (a REST answer, an ``ack`` or a delivered frame), so
+whatever a client has seen acknowledged is on disk. With ``synchronous=NORMAL`` a
+committed row survives a crash of the server process (``kill -9``); ``FULL`` also
+survives power loss, at an fsync per commit.
+
+Table ``events`` (one row per thing that happened):
+
+=========  ================================================================
+column     meaning
+=========  ================================================================
+``t``      session time [s] (common time base)
+``wall``   Unix time [s]
+``run``    server run number (1, 2, ... after restarts on the same log)
+``dir``    ``in`` (from a console), ``out`` (written to a console socket),
+           ``emit`` (sent by a hosted party: node, arm), ``deliver`` (handed
+           to a hosted party), ``sample`` (state sample taken), ``event``
+           (grant, release, e-stop, connect, lag ...), ``reject`` (refused
+           input, with the reason)
+``src``    sending party / actor
+``dst``    receiving party
+``kind``   message kind or event name
+``t_due``  scheduled delivery time [s] (emulated link), if any
+``body``   JSON of the message or event details
+=========  ================================================================
+
+Table ``session``: key/value facts (scenario, token hashes, runs).
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mmteleop.errors import MMTeleopError
+
+COLUMNS = ("id", "t", "wall", "run", "dir", "src", "dst", "kind", "t_due", "body")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS session (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY,
+    t REAL NOT NULL,
+    wall REAL NOT NULL,
+    run INTEGER NOT NULL,
+    dir TEXT NOT NULL,
+    src TEXT,
+    dst TEXT,
+    kind TEXT,
+    t_due REAL,
+    body TEXT
+);
+CREATE INDEX IF NOT EXISTS events_dir_kind ON events (dir, kind);
+"""
+
+
+class SessionLogError(MMTeleopError):
+    """The session log cannot be opened or read."""
+
+
+@dataclass(frozen=True)
+class LogRow:
+    """One row of ``events``."""
+
+    id: int
+    t: float
+    wall: float
+    run: int
+    dir: str
+    src: str | None
+    dst: str | None
+    kind: str | None
+    t_due: float | None
+    body: str | None
+
+    def json(self) -> Any:
+        """The decoded ``body`` (None if empty)."""
+        return None if self.body is None else json.loads(self.body)
+
+
+class SessionLog:
+    """Append-only session log in one SQLite file.
+
+    Args:
+        path: the database file (created if missing).
+        synchronous: ``"NORMAL"`` (crash-safe) or ``"FULL"`` (power-loss-safe).
+    """
+
+    def __init__(self, path: str | Path, synchronous: str = "NORMAL") -> None:
+        if synchronous not in ("NORMAL", "FULL"):
+            raise SessionLogError(f"synchronous must be 'NORMAL' or 'FULL', got {synchronous!r}")
+        self.path = Path(path)
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute(f"PRAGMA synchronous={synchronous}")
+            self._db.executescript(_SCHEMA)
+        except sqlite3.Error as err:
+            raise SessionLogError(f"{self.path}: cannot open the session log: {err}") from None
+        self.resumed = self.get("runs") is not None
+        self.run = int(self.get("runs") or 0) + 1
+        self.set("runs", str(self.run))
+        self._batch: list[tuple[Any, ...]] = []
+        self.rows_written = 0
+
+    # -- key/value ----------------------------------------------------------------
+    def get(self, key: str) -> str | None:
+        """A session fact, or None."""
+        row = self._db.execute("SELECT value FROM session WHERE key = ?", (key,)).fetchone()
+        return None if row is None else str(row[0])
+
+    def set(self, key: str, value: str) -> None:
+        """Store a session fact (committed at once)."""
+        self._db.execute("INSERT OR REPLACE INTO session (key, value) VALUES (?, ?)", (key, value))
+
+    # -- appending ------------------------------------------------------------------
+    def append(
+        self,
+        t: float,
+        dir: str,
+        *,
+        src: str | None = None,
+        dst: str | None = None,
+        kind: str | None = None,
+        body: str | dict[str, Any] | None = None,
+        t_due: float | None = None,
+    ) -> None:
+        """Queue one row; it is on disk after the next :meth:`flush`."""
+        if isinstance(body, dict):
+            body = json.dumps(body, allow_nan=False, default=str)
+        self._batch.append((t, time.time(), self.run, dir, src, dst, kind, t_due, body))
+
+    @property
+    def pending(self) -> int:
+        """Rows queued but not yet committed."""
+        return len(self._batch)
+
+    def flush(self) -> int:
+        """Commit the queued rows; returns how many."""
+        if not self._batch:
+            return 0
+        batch, self._batch = self._batch, []
+        with self._db:
+            self._db.execute("BEGIN")
+            self._db.executemany(
+                "INSERT INTO events (t, wall, run, dir, src, dst, kind, t_due, body) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                batch,
+            )
+        self.rows_written += len(batch)
+        return len(batch)
+
+    def close(self) -> None:
+        """Flush and close."""
+        self.flush()
+        self._db.close()
+
+    # -- reading ----------------------------------------------------------------------
+    def last_time(self) -> float | None:
+        """The latest session time in the log [s], or None if empty."""
+        row = self._db.execute("SELECT MAX(t) FROM events").fetchone()
+        return None if row is None or row[0] is None else float(row[0])
+
+    def last_samples(self) -> dict[str, dict[str, Any]]:
+        """The latest state sample of every object (decoded JSON)."""
+        out: dict[str, dict[str, Any]] = {}
+        rows = self._db.execute(
+            "SELECT src, body FROM events WHERE id IN "
+            "(SELECT MAX(id) FROM events WHERE dir = 'sample' GROUP BY src)"
+        )
+        for src, body in rows:
+            out[str(src)] = json.loads(body)
+        return out
+
+    def rows(self, where: str = "", params: tuple[Any, ...] = ()) -> Iterator[LogRow]:
+        """Rows in id order; ``where`` is an SQL condition with ``?`` parameters."""
+        sql = "SELECT " + ", ".join(COLUMNS) + " FROM events"
+        if where:
+            sql += " WHERE " + where
+        for r in self._db.execute(sql + " ORDER BY id", params):
+            yield LogRow(*r)
+
+    def count(self, where: str = "", params: tuple[Any, ...] = ()) -> int:
+        """Number of rows matching ``where``."""
+        sql = "SELECT COUNT(*) FROM events" + (" WHERE " + where if where else "")
+        return int(self._db.execute(sql, params).fetchone()[0])
+
+
+def open_readonly(path: str | Path) -> sqlite3.Connection:
+    """A read-only connection to a log (for export and tests while a server runs)."""
+    path = Path(path)
+    if not path.is_file():
+        raise SessionLogError(f"{path}: no such session log")
+    return sqlite3.connect(f"file:{path}?mode=ro", uri=True)
