@@ -99,10 +99,10 @@ class ReportConfig:
 
     @classmethod
     def quick(cls) -> ReportConfig:
-        """120 s paper runs, 60 s sweeps with few points (a couple of minutes)."""
+        """120 s paper runs and sweeps with few points (a couple of minutes on 2 cores)."""
         return cls(
             paper_duration_s=120.0,
-            sweep_duration_s=60.0,
+            sweep_duration_s=120.0,
             ratios=(0.0, 1.0, 2.0),
             team_sizes=((3, 1), (6, 2), (12, 3)),
             route_ratios=(1.5,),

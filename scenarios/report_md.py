@@ -141,6 +141,11 @@ def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> 
     ]
 
 
+def _tie(a: float, b: float) -> bool:
+    """Equal within 1 % (or both below 0.01 mdeg)."""
+    return abs(a - b) <= max(0.01, 0.01 * max(abs(a), abs(b)))
+
+
 def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
     text: dict[str, str] = {}
     ratio = tables["sweep_ratio.csv"]
@@ -152,9 +157,11 @@ def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
     ]
     wins = [w for w in wins if w[1] is not None and w[2] is not None]
     if wins:
-        n = sum(s < r for _, s, r in wins)
+        n = sum(s < r and not _tie(s, r) for _, s, r in wins)
+        ties = sum(_tie(s, r) for _, s, r in wins)
         text["ratio"] = (
-            f"The sliding-window estimator has the lower mean |E| at {n} of {len(wins)} ratios "
+            f"The sliding-window estimator has the lower mean |E| at {n} of {len(wins)} ratios, "
+            f"ties (within 1 %) at {ties} "
             + "("
             + ", ".join(f"R {rs:g}: {s:.2f} vs {r:.2f} mdeg" for rs, s, r in wins)
             + ")."
@@ -180,10 +187,15 @@ def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
             d, v = rows["direct"]["E_abs_mdeg"], rows["node"]["E_abs_mdeg"]
             if d is not None and v is not None:
                 better = "direct" if d < v else "node"
+                verdict = (
+                    "both routes give the same error"
+                    if _tie(d, v)
+                    else f"the fastest route is {'' if f == better else 'not '}the one with "
+                    "the lower error"
+                )
                 parts.append(
                     f"R {rs:g}, {node} node: fastest = {f}; mean |E| direct {d:.2f}, via node "
-                    f"{v:.2f} mdeg, so the fastest route is {'' if f == better else 'not '}the "
-                    "one with the lower error"
+                    f"{v:.2f} mdeg, so {verdict}"
                 )
     if parts:
         text["route"] = "; ".join(parts) + "."

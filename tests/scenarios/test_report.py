@@ -1,0 +1,217 @@
+"""The reproduction report: files, numbers traced to compute_metrics, executors, findings."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import re
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from mmteleop.cli import app
+from mmteleop.errors import ConfigError
+from scenarios.config import load_scenario, resolve_scenario
+from scenarios.executors import (
+    LocalPoolExecutor,
+    RayExecutor,
+    SerialExecutor,
+    make_executor,
+    ray_available,
+)
+from scenarios.findings import FLAT_LEVEL_MDEG, check_flat, rank_correlation
+from scenarios.jobs import RunJob, RunOutcome, arrival_metrics, run_job
+from scenarios.metrics import RunMetrics, compute_metrics, read_metrics
+from scenarios.paper_tables import PAPER_ROWS, paper_row
+from scenarios.report import FIGURE_FILES, TABLE_FILES, ReportConfig
+from scenarios.report_md import _f
+from scenarios.runner import VirtualRun
+from scenarios.sweeps import fastest_route, ratio_sweep, route_sweep, team_sweep
+
+PAPER_S = 24.0  # shortened paper runs [s]
+SWEEP_S = 16.0  # shortened sweep runs [s]
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One shortened ``mmteleop report --quick`` on the local pool, shared by the tests."""
+    out = tmp_path_factory.mktemp("report")
+    result = CliRunner().invoke(
+        app,
+        ["report", "--quick", "--out", str(out), "--duration", str(PAPER_S),
+         "--sweep-duration", str(SWEEP_S), "--workers", "2"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _num(cell: str) -> float | None:
+    return None if cell == "" else float(cell)
+
+
+def test_report_writes_every_table_and_figure(report_dir: Path) -> None:
+    """report.md, every CSV and every PNG exist, and report.md embeds the figures."""
+    md = (report_dir / "report.md").read_text(encoding="utf-8")
+    for name in TABLE_FILES:
+        assert _rows(report_dir / name), name
+    for name in FIGURE_FILES:
+        assert (report_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f"]({name})" in md, name
+    assert len(_rows(report_dir / "table1.csv")) == 15
+    assert len(_rows(report_dir / "table2.csv")) == 6
+    for heading in ("## Table 1", "## Table 2", "## Findings", "## Beyond the paper"):
+        assert heading in md
+
+
+def test_report_tables_equal_compute_metrics_of_the_same_run(report_dir: Path) -> None:
+    """Group 5's rows (CSV exact, Markdown rounded) equal compute_metrics of a fresh run."""
+    sc = load_scenario(resolve_scenario("paper/group5")).with_duration(PAPER_S)
+    run = VirtualRun(sc)
+    metrics = compute_metrics(run.run().freeze())
+    rows = [r for r in _rows(report_dir / "table1.csv") if r["group"] == "5"]
+    md = (report_dir / "report.md").read_text(encoding="utf-8")
+    assert [r["console"] for r in rows] == [cm.console for cm in metrics.consoles]
+    for row, cm in zip(rows, metrics.consoles, strict=True):
+        assert _num(row["R"]) == cm.r
+        assert _num(row["E_signed_mdeg"]) == cm.e_signed_mdeg
+        assert _num(row["E_abs_mdeg"]) == cm.e_abs_mdeg
+        for i in range(3):
+            assert _num(row[f"E_ma{i + 1}_signed_mdeg"]) == cm.e_ma_signed_mdeg[i]
+            assert _num(row[f"E_ma{i + 1}_abs_mdeg"]) == cm.e_ma_abs_mdeg[i]
+        assert _num(row["E_p_mdeg"]) == cm.e_p_mdeg
+        assert _num(row["t_p_s"]) == cm.t_p_s
+        assert _num(row["naive_E_abs_mdeg"]) == cm.naive_e_abs_mdeg
+        assert _num(row["noshare_E_abs_mdeg"]) == cm.noshare_e_abs_mdeg
+        assert int(row["late"]) == cm.late and int(row["fused"]) == cm.fused
+        arr = arrival_metrics(run.arrival_err[cm.console])
+        assert _num(row["E_arr_abs_mdeg"]) == arr.e_abs_mdeg
+        p = paper_row(5, cm.console)
+        cell = f"{_f(p.e_mdeg)} / {_f(cm.e_signed_mdeg)}"
+        assert re.search(rf"\| 5 \| {cm.console} \|[^\n]*\| {re.escape(cell)} \|", md)
+    assert read_metrics(report_dir / "runs" / "paper_group5") == metrics
+
+
+def test_sweep_rows_equal_compute_metrics(report_dir: Path) -> None:
+    """A team-sweep row's means are the means of compute_metrics over its consoles."""
+    point = team_sweep([(3, 1)], duration_s=SWEEP_S)[0]
+    metrics = compute_metrics(VirtualRun(point.scenario()).run().freeze())
+    (row,) = [r for r in _rows(report_dir / "sweep_team.csv") if r["label"] == point.label]
+    e_abs = [cm.e_abs_mdeg for cm in metrics.consoles if cm.e_abs_mdeg is not None]
+    assert _num(row["E_abs_mdeg"]) == pytest.approx(sum(e_abs) / len(e_abs), rel=1e-12)
+    assert int(row["fused"]) == sum(cm.fused for cm in metrics.consoles)
+    assert int(row["late"]) == sum(cm.late for cm in metrics.consoles)
+
+
+def test_report_findings_have_a_verdict_each(report_dir: Path) -> None:
+    """The findings section gives one computed verdict per paper finding."""
+    md = (report_dir / "report.md").read_text(encoding="utf-8")
+    section = md.split("## Findings", 1)[1].split("## Figures", 1)[0]
+    verdicts = re.findall(r"— \*(holds|partly holds|does not hold|not enough data)\*", section)
+    assert len(verdicts) == 4
+
+
+def _jobs() -> list[RunJob]:
+    g5 = load_scenario(resolve_scenario("paper/group5")).with_duration(12.0)
+    point = ratio_sweep([1.5], duration_s=12.0)[0]
+    return [RunJob("g5", g5), RunJob(point.label, point.scenario(), params=point.params)]
+
+
+def _key(outcomes: list[RunOutcome]) -> list[tuple[str, RunMetrics, object]]:
+    return [(o.label, o.metrics, dict(o.arrival)) for o in outcomes]
+
+
+@pytest.fixture(scope="module")
+def serial_outcomes() -> list[RunOutcome]:
+    """The reference: the jobs run serially in this process."""
+    return SerialExecutor().map(run_job, _jobs())
+
+
+def test_local_pool_gives_the_serial_results(serial_outcomes: list[RunOutcome]) -> None:
+    """For fixed seeds the process pool reproduces the serial results exactly."""
+    assert _key(LocalPoolExecutor(2).map(run_job, _jobs())) == _key(serial_outcomes)
+
+
+@pytest.mark.skipif(not ray_available(), reason="Ray not installed (pip install 'mmteleop[ray]')")
+def test_ray_gives_the_serial_results(serial_outcomes: list[RunOutcome]) -> None:
+    """A local Ray instance (Ray >= 2.10 has no local_mode) reproduces the serial results."""
+    assert _key(RayExecutor(num_cpus=2).map(run_job, _jobs())) == _key(serial_outcomes)
+
+
+def test_make_executor_rejects_unknown_names_and_bad_workers() -> None:
+    """Unknown executors list the valid ones; a pool needs at least one worker."""
+    with pytest.raises(ConfigError, match="executors: local, serial, ray"):
+        make_executor("dask")
+    with pytest.raises(ConfigError, match="workers must be >= 1"):
+        make_executor("local", 0)
+
+
+def test_ratio_sweep_sets_tau_c_from_r() -> None:
+    """Every console link of a ratio point is R times the loop delay."""
+    (point,) = ratio_sweep([1.5], duration_s=30.0)[:1]
+    pairs = point.table["links"]["pairs"]
+    assert pairs["c1<->c2"]["base_s"] == pytest.approx(1.5 * 17.0)
+    assert point.scenario().method.estimator == "running_max"
+
+
+def test_fastest_route_follows_the_delay_matrix() -> None:
+    """A near node (3 s spokes) beats 25 s console links; a far one (15 s) does not."""
+    by = {(p.params["node"], p.params["route"]): p for p in route_sweep([1.5], duration_s=30.0)}
+    assert fastest_route(by[("near", "direct")].table) == "node"
+    assert fastest_route(by[("far", "direct")].table) == "direct"
+
+
+def test_team_sweep_rejects_more_arms_than_consoles() -> None:
+    """A team needs at least one console per arm."""
+    with pytest.raises(ConfigError, match="1 <= arms <= consoles"):
+        team_sweep([(2, 3)], duration_s=30.0)
+
+
+def test_team_sweep_splits_consoles_over_arms() -> None:
+    """12 consoles on 3 arms: three MM/SS groups of four, each with its own primary."""
+    sc = team_sweep([(12, 3)], duration_s=30.0)[0].scenario()
+    needs = sc.subtasks[0].needs
+    assert sorted({objs[0] for objs in needs.values()}) == ["g1", "g2", "g3"]
+    assert len(set(sc.subtasks[0].primaries.values())) == 3
+
+
+def test_paper_tables_hold_three_consoles_per_group() -> None:
+    """Every group 1-7 has rows c1-c3; ratios parse from the printed text."""
+    for g in range(1, 8):
+        assert [paper_row(g, c).console for c in ("c1", "c2", "c3")] == ["c1", "c2", "c3"]
+    assert paper_row(5, "c3").r == pytest.approx(10 / 9)
+    assert [r.console for r in PAPER_ROWS if not r.uses_method] == ["c3", "c2"]
+    with pytest.raises(ConfigError, match="no row for group 8"):
+        paper_row(8, "c1")
+
+
+def test_flat_verdict_follows_the_numbers(serial_outcomes: list[RunOutcome]) -> None:
+    """check_flat says 'holds' below the flat level and 'does not hold' above it."""
+    base = serial_outcomes[0].metrics
+
+    def with_level(v: float) -> RunMetrics:
+        cms = tuple(dataclasses.replace(c, e_ma_abs_mdeg=(v, v, v)) for c in base.consoles)
+        return dataclasses.replace(base, consoles=cms)
+
+    assert check_flat({1: with_level(FLAT_LEVEL_MDEG / 2)}, groups=(1,)).verdict == "holds"
+    assert check_flat({1: with_level(FLAT_LEVEL_MDEG * 2)}, groups=(1,)).verdict == "does not hold"
+
+
+def test_rank_correlation() -> None:
+    """Spearman: monotone up is +1, down is -1, constant or too short is None."""
+    assert rank_correlation([0.5, 0.8, 1.1], [5.0, 6.0, 10.0]) == pytest.approx(1.0)
+    assert rank_correlation([0.5, 0.8, 1.1], [3.0, 2.0, 1.0]) == pytest.approx(-1.0)
+    assert rank_correlation([1.0], [2.0]) is None
+    assert rank_correlation([1.0, 1.0], [2.0, 3.0]) is None
+
+
+def test_report_config_rejects_bad_durations() -> None:
+    """Durations must be finite and positive."""
+    with pytest.raises(ConfigError, match="sweep_duration_s must be a finite number > 0"):
+        ReportConfig(sweep_duration_s=math.inf)
