@@ -123,6 +123,7 @@ def measurement_of(s: StateSample) -> Measurement:
     )  # fmt: skip
 
 
+SM_K_P = 1.5  # automatic k_p of single-console groups (Eq. 12 margin over the uplink)
 ROLES_PERIOD_S = 1.0  # [s] the primary re-evaluates roles and tau_T (Eqs. 20-22)
 REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whether to ask
 REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
@@ -172,6 +173,17 @@ def track(
     return out_q[0], out_v[0]
 
 
+@dataclass
+class _PlanState:
+    """Planning state of one commanded object."""
+
+    next_tick: int | None = None  # next own tick to plan
+    last_q: FloatArray | None = None  # last planned setpoint (None: restart from prediction)
+    last_v: FloatArray | None = None
+    seq_no: int = 0
+    seq_index: int = 0
+
+
 class ConsoleAgent:
     """Operator station ``c_i`` (sans-IO)."""
 
@@ -180,7 +192,7 @@ class ConsoleAgent:
         console_id: str,
         consoles: Sequence[str],
         objects: Mapping[str, PlantConfig],
-        behaviour: Behaviour,
+        behaviour: Behaviour | Mapping[str, Behaviour],
         *,
         config: ConsoleConfig | None = None,
         weights: Mapping[str, float] | None = None,
@@ -191,7 +203,10 @@ class ConsoleAgent:
         self.id = console_id
         self.consoles = tuple(consoles)
         self.objects = dict(objects)
-        self.behaviour = behaviour
+        # One operator intent per object (arms differ in home pose and limits).
+        self.behaviours: dict[str, Behaviour] = (
+            dict(behaviour) if isinstance(behaviour, Mapping) else dict.fromkeys(self.objects, behaviour)
+        )
         self.config = cfg = config or ConsoleConfig()
         self.weights = dict(weights or {c: 1.0 for c in self.consoles})
         self.node_id = node_id
@@ -211,11 +226,7 @@ class ConsoleAgent:
         self.aux_late: Counter[str] = Counter()  # primary: late auxiliary setpoints by origin
         self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
-        self._next_tick: int | None = None
-        self._last_q: FloatArray | None = None
-        self._last_v: FloatArray | None = None
-        self._seq_no = 0
-        self._seq_index = 0
+        self._plans: dict[str, _PlanState] = {}
         self._seq_tick: dict[tuple[str, int], int] = {}
         self._own: dict[int, FloatArray] = {}
         self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
@@ -264,17 +275,17 @@ class ConsoleAgent:
             return None
         return table[obj].state_at(t)[0]
 
-    def tau_T(self) -> float | None:
+    def tau_T(self, obj: str | None = None) -> float | None:
         """The delay threshold this console uses now [s] (None: not known yet)."""
-        g, obj = self.group, self.object_id
+        g = self.group
+        obj = obj or self.object_id
         if g is None or obj is None:
             return None
-        if g.group_kind is GroupKind.MM_SS and g.primary != self.id:
-            return self.roles.tau_T_s if self.roles else None
-        if g.group_kind is GroupKind.MM_SS:
-            return self.roles.tau_T_s if self.roles else None
+        if g.group_kind is GroupKind.MM_SS and self.config.uses_method:
+            return self.roles.tau_T_s if self.roles else None  # the primary's (Eqs. 21, 23)
+        # Single-console group, or a Type 2 console using its own uplink (Eq. 12).
         tau_u = self.delays.get(self.id, obj)
-        return None if tau_u is None else (self.config.k_p or 1.2) * tau_u
+        return None if tau_u is None else (self.config.k_p or SM_K_P) * tau_u
 
     def next_timer(self) -> float:
         return self._next_wake
@@ -316,7 +327,7 @@ class ConsoleAgent:
         self.roles = None
         self.holding = False
         self._requested_at = None
-        self._next_tick = None
+        self._plans.clear()
         self._own.clear()
         self._aux.clear()
         self._joined.clear()
@@ -380,7 +391,7 @@ class ConsoleAgent:
         elif isinstance(msg, Released):
             self.holding = False
             self._requested_at = None
-            self._next_tick = None
+            self._plans.clear()
             for p in [*self.pred.values(), *self.shadow.values()]:
                 p.clear_after(now)
         elif isinstance(msg, Deny):
@@ -439,9 +450,10 @@ class ConsoleAgent:
             self.counts["late"] += 1
         if rej.reason.value in ("too_fast", "late"):
             # Re-plan the next chunk (own and fused) from the re-anchored prediction.
-            self._last_q = None
+            for ps in self._plans.values():
+                ps.last_q = None
             self._fq = None
-        obj = self.object_id
+        obj = rej.rejected_by if rej.rejected_by in self.pred else self.object_id
         if rej.seq_id is not None and obj in self.pred:
             ticks = (
                 [self._seq_tick.get((rej.seq_id, rej.index))]
@@ -496,13 +508,12 @@ class ConsoleAgent:
             if not self.holding:
                 times.append(now + REQUEST_POLL_S)
             elif self.role in (Role.PRIMARY, Role.AUXILIARY):
-                tau_T = self.tau_T()
-                if tau_T is None or self._next_tick is None:
-                    times.append(now + period)
-                else:
-                    aux = self.role is Role.AUXILIARY
-                    lead = tau_T + (cfg.primary_processing_s if aux else 0.0)
-                    times.append(self._next_tick * period - lead)
+                for obj in self._commanded():
+                    tau_T, ps = self.tau_T(obj), self._plans.get(obj)
+                    if tau_T is None or ps is None or ps.next_tick is None:
+                        times.append(now + period)
+                    else:
+                        times.append(ps.next_tick * period - self._lead(tau_T))
             if self._fuses() and self._own and self.object_id is not None:
                 tau_u = self.delays.get(self.id, self.object_id) or 0.0
                 times.append(min(self._own) * period - tau_u - cfg.send_margin_s)
@@ -546,65 +557,68 @@ class ConsoleAgent:
     def _starts_new_sequence(self, t_from: float, t_to: float) -> bool:
         return any(t_from < s <= t_to for s in self._seq_starts)
 
+    def _commanded(self) -> tuple[str, ...]:
+        """Objects this console plans for: all of an SM/MS group, the one of an MM/SS."""
+        g = self.group
+        if g is None:
+            return ()
+        return tuple(g.objects) if g.group_kind is not GroupKind.MM_SS else g.objects[:1]
+
+    def _lead(self, tau_T: float) -> float:
+        sharing_aux = self.role is Role.AUXILIARY and self.config.uses_method
+        return tau_T + (self.config.primary_processing_s if sharing_aux else 0.0)
+
     def _plan(self, now: float) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        for obj in self._commanded():
+            out += self._plan_object(obj, now)
+        return out
+
+    def _plan_object(self, obj: str, now: float) -> list[Outgoing]:
         cfg = self.config
-        tau_T = self.tau_T()
-        obj = self.object_id
-        if tau_T is None or obj is None:
+        tau_T = self.tau_T(obj)
+        if tau_T is None or obj not in self.pred:
             return []
+        ps = self._plans.setdefault(obj, _PlanState())
         period = cfg.command_period_s
-        aux = self.role is Role.AUXILIARY
-        lead = tau_T + (cfg.primary_processing_s if aux else 0.0)
+        lead = self._lead(tau_T)
         # Tick k is planned to be sent at t_plan(k) = k * period - lead (Eqs. 12, 23).
         first_due = math.ceil((now + lead) / period - 1e-9)
-        if self._next_tick is None or self._next_tick * period - lead < now - period - 1e-9:
-            if self._next_tick is not None:
-                self.counts["skipped"] += max(0, first_due - self._next_tick)
-            self._next_tick = first_due
-            self._last_q = None
-        k0 = self._next_tick
+        if ps.next_tick is None or ps.next_tick * period - lead < now - period - 1e-9:
+            ps.next_tick = first_due
+            ps.last_q = None
+        k0 = ps.next_tick
         if k0 * period - lead > now + 1e-9:
             return []  # the next chunk's planned send time has not come
         k1 = math.floor((now + cfg.chunk_s + lead) / period + 1e-9)
-        if self._last_q is None or self._starts_new_sequence((k0 - 1) * period - lead, now):
-            self._seq_no += 1
-            self._seq_index = 0
-        if self._last_q is None:
-            p = self.pred.get(obj)
-            t_first = k0 * period
-            if p is not None and p.last_measurement is not None:
-                q0, v0 = p.state_at(max(t_first - period, p.last_measurement.t_m))
-                self._last_q, self._last_v = q0, v0
-            elif obj in self.latest:
-                self._last_q = np.asarray(self.latest[obj].q)
-                self._last_v = np.zeros_like(self._last_q)
-            else:
+        if ps.last_q is None or self._starts_new_sequence((k0 - 1) * period - lead, now):
+            ps.seq_no += 1
+            ps.seq_index = 0
+        p = self.pred[obj]
+        if ps.last_q is None:
+            if p.last_measurement is None:
                 return []
-        vlim = self.pred[obj].arm.limits.velocity
-        seq_id = f"{self.id}-{self._seq_no}"
+            ps.last_q, ps.last_v = p.state_at(max((k0 - 1) * period, p.last_measurement.t_m))
+        seq_id = f"{self.id}-{obj}-{ps.seq_no}" if len(self._commanded()) > 1 else f"{self.id}-{ps.seq_no}"
         ks = np.arange(k0, k1 + 1)
-        qs, vs = track_many(self._last_q, self._last_v, self.behaviour.targets(ks * period),
-                            vlim, period)  # fmt: skip
+        targets = self.behaviours[obj].targets(ks * period)
+        qs, vs = track_many(ps.last_q, ps.last_v, targets, p.arm.limits.velocity, period)
         cmds: list[Command] = []
         for k, q in zip(ks.tolist(), qs, strict=True):
-            cmds.append(_command(self._seq_index, q, k * period, now))
-            self._seq_tick[(seq_id, self._seq_index)] = k
-            self._seq_index += 1
-        q_prev, v_prev = qs[-1], vs[-1]
-        self._last_v = v_prev
-        self._last_q = q_prev
-        self._next_tick = k1 + 1
+            cmds.append(_command(ps.seq_index, q, k * period, now))
+            self._seq_tick[(seq_id, ps.seq_index)] = k
+            ps.seq_index += 1
+        ps.last_q, ps.last_v = qs[-1], vs[-1]
+        ps.next_tick = k1 + 1
         rows = [(("own", round(c.t_e / period)), c.t_e, c.q) for c in cmds]
-        self.pred[obj].add_setpoints(rows)
+        p.add_setpoints(rows)
         self.shadow[obj].add_setpoints(rows)
         self.counts["sent"] += len(cmds)
-        seq = CommandSequence.model_construct(seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds,
-                              shared=False)  # fmt: skip
+        seq = CommandSequence.model_construct(seq_id=seq_id, origin=self.id, object_id=obj,
+                                              commands=cmds, shared=False)  # fmt: skip
         g = self.group
-        assert g is not None
         out: list[Outgoing] = []
-        mm = g.group_kind is GroupKind.MM_SS
-        if not mm or not cfg.uses_method:
+        if g is None or g.group_kind is not GroupKind.MM_SS or not cfg.uses_method:
             out.append((obj, seq))  # SM group or Type 2: straight to the arm
         elif g.primary == self.id:
             for c in cmds:

@@ -102,7 +102,7 @@ class Executor:
     def __init__(self, plant: Plant) -> None:
         self.plant = plant
         self.arm = plant.arm
-        self._heap: list[tuple[int, float, int, Setpoint]] = []
+        self._heap: list[tuple[int, int, float, int, Setpoint]] = []
         self._order = itertools.count()
         self._seen: set[tuple[str, int]] = set()
         self.active: Setpoint | None = None
@@ -113,7 +113,7 @@ class Executor:
     @property
     def pending(self) -> list[Setpoint]:
         """Queued setpoints in execution order."""
-        return [item[3] for item in sorted(self._heap)]
+        return [item[-1] for item in sorted(self._heap)]
 
     @property
     def goal(self) -> FloatArray:
@@ -130,11 +130,14 @@ class Executor:
         *,
         first_index: int = 0,
         indices: Sequence[int] | None = None,
+        priority: int = 0,
     ) -> SubmitResult:
         """Receive a sequence ``[(t_e, q), ...]`` at ``now``; queue or reject it.
 
         Setpoints are numbered ``first_index, first_index + 1, ...`` unless
-        ``indices`` gives their numbers (a chunk of a longer sequence).
+        ``indices`` gives their numbers (a chunk of a longer sequence). Of two
+        setpoints due at the same tick the one with the higher ``priority`` wins
+        (shared, fused intent over a console's private stream), then the later one.
         """
         if indices is not None and len(indices) == len(items) and items:
             if any(b - a != 1 for a, b in zip(indices, indices[1:], strict=False)):
@@ -198,7 +201,7 @@ class Executor:
         for k in fresh:
             sp = Setpoint(seq_id, first_index + k, origin, t_es[k], _frozen(qs[k]), now)
             tick = int(np.ceil(sp.t_e / dt - 1e-9))
-            heapq.heappush(self._heap, (tick, now, next(self._order), sp))
+            heapq.heappush(self._heap, (tick, priority, now, next(self._order), sp))
             self._seen.add((seq_id, sp.index))
             events.append(ExecEvent(ExecKind.RECEIVED, seq_id, sp.index, origin, now, now))
         return SubmitResult(
@@ -209,7 +212,7 @@ class Executor:
         """Queue one setpoint without checks (a predictor replaying what it expects to run)."""
         sp = Setpoint(seq_id, 0, origin, float(t_e), _frozen(np.asarray(q, dtype=np.float64)), t_e)
         tick = int(np.ceil(sp.t_e / self.plant.dt - 1e-9))
-        heapq.heappush(self._heap, (tick, sp.t_r, next(self._order), sp))
+        heapq.heappush(self._heap, (tick, 0, sp.t_r, next(self._order), sp))
 
     def _all_valid(self, items: Sequence[tuple[float, npt.ArrayLike]]) -> bool:
         """Vectorised check of the common case: every setpoint well-formed and in limits."""
@@ -265,7 +268,7 @@ class Executor:
 
     def _predecessor(self, t_e: float) -> FloatArray:
         best: Setpoint | None = None
-        for _, _, _, sp in self._heap:
+        for *_, sp in self._heap:
             if sp.t_e < t_e and (best is None or sp.t_e > best.t_e):
                 best = sp
         return best.q if best is not None else self.goal
@@ -278,7 +281,7 @@ class Executor:
         events: list[ExecEvent] = []
         while True:
             while self._heap and self._heap[0][0] <= plant.tick:
-                self._apply(heapq.heappop(self._heap)[3], events)
+                self._apply(heapq.heappop(self._heap)[-1], events)
             if plant.tick >= end:
                 return events
             stop = min(end, self._heap[0][0]) if self._heap else end
@@ -312,7 +315,7 @@ class Executor:
         """Remove queued setpoints selected by ``which``; returns their rejections."""
         keep, dropped = [], []
         for item in self._heap:
-            (dropped if which(item[3]) else keep).append(item)
+            (dropped if which(item[-1]) else keep).append(item)
         if not dropped:
             return []
         heapq.heapify(keep)
@@ -320,7 +323,7 @@ class Executor:
         why = f"dropped at t={now:.6f} s ({reason.value})"
         return [
             Rejection(sp.seq_id, sp.index, reason, why, origin=sp.origin)
-            for _, _, _, sp in sorted(dropped)
+            for *_, sp in sorted(dropped)
         ]
 
     def hold(self, now: float) -> list[Rejection]:

@@ -85,7 +85,9 @@ class VirtualRun:
         estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
         node_cfg = NodeConfig(lease_s=m.lease_s, probe_period_s=m.probe_period_s,
                               arbitrate_mm_ss=True)  # fmt: skip
-        self.node = MediationNode(console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator)
+        self.node = MediationNode(
+            console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator
+        )
         plant_cfgs = {o.id: sc.plant_config(o.id) for o in sc.objects}
         self.remotes = {
             g: RemoteSite(g, cfg, console_ids, sample_period_s=m.sample_period_s)
@@ -96,9 +98,11 @@ class VirtualRun:
         k_p = None if m.k_p == "auto" else float(m.k_p)
         self.consoles: dict[str, ConsoleAgent] = {}
         for c in sc.consoles:
-            arm = load_arm(plant_cfgs[object_ids[0]].arm)
-            behaviour = make_behaviour(str(c.behaviour), arm, seed=sc.behaviour_seed(c.id),
-                                       params=c.behaviour_params, horizon_s=sc.duration_s + 60)  # fmt: skip
+            behaviour = {
+                g: make_behaviour(str(c.behaviour), load_arm(cfg.arm), seed=sc.behaviour_seed(c.id),
+                                  params=c.behaviour_params, horizon_s=sc.duration_s + 60)
+                for g, cfg in plant_cfgs.items()
+            }  # fmt: skip
             cfg = ConsoleConfig(
                 uses_method=c.uses_method, k_p=k_p, command_period_s=m.command_period_s,
                 chunk_s=m.chunk_s, primary_processing_s=m.primary_processing_s,

@@ -139,7 +139,8 @@ class RemoteSite:
             why = f"{src} has no permission for {self.id}; permitted: {sorted(self.permitted)}"
             return [self._reject(src, seq, None, RejectReason.NO_PERMISSION, why, now)]
         items = [(c.t_e, np.asarray(c.q)) for c in seq.commands]
-        res = self.executor.submit(seq.seq_id, src, items, now, indices=[c.index for c in seq.commands])
+        res = self.executor.submit(seq.seq_id, src, items, now, indices=[c.index for c in seq.commands],
+                                   priority=1 if seq.shared else 0)  # fmt: skip
         self.accepted += len(res.accepted)
         return [self._from_exec(src, seq, r, now) for r in res.rejected]
 

@@ -14,8 +14,7 @@ import asyncio
 import contextlib
 import json
 import math
-import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
@@ -167,7 +166,12 @@ class OriginCheck:
         await self.app(scope, receive, send)
 
 
-def create_app(settings: Settings | None = None, clock: Clock | None = None) -> FastAPI:
+ReadyHook = Callable[[dict[str, str], bool, float], None]
+"""Called once the server state exists: (tokens by party, resumed, session start [s])."""
+
+
+def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
+               on_ready: ReadyHook | None = None) -> FastAPI:  # fmt: skip
     """The live server app. ``clock`` defaults to a :class:`WallClock` (real time)."""
     settings = settings or Settings()
     clock = clock or WallClock()
@@ -176,6 +180,8 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None) -> 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         state = build_state(settings, clock)
         app.state.live = state
+        if on_ready is not None:
+            on_ready(state.tokens.by_name(), state.log.resumed, state.engine.t0)
         if is_realtime(clock):
             state.driver = asyncio.create_task(drive(state), name="mmteleop-engine")
         try:
@@ -232,10 +238,3 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None) -> 
         return JSONResponse({"code": "malformed", "detail": str(err), "field": err.field}, 422)
 
     return app
-
-
-def print_tokens(state: LiveState) -> None:
-    """Print the operator tokens and where they are stored (for the launcher)."""
-    print(f"tokens written to {state.settings.resolved_token_file()}", file=sys.stderr)
-    for name, tok in state.tokens.by_name().items():
-        print(f"  {name}: {tok}", file=sys.stderr)

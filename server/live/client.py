@@ -127,8 +127,9 @@ class ScriptedClient:
     # -- time ---------------------------------------------------------------------------
     def now(self) -> float:
         """Estimated session time [s]; never goes backwards."""
-        t = self._offset.to_remote(time.monotonic()) if self._offset.ready else time.monotonic()
-        self._last_now = max(self._last_now, t)
+        if not self._offset.ready:
+            raise ClientError("the server's clock is not known yet (no time-sync exchange)")
+        self._last_now = max(self._last_now, self._offset.to_remote(time.monotonic()))
         return self._last_now
 
     async def _sync(self, ws: ClientConnection, n: int = 8) -> None:
@@ -139,7 +140,7 @@ class ScriptedClient:
             t1, t2, t3, t4 = await asyncio.wait_for(self._pending_sync, 5.0)
             est = self._offset.add_stamps(t1, t2, t3, t4)
         self.stats.offset_s = est.offset_s
-        self.stats.sync_error_s = est.error_bound_s if hasattr(est, "error_bound_s") else None
+        self.stats.sync_error_s = est.error_bound_s
 
     # -- sending ----------------------------------------------------------------------------
     async def send(self, dst: str, msg: BaseMessage) -> None:
@@ -183,10 +184,8 @@ class ScriptedClient:
         self.agent = build_agent(sc, self.console_id, self.behaviour)
         end = self.duration_s if self.duration_s is not None else sc.duration_s
         while not self._stop.is_set():
-            try:
+            with contextlib.suppress(OSError, ConnectionClosed, TimeoutError):
                 await self._session(end)
-            except (OSError, ConnectionClosed, TimeoutError):
-                pass
             if self._stop.is_set() or (self._offset.ready and self.now() >= end):
                 break
             await asyncio.sleep(0.5)  # reconnect with the same token
@@ -227,10 +226,8 @@ class ScriptedClient:
             if due <= now:
                 await self._send_all(agent.on_timer(now))
                 continue
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._stop.wait(), min(due - now, end - now))
-            except TimeoutError:
-                pass
             if self._ws is None:
                 return
 

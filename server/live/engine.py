@@ -204,6 +204,7 @@ class LiveEngine:
         self._node_log_seen = 0
         self._last_sample: dict[str, int] = {}
         self._lag_logged = -math.inf
+        self._tables: deque[Any] = deque([None], maxlen=2)  # the last two group tables
         for pid in self.parties:
             self._arm_timer(pid)
         self._push(t0 + plant_step_s, _Kind.STEP, None)
@@ -337,6 +338,8 @@ class LiveEngine:
             if event == "released":
                 self.released_at[detail.split()[0]] = t
         self._node_log_seen = len(self.node.log)
+        if self.node.table is not None and self.node.table is not self._tables[-1]:
+            self._tables.append(self.node.table)
 
     # -- consoles -----------------------------------------------------------------------------
     def ingress(self, console: str, dst: str, msg: BaseMessage, now: float) -> float | None:
@@ -376,7 +379,7 @@ class LiveEngine:
 
     def disconnect(self, console: str, sink: Sink, now: float) -> None:
         """Forget ``console``'s socket (if it is still this one); the lease runs on."""
-        if self.sinks.get(console) is sink:
+        if self.sinks.get(console) == sink:  # bound methods compare equal, never identical
             del self.sinks[console]
             self.log.append(now, "event", src=console, kind="disconnect")
             self.log.flush()
@@ -391,15 +394,16 @@ class LiveEngine:
     # -- queries used by the guard ----------------------------------------------------------------
     def is_primary_of(self, console: str, other: str | None, group_id: str | None = None) -> bool:
         """Whether ``console`` is the primary of the MM/SS group of ``other`` (or ``group_id``)."""
-        table = self.node.table
-        if table is None:
-            return False
-        grp = table.group_of_console(console)
-        if grp is None or grp.group_kind is not GroupKind.MM_SS or grp.primary != console:
-            return False
-        if group_id is not None and grp.group_id != group_id:
-            return False
-        return other is None or other in grp.consoles
+        # The last table counts too: a primary relays the switch's answers after it.
+        for table in {id(t): t for t in [self.node.table, *self._tables] if t is not None}.values():
+            grp = table.group_of_console(console)
+            if grp is None or grp.group_kind is not GroupKind.MM_SS or grp.primary != console:
+                continue
+            if group_id is not None and grp.group_id != group_id:
+                continue
+            if other is None or other in grp.consoles:
+                return True
+        return False
 
     def may_command(self, console: str, object_id: str, now: float) -> bool:
         """Whether ``console`` holds (or just held) a grant covering ``object_id``.

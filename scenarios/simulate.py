@@ -1,0 +1,79 @@
+"""``mmteleop simulate``: one scenario in virtual time, scored and written to disk.
+
+Writes into ``out``:
+
+* ``metrics.json`` / ``metrics.csv`` -- the metrics of :mod:`scenarios.metrics`
+  (DESIGN's keys) plus, per console, the paper-style error ``E_arrival_*``: the
+  prediction the console held for a stamp ``t_m`` at the moment the measurement
+  of ``t_m`` arrived, against the truth at ``t_m`` (what the paper's state set
+  compares, METHOD §5 step 4);
+* ``errors.csv`` -- per-console error traces for plotting;
+* ``trace.npz`` -- the whole recorded run (reload with ``scenarios.trace.load_npz``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenarios.config import Scenario
+from scenarios.metrics import RunMetrics, compute_metrics, write_metrics
+from scenarios.runner import RunStats, VirtualRun
+from scenarios.trace import RAD_TO_MDEG, FrozenTrace
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What one simulation produced."""
+
+    metrics: RunMetrics
+    trace: FrozenTrace
+    arrival: dict[str, dict[str, float | None]]  # console -> E_arrival_* [mdeg]
+    stats: RunStats
+    files: tuple[Path, ...]
+
+
+def arrival_metrics(run: VirtualRun, warmup_s: float = 0.0) -> dict[str, dict[str, float | None]]:
+    """Paper-style error per console, from the run's arrival records [mdeg]."""
+    out: dict[str, dict[str, float | None]] = {}
+    for cid, rows in run.arrival_err.items():
+        a = np.array([r for r in rows if r[0] >= warmup_s]).reshape(-1, 3)
+        out[cid] = {
+            "E_arrival_signed_mdeg": float(a[:, 1].mean() * RAD_TO_MDEG) if len(a) else None,
+            "E_arrival_abs_mdeg": float(a[:, 2].mean() * RAD_TO_MDEG) if len(a) else None,
+            "E_arrival_p_mdeg": float(a[:, 2].max() * RAD_TO_MDEG) if len(a) else None,
+        }
+    return out
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    out: Path | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Run ``scenario`` in virtual time; score it; write files when ``out`` is given."""
+    run = VirtualRun(scenario, duration_s=duration_s, seed=seed)
+    trace = run.run(progress=progress).freeze()
+    metrics = compute_metrics(trace)
+    arrival = arrival_metrics(run)
+    files: list[Path] = []
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        json_path, csv_path = write_metrics(metrics, out)
+        data: dict[str, Any] = json.loads(json_path.read_text())
+        for row in data["consoles"]:
+            row.update(arrival.get(row["console"], {}))
+        data["wall_s"] = run.stats.wall_s
+        data["events"] = run.stats.events
+        json_path.write_text(json.dumps(data, indent=2))
+        files += [json_path, csv_path, trace.errors_csv(out / "errors.csv"),
+                  trace.save_npz(out / "trace.npz")]  # fmt: skip
+    return SimulationResult(metrics, trace, arrival, run.stats, tuple(files))

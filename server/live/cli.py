@@ -1,0 +1,69 @@
+"""The live commands behind ``mmteleop server``, ``mmteleop scripted`` and ``mmteleop export``."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import sys
+from pathlib import Path
+
+import uvicorn
+
+from mmteleop.errors import MMTeleopError
+from server.live.app import create_app
+from server.live.client import ScriptedClient
+from server.live.settings import Settings
+
+
+def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool = True,
+               lease_s: float | None = None) -> None:  # fmt: skip
+    """Serve ``scenario`` until interrupted."""
+    settings = Settings(scenario=scenario, host=host, port=port, log_path=log,
+                        emulate_delays=emulate, lease_s=lease_s)  # fmt: skip
+
+    def ready(tokens: dict[str, str], resumed: bool, t0: float) -> None:
+        what = f"resumed at t = {t0:.3f} s" if resumed else "new session"
+        print(f"mmteleop server: {scenario} on http://{host}:{port} ({what}); log {log}",
+              file=sys.stderr)  # fmt: skip
+        print(f"  API docs http://{host}:{port}/docs; tokens in {settings.resolved_token_file()}",
+              file=sys.stderr)  # fmt: skip
+        for name, tok in tokens.items():
+            print(f"  {name}: {tok}", file=sys.stderr)
+        sys.stderr.flush()
+
+    app = create_app(settings, on_ready=ready)
+    config = uvicorn.Config(app, host=host, port=port, ws_max_size=settings.ws_max_size,
+                            log_level="warning", lifespan="on")  # fmt: skip
+    uvicorn.Server(config).run()
+
+
+def resolve_token(operator: str, token: str | None, token_file: Path | None) -> str:
+    """The operator's token: ``--token``, ``MMTELEOP_TOKEN``, or from the token file."""
+    if token:
+        return token
+    env = os.environ.get("MMTELEOP_TOKEN")
+    if env:
+        return env
+    if token_file is not None:
+        try:
+            return str(json.loads(token_file.read_text())[operator]["token"])
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise MMTeleopError(f"no token for {operator} in {token_file}: {err}") from None
+    raise MMTeleopError("no token: give --token, --token-file or set MMTELEOP_TOKEN")
+
+
+def run_scripted(url: str, operator: str, token: str, behaviour: str | None,
+                 duration_s: float | None) -> int:  # fmt: skip
+    """Play one scripted console; prints what it did; returns an exit code."""
+    client = ScriptedClient(url, operator, token, behaviour=behaviour, duration_s=duration_s)
+    try:
+        stats = asyncio.run(client.run())
+    except KeyboardInterrupt:
+        stats = client.stats
+    print(json.dumps({"console": operator, "sent": dict(stats.sent),
+                      "setpoints_sent": stats.setpoints_sent, "acked": stats.acked,
+                      "received": dict(stats.received), "errors": len(stats.errors),
+                      "notices": stats.notices, "connects": stats.connects,
+                      "offset_s": stats.offset_s}))  # fmt: skip
+    return 0
