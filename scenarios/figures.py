@@ -6,7 +6,8 @@ drawing is safe in worker processes and tests.
 
 - :func:`delay_figure`: one-way delays of a run's links over the mission (paper Fig. 5).
 - :func:`joints_figure`: one console's predicted joint angles with the truth, the
-  sub-task switches and the sequence starts marked (Fig. 6).
+  sub-task switches (dashed, "-> new primary") and the other sequence starts
+  (dotted, "seq"; a switch also starts a sequence) marked (Fig. 6).
 - :func:`errors_figure`: every console's signed prediction error over time
   (Figs. 7-9), on a symmetric-log axis so 1 mdeg noise and 1000 mdeg build-ups
   both show.
@@ -46,21 +47,19 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _mark_mission(ax: Axes, data: FigureData, *, labels: bool) -> None:
-    """Sub-task switches (dashed, t2, t4) and sequence starts (dotted, t0, t1, t3, t5)."""
-    switches = [p.t_start_s for p in data.periods[1:]]
-    events = sorted({*switches, *data.sequence_starts_s})
-    for k, t in enumerate(events):
-        is_switch = t in switches
-        ax.axvline(t, color="k" if is_switch else "0.5", lw=0.8, ls="--" if is_switch else ":")
+    """Sub-task switches (dashed, labelled with the new primary) and sequence starts (dotted)."""
+    switches = {p.t_start_s: p.primary for p in data.periods[1:]}
+    for t in data.sequence_starts_s:
+        if t not in switches:
+            ax.axvline(t, color="0.5", lw=0.8, ls=":")
+            if labels:
+                ax.annotate("seq", (t, 1.0), xycoords=("data", "axes fraction"),
+                            xytext=(2, -10), textcoords="offset points", fontsize=7)  # fmt: skip
+    for t, primary in switches.items():
+        ax.axvline(t, color="k", lw=0.8, ls="--")
         if labels:
-            ax.annotate(
-                f"$t_{k}$",
-                (t, 1.0),
-                xycoords=("data", "axes fraction"),
-                xytext=(2, -10),
-                textcoords="offset points",
-                fontsize=8,
-            )
+            ax.annotate(f"-> {primary or '?'}", (t, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(2, -10), textcoords="offset points", fontsize=7)  # fmt: skip
 
 
 def delay_figure(data: FigureData, path: Path, title: str) -> Path:
@@ -73,7 +72,7 @@ def delay_figure(data: FigureData, path: Path, title: str) -> Path:
     ax.set_ylabel("one-way delay [s]")
     ax.set_title(title)
     if data.delays_s:
-        ax.legend(ncol=3, fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     return _save(fig, path)
 
 
@@ -104,6 +103,8 @@ def errors_figure(data: FigureData, path: Path, title: str) -> Path:
         ok = np.isfinite(e)
         ax.plot(data.t_s[ok], e[ok], lw=0.7)
         ax.set_yscale("symlog", linthresh=10.0)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(min(lo, -20.0), max(hi, 20.0))  # below linthresh the log ticks degenerate
         ax.set_ylabel(f"{c} error [mdeg]")
         _mark_mission(ax, data, labels=k == 0)
         for p in data.periods:
