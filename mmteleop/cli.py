@@ -128,6 +128,55 @@ def report(
     )
 
 
+@app.command()
+def server(
+    scenario: Annotated[str, typer.Argument(help="Scenario file or shipped name.")] = "default",
+    host: Annotated[str, typer.Option(help="Bind address (loopback by default).")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.")] = 8000,
+    log: Annotated[Path, typer.Option(help="Session log (resumed if it exists).")] = Path(
+        "session.sqlite"
+    ),
+    emulate: Annotated[bool, typer.Option(help="Apply the scenario's link delays.")] = True,
+    lease: Annotated[float | None, typer.Option(help="Permission lease (s).")] = None,
+) -> None:
+    """Live mediation server + simulated arm(s); GET /health answers without a token."""
+    from server.live.cli import run_server
+
+    run_server(scenario, host, port, log, emulate=emulate, lease_s=lease)
+
+
+@app.command()
+def scripted(
+    operator: Annotated[str, typer.Option(help="Console id to play, e.g. c2.")],
+    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    behaviour: Annotated[str | None, typer.Option(help="Behaviour (default: scenario's).")] = None,
+    token: Annotated[str | None, typer.Option(help="Operator token (or MMTELEOP_TOKEN).")] = None,
+    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
+    duration: Annotated[float | None, typer.Option(help="Stop at this session time (s).")] = None,
+) -> None:
+    """Headless scripted operator over the network (same behaviours as in virtual time)."""
+    from server.live.cli import resolve_token, run_scripted
+
+    tok = resolve_token(operator, token, token_file)
+    raise typer.Exit(run_scripted(server_url, operator, tok, behaviour, duration))
+
+
+@app.command()
+def export(
+    log: Annotated[Path, typer.Argument(help="Session log (SQLite).")],
+    format: Annotated[str, typer.Option(help="csv or parquet.")] = "csv",
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Folder (default: beside log).")] = (
+        None
+    ),
+) -> None:
+    """Export a session log: events and state samples as CSV or Parquet."""
+    from server.live.export import export_log
+
+    for path in export_log(log, format, out_dir):
+        out.print(str(path))
+
 def main() -> None:
     """Console-script entry point."""
     app()
