@@ -57,6 +57,7 @@ from mmteleop.messages import (
     DelayProbe,
     DelayRow,
     Deny,
+    DenyReason,
     ExecutionReport,
     Grant,
     Group,
@@ -366,6 +367,12 @@ class ConsoleAgent:
         g = self.group
         if g is None or g.primary != self.id or req.console_id != src:
             return []
+        if self.roles is not None and self.roles.roles.get(src) == "observer":
+            deny = Deny(console_id=src, group_id=g.group_id, reason=DenyReason.OBSERVER,
+                        detail=f"{src} is an observer of {g.group_id} (Eq. 20: tau_p^q >= "
+                               f"tau_T = {self.roles.tau_T_s:.3f} s) and may not command",
+                        t_s=now)  # fmt: skip
+            return [(src, deny)]
         return [(self.node_id, req)]
 
     def _on_answer(self, msg: Grant | Queued | Deny | Released, now: float) -> list[Outgoing]:

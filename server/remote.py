@@ -71,6 +71,7 @@ class RemoteSite:
         self.estop_by: str | None = None
         self.rejections: list[Rejection] = []
         self.accepted = 0
+        self.accepted_from: dict[str, list[float]] = {}  # origin -> [first t_r, last t_r, count]
 
     def next_timer(self) -> float:
         return self._next_sample
@@ -142,6 +143,10 @@ class RemoteSite:
         res = self.executor.submit(seq.seq_id, src, items, now, indices=[c.index for c in seq.commands],
                                    priority=1 if seq.shared else 0)  # fmt: skip
         self.accepted += len(res.accepted)
+        if res.accepted:
+            span = self.accepted_from.setdefault(src, [now, now, 0])
+            span[1] = now
+            span[2] += len(res.accepted)
         return [self._from_exec(src, seq, r, now) for r in res.rejected]
 
     def _from_exec(self, src: str, seq: CommandSequence, r: ExecRejection, now: float) -> Outgoing:

@@ -1,0 +1,138 @@
+"""The virtual-time runtime: determinism, grouping in action, the paper's effects."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+
+from mmteleop.messages import Command, CommandSequence, Rejection, RejectReason
+from scenarios.config import builtin_scenarios, load_scenario, resolve_scenario
+from scenarios.metrics import RunMetrics, compute_metrics
+from scenarios.runner import VirtualRun
+
+
+@cache
+def finished(name: str, duration_s: float) -> tuple[VirtualRun, RunMetrics]:
+    """Run a shipped scenario once per test session."""
+    run = VirtualRun(load_scenario(resolve_scenario(name)), duration_s=duration_s)
+    trace = run.run()
+    return run, compute_metrics(trace.freeze())
+
+
+def test_same_seed_gives_identical_event_logs() -> None:
+    """Two runs of one scenario and seed deliver the same messages at the same times."""
+    sc = load_scenario(resolve_scenario("fig2_mmms"))
+    logs = []
+    for _ in range(2):
+        run = VirtualRun(sc, duration_s=12.0, event_log=True)
+        run.run()
+        assert run.log is not None
+        logs.append(run.log)
+    assert len(logs[0]) > 1000
+    assert logs[0] == logs[1]
+
+
+def test_other_seed_changes_the_run() -> None:
+    """A different seed draws different link delays."""
+    sc = load_scenario(resolve_scenario("fig2_mmms"))
+    a = VirtualRun(sc, duration_s=5.0, event_log=True, seed=1)
+    b = VirtualRun(sc, duration_s=5.0, event_log=True, seed=2)
+    a.run()
+    b.run()
+    assert a.log != b.log
+
+
+def test_fig2_consoles_operate_only_what_they_were_granted() -> None:
+    """Each arm accepts commands only from its group's holder, sub-task by sub-task."""
+    run, _ = finished("fig2_mmms", 60.0)
+    t_switch = run.scenario.subtasks[1].t_start
+    spans = {g: r.accepted_from for g, r in run.remotes.items()}
+    assert set(spans["g1"]) == {"c1"}
+    assert set(spans["g2"]) == {"c1", "c4"}  # g2 passes from c1 to c4 at the switch
+    assert spans["g2"]["c1"][1] < t_switch + 1.0 and spans["g2"]["c4"][0] >= t_switch
+    assert set(spans["g3"]) == {"c2", "c3"}  # MM/SS: only the primary's fused stream
+    assert spans["g3"]["c2"][1] < t_switch + 1.0 and spans["g3"]["c3"][0] >= t_switch
+    assert set(spans["g4"]) == {"c4"}
+
+
+def test_command_from_a_console_without_permission_is_refused_with_reason() -> None:
+    """c4 commanding c1's arm gets a NO_PERMISSION rejection; the arm is unaffected."""
+    run, _ = finished("fig2_mmms", 60.0)
+    g1 = run.remotes["g1"]
+    now = run.sched.now
+    g1.on_timer(now)  # bring the arm to `now` first
+    pending = len(g1.executor.pending)
+    q = g1.plant.q.tolist()
+    rogue = CommandSequence(seq_id="rogue", origin="c4", object_id="g1", shared=False,
+                            commands=[Command(index=0, q=q, t_e=now + 5.0)])  # fmt: skip
+    ((dst, rej),) = g1.handle(rogue, "c4", now)
+    assert dst == "c4" and isinstance(rej, Rejection)
+    assert rej.reason is RejectReason.NO_PERMISSION
+    assert "c4 has no permission for g1" in rej.detail
+    assert len(g1.executor.pending) == pending
+
+
+def test_acting_for_another_console_is_refused() -> None:
+    """A sequence whose origin is not its sender is refused."""
+    run, _ = finished("fig2_mmms", 60.0)
+    g4 = run.remotes["g4"]
+    now = run.sched.now
+    seq = CommandSequence(seq_id="x", origin="c4", object_id="g4", shared=False,
+                          commands=[Command(index=0, q=g4.plant.q.tolist(), t_e=now + 5.0)])  # fmt: skip
+    ((_, rej),) = g4.handle(seq, "c1", now)
+    assert rej.reason is RejectReason.NO_PERMISSION and "acts only for itself" in rej.detail
+
+
+def test_execution_times_follow_eq_12() -> None:
+    """An SM console's setpoints are due tau_T = k_p * tau_u after their planned send time."""
+    run, _ = finished("fig2_mmms", 60.0)
+    c4 = run.consoles["c4"]
+    tau_T = c4.tau_T("g4")
+    tau_u = c4.delays.get("c4", "g4")
+    assert tau_T is not None and tau_u is not None
+    assert tau_T == pytest.approx(1.5 * tau_u)
+    assert tau_T >= tau_u  # Eq. 12: the threshold covers the uplink estimate
+
+
+def test_primary_rotates_at_subtask_boundaries() -> None:
+    """Group 4 hands the primary c1 -> c2 -> c3; each primary's stream reaches the arm."""
+    run, metrics = finished("paper/group4", 240.0)
+    spans = run.remotes["g1"].accepted_from
+    assert set(spans) == {"c1", "c2", "c3"}
+    assert spans["c1"][0] < spans["c2"][0] < spans["c3"][0]
+    assert [p.primary for p in metrics_periods(metrics)] == ["c1", "c2", "c3"]
+
+
+def metrics_periods(metrics: RunMetrics) -> list:  # type: ignore[type-arg]
+    return list(metrics.periods)
+
+
+def test_group4_errors_stay_bounded_and_beat_the_naive_baseline() -> None:
+    """With every console sharing, prediction errors stay far below the naive baseline."""
+    _, metrics = finished("paper/group4", 240.0)
+    for c in metrics.consoles:
+        assert c.e_abs_mdeg is not None and c.naive_e_abs_mdeg is not None
+        assert c.e_abs_mdeg < c.naive_e_abs_mdeg / 5
+        assert c.e_p_mdeg is not None and c.e_p_mdeg < 20_000.0  # bounded: < 20 deg peak
+        assert c.fused + c.sent > 0
+
+
+def test_group6_non_sharing_primary_disturbs_the_sharing_consoles() -> None:
+    """While c3 (not using the method) is primary, c1's and c2's errors rise."""
+    _, metrics = finished("paper/group6", 300.0)
+    for cid in ("c1", "c2"):
+        e_ma = metrics.console(cid).e_ma_abs_mdeg
+        assert e_ma[0] is not None and e_ma[2] is not None
+        assert e_ma[2] > 5 * e_ma[0]
+
+
+@pytest.mark.parametrize("name", sorted(builtin_scenarios()))
+def test_every_shipped_scenario_runs(name: str) -> None:
+    """Each scenario file runs a few virtual seconds without error."""
+    run = VirtualRun(load_scenario(builtin_scenarios()[name]), duration_s=8.0)
+    trace = run.run().freeze()
+    assert trace.n_samples > 10
+    assert run.stats.events > 100
+    assert np.isfinite(trace.q_true_rad[trace.objects[0]]).all()
