@@ -106,16 +106,37 @@ def main() -> None:
 
     rows = [
         ("bare pinocchio.aba", f"{aba_s * 1e6:.2f} us", "1.0x aba", ""),
-        ("plant step (1 kHz)", f"{step_s * 1e6:.2f} us", f"{step_s / aba_s:.2f}x aba",
-         f"real-time factor {rtf:.0f}x (target >= 100x) {'OK' if rtf >= 100 else 'MISS'}"),
-        ("prediction, 20 s horizon", f"{pred_s * 1e3:.2f} ms", f"{pred_s / aba_s:.0f}x aba",
-         f"target <= 16 ms {'OK' if pred_s <= 0.016 else 'MISS'}"),
-        ("1 kHz reference rollout, 20 s", f"{ref_s * 1e3:.0f} ms", f"{ref_s / pred_s:.0f}x fast", ""),
-        ("ghost refresh, 20 s loop delay", f"{refresh_s * 1e3:.3f} ms", f"{refresh_s / aba_s:.0f}x aba",
-         f"target <= 2 ms {'OK' if refresh_s <= 0.002 else 'MISS'}"),
-        ("fast vs 1 kHz reference", f"{err_deg:.2e} deg", "",
-         f"target <= 1e-3 deg {'OK' if err_deg <= 1e-3 else 'MISS'}"),
-    ]  # fmt: skip
+        (
+            "plant step (1 kHz)",
+            f"{step_s * 1e6:.2f} us",
+            f"{step_s / aba_s:.2f}x aba",
+            f"real-time factor {rtf:.0f}x (target >= 100x) {'OK' if rtf >= 100 else 'MISS'}",
+        ),
+        (
+            "prediction, 20 s horizon",
+            f"{pred_s * 1e3:.2f} ms",
+            f"{pred_s / aba_s:.0f}x aba",
+            f"target <= 16 ms {'OK' if pred_s <= 0.016 else 'MISS'}",
+        ),
+        (
+            "1 kHz reference rollout, 20 s",
+            f"{ref_s * 1e3:.0f} ms",
+            f"{ref_s / pred_s:.0f}x fast",
+            "",
+        ),
+        (
+            "ghost refresh, 20 s loop delay",
+            f"{refresh_s * 1e3:.3f} ms",
+            f"{refresh_s / aba_s:.0f}x aba",
+            f"target <= 2 ms {'OK' if refresh_s <= 0.002 else 'MISS'}",
+        ),
+        (
+            "fast vs 1 kHz reference",
+            f"{err_deg:.2e} deg",
+            "",
+            f"target <= 1e-3 deg {'OK' if err_deg <= 1e-3 else 'MISS'}",
+        ),
+    ]
     width = max(len(r[0]) for r in rows)
     for name, value, ratio, note in rows:
         print(f"{name:<{width}}  {value:>14}  {ratio:>14}  {note}")

@@ -31,8 +31,10 @@ def main() -> None:
     names = [n for n in sorted(builtin_scenarios()) if n.startswith("paper/")]
     if quick:
         names = names[:1]
-    print(f"{'scenario':<14} {'virtual s':>9} {'wall s':>7} {'events/s':>9} {'plant-only s':>12} "
-          f"{'plant share':>11} {'target':>8}")  # fmt: skip
+    print(
+        f"{'scenario':<14} {'virtual s':>9} {'wall s':>7} {'events/s':>9} {'plant-only s':>12} "
+        f"{'plant share':>11} {'target':>8}"
+    )
     for name in names:
         sc = load_scenario(builtin_scenarios()[name])
         run = VirtualRun(sc, duration_s=120.0 if quick else None)
@@ -41,8 +43,10 @@ def main() -> None:
         wall = time.perf_counter() - t0
         base = plant_only_s(run)
         ok = "OK" if wall <= 15.0 * run.duration_s / 700.0 else "MISS"
-        print(f"{name:<14} {run.duration_s:>9.0f} {wall:>7.1f} {run.stats.events / wall:>9.0f} "
-              f"{base:>12.1f} {base / wall:>10.0%} {ok:>8}")  # fmt: skip
+        print(
+            f"{name:<14} {run.duration_s:>9.0f} {wall:>7.1f} {run.stats.events / wall:>9.0f} "
+            f"{base:>12.1f} {base / wall:>10.0%} {ok:>8}"
+        )
 
 
 if __name__ == "__main__":

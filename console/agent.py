@@ -117,11 +117,15 @@ def measurement_of(s: StateSample) -> Measurement:
     """The predictor's view of a state sample."""
     n = len(s.q)
     return Measurement(
-        t_m=s.t_m, q=np.asarray(s.q), dq=np.asarray(s.dq), q_ref=np.asarray(s.q_ref),
-        dq_ref=np.asarray(s.dq_ref), q_goal=np.asarray(s.q_goal),
+        t_m=s.t_m,
+        q=np.asarray(s.q),
+        dq=np.asarray(s.dq),
+        q_ref=np.asarray(s.q_ref),
+        dq_ref=np.asarray(s.dq_ref),
+        q_goal=np.asarray(s.q_goal),
         t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
         w=np.asarray(s.w) if s.w is not None else np.zeros(n),
-    )  # fmt: skip
+    )
 
 
 SM_K_P = 1.5  # automatic k_p of single-console groups (Eq. 12 margin over the uplink)
@@ -160,9 +164,17 @@ def track_many(
     """
     out_q = np.empty_like(targets)
     out_v = np.empty_like(targets)
-    _track_kernel(np.array(q, dtype=np.float64), np.array(v, dtype=np.float64),
-                  np.ascontiguousarray(targets, dtype=np.float64), np.asarray(vlim, dtype=np.float64),
-                  dt, ACCEL_MAX, SPEED_FRAC, out_q, out_v)  # fmt: skip
+    _track_kernel(
+        np.array(q, dtype=np.float64),
+        np.array(v, dtype=np.float64),
+        np.ascontiguousarray(targets, dtype=np.float64),
+        np.asarray(vlim, dtype=np.float64),
+        dt,
+        ACCEL_MAX,
+        SPEED_FRAC,
+        out_q,
+        out_v,
+    )
     return out_q, out_v
 
 
@@ -206,7 +218,9 @@ class ConsoleAgent:
         self.objects = dict(objects)
         # One operator intent per object (arms differ in home pose and limits).
         self.behaviours: dict[str, Behaviour] = (
-            dict(behaviour) if isinstance(behaviour, Mapping) else dict.fromkeys(self.objects, behaviour)
+            dict(behaviour)
+            if isinstance(behaviour, Mapping)
+            else dict.fromkeys(self.objects, behaviour)
         )
         self.config = cfg = config or ConsoleConfig()
         self.weights = dict(weights or {c: 1.0 for c in self.consoles})
@@ -358,8 +372,9 @@ class ConsoleAgent:
         if mm and g.primary != self.id and self.role is not Role.AUXILIARY:
             return []
         self._requested_at = now
-        req = OperationRequest(console_id=self.id, group_id=g.group_id,
-                               object_ids=list(g.objects), t_s=now)  # fmt: skip
+        req = OperationRequest(
+            console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
+        )
         dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
         return [(dst, req)]
 
@@ -368,10 +383,14 @@ class ConsoleAgent:
         if g is None or g.primary != self.id or req.console_id != src:
             return []
         if self.roles is not None and self.roles.roles.get(src) == "observer":
-            deny = Deny(console_id=src, group_id=g.group_id, reason=DenyReason.OBSERVER,
-                        detail=f"{src} is an observer of {g.group_id} (Eq. 20: tau_p^q >= "
-                               f"tau_T = {self.roles.tau_T_s:.3f} s) and may not command",
-                        t_s=now)  # fmt: skip
+            deny = Deny(
+                console_id=src,
+                group_id=g.group_id,
+                reason=DenyReason.OBSERVER,
+                detail=f"{src} is an observer of {g.group_id} (Eq. 20: tau_p^q >= "
+                f"tau_T = {self.roles.tau_T_s:.3f} s) and may not command",
+                t_s=now,
+            )
             return [(src, deny)]
         return [(self.node_id, req)]
 
@@ -432,9 +451,9 @@ class ConsoleAgent:
             if p is not None:
                 period = self.config.command_period_s
                 p.replace_setpoints(
-                (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
-                for c in seq.commands
-            )
+                    (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
+                    for c in seq.commands
+                )
             return []
         if g.primary == self.id and not seq.shared and self.config.uses_method:
             period = self.config.command_period_s
@@ -470,16 +489,17 @@ class ConsoleAgent:
             for k in ticks:
                 if k is not None:
                     for key in (("own", k), ("fused", k)):
-                        self.pred[obj].remove_setpoint(key)  # type: ignore[index]
-                        self.shadow[obj].remove_setpoint(key)  # type: ignore[index]
+                        self.pred[obj].remove_setpoint(key)
+                        self.shadow[obj].remove_setpoint(key)
         return []
 
     # -- timer -------------------------------------------------------------------------
     def on_timer(self, now: float) -> list[Outgoing]:
         out: list[Outgoing] = []
         for probe in self.prober.poll(now):
-            msg = DelayProbe(sender=self.id, receiver=probe.dst, probe_id=probe.probe_id,
-                             t_send=probe.t_send_s)  # fmt: skip
+            msg = DelayProbe(
+                sender=self.id, receiver=probe.dst, probe_id=probe.probe_id, t_send=probe.t_send_s
+            )
             out.append((probe.dst, msg))
         if now >= self._next_row:
             self._next_row = now + self.config.row_period_s
@@ -529,11 +549,19 @@ class ConsoleAgent:
 
     def _row(self, now: float) -> DelayRow:
         d = self.delays
-        to_c = {k: v for k in self.consoles if k != self.id and (v := d.get(self.id, k)) is not None}
+        to_c = {
+            k: v for k in self.consoles if k != self.id and (v := d.get(self.id, k)) is not None
+        }
         to_o = {g: v for g in self.objects if (v := d.get(self.id, g)) is not None}
         from_o = {g: v for g in self.objects if (v := d.get(g, self.id)) is not None}
-        return DelayRow(console_id=self.id, t_m=now, to_consoles=to_c, to_objects=to_o,
-                        from_objects=from_o, to_node=d.get(self.id, self.node_id))  # fmt: skip
+        return DelayRow(
+            console_id=self.id,
+            t_m=now,
+            to_consoles=to_c,
+            to_objects=to_o,
+            from_objects=from_o,
+            to_node=d.get(self.id, self.node_id),
+        )
 
     def _announce_roles(self, now: float) -> list[Outgoing]:
         g = self.group
@@ -550,14 +578,22 @@ class ConsoleAgent:
         try:
             ra = assign_roles(self.id, g.consoles, tau_p, tau_pu, k_p)
         except MMTeleopError:
-            ra = assign_roles(self.id, g.consoles, tau_p, tau_pu, 1.0 + max(tau_p.values()) / tau_pu)
+            ra = assign_roles(
+                self.id, g.consoles, tau_p, tau_pu, 1.0 + max(tau_p.values()) / tau_pu
+            )
         old = self.roles
         roles = {c: ra.role_of(c).name.lower() for c in g.consoles}
         changed = old is None or old.roles != roles or abs(old.tau_T_s - ra.tau_T_s) > 0.05
         if not changed and now - self._last_roles_sent < 5.0:
             return []
-        self.roles = GroupRoles(group_id=g.group_id, primary=self.id, roles=roles, k_p=ra.k_p,
-                                tau_T_s=ra.tau_T_s, t_s=now)  # fmt: skip
+        self.roles = GroupRoles(
+            group_id=g.group_id,
+            primary=self.id,
+            roles=roles,
+            k_p=ra.k_p,
+            tau_T_s=ra.tau_T_s,
+            t_s=now,
+        )
         self._last_roles_sent = now
         return [(c, self.roles) for c in others]
 
@@ -569,7 +605,7 @@ class ConsoleAgent:
         g = self.group
         if g is None:
             return ()
-        return tuple(g.objects) if g.group_kind is not GroupKind.MM_SS else g.objects[:1]
+        return tuple(g.objects) if g.group_kind is not GroupKind.MM_SS else tuple(g.objects[:1])
 
     def _lead(self, tau_T: float) -> float:
         sharing_aux = self.role is Role.AUXILIARY and self.config.uses_method
@@ -606,10 +642,15 @@ class ConsoleAgent:
             if p.last_measurement is None:
                 return []
             ps.last_q, ps.last_v = p.state_at(max((k0 - 1) * period, p.last_measurement.t_m))
-        seq_id = f"{self.id}-{obj}-{ps.seq_no}" if len(self._commanded()) > 1 else f"{self.id}-{ps.seq_no}"
+        seq_id = (
+            f"{self.id}-{obj}-{ps.seq_no}"
+            if len(self._commanded()) > 1
+            else f"{self.id}-{ps.seq_no}"
+        )
         ks = np.arange(k0, k1 + 1)
-        targets = self.behaviours[obj].targets(ks * period)
-        qs, vs = track_many(ps.last_q, ps.last_v, targets, p.arm.limits.velocity, period)
+        targets = self.behaviours[obj].targets((ks * period).astype(np.float64))
+        last_v = ps.last_v if ps.last_v is not None else np.zeros_like(ps.last_q)
+        qs, vs = track_many(ps.last_q, last_v, targets, p.arm.limits.velocity, period)
         cmds: list[Command] = []
         for k, q in zip(ks.tolist(), qs, strict=True):
             cmds.append(_command(ps.seq_index, q, k * period, now))
@@ -621,8 +662,9 @@ class ConsoleAgent:
         p.add_setpoints(rows)
         self.shadow[obj].add_setpoints(rows)
         self.counts["sent"] += len(cmds)
-        seq = CommandSequence.model_construct(seq_id=seq_id, origin=self.id, object_id=obj,
-                                              commands=cmds, shared=False)  # fmt: skip
+        seq = CommandSequence.model_construct(
+            seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds, shared=False
+        )
         g = self.group
         out: list[Outgoing] = []
         if g is None or g.group_kind is not GroupKind.MM_SS or not cfg.uses_method:
@@ -630,7 +672,7 @@ class ConsoleAgent:
         elif g.primary == self.id:
             for c in cmds:
                 self._own[round(c.t_e / period)] = np.asarray(c.q)
-        else:
+        elif g.primary is not None:
             out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
         if cfg.uses_method and now >= self._next_share:
             self._next_share = now + cfg.share_prediction_s
@@ -644,9 +686,15 @@ class ConsoleAgent:
         t0 = max(now, p.last_measurement.t_m)
         t1 = max(t0, t_last + 1.0)
         traj = p.trajectory(t0, t1, self.config.predict_step_s)
-        msg = PredictedTrajectory(console_id=self.id, object_id=obj, seq_id=seq_id,
-                                  t=traj.t.tolist(), q=traj.q.tolist(), t_s=now,
-                                  t_E_stable_pred=t1)  # fmt: skip
+        msg = PredictedTrajectory(
+            console_id=self.id,
+            object_id=obj,
+            seq_id=seq_id,
+            t=traj.t.tolist(),
+            q=traj.q.tolist(),
+            t_s=now,
+            t_E_stable_pred=t1,
+        )
         return [(self.node_id, msg)]
 
     def _fuse_and_send(self, now: float) -> list[Outgoing]:
@@ -657,8 +705,9 @@ class ConsoleAgent:
         cfg = self.config
         period = cfg.command_period_s
         tau_u = self.delays.get(self.id, obj) or 0.0
-        active = [c for c, t in self._aux_seen.items()
-                  if now - t <= cfg.active_aux_s and c in g.consoles]  # fmt: skip
+        active = [
+            c for c, t in self._aux_seen.items() if now - t <= cfg.active_aux_s and c in g.consoles
+        ]
         ready: list[int] = []
         for k in sorted(self._own):
             complete = all(k in self._aux[c] for c in active)
@@ -683,7 +732,7 @@ class ConsoleAgent:
                 self.aux_late[c] += 1
         self._fused_no += 1
         contributors: set[str] = set()
-        cmds = []
+        fused: list[Command] = []
         p = self.pred[obj]
         ticks = result.ticks.tolist()
         if self._fq is None or self._fq_tick != ticks[0] - 1:
@@ -693,7 +742,8 @@ class ConsoleAgent:
         vlim = p.arm.limits.velocity
         # Safety stage: the fused stream stays inside the same speed/acceleration
         # bounds as each console's own plan, also when contributors join or leave.
-        fq, fv = track_many(self._fq, self._fv, np.asarray(result.commands), vlim, period)
+        fv0 = self._fv if self._fv is not None else np.zeros_like(self._fq)
+        fq, fv = track_many(self._fq, fv0, np.asarray(result.commands), vlim, period)
         self._fq, self._fv = fq[-1], fv[-1]
         sid = f"{self.id}-F{self._fused_no}"
         for i, k in enumerate(ticks):
@@ -701,15 +751,20 @@ class ConsoleAgent:
             if len(who) > 1:
                 self.counts["fused"] += 1
             contributors.update(who)
-            cmds.append(_command(i, fq[i], k * period, now))
+            fused.append(_command(i, fq[i], k * period, now))
             self._seq_tick[(sid, i)] = k
         self._fq_tick = ticks[-1]
-        seq = CommandSequence.model_construct(seq_id=f"{self.id}-F{self._fused_no}", origin=self.id, object_id=obj,
-                              commands=cmds, shared=True,
-                              fused_from=sorted(contributors))  # fmt: skip
+        seq = CommandSequence.model_construct(
+            seq_id=f"{self.id}-F{self._fused_no}",
+            origin=self.id,
+            object_id=obj,
+            commands=fused,
+            shared=True,
+            fused_from=sorted(contributors),
+        )
         p.replace_setpoints(
             (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
-            for c in cmds
+            for c in fused
         )
         out: list[Outgoing] = [(obj, seq)]
         others = [c for c in g.consoles if c != self.id]

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -81,7 +81,9 @@ class Sinusoid(_Base):
         phase = np.linspace(0.0, np.pi, n)
         tt = np.asarray(t, dtype=np.float64)[:, None]
         ramp = np.clip(tt / 3.0, 0.0, 1.0)
-        swing = self.amplitude * ramp * (np.sin(2 * np.pi * tt / self.period_s + phase) - np.sin(phase))
+        swing = (
+            self.amplitude * ramp * (np.sin(2 * np.pi * tt / self.period_s + phase) - np.sin(phase))
+        )
         return self._finish(self.home + swing, t)
 
 
@@ -104,8 +106,15 @@ class Tour(_Base):
         return self._finish(q, tt)
 
 
-def _tour(base: dict, arm: ArmModel, rng: np.random.Generator, amplitude: float,
-          speed_frac: float, dwell_s: float, horizon_s: float) -> Tour:  # fmt: skip
+def _tour(
+    base: dict,
+    arm: ArmModel,
+    rng: np.random.Generator,
+    amplitude: float,
+    speed_frac: float,
+    dwell_s: float,
+    horizon_s: float,
+) -> Tour:
     lo = np.maximum(arm.limits.lower + _MARGIN, arm.home - amplitude)
     hi = np.minimum(arm.limits.upper - _MARGIN, arm.home + amplitude)
     points = [np.array(arm.home)]
@@ -121,8 +130,9 @@ def _tour(base: dict, arm: ArmModel, rng: np.random.Generator, amplitude: float,
         starts.append(t)
         durations.append(dur)
         t += dur + dwell_s
-    return Tour(**base, points=np.array(points), starts=np.array(starts),
-                durations=np.array(durations))  # fmt: skip
+    return Tour(
+        **base, points=np.array(points), starts=np.array(starts), durations=np.array(durations)
+    )
 
 
 def make_behaviour(
@@ -142,7 +152,7 @@ def make_behaviour(
             raise ConfigError(f"behaviour {name!r}: {key} must be a finite number, got {value!r}")
         return float(value)
 
-    base = {
+    base: dict[str, Any] = {
         "home": np.array(arm.home),
         "lower": np.array(arm.limits.lower),
         "upper": np.array(arm.limits.upper),
@@ -154,14 +164,23 @@ def make_behaviour(
     if name == "idle":
         behaviour = Idle(**base)
     elif name == "sinusoid":
-        behaviour = Sinusoid(**base, amplitude=take("amplitude_rad", 0.3),
-                             period_s=take("period_s", 20.0))  # fmt: skip
+        behaviour = Sinusoid(
+            **base, amplitude=take("amplitude_rad", 0.3), period_s=take("period_s", 20.0)
+        )
     elif name == "waypoints":
-        behaviour = _tour(base, arm, rng, take("amplitude_rad", 0.4), take("speed_frac", 0.1),
-                          take("dwell_s", 2.0), horizon_s)  # fmt: skip
+        behaviour = _tour(
+            base,
+            arm,
+            rng,
+            take("amplitude_rad", 0.4),
+            take("speed_frac", 0.1),
+            take("dwell_s", 2.0),
+            horizon_s,
+        )
     elif name == "random":
-        behaviour = _tour(base, arm, rng, take("amplitude_rad", 0.5), take("speed_frac", 0.15),
-                          0.0, horizon_s)  # fmt: skip
+        behaviour = _tour(
+            base, arm, rng, take("amplitude_rad", 0.5), take("speed_frac", 0.15), 0.0, horizon_s
+        )
     else:
         raise ConfigError(f"unknown behaviour {name!r}; choose one of {', '.join(BEHAVIOURS)}")
     if p:

@@ -140,7 +140,7 @@ class Executor:
         (shared, fused intent over a console's private stream), then the later one.
         """
         if indices is not None and len(indices) == len(items) and items:
-            if any(b - a != 1 for a, b in zip(indices, indices[1:], strict=False)):
+            if any(b - a != 1 for a, b in itertools.pairwise(indices)):
                 raise ValueError("indices of one submission must be consecutive")
             first_index = int(indices[0])
         if not items:
@@ -228,9 +228,11 @@ class Executor:
             and np.isfinite(t).all()
             and ((arr >= lim.lower) & (arr <= lim.upper)).all()
             and (np.diff(t) > 0).all()
-            and (np.abs(np.diff(arr, axis=0)) <= lim.velocity * self.plant.config.period_s
-                 * (1 + 1e-9)).all()
-        )  # fmt: skip
+            and (
+                np.abs(np.diff(arr, axis=0))
+                <= lim.velocity * self.plant.config.period_s * (1 + 1e-9)
+            ).all()
+        )
 
     def _check_one(self, seq_id: str, idx: int, t_e: float, q: npt.ArrayLike) -> Rejection | None:
         try:
@@ -251,10 +253,12 @@ class Executor:
         if out.size:
             j = int(out[0])
             return Rejection(
-                seq_id, idx, RejectReason.OUT_OF_LIMITS,
+                seq_id,
+                idx,
+                RejectReason.OUT_OF_LIMITS,
                 f"index {idx}: {self.arm.joint_names[j]} = {arr[j]:.6f} rad is outside "
                 f"[{lim.lower[j]:.4f}, {lim.upper[j]:.4f}]",
-            )  # fmt: skip
+            )
         return None
 
     def _too_fast(self, q_from: FloatArray, q_to: FloatArray) -> str:
@@ -263,8 +267,10 @@ class Executor:
         if not over.size:
             return ""
         j = int(over[0])
-        return (f"{self.arm.joint_names[j]} would move at {speed[j]:.4f} rad/s, "
-                f"limit {self.arm.limits.velocity[j]:.4f} rad/s")  # fmt: skip
+        return (
+            f"{self.arm.joint_names[j]} would move at {speed[j]:.4f} rad/s, "
+            f"limit {self.arm.limits.velocity[j]:.4f} rad/s"
+        )
 
     def _predecessor(self, t_e: float) -> FloatArray:
         best: Setpoint | None = None
@@ -290,7 +296,9 @@ class Executor:
                 self._active_stable = True
                 a = self.active
                 events.append(
-                    ExecEvent(ExecKind.STABLE, a.seq_id, a.index, a.origin, plant.t, a.t_r, self._t_E)
+                    ExecEvent(
+                        ExecKind.STABLE, a.seq_id, a.index, a.origin, plant.t, a.t_r, self._t_E
+                    )
                 )
 
     def _apply(self, sp: Setpoint, events: list[ExecEvent]) -> None:
@@ -298,9 +306,16 @@ class Executor:
         prev = self.active
         if prev is not None and not self._active_stable:
             events.append(
-                ExecEvent(ExecKind.SUPERSEDED, prev.seq_id, prev.index, prev.origin, plant.t,
-                          prev.t_r, self._t_E)
-            )  # fmt: skip
+                ExecEvent(
+                    ExecKind.SUPERSEDED,
+                    prev.seq_id,
+                    prev.index,
+                    prev.origin,
+                    plant.t,
+                    prev.t_r,
+                    self._t_E,
+                )
+            )
         ramp_end = plant.apply_setpoint(sp.q)
         if ramp_end - plant.tick > plant.config.period_ticks:
             self.stretched += 1
@@ -313,7 +328,8 @@ class Executor:
         self, which: Callable[[Setpoint], bool], reason: RejectReason, now: float
     ) -> list[Rejection]:
         """Remove queued setpoints selected by ``which``; returns their rejections."""
-        keep, dropped = [], []
+        keep: list[tuple[int, int, float, int, Setpoint]] = []
+        dropped: list[tuple[int, int, float, int, Setpoint]] = []
         for item in self._heap:
             (dropped if which(item[-1]) else keep).append(item)
         if not dropped:

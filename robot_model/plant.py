@@ -63,10 +63,18 @@ class PlantConfig:
     def nominal(self) -> PlantConfig:
         """Same arm and controller, nominal parameters, no sensor noise."""
         return PlantConfig(
-            arm=self.arm, dt=self.dt, gravity=self.gravity, gains=self.gains,
-            mismatch=Mismatch.none(), noise_q=0.0, noise_dq=0.0, period_s=self.period_s,
-            tol_q=self.tol_q, tol_v=self.tol_v, seed=self.seed,
-        )  # fmt: skip
+            arm=self.arm,
+            dt=self.dt,
+            gravity=self.gravity,
+            gains=self.gains,
+            mismatch=Mismatch.none(),
+            noise_q=0.0,
+            noise_dq=0.0,
+            period_s=self.period_s,
+            tol_q=self.tol_q,
+            tol_v=self.tol_v,
+            seed=self.seed,
+        )
 
 
 @dataclass(frozen=True)
@@ -162,9 +170,13 @@ class Plant:
     def controller_state(self) -> ControllerState:
         x = self._x
         return ControllerState(
-            self.tick, _frozen(x[ctl.XR]), _frozen(x[ctl.XS]), _frozen(x[ctl.XGOAL]),
-            self.ramp_end_tick, _frozen(x[ctl.XW]),
-        )  # fmt: skip
+            self.tick,
+            _frozen(x[ctl.XR]),
+            _frozen(x[ctl.XS]),
+            _frozen(x[ctl.XGOAL]),
+            self.ramp_end_tick,
+            _frozen(x[ctl.XW]),
+        )
 
     def reset_state(
         self, q: npt.ArrayLike, dq: npt.ArrayLike, ctrl: ControllerState | None = None
@@ -260,7 +272,12 @@ class Plant:
         q = x[ctl.XQ] + (self._rng.normal(0.0, cfg.noise_q, n) if cfg.noise_q else 0.0)
         dq = x[ctl.XV] + (self._rng.normal(0.0, cfg.noise_dq, n) if cfg.noise_dq else 0.0)
         return Measurement(
-            t_m=self.t, q=_frozen(q), dq=_frozen(dq), q_ref=_frozen(x[ctl.XR]),
-            dq_ref=_frozen(x[ctl.XS]), q_goal=_frozen(x[ctl.XGOAL]),
-            t_ramp_end=self.ramp_end_tick * self.dt, w=_frozen(x[ctl.XW]),
-        )  # fmt: skip
+            t_m=self.t,
+            q=_frozen(q),
+            dq=_frozen(dq),
+            q_ref=_frozen(x[ctl.XR]),
+            dq_ref=_frozen(x[ctl.XS]),
+            q_goal=_frozen(x[ctl.XGOAL]),
+            t_ramp_end=self.ramp_end_tick * self.dt,
+            w=_frozen(x[ctl.XW]),
+        )

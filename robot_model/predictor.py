@@ -37,8 +37,6 @@ infeasible segment falls back to :class:`ReferencePredictor` and says so
 
 from __future__ import annotations
 
-import bisect
-import itertools
 import math
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
@@ -99,7 +97,9 @@ class _Schedule:
         self._where[key] = sv
         return tick
 
-    def extend(self, keys: list[Hashable], ticks: npt.NDArray[np.int64], goals: FloatArray) -> int | None:
+    def extend(
+        self, keys: list[Hashable], ticks: npt.NDArray[np.int64], goals: FloatArray
+    ) -> int | None:
         """Append several new setpoints at once; returns the earliest tick added."""
         fresh = [i for i, k in enumerate(keys) if k not in self._where]
         if not fresh:
@@ -153,7 +153,11 @@ class _Schedule:
             for key in self._keys[:cut]:
                 del self._where[key]
             del self._keys[:cut]
-            self.ticks, self.goals, self._sort = self.ticks[cut:], self.goals[cut:], self._sort[cut:]
+            self.ticks, self.goals, self._sort = (
+                self.ticks[cut:],
+                self.goals[cut:],
+                self._sort[cut:],
+            )
 
     def keys_after(self, tick: int) -> list[Hashable]:
         return self._keys[self.first_after(tick) :]
@@ -167,8 +171,28 @@ class _Schedule:
 
 
 @njit(cache=True)
-def _anchor_kernel(seg_tick, seg_z, seg_r, seg_s, seg_goal, seg_ramp_end, seg_ramping, i, k,
-                   dt, q, dq, q_ref, dq_ref, q_goal, w, ramp_end, table, span, dev):  # fmt: skip  # pragma: no cover
+def _anchor_kernel(
+    seg_tick,
+    seg_z,
+    seg_r,
+    seg_s,
+    seg_goal,
+    seg_ramp_end,
+    seg_ramping,
+    i,
+    k,
+    dt,
+    q,
+    dq,
+    q_ref,
+    dq_ref,
+    q_goal,
+    w,
+    ramp_end,
+    table,
+    span,
+    dev,
+):  # pragma: no cover
     """Does the measured controller state match segment ``i`` at tick ``k``?
 
     If so, write the deviation ``z_measured - z_base(k)`` into ``dev`` and return True.
@@ -207,8 +231,9 @@ def _power(steps, table, span):  # pragma: no cover
 
 
 @njit(cache=True)
-def _eval_kernel(seg_tick, seg_z, seg_r, seg_s, i, k, dt, dev, dev_tick, table, span, q_out,
-                 dq_out):  # fmt: skip  # pragma: no cover
+def _eval_kernel(
+    seg_tick, seg_z, seg_r, seg_s, i, k, dt, dev, dev_tick, table, span, q_out, dq_out
+):  # pragma: no cover
     """Predicted q, dq at tick ``k`` in segment ``i``, plus the propagated deviation."""
     steps = k - seg_tick[i]
     pa = _power(steps, table, span)
@@ -216,8 +241,22 @@ def _eval_kernel(seg_tick, seg_z, seg_r, seg_s, i, k, dt, dev, dev_tick, table, 
     for j in range(q_out.shape[0]):
         z0, z1, z2 = seg_z[i, 0, j], seg_z[i, 1, j], seg_z[i, 2, j]
         d0, d1, d2 = dev[0, j], dev[1, j], dev[2, j]
-        e = pa[0, 0] * z0 + pa[0, 1] * z1 + pa[0, 2] * z2 + pd[0, 0] * d0 + pd[0, 1] * d1 + pd[0, 2] * d2
-        ed = pa[1, 0] * z0 + pa[1, 1] * z1 + pa[1, 2] * z2 + pd[1, 0] * d0 + pd[1, 1] * d1 + pd[1, 2] * d2
+        e = (
+            pa[0, 0] * z0
+            + pa[0, 1] * z1
+            + pa[0, 2] * z2
+            + pd[0, 0] * d0
+            + pd[0, 1] * d1
+            + pd[0, 2] * d2
+        )
+        ed = (
+            pa[1, 0] * z0
+            + pa[1, 1] * z1
+            + pa[1, 2] * z2
+            + pd[1, 0] * d0
+            + pd[1, 1] * d1
+            + pd[1, 2] * d2
+        )
         q_out[j] = seg_r[i, j] + seg_s[i, j] * (steps * dt) + e
         dq_out[j] = seg_s[i, j] + ed
 
@@ -501,10 +540,27 @@ class FastPredictor:
             self._extend(k)
             i = seg.index(k)
             same = _anchor_kernel(
-                seg.tick, seg.z, seg.r, seg.s, seg.goal, seg.ramp_end, seg.ramping, i, k, self.dt,
-                m.q, m.dq, m.q_ref, m.dq_ref, m.q_goal, m.w, self.tick_of(m.t_ramp_end),
-                self._pow.table, self._pow.span, self._dev,
-            )  # fmt: skip
+                seg.tick,
+                seg.z,
+                seg.r,
+                seg.s,
+                seg.goal,
+                seg.ramp_end,
+                seg.ramping,
+                i,
+                k,
+                self.dt,
+                m.q,
+                m.dq,
+                m.q_ref,
+                m.dq_ref,
+                m.q_goal,
+                m.w,
+                self.tick_of(m.t_ramp_end),
+                self._pow.table,
+                self._pow.span,
+                self._dev,
+            )
             if same:
                 self._dev_tick = k
                 if i > 256:  # older segments can never be asked for again
@@ -526,8 +582,21 @@ class FastPredictor:
         self._extend(k)
         seg = self._seg
         q, dq = np.empty(self.arm.nq), np.empty(self.arm.nq)
-        _eval_kernel(seg.tick, seg.z, seg.r, seg.s, seg.index(k), k, self.dt, self._dev,
-                     self._dev_tick, self._pow.table, self._pow.span, q, dq)  # fmt: skip
+        _eval_kernel(
+            seg.tick,
+            seg.z,
+            seg.r,
+            seg.s,
+            seg.index(k),
+            k,
+            self.dt,
+            self._dev,
+            self._dev_tick,
+            self._pow.table,
+            self._pow.span,
+            q,
+            dq,
+        )
         return q, dq
 
     def predict(self, times: npt.ArrayLike, *, fallback: bool = False) -> Prediction:
@@ -555,7 +624,9 @@ class FastPredictor:
         if not linear and fallback:
             self.fallbacks += 1
             ref = ReferencePredictor(self.config)
-            items = list(zip((self.schedule.ticks * self.dt).tolist(), self.schedule.goals, strict=True))
+            items = list(
+                zip((self.schedule.ticks * self.dt).tolist(), self.schedule.goals, strict=True)
+            )
             return ref.predict(self._last, items, ts)
         idx = np.searchsorted(seg.tick[: seg.n], ticks, side="right") - 1
         steps = ticks - seg.tick[idx]
@@ -622,10 +693,24 @@ class FastPredictor:
         while True:
             n0 = seg.n
             seg.n, self._next_sp = _extend_kernel(
-                seg.tick, seg.z, seg.r, seg.s, seg.goal, seg.ramp_end, seg.ramping, seg.n,
-                self._next_sp, ticks, goals, self._vmax, self.config.period_ticks, self.dt,
-                k_target, self._pow.table, self._pow.span,
-            )  # fmt: skip
+                seg.tick,
+                seg.z,
+                seg.r,
+                seg.s,
+                seg.goal,
+                seg.ramp_end,
+                seg.ramping,
+                seg.n,
+                self._next_sp,
+                ticks,
+                goals,
+                self._vmax,
+                self.config.period_ticks,
+                self.dt,
+                k_target,
+                self._pow.table,
+                self._pow.span,
+            )
             seg.feasible[n0 : seg.n] = -1
             if seg.n < seg.tick.shape[0]:
                 return

@@ -72,9 +72,15 @@ class RunStats:
 class VirtualRun:
     """One scenario in virtual time."""
 
-    def __init__(self, scenario: Scenario, *, duration_s: float | None = None,
-                 seed: int | None = None, event_log: bool = False,
-                 record_period_s: float = 0.2) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        duration_s: float | None = None,
+        seed: int | None = None,
+        event_log: bool = False,
+        record_period_s: float = 0.2,
+    ) -> None:
         self.scenario = sc = scenario if duration_s is None else scenario.with_duration(duration_s)
         self.seed = sc.seed if seed is None else seed
         self.duration_s = sc.duration_s
@@ -83,8 +89,9 @@ class VirtualRun:
         object_ids = [o.id for o in sc.objects]
         policy = str(m.estimator)
         estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
-        node_cfg = NodeConfig(lease_s=m.lease_s, probe_period_s=m.probe_period_s,
-                              arbitrate_mm_ss=True)  # fmt: skip
+        node_cfg = NodeConfig(
+            lease_s=m.lease_s, probe_period_s=m.probe_period_s, arbitrate_mm_ss=True
+        )
         self.node = MediationNode(
             console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator
         )
@@ -99,26 +106,43 @@ class VirtualRun:
         self.consoles: dict[str, ConsoleAgent] = {}
         for c in sc.consoles:
             behaviour = {
-                g: make_behaviour(str(c.behaviour), load_arm(cfg.arm), seed=sc.behaviour_seed(c.id),
-                                  params=c.behaviour_params, horizon_s=sc.duration_s + 60)
+                g: make_behaviour(
+                    str(c.behaviour),
+                    load_arm(cfg.arm),
+                    seed=sc.behaviour_seed(c.id),
+                    params=c.behaviour_params,
+                    horizon_s=sc.duration_s + 60,
+                )
                 for g, cfg in plant_cfgs.items()
-            }  # fmt: skip
+            }
             cfg = ConsoleConfig(
-                uses_method=c.uses_method, k_p=k_p, command_period_s=m.command_period_s,
-                chunk_s=m.chunk_s, primary_processing_s=m.primary_processing_s,
+                uses_method=c.uses_method,
+                k_p=k_p,
+                command_period_s=m.command_period_s,
+                chunk_s=m.chunk_s,
+                primary_processing_s=m.primary_processing_s,
                 probe_period_s=m.probe_period_s,
                 share_route="node" if str(m.share_route) == "node" else "direct",
-            )  # fmt: skip
-            self.consoles[c.id] = ConsoleAgent(c.id, console_ids, plant_cfgs, behaviour, config=cfg,
-                                               weights=weights, sequence_starts=starts,
-                                               estimator=estimator)  # fmt: skip
+            )
+            self.consoles[c.id] = ConsoleAgent(
+                c.id,
+                console_ids,
+                plant_cfgs,
+                behaviour,
+                config=cfg,
+                weights=weights,
+                sequence_starts=starts,
+                estimator=estimator,
+            )
         self.parties: dict[str, Any] = {self.node.id: self.node, **self.remotes, **self.consoles}
         self.links = LinkTable.from_config(sc.link_config(), seed=self.seed)
         self.sched: Scheduler[_Deliver | _Timer | _Record] = Scheduler()
         self._timer_at: dict[str, float] = {}
         self.trace = Trace(sc.name, self.seed, self.duration_s, console_ids, object_ids)
-        self.trace.set_periods([(st.t_start, st.t_end, (st.primaries or {}).get(object_ids[0]))
-                                for st in sc.subtasks], starts)  # fmt: skip
+        self.trace.set_periods(
+            [(st.t_start, st.t_end, (st.primaries or {}).get(object_ids[0])) for st in sc.subtasks],
+            starts,
+        )
         self.stats = RunStats()
         self.log: list[tuple[float, str, str, str]] | None = [] if event_log else None
         # Recording grid: a multiple of the downlink period (truth is kept per sample).
@@ -184,8 +208,12 @@ class VirtualRun:
                 samples[cid] = ConsoleSample(None, None, None, None)
                 continue
             last = c.latest.get(obj)
-            samples[cid] = ConsoleSample(obj, c.predicted_now(now), None if last is None else
-                                         np.asarray(last.q), c.predicted_now(now, shadow=True))  # fmt: skip
+            samples[cid] = ConsoleSample(
+                obj,
+                c.predicted_now(now),
+                None if last is None else np.asarray(last.q),
+                c.predicted_now(now, shadow=True),
+            )
             for o, t_m, q_pred in c.arrivals:
                 kf = t_m / self._sample_dt
                 q_true = self._truth_hist[o].get(round(kf)) if abs(kf - round(kf)) < 1e-6 else None

@@ -74,6 +74,10 @@ def simulate(
         data["wall_s"] = run.stats.wall_s
         data["events"] = run.stats.events
         json_path.write_text(json.dumps(data, indent=2))
-        files += [json_path, csv_path, trace.errors_csv(out / "errors.csv"),
-                  trace.save_npz(out / "trace.npz")]  # fmt: skip
+        files += [
+            json_path,
+            csv_path,
+            trace.errors_csv(out / "errors.csv"),
+            trace.save_npz(out / "trace.npz"),
+        ]
     return SimulationResult(metrics, trace, arrival, run.stats, tuple(files))

@@ -116,8 +116,13 @@ class GroupArbiter:
             self.holders[console] = max(self.holders[console], now + self.lease_s)
 
     # -- events -----------------------------------------------------------------
-    def handle(self, event: ArbiterEvent, now: float, request: OperationRequest | None = None,
-               console: str | None = None) -> list[Decision]:  # fmt: skip
+    def handle(
+        self,
+        event: ArbiterEvent,
+        now: float,
+        request: OperationRequest | None = None,
+        console: str | None = None,
+    ) -> list[Decision]:
         """Apply one event; raises ProtocolError (state unchanged) if it is illegal."""
         if self.closed:
             raise ProtocolError(f"group {self.group.group_id} is closed; refused event {event}")
@@ -131,7 +136,9 @@ class GroupArbiter:
         result: list[Decision] = getattr(self, name)(now, request, console)
         return result
 
-    def _on_request(self, now: float, request: OperationRequest | None, _c: str | None) -> list[Decision]:
+    def _on_request(
+        self, now: float, request: OperationRequest | None, _c: str | None
+    ) -> list[Decision]:
         if request is None:
             raise ProtocolError("a request event needs the request")
         who = request.console_id
@@ -156,10 +163,11 @@ class GroupArbiter:
         while progress and self.queue:
             progress = False
             head = self.queue[0].console_id
-            if self.state is GroupState.FREE and (not self.shared or head == primary):
-                self._grant(head, now, out)
-                progress = True
-            elif self.shared and self.state is GroupState.OPERATING and primary in self.holders:
+            free_for_head = self.state is GroupState.FREE and (not self.shared or head == primary)
+            joins_primary = (
+                self.shared and self.state is GroupState.OPERATING and primary in self.holders
+            )
+            if free_for_head or joins_primary:
                 self._grant(head, now, out)
                 progress = True
             elif self.shared and self.state is GroupState.FREE:
@@ -170,7 +178,9 @@ class GroupArbiter:
                     del self.queue[idx]
                     self.queue.appendleft(req)
                     progress = True
-        out.extend(Decision(DecisionKind.QUEUED, r.console_id, i + 1) for i, r in enumerate(self.queue))
+        out.extend(
+            Decision(DecisionKind.QUEUED, r.console_id, i + 1) for i, r in enumerate(self.queue)
+        )
         return out
 
     def _grant(self, console: str, now: float, out: list[Decision]) -> None:
@@ -194,10 +204,13 @@ class GroupArbiter:
             out.extend(self._serve(now))
         return out
 
-    def _on_release(self, now: float, _r: OperationRequest | None, console: str | None) -> list[Decision]:
+    def _on_release(
+        self, now: float, _r: OperationRequest | None, console: str | None
+    ) -> list[Decision]:
         if console not in self.holders:
             raise ProtocolError(
-                f"{console} does not hold group {self.group.group_id}; holders: {sorted(self.holders)}"
+                f"{console} does not hold group {self.group.group_id}; "
+                f"holders: {sorted(self.holders)}"
             )
         return self._end([console], ReleaseReason.RELEASED, now)
 

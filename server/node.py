@@ -72,7 +72,8 @@ class NodeConfig:
     def __post_init__(self) -> None:
         if not self.lease_s > 0 or not self.probe_period_s > 0:
             raise ConfigError(
-                f"lease_s and probe_period_s must be > 0, got {self.lease_s!r}, {self.probe_period_s!r}"
+                "lease_s and probe_period_s must be > 0, got "
+                f"{self.lease_s!r}, {self.probe_period_s!r}"
             )
 
 
@@ -135,8 +136,9 @@ class MediationNode:
             if end is not None and end <= now:
                 out += self._apply(arb, arb.handle(ArbiterEvent.EXPIRE, now), now)
         for probe in self.prober.poll(now):
-            msg = DelayProbe(sender=NODE_ID, receiver=probe.dst, probe_id=probe.probe_id,
-                             t_send=probe.t_send_s)  # fmt: skip
+            msg = DelayProbe(
+                sender=NODE_ID, receiver=probe.dst, probe_id=probe.probe_id, t_send=probe.t_send_s
+            )
             out.append((probe.dst, msg))
         return out
 
@@ -151,8 +153,9 @@ class MediationNode:
             self.table, self.subtask = None, None
             self.log.append((now, "subtask", "none"))
         else:
-            self.table = group(self.schedule.assignments[i], self.consoles, self.objects,
-                               subtask_index=i)  # fmt: skip
+            self.table = group(
+                self.schedule.assignments[i], self.consoles, self.objects, subtask_index=i
+            )
             self.subtask = i
             for g in self.table.groups:
                 if g.group_kind is GroupKind.MM_SS and not self.config.arbitrate_mm_ss:
@@ -220,11 +223,13 @@ class MediationNode:
             if g in self.objects:
                 self.delays.observe_delay(g, c, d, now)
 
-    def _deny(self, req: OperationRequest, src: str, reason: DenyReason, detail: str,
-              now: float) -> list[Outgoing]:  # fmt: skip
+    def _deny(
+        self, req: OperationRequest, src: str, reason: DenyReason, detail: str, now: float
+    ) -> list[Outgoing]:
         self.log.append((now, "deny", f"{req.console_id}: {reason.value}"))
-        deny = Deny(console_id=req.console_id, group_id=req.group_id, reason=reason,
-                    detail=detail, t_s=now)  # fmt: skip
+        deny = Deny(
+            console_id=req.console_id, group_id=req.group_id, reason=reason, detail=detail, t_s=now
+        )
         return [(src, deny)]
 
     def _on_request(self, req: OperationRequest, src: str, now: float) -> list[Outgoing]:
@@ -236,8 +241,10 @@ class MediationNode:
             return self._deny(req, src, DenyReason.NOT_IN_GROUP, detail, now)
         foreign = sorted(set(req.object_ids) - set(grp.objects))
         if grp.group_id != req.group_id or foreign:
-            detail = (f"{req.console_id} is in group {grp.group_id} with objects {grp.objects}; "
-                      f"asked for group {req.group_id} objects {req.object_ids}")  # fmt: skip
+            detail = (
+                f"{req.console_id} is in group {grp.group_id} with objects {grp.objects}; "
+                f"asked for group {req.group_id} objects {req.object_ids}"
+            )
             return self._deny(req, src, DenyReason.OBJECTS_NOT_IN_GROUP, detail, now)
         if src != req.console_id and src != grp.primary:
             detail = f"{src} may not request for {req.console_id}"
@@ -259,7 +266,9 @@ class MediationNode:
             return []
         return self._apply(arb, arb.handle(ArbiterEvent.RELEASE, now, console=rel.console_id), now)
 
-    def _apply(self, arb: GroupArbiter, decisions: list, now: float, via: str | None = None) -> list[Outgoing]:
+    def _apply(
+        self, arb: GroupArbiter, decisions: list, now: float, via: str | None = None
+    ) -> list[Outgoing]:
         out: list[Outgoing] = []
         gid = arb.group.group_id
         primary = arb.group.primary
@@ -267,11 +276,19 @@ class MediationNode:
             # Answers to an auxiliary travel back through the primary (§6).
             dst = primary if (arb.shared and d.console != primary and primary) else d.console
             if d.kind is DecisionKind.GRANT:
-                states = [s.latest for g, s in self.sigma.items()
-                          if g not in arb.group.objects and s.latest is not None]  # fmt: skip
-                msg: BaseMessage = Grant(console_id=d.console, group_id=gid,
-                                         object_ids=list(arb.group.objects), t_s=now,
-                                         lease_s=arb.lease_s, states=states)  # fmt: skip
+                states = [
+                    s.latest
+                    for g, s in self.sigma.items()
+                    if g not in arb.group.objects and s.latest is not None
+                ]
+                msg: BaseMessage = Grant(
+                    console_id=d.console,
+                    group_id=gid,
+                    object_ids=list(arb.group.objects),
+                    t_s=now,
+                    lease_s=arb.lease_s,
+                    states=states,
+                )
                 self.log.append((now, "grant", f"{d.console} {gid}"))
             elif d.kind is DecisionKind.QUEUED:
                 msg = Queued(console_id=d.console, group_id=gid, position=d.position, t_s=now)
@@ -280,8 +297,13 @@ class MediationNode:
                 msg = Released(console_id=d.console, group_id=gid, reason=d.reason, t_s=now)
                 self.log.append((now, "released", f"{d.console} {gid} {d.reason.value}"))
             else:
-                msg = Deny(console_id=d.console, group_id=gid, reason=DenyReason.NO_SUBTASK,
-                           detail="the sub-task ended before the request was served", t_s=now)  # fmt: skip
+                msg = Deny(
+                    console_id=d.console,
+                    group_id=gid,
+                    reason=DenyReason.NO_SUBTASK,
+                    detail="the sub-task ended before the request was served",
+                    t_s=now,
+                )
             out.append((dst, msg))
         return out + self._permissions(now)
 

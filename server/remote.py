@@ -81,9 +81,15 @@ class RemoteSite:
         out: list[Outgoing] = []
         for ev in self.executor.advance_to(now):
             if ev.kind is ExecKind.STABLE:
-                rep = ExecutionReport(object_id=self.id, seq_id=ev.seq_id, index=ev.index,
-                                      status=ExecutionStatus.STABLE, t_r=ev.t_r, t_E=ev.t_E,
-                                      t_E_stable=ev.t)  # fmt: skip
+                rep = ExecutionReport(
+                    object_id=self.id,
+                    seq_id=ev.seq_id,
+                    index=ev.index,
+                    status=ExecutionStatus.STABLE,
+                    t_r=ev.t_r,
+                    t_E=ev.t_E,
+                    t_E_stable=ev.t,
+                )
                 out.append((ev.origin, rep))
         return out
 
@@ -101,11 +107,18 @@ class RemoteSite:
         m = self.plant.measure()
         last = self.executor.active
         return StateSample.model_construct(  # from the plant's finite arrays
-            object_id=self.id, t_m=m.t_m, q=m.q.tolist(), dq=m.dq.tolist(), q_ref=m.q_ref.tolist(),
-            dq_ref=m.dq_ref.tolist(), q_goal=m.q_goal.tolist(), t_ramp_end=m.t_ramp_end,
-            w=m.w.tolist(), last_seq_id=last.seq_id if last else None,
+            object_id=self.id,
+            t_m=m.t_m,
+            q=m.q.tolist(),
+            dq=m.dq.tolist(),
+            q_ref=m.q_ref.tolist(),
+            dq_ref=m.dq_ref.tolist(),
+            q_goal=m.q_goal.tolist(),
+            t_ramp_end=m.t_ramp_end,
+            w=m.w.tolist(),
+            last_seq_id=last.seq_id if last else None,
             last_index=last.index if last else None,
-        )  # fmt: skip
+        )
 
     # -- messages -----------------------------------------------------------------
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
@@ -115,14 +128,30 @@ class RemoteSite:
         if isinstance(msg, Permission):
             return out + self._on_permission(msg, now)
         if isinstance(msg, DelayProbe):
-            return out + [(src, DelayEcho.answer(msg, t_recv=now, t_reply=now))]
+            return [*out, (src, DelayEcho.answer(msg, t_recv=now, t_reply=now))]
         return out  # anything else is not for the arm; ignore
 
-    def _reject(self, src: str, seq: CommandSequence, index: int | None, reason: RejectReason,
-                detail: str, now: float, late_by: float | None = None) -> Outgoing:  # fmt: skip
-        rej = Rejection(rejected_by=self.id, console_id=src, rejected_kind="command_sequence",
-                        seq_id=seq.seq_id, index=index, reason=reason, detail=detail,
-                        late_by_s=late_by, t_s=now)  # fmt: skip
+    def _reject(
+        self,
+        src: str,
+        seq: CommandSequence,
+        index: int | None,
+        reason: RejectReason,
+        detail: str,
+        now: float,
+        late_by: float | None = None,
+    ) -> Outgoing:
+        rej = Rejection(
+            rejected_by=self.id,
+            console_id=src,
+            rejected_kind="command_sequence",
+            seq_id=seq.seq_id,
+            index=index,
+            reason=reason,
+            detail=detail,
+            late_by_s=late_by,
+            t_s=now,
+        )
         self.rejections.append(rej)
         return (src, rej)
 
@@ -134,14 +163,21 @@ class RemoteSite:
             why = f"sequence is for {seq.object_id}, this is {self.id}"
             return [self._reject(src, seq, None, RejectReason.MALFORMED, why, now)]
         if seq.origin != src:
-            why = f"{src} sent a sequence whose origin is {seq.origin}; a console acts only for itself"
+            why = f"{src} sent a sequence whose origin is {seq.origin}"
+            why += "; a console acts only for itself"
             return [self._reject(src, seq, None, RejectReason.NO_PERMISSION, why, now)]
         if src not in self.permitted:
             why = f"{src} has no permission for {self.id}; permitted: {sorted(self.permitted)}"
             return [self._reject(src, seq, None, RejectReason.NO_PERMISSION, why, now)]
         items = [(c.t_e, np.asarray(c.q)) for c in seq.commands]
-        res = self.executor.submit(seq.seq_id, src, items, now, indices=[c.index for c in seq.commands],
-                                   priority=1 if seq.shared else 0)  # fmt: skip
+        res = self.executor.submit(
+            seq.seq_id,
+            src,
+            items,
+            now,
+            indices=[c.index for c in seq.commands],
+            priority=1 if seq.shared else 0,
+        )
         self.accepted += len(res.accepted)
         if res.accepted:
             span = self.accepted_from.setdefault(src, [now, now, 0])

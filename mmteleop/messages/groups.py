@@ -174,7 +174,9 @@ class GroupRoles(BaseMessage):
     kind: Literal["group_roles"] = "group_roles"
     group_id: str = Field(min_length=1, description="The MM/SS group.")
     primary: PartyId = Field(description="The group's primary console.")
-    roles: dict[PartyId, str] = Field(description="Console -> role name (primary/auxiliary/observer).")
+    roles: dict[PartyId, str] = Field(
+        description="Console -> role name (primary/auxiliary/observer)."
+    )
     k_p: float = Field(gt=1.0, allow_inf_nan=False, description="Threshold factor (Eq. 21).")
     tau_T_s: float = Field(gt=0.0, allow_inf_nan=False, description="Delay threshold tau_T [s].")
     t_s: Finite = Field(description="Time the primary sent it [s].")

@@ -23,19 +23,35 @@ from robot_model.plant import PlantConfig
 
 def agent(cid: str, **cfg: object) -> ConsoleAgent:
     arm = load_arm("panda")
-    return ConsoleAgent(cid, ["c1", "c2", "c3"], {"g1": PlantConfig(gravity=False)},
-                        make_behaviour("idle", arm), config=ConsoleConfig(**cfg))  # type: ignore[arg-type]  # fmt: skip
+    return ConsoleAgent(
+        cid,
+        ["c1", "c2", "c3"],
+        {"g1": PlantConfig(gravity=False)},
+        make_behaviour("idle", arm),
+        config=ConsoleConfig(**cfg),
+    )  # type: ignore[arg-type]
 
 
 def mm_table() -> GroupTable:
-    g = Group(group_id="G1", group_kind=GroupKind.MM_SS, consoles=["c1", "c2", "c3"],
-              objects=["g1"], primary="c1")  # fmt: skip
+    g = Group(
+        group_id="G1",
+        group_kind=GroupKind.MM_SS,
+        consoles=["c1", "c2", "c3"],
+        objects=["g1"],
+        primary="c1",
+    )
     return GroupTable(subtask_index=0, t_start=0.0, t_end=100.0, groups=[g])
 
 
 def roles(tau_T: float = 5.0) -> GroupRoles:
-    return GroupRoles(group_id="G1", primary="c1", k_p=2.0, tau_T_s=tau_T, t_s=0.0,
-                      roles={"c1": "primary", "c2": "auxiliary", "c3": "observer"})  # fmt: skip
+    return GroupRoles(
+        group_id="G1",
+        primary="c1",
+        k_p=2.0,
+        tau_T_s=tau_T,
+        t_s=0.0,
+        roles={"c1": "primary", "c2": "auxiliary", "c3": "observer"},
+    )
 
 
 def test_primary_refuses_an_observers_request_with_the_reason() -> None:

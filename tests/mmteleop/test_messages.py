@@ -139,8 +139,14 @@ def _samples() -> list[BaseMessage]:
         Release(console_id="c1", group_id="G1", t_s=50.0),
         Released(console_id="c1", group_id="G1", reason=ReleaseReason.LEASE_EXPIRED, t_s=51.0),
         Permission(object_id="g1", consoles=["c1"], t_s=2.0, serial=3),
-        GroupRoles(group_id="G1", primary="c1", roles={"c1": "primary", "c2": "auxiliary"},
-                   k_p=2.0, tau_T_s=5.5, t_s=3.0),  # fmt: skip
+        GroupRoles(
+            group_id="G1",
+            primary="c1",
+            roles={"c1": "primary", "c2": "auxiliary"},
+            k_p=2.0,
+            tau_T_s=5.5,
+            t_s=3.0,
+        ),
         _group(),
         GroupTable(
             subtask_index=0,

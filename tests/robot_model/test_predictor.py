@@ -157,7 +157,9 @@ def test_saturating_plan_falls_back_to_reference(exact_cfg: PlantConfig) -> None
     fp = FastPredictor(cfg)
     fp.update(plant.measure())
     fp.add_setpoint(("s", 0), 0.1, far)
-    pred = fp.predict(np.array([0.5, 1.0]))
+    approx = fp.predict(np.array([0.5, 1.0]))
+    assert not approx.linear and fp.fallbacks == 0
+    pred = fp.predict(np.array([0.5, 1.0]), fallback=True)
     assert not pred.linear and fp.fallbacks == 1
     ex = Executor(plant)
     ex.submit_trusted("s", "c1", 0.1, far)

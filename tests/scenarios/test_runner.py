@@ -65,8 +65,13 @@ def test_command_from_a_console_without_permission_is_refused_with_reason() -> N
     g1.on_timer(now)  # bring the arm to `now` first
     pending = len(g1.executor.pending)
     q = g1.plant.q.tolist()
-    rogue = CommandSequence(seq_id="rogue", origin="c4", object_id="g1", shared=False,
-                            commands=[Command(index=0, q=q, t_e=now + 5.0)])  # fmt: skip
+    rogue = CommandSequence(
+        seq_id="rogue",
+        origin="c4",
+        object_id="g1",
+        shared=False,
+        commands=[Command(index=0, q=q, t_e=now + 5.0)],
+    )
     ((dst, rej),) = g1.handle(rogue, "c4", now)
     assert dst == "c4" and isinstance(rej, Rejection)
     assert rej.reason is RejectReason.NO_PERMISSION
@@ -79,8 +84,13 @@ def test_acting_for_another_console_is_refused() -> None:
     run, _ = finished("fig2_mmms", 60.0)
     g4 = run.remotes["g4"]
     now = run.sched.now
-    seq = CommandSequence(seq_id="x", origin="c4", object_id="g4", shared=False,
-                          commands=[Command(index=0, q=g4.plant.q.tolist(), t_e=now + 5.0)])  # fmt: skip
+    seq = CommandSequence(
+        seq_id="x",
+        origin="c4",
+        object_id="g4",
+        shared=False,
+        commands=[Command(index=0, q=g4.plant.q.tolist(), t_e=now + 5.0)],
+    )
     ((_, rej),) = g4.handle(seq, "c1", now)
     assert rej.reason is RejectReason.NO_PERMISSION and "acts only for itself" in rej.detail
 

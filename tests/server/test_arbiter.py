@@ -10,18 +10,29 @@ from server.arbiter import ArbiterEvent, DecisionKind, GroupArbiter, GroupState
 
 
 def mm_group() -> Group:
-    return Group(group_id="G1", group_kind=GroupKind.MM_SS, consoles=["c1", "c2", "c3"],
-                 objects=["g1"], primary="c1")  # fmt: skip
+    return Group(
+        group_id="G1",
+        group_kind=GroupKind.MM_SS,
+        consoles=["c1", "c2", "c3"],
+        objects=["g1"],
+        primary="c1",
+    )
 
 
 def sm_group() -> Group:
-    return Group(group_id="G2", group_kind=GroupKind.SM_MS, consoles=["c4"],
-                 objects=["g2", "g3"], primary=None)  # fmt: skip
+    return Group(
+        group_id="G2",
+        group_kind=GroupKind.SM_MS,
+        consoles=["c4"],
+        objects=["g2", "g3"],
+        primary=None,
+    )
 
 
 def req(console: str, group: Group, t: float = 0.0) -> OperationRequest:
-    return OperationRequest(console_id=console, group_id=group.group_id,
-                            object_ids=list(group.objects), t_s=t)  # fmt: skip
+    return OperationRequest(
+        console_id=console, group_id=group.group_id, object_ids=list(group.objects), t_s=t
+    )
 
 
 def test_grant_sets_o_and_v_bits_together() -> None:
@@ -47,7 +58,10 @@ def test_auxiliary_waits_in_arrival_order_until_the_primary_holds() -> None:
     assert [r.console_id for r in arb.queue] == ["c2", "c3"]
     d3 = arb.handle(ArbiterEvent.REQUEST, 1.2, request=req("c1", g))
     assert [(d.kind, d.console) for d in d3] == [
-        (DecisionKind.GRANT, "c1"), (DecisionKind.GRANT, "c2"), (DecisionKind.GRANT, "c3")]  # fmt: skip
+        (DecisionKind.GRANT, "c1"),
+        (DecisionKind.GRANT, "c2"),
+        (DecisionKind.GRANT, "c3"),
+    ]
     assert arb.o_bits == {"c1": 1, "c2": 1, "c3": 1}
 
 

@@ -24,10 +24,12 @@ OBJECTS = ["g1", "g2", "g3", "g4"]
 
 def fig2_schedule() -> SubtaskSchedule:
     needs = {"c1": ["g1", "g2", "g3"], "c2": ["g3"], "c3": ["g3"], "c4": ["g4"]}
-    return SubtaskSchedule(assignments=[
-        Assignment(t_start=0.0, t_end=10.0, needs=needs, primaries={"g3": "c2"}),
-        Assignment(t_start=10.0, t_end=20.0, needs={"c1": ["g1"], "c4": ["g4"]}),
-    ])  # fmt: skip
+    return SubtaskSchedule(
+        assignments=[
+            Assignment(t_start=0.0, t_end=10.0, needs=needs, primaries={"g3": "c2"}),
+            Assignment(t_start=10.0, t_end=20.0, needs={"c1": ["g1"], "c4": ["g4"]}),
+        ]
+    )
 
 
 def make_node(lease_s: float = 5.0) -> MediationNode:
@@ -41,8 +43,9 @@ def sample(obj: str, t: float) -> StateSample:
     return StateSample(object_id=obj, t_m=t, q=q, dq=q, q_ref=q, dq_ref=q, q_goal=q)
 
 
-def request(node: MediationNode, console: str, objects: list[str], src: str | None = None,
-            t: float = 1.0) -> list:  # fmt: skip
+def request(
+    node: MediationNode, console: str, objects: list[str], src: str | None = None, t: float = 1.0
+) -> list:
     table = node.table
     assert table is not None
     grp = table.group_of_console(console)
@@ -59,7 +62,10 @@ def test_first_timer_groups_and_broadcasts_the_table() -> None:
     assert sorted(dst for dst, _ in tables) == CONSOLES
     table = tables[0][1]
     assert [(g.consoles, g.objects) for g in table.groups] == [
-        (["c1"], ["g1", "g2"]), (["c2", "c3"], ["g3"]), (["c4"], ["g4"])]  # fmt: skip
+        (["c1"], ["g1", "g2"]),
+        (["c2", "c3"], ["g3"]),
+        (["c4"], ["g4"]),
+    ]
 
 
 def test_grant_carries_other_groups_states_and_sets_permission() -> None:
@@ -78,7 +84,7 @@ def test_grant_carries_other_groups_states_and_sets_permission() -> None:
 def test_request_for_objects_of_another_group_is_denied() -> None:
     """c1 only monitors g3 (it went to the MM/SS group)."""
     node = make_node()
-    (dst, deny), = request(node, "c1", ["g3"])
+    ((dst, deny),) = request(node, "c1", ["g3"])
     assert dst == "c1" and isinstance(deny, Deny)
     assert deny.reason is DenyReason.OBJECTS_NOT_IN_GROUP
     assert node.zeta()["o"]["c1"] == 0
@@ -87,7 +93,7 @@ def test_request_for_objects_of_another_group_is_denied() -> None:
 def test_auxiliary_request_must_come_through_the_primary() -> None:
     """In MM/SS an auxiliary asking the node directly is denied; via the primary it joins."""
     node = make_node()
-    (_, deny), = request(node, "c3", ["g3"])
+    ((_, deny),) = request(node, "c3", ["g3"])
     assert isinstance(deny, Deny) and deny.reason is DenyReason.NOT_PRIMARY
     request(node, "c2", ["g3"])
     out = request(node, "c3", ["g3"], src="c2")
@@ -105,7 +111,7 @@ def test_subtask_switch_releases_and_regroups() -> None:
     released = [m for _, m in out if isinstance(m, Released)]
     assert [(m.console_id, m.reason) for m in released] == [("c1", ReleaseReason.SUBTASK_SWITCH)]
     assert node.table is not None and node.table.subtask_index == 1
-    (_, deny), = request(node, "c2", ["g3"], t=11.0)
+    ((_, deny),) = request(node, "c2", ["g3"], t=11.0)
     assert isinstance(deny, Deny) and deny.reason is DenyReason.NOT_IN_GROUP
 
 
@@ -124,8 +130,15 @@ def test_measured_states_replace_predicted_ones_at_the_same_stamp() -> None:
     """σ keeps a measurement where a prediction had the same time stamp."""
     node = make_node()
     q = [0.1] * 7
-    pred = PredictedTrajectory(console_id="c4", object_id="g4", seq_id="s", t=[1.0, 1.5],
-                               q=[q, q], t_s=0.9, t_E_stable_pred=1.5)  # fmt: skip
+    pred = PredictedTrajectory(
+        console_id="c4",
+        object_id="g4",
+        seq_id="s",
+        t=[1.0, 1.5],
+        q=[q, q],
+        t_s=0.9,
+        t_E_stable_pred=1.5,
+    )
     node.handle(pred, "c4", 1.0)
     node.handle(sample("g4", 1.0), "g4", 1.2)
     entries = node.sigma["g4"].entries()
