@@ -62,13 +62,17 @@ def up(
     period = cfg.period_s
     t_plan = period * np.arange(1, round(duration / period) + 1)
     amp = 0.3 * np.ones(plant.arm.nq)
-    qs = home + amp * np.sin(2 * np.pi * t_plan[:, None] / 10.0) * np.minimum(1, t_plan / 3)[:, None]
+    qs = (
+        home + amp * np.sin(2 * np.pi * t_plan[:, None] / 10.0) * np.minimum(1, t_plan / 3)[:, None]
+    )
     items = [(float(t) + delay, q) for t, q in zip(t_plan, qs, strict=True)]
     # Sent at t=0, the sequence reaches the arm after `delay`; t_e = t_s + tau_T (Eq. 12).
     result = executor.submit("demo", "c1", [(t, q) for t, q in items], now=delay)
     ghost.add_setpoints((i, t, q) for i, (t, q) in enumerate(items))
     measurements: list = []
-    table = Table("t [s]", "measured age [s]", "|ghost - true| [mdeg]", "|last measured - true| [mdeg]")
+    table = Table(
+        "t [s]", "measured age [s]", "|ghost - true| [mdeg]", "|last measured - true| [mdeg]"
+    )
     ghost.update(plant.measure())
     for t in np.arange(period, duration + 2 * delay, period):
         executor.advance_to(float(t))
@@ -82,7 +86,9 @@ def up(
             err = np.degrees(np.abs(q_ghost - plant.q)).mean() * 1e3
             naive = np.degrees(np.abs(last.q - plant.q)).mean() * 1e3
             table.add_row(f"{t:.1f}", f"{t - last.t_m:.2f}", f"{err:.3f}", f"{naive:.1f}")
-    out.print(f"[bold]{arm}[/]: {len(result.accepted)} setpoints queued, {len(result.rejected)} rejected")
+    out.print(
+        f"[bold]{arm}[/]: {len(result.accepted)} setpoints queued, {len(result.rejected)} rejected"
+    )
     out.print(table)
 
 
@@ -126,6 +132,49 @@ def report(
         f"wrote {result.report_path} ({len(result.files)} files, {len(result.outcomes)} runs) "
         f"in {result.wall_s:.1f} s"
     )
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[
+        str, typer.Argument(help="Scenario file, or a shipped name like 'paper/group4'.")
+    ],
+    duration: Annotated[
+        float | None,
+        typer.Option(help="Shorten the run to this many virtual seconds (windows scale)."),
+    ] = None,
+    seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
+    out_dir: Annotated[
+        Path,
+        typer.Option("--out", help="Where metrics.json, metrics.csv, errors.csv, trace.npz go."),
+    ] = Path("out/simulate"),
+) -> None:
+    """Run a scenario in virtual time; print and write its metrics (DESIGN's metrics.json)."""
+    from rich.progress import Progress
+
+    from mmteleop.errors import MMTeleopError
+    from scenarios.config import load_scenario, resolve_scenario
+    from scenarios.metrics import metrics_table
+    from scenarios.simulate import simulate as run_simulation
+
+    try:
+        sc = load_scenario(resolve_scenario(scenario))
+    except MMTeleopError as exc:
+        out.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    total = duration if duration is not None else sc.duration_s
+    with Progress(console=out, transient=True) as bar:
+        task = bar.add_task(f"{sc.name} (virtual s)", total=total)
+        result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir,
+                                progress=lambda t: bar.update(task, completed=t))  # fmt: skip
+    out.print(metrics_table(result.metrics))
+    arrival = ", ".join(
+        f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
+        if v["E_arrival_abs_mdeg"] is not None
+    )  # fmt: skip
+    out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
+    out.print(f"{result.stats.events} events in {result.stats.wall_s:.1f} s wall; wrote "
+              + ", ".join(str(f) for f in result.files))  # fmt: skip
 
 
 @app.command()
@@ -176,6 +225,7 @@ def export(
 
     for path in export_log(log, format, out_dir):
         out.print(str(path))
+
 
 def main() -> None:
     """Console-script entry point."""
