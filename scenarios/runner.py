@@ -27,6 +27,7 @@ import numpy as np
 
 from console.agent import ConsoleAgent, ConsoleConfig
 from console.behaviours import make_behaviour
+from mmteleop.errors import ConfigError
 from mmteleop.messages import BaseMessage
 from mmteleop.vtime import Scheduler
 from robot_model.model import load_arm
@@ -85,6 +86,11 @@ class VirtualRun:
         self.seed = sc.seed if seed is None else seed
         self.duration_s = sc.duration_s
         m = sc.method
+        if str(m.arbiter) != "node":
+            raise ConfigError(
+                f"scenario {sc.name!r}: method.arbiter = {str(m.arbiter)!r} (METHOD §7, the "
+                "primary arbitrates) is not implemented yet; use 'node'"
+            )
         console_ids = [c.id for c in sc.consoles]
         object_ids = [o.id for o in sc.objects]
         policy = str(m.estimator)

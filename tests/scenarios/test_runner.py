@@ -146,3 +146,15 @@ def test_every_shipped_scenario_runs(name: str) -> None:
     assert trace.n_samples > 10
     assert run.stats.events > 100
     assert np.isfinite(trace.q_true_rad[trace.objects[0]]).all()
+
+
+def test_primary_arbitration_mode_is_refused_clearly() -> None:
+    """arbiter = 'primary' (METHOD §7) is not implemented: the runner says so."""
+    from mmteleop.errors import ConfigError
+    from scenarios.config import parse_scenario
+
+    sc = load_scenario(resolve_scenario("paper/group1"))
+    data = sc.model_dump(mode="json")
+    data["method"]["arbiter"] = "primary"
+    with pytest.raises(ConfigError, match="not implemented yet"):
+        VirtualRun(parse_scenario(data))
