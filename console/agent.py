@@ -68,6 +68,7 @@ from mmteleop.messages import (
     PredictedTrajectory,
     Queued,
     Rejection,
+    Release,
     Released,
     ReleaseReason,
     StateSample,
@@ -131,6 +132,8 @@ def measurement_of(s: StateSample) -> Measurement:
 SM_K_P = 1.5  # automatic k_p of single-console groups (Eq. 12 margin over the uplink)
 ROLES_PERIOD_S = 1.0  # [s] the primary re-evaluates roles and tau_T (Eqs. 20-22)
 REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whether to ask
+REST_LOOKAHEAD_S = 5.0  # [s] an SM operator is "at rest" if its intent holds this long
+REST_TOL_RAD = 1e-4  # [rad] and stays this close to the arm's goal
 REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
 SPEED_FRAC = 0.5  # planned setpoints move at most at this fraction of the velocity limits
 ACCEL_MAX = 2.0  # [rad/s^2] and accelerate at most this much
@@ -242,6 +245,9 @@ class ConsoleAgent:
         self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
         self._plans: dict[str, _PlanState] = {}
+        self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
+        self._last_sent: dict[str, tuple[str, int]] = {}  # object -> last command sent
+        self.releases = 0
         self._seq_tick: dict[tuple[str, int], int] = {}
         self._own: dict[int, FloatArray] = {}
         self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
@@ -333,6 +339,7 @@ class ConsoleAgent:
             return self._on_rejection(msg)
         if isinstance(msg, ExecutionReport):
             self.counts["stable"] += 1
+            self._stable[msg.object_id] = (msg.seq_id, msg.index)
             return []
         raise MMTeleopError(f"console {self.id}: unexpected {type(msg).__name__} from {src}")
 
@@ -371,6 +378,8 @@ class ConsoleAgent:
         mm = g.group_kind is GroupKind.MM_SS
         if mm and g.primary != self.id and self.role is not Role.AUXILIARY:
             return []
+        if not mm and not any(self._wants_motion(obj, now) for obj in g.objects):
+            return []  # an SM operator at rest does not ask (it released when done)
         self._requested_at = now
         req = OperationRequest(
             console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
@@ -615,7 +624,34 @@ class ConsoleAgent:
         out: list[Outgoing] = []
         for obj in self._commanded():
             out += self._plan_object(obj, now)
-        return out
+        return out + self._release_if_done(now)
+
+    def _wants_motion(self, obj: str, now: float) -> bool:
+        """Does the operator's intent move ``obj`` away from where it is now or soon?"""
+        s = self.latest.get(obj)
+        if s is None:
+            return True
+        times = now + np.arange(0.0, REST_LOOKAHEAD_S, 0.5)
+        goal = np.asarray(s.q_goal)
+        return bool(np.abs(self.behaviours[obj].targets(times) - goal).max() > REST_TOL_RAD)
+
+    def _release_if_done(self, now: float) -> list[Outgoing]:
+        """SM groups (METHOD §5 step 5): release once every sequence is complete and
+        stable and the operator's intent is at rest."""
+        g = self.group
+        if g is None or g.group_kind is GroupKind.MM_SS or not self.holding:
+            return []
+        for obj in g.objects:
+            if self._wants_motion(obj, now):
+                return []
+            sent = self._last_sent.get(obj)
+            if sent is not None and self._stable.get(obj) != sent:
+                return []  # the last sequence has not been stamped complete-and-stable
+        self.holding = False
+        self._requested_at = None
+        self._plans.clear()
+        self.releases += 1
+        return [(self.node_id, Release(console_id=self.id, group_id=g.group_id, t_s=now))]
 
     def _plan_object(self, obj: str, now: float) -> list[Outgoing]:
         cfg = self.config
@@ -623,6 +659,14 @@ class ConsoleAgent:
         if tau_T is None or obj not in self.pred:
             return []
         ps = self._plans.setdefault(obj, _PlanState())
+        g = self.group
+        if (
+            g is not None
+            and g.group_kind is not GroupKind.MM_SS
+            and not self._wants_motion(obj, now)
+        ):
+            ps.next_tick = None  # at rest: nothing to send; restart cleanly when it moves
+            return []
         period = cfg.command_period_s
         lead = self._lead(tau_T)
         # Tick k is planned to be sent at t_plan(k) = k * period - lead (Eqs. 12, 23).
@@ -658,6 +702,7 @@ class ConsoleAgent:
             ps.seq_index += 1
         ps.last_q, ps.last_v = qs[-1], vs[-1]
         ps.next_tick = k1 + 1
+        self._last_sent[obj] = (seq_id, ps.seq_index - 1)
         rows = [(("own", round(c.t_e / period)), c.t_e, c.q) for c in cmds]
         p.add_setpoints(rows)
         self.shadow[obj].add_setpoints(rows)

@@ -158,3 +158,29 @@ def test_primary_arbitration_mode_is_refused_clearly() -> None:
     data["method"]["arbiter"] = "primary"
     with pytest.raises(ConfigError, match="not implemented yet"):
         VirtualRun(parse_scenario(data))
+
+
+def test_sm_console_releases_when_its_sequence_is_complete_and_stable() -> None:
+    """METHOD §5 step 5: the operator at rest releases after t'_E, and asks again later."""
+    from scenarios.config import parse_scenario
+
+    data = {
+        "name": "sm-release",
+        "duration_s": 60.0,
+        "seed": 1,
+        "objects": [{"id": "g1", "arm": "panda"}],
+        "consoles": [
+            {
+                "id": "c1",
+                "behaviour": "waypoints",
+                "behaviour_params": {"amplitude_rad": 0.2, "dwell_s": 30.0},
+            }
+        ],
+        "links": {"default": {"base_s": 0.5}},
+        "subtasks": [{"t_start": 0.0, "t_end": 60.0, "needs": {"c1": ["g1"]}}],
+    }
+    run = VirtualRun(parse_scenario(data))
+    run.run()
+    events = [(e, d) for _, e, d in run.node.log if e in ("grant", "released")]
+    assert events[:3] == [("grant", "c1 G1"), ("released", "c1 G1 released"), ("grant", "c1 G1")]
+    assert run.consoles["c1"].releases == 1
