@@ -41,14 +41,15 @@ import math
 from collections import Counter, defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from console.behaviours import Behaviour
 from console.fusion import fuse
-from console.roles import Role, assign_roles
-from mmteleop.errors import ConfigError, MMTeleopError
+from console.roles import Role, assign_roles, assign_roles_system
+from mmteleop.errors import ConfigError, MMTeleopError, ProtocolError
 from mmteleop.messages import (
     BaseMessage,
     Command,
@@ -65,6 +66,7 @@ from mmteleop.messages import (
     GroupRoles,
     GroupTable,
     OperationRequest,
+    Permission,
     PredictedTrajectory,
     Queued,
     Rejection,
@@ -76,6 +78,7 @@ from mmteleop.messages import (
 from robot_model.model import FloatArray
 from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor import FastPredictor
+from server.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
 from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
 
 Outgoing = tuple[str, BaseMessage]
@@ -99,8 +102,12 @@ class ConsoleConfig:
     send_margin_s: float = 0.5  # the primary sends a tick this long before its deadline
     active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
     share_route: str = "direct"  # "direct" (console -> console) or "node" (via S)
+    arbiter: str = "node"  # "primary": in MM/SS groups the primary arbitrates (§7)
+    lease_s: float = 10.0  # [s] leases the primary grants in "primary" mode
 
     def __post_init__(self) -> None:
+        if self.arbiter not in ("node", "primary"):
+            raise ConfigError(f"arbiter must be 'node' or 'primary', got {self.arbiter!r}")
         if self.k_p is not None and not self.k_p > 1.0:
             raise ConfigError(f"k_p must be > 1 (Eq. 22) or None for automatic, got {self.k_p!r}")
         if self.share_route not in ("direct", "node"):
@@ -248,6 +255,8 @@ class ConsoleAgent:
         self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
         self._last_sent: dict[str, tuple[str, int]] = {}  # object -> last command sent
         self.releases = 0
+        self.arbiter: GroupArbiter | None = None  # §7 system mode, when primary
+        self._perm_serial = 0
         self._seq_tick: dict[tuple[str, int], int] = {}
         self._own: dict[int, FloatArray] = {}
         self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
@@ -313,6 +322,10 @@ class ConsoleAgent:
 
     # -- messages --------------------------------------------------------------------
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
+        if self.arbiter is not None:
+            self.arbiter.touch(src, now)
+            if isinstance(msg, Release) and msg.console_id == src:
+                return self._arbitrate(ArbiterEvent.RELEASE, now, console=src)
         if isinstance(msg, StateSample):
             return self._on_sample(msg, now)
         if isinstance(msg, CommandSequence):
@@ -358,6 +371,11 @@ class ConsoleAgent:
         for p in [*self.pred.values(), *self.shadow.values()]:
             # A new sub-task resets every permission: nothing queued will execute.
             p.clear_after(now)
+        self.arbiter = None
+        if self._system_mode():
+            assert self.group is not None
+            self.arbiter = GroupArbiter(self.group, self.config.lease_s)
+            self._perm_serial = 0
         for obj in self.group.objects if self.group else ():
             if obj not in self.pred:
                 cfg = self.objects[obj]
@@ -384,6 +402,8 @@ class ConsoleAgent:
         req = OperationRequest(
             console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
         )
+        if self.arbiter is not None:  # §7: the primary is its own node
+            return self._arbitrate(ArbiterEvent.REQUEST, now, request=req)
         dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
         return [(dst, req)]
 
@@ -401,6 +421,8 @@ class ConsoleAgent:
                 t_s=now,
             )
             return [(src, deny)]
+        if self.arbiter is not None:
+            return self._arbitrate(ArbiterEvent.REQUEST, now, request=req)
         return [(self.node_id, req)]
 
     def _on_answer(self, msg: Grant | Queued | Deny | Released, now: float) -> list[Outgoing]:
@@ -514,6 +536,11 @@ class ConsoleAgent:
             self._next_row = now + self.config.row_period_s
             out.append((self.node_id, self._row(now)))
         g = self.group
+        if self.arbiter is not None:
+            self.arbiter.touch(self.id, now)
+            end = self.arbiter.next_expiry()
+            if end is not None and end <= now:
+                out += self._arbitrate(ArbiterEvent.EXPIRE, now)
         if g is not None:
             if self._is_primary_mm() and now >= self._next_roles:
                 self._next_roles = now + ROLES_PERIOD_S
@@ -525,6 +552,47 @@ class ConsoleAgent:
                 out += self._fuse_and_send(now)
         self._next_wake = self._wake_time(now)
         return out
+
+    def _system_mode(self) -> bool:
+        """MM/SS system (§7): this primary arbitrates its group instead of the node."""
+        return self.config.arbiter == "primary" and self._is_primary_mm()
+
+    def _arbitrate(self, event: ArbiterEvent, now: float, **kw: Any) -> list[Outgoing]:
+        """Run the local arbiter; answer the consoles and tell the object who may command."""
+        arb, g = self.arbiter, self.group
+        if arb is None or g is None:
+            return []
+        try:
+            decisions = arb.handle(event, now, **kw)
+        except ProtocolError:
+            return []  # e.g. a duplicate release: nothing changes
+        out: list[Outgoing] = []
+        for d in decisions:
+            if d.kind is DecisionKind.GRANT:
+                msg: BaseMessage = Grant(
+                    console_id=d.console,
+                    group_id=g.group_id,
+                    object_ids=list(g.objects),
+                    t_s=now,
+                    lease_s=arb.lease_s,
+                )
+            elif d.kind is DecisionKind.QUEUED:
+                msg = Queued(
+                    console_id=d.console, group_id=g.group_id, position=d.position, t_s=now
+                )
+            elif d.kind is DecisionKind.RELEASED and d.reason is not None:
+                msg = Released(console_id=d.console, group_id=g.group_id, reason=d.reason, t_s=now)
+            else:
+                continue
+            if d.console == self.id:
+                out += self._on_answer(msg, now)  # type: ignore[arg-type]
+            else:
+                out.append((d.console, msg))
+        self._perm_serial += 1
+        perm = Permission(
+            object_id=g.objects[0], consoles=arb.permitted(), t_s=now, serial=self._perm_serial
+        )
+        return [*out, (g.objects[0], perm)]
 
     def _is_primary_mm(self) -> bool:
         g = self.group
@@ -584,8 +652,9 @@ class ConsoleAgent:
             return []
         tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
         k_p = self.config.k_p or 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
+        assign = assign_roles_system if self.arbiter is not None else assign_roles  # Eq. 27
         try:
-            ra = assign_roles(self.id, g.consoles, tau_p, tau_pu, k_p)
+            ra = assign(self.id, g.consoles, tau_p, tau_pu, k_p)
         except MMTeleopError:
             ra = assign_roles(
                 self.id, g.consoles, tau_p, tau_pu, 1.0 + max(tau_p.values()) / tau_pu

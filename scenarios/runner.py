@@ -86,17 +86,23 @@ class VirtualRun:
         self.seed = sc.seed if seed is None else seed
         self.duration_s = sc.duration_s
         m = sc.method
-        if str(m.arbiter) != "node":
+        arbiter = str(m.arbiter)
+        if arbiter == "primary" and (
+            len(sc.objects) != 1
+            or any(sum(1 for objs in st.needs.values() if objs) < 2 for st in sc.subtasks)
+        ):
             raise ConfigError(
-                f"scenario {sc.name!r}: method.arbiter = {str(m.arbiter)!r} (METHOD §7, the "
-                "primary arbitrates) is not implemented yet; use 'node'"
+                f"scenario {sc.name!r}: method.arbiter = 'primary' is the MM/SS system mode "
+                "(METHOD §7): one object shared by several consoles in every sub-task"
             )
         console_ids = [c.id for c in sc.consoles]
         object_ids = [o.id for o in sc.objects]
         policy = str(m.estimator)
         estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
         node_cfg = NodeConfig(
-            lease_s=m.lease_s, probe_period_s=m.probe_period_s, arbitrate_mm_ss=True
+            lease_s=m.lease_s,
+            probe_period_s=m.probe_period_s,
+            arbitrate_mm_ss=arbiter == "node",
         )
         self.node = MediationNode(
             console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator
@@ -129,6 +135,8 @@ class VirtualRun:
                 primary_processing_s=m.primary_processing_s,
                 probe_period_s=m.probe_period_s,
                 share_route="node" if str(m.share_route) == "node" else "direct",
+                arbiter=arbiter,
+                lease_s=m.lease_s,
             )
             self.consoles[c.id] = ConsoleAgent(
                 c.id,

@@ -101,6 +101,7 @@ class MediationNode:
         self.subtask: int | None = None
         self.arbiters: dict[str, GroupArbiter] = {}
         self._perm_serial = 0
+        self._primary_arbitrated: set[str] = set()
         self._permitted: dict[str, list[str]] = {g: [] for g in self.objects}
         self._boundaries = sorted({t for a in schedule.assignments for t in (a.t_start, a.t_end)})
         self._boundary_index = 0
@@ -148,6 +149,9 @@ class MediationNode:
         for arb in self.arbiters.values():
             out += self._apply(arb, arb.handle(ArbiterEvent.CLOSE, now), now)
         self.arbiters = {}
+        for obj in self._primary_arbitrated:
+            self._permitted[obj] = ["?"]  # force a reset: the old primary's permission ends
+        self._primary_arbitrated = set()
         i = self.schedule.index_at(now)
         if i is None:
             self.table, self.subtask = None, None
@@ -159,11 +163,15 @@ class MediationNode:
             self.subtask = i
             for g in self.table.groups:
                 if g.group_kind is GroupKind.MM_SS and not self.config.arbitrate_mm_ss:
+                    self._primary_arbitrated.update(g.objects)
                     continue
                 self.arbiters[g.group_id] = GroupArbiter(g, self.config.lease_s)
             self.log.append((now, "subtask", f"{i}: {[gr.group_id for gr in self.table.groups]}"))
         out += [(c, self.table) for c in self.consoles if self.table is not None]
-        out += self._permissions(now)
+        reset = self._primary_arbitrated
+        self._primary_arbitrated = set()
+        out += self._permissions(now)  # every permission ends at a switch, also §7 ones
+        self._primary_arbitrated = reset
         self._boundary_index += 1
         self._next_boundary = (
             self._boundaries[self._boundary_index]
@@ -315,6 +323,8 @@ class MediationNode:
                 want[g] = arb.permitted()
         out: list[Outgoing] = []
         for g, consoles in want.items():
+            if g in self._primary_arbitrated and consoles == []:
+                continue  # the group's primary issues this object's permissions (§7)
             if consoles != self._permitted[g]:
                 self._permitted[g] = consoles
                 self._perm_serial += 1

@@ -66,7 +66,7 @@ class RemoteSite:
         self.node_id = node_id
         self.sample_period_s = sample_period_s
         self.permitted: set[str] = set()
-        self._perm_serial = -1
+        self._perm_stamp: tuple[float, int] = (-math.inf, -1)
         self._next_sample = t0
         self.estop_by: str | None = None
         self.rejections: list[Rejection] = []
@@ -189,9 +189,12 @@ class RemoteSite:
         return self._reject(src, seq, r.index, r.reason, r.detail, now, r.late_by_s)
 
     def _on_permission(self, perm: Permission, now: float) -> list[Outgoing]:
-        if perm.object_id != self.id or perm.serial <= self._perm_serial:
+        # The node, or in MM/SS system mode the group's primary, issues permissions;
+        # the newest by issue time wins (then by serial), whoever sent it.
+        stamp = (perm.t_s, perm.serial)
+        if perm.object_id != self.id or stamp <= self._perm_stamp:
             return []
-        self._perm_serial = perm.serial
+        self._perm_stamp = stamp
         gone = self.permitted - set(perm.consoles)
         self.permitted = set(perm.consoles)
         out: list[Outgoing] = []

@@ -148,15 +148,31 @@ def test_every_shipped_scenario_runs(name: str) -> None:
     assert np.isfinite(trace.q_true_rad[trace.objects[0]]).all()
 
 
-def test_primary_arbitration_mode_is_refused_clearly() -> None:
-    """arbiter = 'primary' (METHOD §7) is not implemented: the runner says so."""
-    from mmteleop.errors import ConfigError
+def test_primary_arbitration_runs_the_group_without_the_node() -> None:
+    """MM/SS system mode (METHOD §7): the primary grants and tells the arm; the node does not."""
     from scenarios.config import parse_scenario
 
     sc = load_scenario(resolve_scenario("paper/group1"))
     data = sc.model_dump(mode="json")
     data["method"]["arbiter"] = "primary"
-    with pytest.raises(ConfigError, match="not implemented yet"):
+    run = VirtualRun(parse_scenario(data), duration_s=120.0)
+    trace = run.run()
+    assert not [e for e in run.node.log if e[1] == "grant"]  # the node granted nothing
+    spans = run.remotes["g1"].accepted_from
+    assert set(spans) == {"c1", "c2", "c3"}  # each primary in turn commanded the arm
+    assert run.consoles["c1"].counts["fused"] > 0
+    metrics = compute_metrics(trace.freeze())
+    assert all(c.e_abs_mdeg is not None for c in metrics.consoles)
+
+
+def test_primary_arbitration_needs_a_single_shared_object() -> None:
+    """arbiter = 'primary' on a multi-arm scenario is refused with the reason."""
+    from mmteleop.errors import ConfigError
+    from scenarios.config import parse_scenario
+
+    data = load_scenario(resolve_scenario("fig2_mmms")).model_dump(mode="json")
+    data["method"]["arbiter"] = "primary"
+    with pytest.raises(ConfigError, match="MM/SS system mode"):
         VirtualRun(parse_scenario(data))
 
 
