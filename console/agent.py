@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, defaultdict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,8 +96,8 @@ class ConsoleConfig:
     primary_processing_s: float = 0.01  # dt_p of Eq. 23
     probe_period_s: float = 1.0
     row_period_s: float = 2.0
-    predict_step_s: float = 1.0  # sampling of the trajectory sent to the node
-    share_prediction_s: float = 5.0  # how often the predicted trajectory goes to the node
+    predict_step_s: float = 2.0  # sampling of the trajectory sent to the node
+    share_prediction_s: float = 10.0  # how often the predicted trajectory goes to the node
     passive_delay_s: float = 0.5  # downlink delay measured from a state sample this often
     send_margin_s: float = 0.5  # the primary sends a tick this long before its deadline
     active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
@@ -115,10 +115,7 @@ class ConsoleConfig:
 
 
 def _command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
-    # Built from finite arrays this console just computed: validation would only
-    # repeat what is known. Messages are validated where they are received from a
-    # network (the live server decodes every frame).
-    return Command.model_construct(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
+    return Command(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
 
 
 def measurement_of(s: StateSample) -> Measurement:
@@ -772,11 +769,12 @@ class ConsoleAgent:
         ps.last_q, ps.last_v = qs[-1], vs[-1]
         ps.next_tick = k1 + 1
         self._last_sent[obj] = (seq_id, ps.seq_index - 1)
-        rows = [(("own", round(c.t_e / period)), c.t_e, c.q) for c in cmds]
-        p.add_setpoints(rows)
-        self.shadow[obj].add_setpoints(rows)
+        keys: list[Hashable] = [("own", k) for k in ks.tolist()]
+        t_es = ks * period
+        p.add_setpoint_array(keys, t_es, qs)
+        self.shadow[obj].add_setpoint_array(keys, t_es, qs)
         self.counts["sent"] += len(cmds)
-        seq = CommandSequence.model_construct(
+        seq = CommandSequence(
             seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds, shared=False
         )
         g = self.group
@@ -868,7 +866,7 @@ class ConsoleAgent:
             fused.append(_command(i, fq[i], k * period, now))
             self._seq_tick[(sid, i)] = k
         self._fq_tick = ticks[-1]
-        seq = CommandSequence.model_construct(
+        seq = CommandSequence(
             seq_id=f"{self.id}-F{self._fused_no}",
             origin=self.id,
             object_id=obj,

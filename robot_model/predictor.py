@@ -473,14 +473,19 @@ class FastPredictor:
     def add_setpoints(self, items: Iterable[tuple[Hashable, float, npt.ArrayLike]]) -> None:
         """Several setpoints ``(key, t_e, q)`` at once (one invalidation)."""
         rows = list(items)
-        if not rows:
-            return
-        keys = [r[0] for r in rows]
-        goals = np.array([np.asarray(r[2], dtype=np.float64) for r in rows])
+        if rows:
+            goals = np.array([np.asarray(r[2], dtype=np.float64) for r in rows])
+            self.add_setpoint_array([r[0] for r in rows], np.array([r[1] for r in rows]), goals)
+
+    def add_setpoint_array(
+        self, keys: list[Hashable], t_e: npt.ArrayLike, goals: npt.ArrayLike
+    ) -> None:
+        """Setpoints as arrays: ``keys`` (n), ``t_e`` (n,) [s], ``goals`` (n, nq) [rad]."""
+        goals = np.asarray(goals, dtype=np.float64)
         if goals.ndim != 2 or goals.shape[1] != self.arm.nq or not np.isfinite(goals).all():
-            for _, _, q in rows:
+            for q in goals if goals.ndim == 2 else [goals]:
                 self.arm.check_q(q, "setpoint")  # raises with the offending vector
-        ticks = np.ceil(np.array([r[1] for r in rows]) / self.dt - 1e-9).astype(np.int64)
+        ticks = np.ceil(np.asarray(t_e, dtype=np.float64) / self.dt - 1e-9).astype(np.int64)
         first = self.schedule.extend(keys, ticks, goals)
         if first is not None:
             self._invalidate(first)

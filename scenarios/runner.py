@@ -80,7 +80,7 @@ class VirtualRun:
         duration_s: float | None = None,
         seed: int | None = None,
         event_log: bool = False,
-        record_period_s: float = 0.2,
+        record_period_s: float = 0.25,
     ) -> None:
         self.scenario = sc = scenario if duration_s is None else scenario.with_duration(duration_s)
         self.seed = sc.seed if seed is None else seed

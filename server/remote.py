@@ -106,7 +106,7 @@ class RemoteSite:
         """The measured state now (noisy q, dq; exact controller state)."""
         m = self.plant.measure()
         last = self.executor.active
-        return StateSample.model_construct(  # from the plant's finite arrays
+        return StateSample(
             object_id=self.id,
             t_m=m.t_m,
             q=m.q.tolist(),
