@@ -18,6 +18,7 @@ from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
@@ -232,6 +233,17 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
     async def _ingress(_: Request, err: IngressError) -> JSONResponse:
         body = {"code": err.code, "detail": err.detail, "field": err.field}
         return JSONResponse(body, err.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_: Request, err: RequestValidationError) -> JSONResponse:
+        # The default handler echoes the input, which fails for NaN/inf; name fields only.
+        errors = [{"loc": [str(p) for p in e["loc"]], "msg": e["msg"], "type": e["type"]}
+                  for e in err.errors()]  # fmt: skip
+        first = errors[0] if errors else {"loc": [], "msg": "invalid request"}
+        field = ".".join(first["loc"]) or None
+        detail = "; ".join(f"{'.'.join(e['loc'])}: {e['msg']}" for e in errors[:5])
+        return JSONResponse({"code": "malformed", "detail": detail, "field": field,
+                             "errors": errors}, 422)  # fmt: skip
 
     @app.exception_handler(MessageError)
     async def _message(_: Request, err: MessageError) -> JSONResponse:

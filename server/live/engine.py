@@ -360,7 +360,7 @@ class LiveEngine:
 
     def reject(self, who: str, now: float, code: str, detail: str, raw: str | None = None) -> None:
         """Log refused input (committed at once)."""
-        body = {"code": code, "detail": detail, "raw": None if raw is None else raw[:2000]}
+        body = {"code": code, "detail": detail, "raw": None if raw is None else raw[:300_000]}
         self.log.append(now, "reject", src=who, kind=code, body=body)
         self.log.flush()
 

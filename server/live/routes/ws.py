@@ -28,6 +28,7 @@ from server.live.state import LiveState
 
 router = APIRouter(tags=["websocket"])
 
+_FRAME_TAGS = ("auth", "send", "sync", "estop", "reset")
 OUTBOX_LIMIT = 20000  # frames queued for one socket before it counts as stuck
 
 
@@ -38,7 +39,10 @@ def origin_allowed(state: LiveState, origin: str | None) -> bool:
 
 def _validation_text(err: ValidationError) -> tuple[str | None, str]:
     e = err.errors(include_url=False)[0]
-    loc = ".".join(str(p) for p in e["loc"]) or None
+    parts = list(e["loc"])
+    if len(parts) > 1 and parts[0] in _FRAME_TAGS:  # the union's tag, not a field
+        parts = parts[1:]
+    loc = ".".join(str(p) for p in parts) or None
     return loc, f"{loc}: {e['msg']}" if loc else e["msg"]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,8 +25,12 @@ TOKENS = {"c1": "tok-c1", "c2": "tok-c2", "c3": "tok-c3", "viewer": "tok-viewer"
 
 def settings_for(tmp_path: Path, **over: Any) -> Settings:
     """Settings on the test scenario with fixed tokens and a log in ``tmp_path``."""
-    base: dict[str, Any] = {"scenario": str(SCENARIO), "log_path": tmp_path / "s.sqlite",
-                            "tokens": TOKENS, "observers": ["viewer"]}  # fmt: skip
+    base: dict[str, Any] = {
+        "scenario": str(SCENARIO),
+        "log_path": tmp_path / "s.sqlite",
+        "tokens": TOKENS,
+        "observers": ["viewer"],
+    }
     base.update(over)
     return Settings(**base)
 
@@ -58,15 +63,22 @@ class Live:
         return box
 
 
-@pytest_asyncio.fixture
-async def live(tmp_path: Path) -> AsyncIterator[Live]:
-    """The app with emulated delays, driven by a virtual clock (nothing moves by itself)."""
+@asynccontextmanager
+async def open_live(tmp_path: Path, **over: Any) -> AsyncIterator[Live]:
+    """The app (settings overridden by ``over``) under a virtual clock, lifespan entered."""
     clock = VirtualClock()
-    app = create_app(settings_for(tmp_path), clock)
+    app = create_app(settings_for(tmp_path, **over), clock)
     async with app.router.lifespan_context(app):
         transport = httpx.ASGITransport(app=app)
         async with httpx.AsyncClient(transport=transport, base_url="http://testserver") as http:
             yield Live(app, clock, app.state.live, http)
+
+
+@pytest_asyncio.fixture
+async def live(tmp_path: Path) -> AsyncIterator[Live]:
+    """The app with emulated delays, driven by a virtual clock (nothing moves by itself)."""
+    async with open_live(tmp_path) as lv:
+        yield lv
 
 
 @pytest.fixture

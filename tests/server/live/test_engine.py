@@ -131,8 +131,13 @@ async def test_every_message_in_and_out_is_in_the_log(live: Live) -> None:
     grant_c1(live)
     log = live.state.log
     assert log.pending == 0
-    for where in ("dir = 'in'", "dir = 'out'", "dir = 'emit'", "dir = 'sample'",
-                  "dir = 'event' AND kind = 'grant'"):  # fmt: skip
+    for where in (
+        "dir = 'in'",
+        "dir = 'out'",
+        "dir = 'emit'",
+        "dir = 'sample'",
+        "dir = 'event' AND kind = 'grant'",
+    ):
         assert log.count(where) > 0, where
     sample = next(log.rows("dir = 'sample'"))
     assert decode(sample.body or "").kind == "state_sample"  # type: ignore[union-attr]
@@ -145,8 +150,9 @@ def test_restart_on_the_same_log_resumes_safely(tmp_path: Path) -> None:
     eng = state.engine
     eng.connect("c1", [].append, 0.0)
     clock.advance_to(0.5)
-    eng.ingress("c1", "S", OperationRequest(console_id="c1", group_id="G1", object_ids=["g1"],
-                                            t_s=0.5), 0.5)  # fmt: skip
+    eng.ingress(
+        "c1", "S", OperationRequest(console_id="c1", group_id="G1", object_ids=["g1"], t_s=0.5), 0.5
+    )
     clock.advance_to(2.0)
     eng.pump(2.0)
     assert eng.node.zeta()["o"]["c1"] == 1

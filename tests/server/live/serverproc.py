@@ -1,0 +1,90 @@
+"""A real ``mmteleop server`` in a subprocess on a free loopback port."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class ServerProcess:
+    """``python -m mmteleop.cli server SCENARIO --port P --log LOG`` until stopped."""
+
+    def __init__(self, scenario: Path, log: Path, *extra: str) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = log
+        cmd = [
+            sys.executable,
+            "-m",
+            "mmteleop.cli",
+            "server",
+            str(scenario),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--log",
+            str(log),
+            *extra,
+        ]
+        self.stderr = log.with_suffix(".stderr")
+        self._err = self.stderr.open("w")
+        self.proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=self._err,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        self._wait_up()
+        self.tokens = {k: v["token"] for k, v in json.loads(self.token_file.read_text()).items()}
+
+    @property
+    def token_file(self) -> Path:
+        return self.log.with_name(self.log.name + ".tokens.json")
+
+    def _wait_up(self, timeout_s: float = 60.0) -> None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited: {self.stderr.read_text()}")
+            try:
+                if httpx.get(self.url + "/health", timeout=1.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError(f"server not up after {timeout_s} s: {self.stderr.read_text()}")
+
+    def headers(self, console: str) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.tokens[console]}"}
+
+    def kill9(self) -> None:
+        """SIGKILL: no shutdown code runs."""
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+        self._err.close()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._err.close()
