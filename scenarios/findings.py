@@ -94,8 +94,16 @@ def _fmt(v: float | None, digits: int = 2) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
-def check_flat(runs: Mapping[int, RunMetrics], groups: Sequence[int] = (1, 2, 3, 4)) -> Finding:
-    """Finding 1 (module docstring) on ``groups``."""
+def check_flat(
+    runs: Mapping[int, RunMetrics],
+    groups: Sequence[int] = (1, 2, 3, 4),
+    arrival_abs_mdeg: Mapping[int, Mapping[str, float | None]] | None = None,
+) -> Finding:
+    """Finding 1 (module docstring) on ``groups``.
+
+    ``arrival_abs_mdeg`` (group -> console -> whole-run mean ``|E_arr|``), if given, is
+    reported beside the verdict; the verdict itself is on the per-period ``E_ma``.
+    """
     claim = "With R from 0 to 1 the mean prediction errors stay at the 1e-3 deg level (flat)."
     worst: list[tuple[float, int, str, int]] = []
     n_flat = n_scored = 0
@@ -125,6 +133,20 @@ def check_flat(runs: Mapping[int, RunMetrics], groups: Sequence[int] = (1, 2, 3,
         f"period {p} at {v:.2f} mdeg. The paper's worst period mean is "
         f"{max(paper):.2f} mdeg."
     )
+    arr = [
+        (v, g, c)
+        for g in groups
+        for c, v in (arrival_abs_mdeg or {}).get(g, {}).items()
+        if v is not None
+    ]
+    if arr:
+        va, ga, ca = max(arr)
+        n_arr = sum(v < FLAT_LEVEL_MDEG for v, _, _ in arr)
+        evidence += (
+            f" By the paper-style arrival error, {n_arr} of {len(arr)} consoles have a "
+            f"whole-run mean |E_arr| below {FLAT_LEVEL_MDEG:g} mdeg (worst: group {ga} {ca}, "
+            f"{va:.2f} mdeg)."
+        )
     return Finding(claim, verdict, evidence)
 
 

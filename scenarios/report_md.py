@@ -133,8 +133,13 @@ def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> 
         int(str(o.params["group"])): o.metrics for o in outcomes.values() if "group" in o.params
     }
     nonsharing = {r.group: r.console for r in PAPER_ROWS if not r.uses_method}
+    arrival = {
+        int(str(o.params["group"])): {c: a.e_abs_mdeg for c, a in o.arrival.items()}
+        for o in outcomes.values()
+        if "group" in o.params
+    }
     return [
-        check_flat(runs),
+        check_flat(runs, arrival_abs_mdeg=arrival),
         check_buildups(runs.get(5), ratio_rows),
         check_nonsharing_disturbs(runs, nonsharing),
         check_sharing_spares(runs, nonsharing),

@@ -10,7 +10,8 @@ validates), so a point pickles cheaply to a worker process or a Ray task.
   ``R`` from 0 to 2, once with the paper's running-max delay estimator (Eq. 13) and
   once with the sliding-window maximum.
 - :func:`team_sweep`: ``n`` consoles sharing ``k`` arms, each arm an MM/SS group of
-  ``n / k`` consoles whose primary rotates over the three periods. Delays cycle
+  ``n / k`` consoles whose primary rotates over the three periods (with several
+  arms the node arbitrates: the primary takes its role only in an MM/SS system). Delays cycle
   through group 4's three console sites (Table 2: up 2.75 / 6 / 11 s, down 6 / 11 /
   15.5 s) and every console <-> console link is 3 s (±0.5 s), so ``R <= 1``.
 - :func:`route_sweep`: the three-console mission at ``R > 1`` with shared intent
@@ -100,8 +101,8 @@ def mission_table(
         duration_s: Mission length [s]; periods split it in three.
         seed: Scenario seed (also the shared behaviour seed, so a team pursues one task).
         links: ``[links.pairs]`` entries.
-        method: ``[method]`` entries over the paper's (``k_p = "auto"``, primary
-            arbiter, direct sharing).
+        method: ``[method]`` entries over the paper's (``k_p = "auto"``, direct
+            sharing, the primary as arbiter with one arm, the node with several).
         node_s: Default console/object <-> node delay [s].
 
     Raises:
@@ -144,7 +145,13 @@ def mission_table(
         "name": name,
         "seed": seed,
         "duration_s": float(duration_s),
-        "method": {"k_p": "auto", "arbiter": "primary", "share_route": "direct", **(method or {})},
+        "method": {
+            "k_p": "auto",
+            # The primary may take the node's functions only in an MM/SS system (one arm).
+            "arbiter": "primary" if len(arms) == 1 else "node",
+            "share_route": "direct",
+            **(method or {}),
+        },
         "objects": [{"id": g, "arm": "panda", "gravity": False} for g in arms],
         "consoles": consoles,
         "links": {"default": {"base_s": 0.1}, "node": {"base_s": node_s}, "pairs": dict(links)},
