@@ -1,4 +1,9 @@
-"""FastAPI dependencies as ``Annotated`` aliases: the server state and the caller."""
+"""FastAPI dependencies as ``Annotated`` aliases: the server state and the caller.
+
+Every dependency and route handler of the live server is ``async def``: FastAPI runs
+plain ``def`` handlers in a thread pool, and the engine and the log belong to the
+event-loop thread (one thread, no locks).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +15,7 @@ from server.live.auth import AuthError, Principal
 from server.live.state import LiveState
 
 
-def get_state(request: Request) -> LiveState:
+async def get_state(request: Request) -> LiveState:
     """The running server's state."""
     state: LiveState = request.app.state.live
     return state
@@ -19,7 +24,7 @@ def get_state(request: Request) -> LiveState:
 StateDep = Annotated[LiveState, Depends(get_state)]
 
 
-def get_principal(
+async def get_principal(
     state: StateDep,
     authorization: Annotated[str | None, Header(description="Bearer <operator token>")] = None,
 ) -> Principal:
@@ -43,7 +48,7 @@ def get_principal(
 PrincipalDep = Annotated[Principal, Depends(get_principal)]
 
 
-def get_operator(p: PrincipalDep) -> Principal:
+async def get_operator(p: PrincipalDep) -> Principal:
     """The caller, who must be an operator (403 for observers)."""
     p.require_console()
     return p

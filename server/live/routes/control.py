@@ -65,7 +65,7 @@ class RequestBody(BaseModel):
 
 
 @router.post("/request", status_code=status.HTTP_202_ACCEPTED, summary="Ask to operate")
-def request(
+async def request(
     console_id: str, state: StateDep, who: OperatorDep, body: RequestBody | None = None
 ) -> Accepted:
     """Send an operation request (via the primary for an MM/SS auxiliary, METHOD §6)."""
@@ -81,7 +81,7 @@ def request(
 
 
 @router.post("/release", status_code=status.HTTP_202_ACCEPTED, summary="Give the permission back")
-def release(console_id: str, state: StateDep, who: OperatorDep) -> Accepted:
+async def release(console_id: str, state: StateDep, who: OperatorDep) -> Accepted:
     who.require_console(console_id)
     grp = _group(state, console_id)
     rel = Release(console_id=console_id, group_id=grp.group_id, t_s=state.now())
@@ -89,7 +89,9 @@ def release(console_id: str, state: StateDep, who: OperatorDep) -> Accepted:
 
 
 @router.post("/commands", status_code=status.HTTP_202_ACCEPTED, summary="Submit a command sequence")
-def commands(console_id: str, seq: CommandSequence, state: StateDep, who: OperatorDep) -> Accepted:
+async def commands(
+    console_id: str, seq: CommandSequence, state: StateDep, who: OperatorDep
+) -> Accepted:
     """To the arm (SM groups, MM/SS primary) or to the primary (MM/SS auxiliary, Eq. 23)."""
     who.require_console(console_id)
     grp = _group(state, console_id)
@@ -103,14 +105,14 @@ class EstopBody(BaseModel):
 
 
 @safety.post("/estop", summary="Emergency stop: latch on every arm")
-def estop(state: StateDep, who: OperatorDep, body: EstopBody | None = None) -> dict[str, Any]:
+async def estop(state: StateDep, who: OperatorDep, body: EstopBody | None = None) -> dict[str, Any]:
     """Every arm holds and refuses commands; every console is told who pressed it."""
     e = state.engine.press_estop(who.name, state.now(), body.reason if body else "")
     return {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name}
 
 
 @safety.post("/reset", summary="Clear a latched e-stop")
-def reset(state: StateDep, who: OperatorDep) -> dict[str, Any]:
+async def reset(state: StateDep, who: OperatorDep) -> dict[str, Any]:
     try:
         state.engine.reset(who.name, state.now())
     except MMTeleopError as err:

@@ -12,7 +12,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/health", summary="Liveness (no token)")
-def health(state: StateDep) -> dict[str, Any]:
+async def health(state: StateDep) -> dict[str, Any]:
     """Whether the server runs, its session time and how far behind the clock it is."""
     eng = state.engine
     return {

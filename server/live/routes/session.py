@@ -18,42 +18,42 @@ def _snap(state: StateDep) -> dict[str, Any]:
 
 
 @router.get("", summary="Everything about the session now")
-def session(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def session(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     """Parties, groups, roles, ζ, queues, delay matrices, schedule, arms, e-stop, time base."""
     return {**_snap(state), "time_base": state.time_base(), "you": who.name, "role": who.role}
 
 
 @router.get("/scenario", summary="The scenario the server runs")
-def scenario(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def scenario(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     """The scenario as JSON (parse with ``scenarios.config.parse_scenario``)."""
     return state.scenario.model_dump(mode="json", exclude_unset=True)
 
 
 @router.get("/parties", summary="Consoles, objects and the node")
-def parties(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def parties(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     """Party ids and which consoles are connected."""
     s = _snap(state)
     return {k: s[k] for k in ("consoles", "objects", "node", "connected")}
 
 
 @router.get("/groups", summary="Group table of the current sub-task and announced roles")
-def groups(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def groups(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     s = _snap(state)
     return {"subtask": s["subtask"], "groups": s["groups"], "roles": s["roles"]}
 
 
 @router.get("/zeta", summary="Operating-state vector ζ (Eqs. 17-19)")
-def zeta(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def zeta(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     return dict(_snap(state)["zeta"])
 
 
 @router.get("/queues", summary="Request sets δ_i per group")
-def queues(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def queues(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     return dict(_snap(state)["queues"])
 
 
 @router.get("/delays", summary="The node's delay matrices (T_c, T_u, T_d, T'_u, T'_d) [s]")
-def delays(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def delays(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     now = state.now()
     links = state.engine.links
     emulated = {
@@ -70,10 +70,10 @@ def delays(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
 
 
 @router.get("/schedule", summary="The sub-task schedule")
-def schedule(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def schedule(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     return state.engine.node.schedule.model_dump(mode="json")
 
 
 @router.get("/time", summary="The common time base")
-def time_base(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
+async def time_base(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
     return state.time_base()

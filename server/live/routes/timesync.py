@@ -25,7 +25,7 @@ class SyncReply(BaseModel):
 
 
 @router.post("/sync", summary="One time-sync exchange")
-def sync(body: SyncRequest, state: StateDep, who: PrincipalDep) -> SyncReply:
+async def sync(body: SyncRequest, state: StateDep, who: PrincipalDep) -> SyncReply:
     """Stamps for ``OffsetEstimator.add_stamps(t1, t2, t3, t4)`` (t4: client receive time)."""
     t2 = state.now()
     return SyncReply(t1=body.t1, t2=t2, t3=state.now())
