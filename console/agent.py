@@ -615,9 +615,10 @@ class ConsoleAgent:
                         times.append(now + period)
                     else:
                         times.append(ps.next_tick * period - self._lead(tau_T))
-            if self._fuses() and self._own and self.object_id is not None:
+            pending = [min(d) for d in (self._own, *self._aux.values()) if d]
+            if self._fuses() and pending and self.object_id is not None:
                 tau_u = self.delays.get(self.id, self.object_id) or 0.0
-                times.append(min(self._own) * period - tau_u - cfg.send_margin_s)
+                times.append(min(pending) * period - tau_u - cfg.send_margin_s)
         t = min(times)
         return max(t, now + 1e-6) if t <= now else t
 
@@ -812,7 +813,7 @@ class ConsoleAgent:
     def _fuse_and_send(self, now: float) -> list[Outgoing]:
         obj = self.object_id
         g = self.group
-        if obj is None or g is None or not self._own:
+        if obj is None or g is None or not (self._own or any(self._aux.values())):
             return []
         cfg = self.config
         period = cfg.command_period_s
@@ -820,16 +821,23 @@ class ConsoleAgent:
         active = [
             c for c, t in self._aux_seen.items() if now - t <= cfg.active_aux_s and c in g.consoles
         ]
+        # Every tick someone planned is sent, in order: the primary's own, and
+        # auxiliary-only ticks (forwarded unchanged, e.g. before the primary's stream
+        # starts after a hand-over), so no console waits for a command that never comes.
         ready: list[int] = []
-        for k in sorted(self._own):
-            complete = all(k in self._aux[c] for c in active)
+        wanted = set(self._own)
+        for c in active:
+            wanted.update(self._aux[c])
+        for k in sorted(wanted):
+            complete = k in self._own and all(k in self._aux[c] for c in active)
             if complete or now >= k * period - tau_u - cfg.send_margin_s:
                 ready.append(k)
             else:
                 break
         if not ready:
             return []
-        streams: dict[str, dict[int, FloatArray]] = {self.id: {k: self._own.pop(k) for k in ready}}
+        own = {k: self._own.pop(k) for k in ready if k in self._own}
+        streams: dict[str, dict[int, FloatArray]] = {self.id: own}
         for c, cmds in self._aux.items():
             mine = {k: cmds.pop(k) for k in ready if k in cmds}
             if mine:
