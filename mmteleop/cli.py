@@ -42,54 +42,55 @@ def arms() -> None:
 
 @app.command()
 def up(
-    duration: float = typer.Option(20.0, help="Virtual seconds to run the arm demo."),
-    delay: float = typer.Option(8.0, help="Uplink and downlink delay of the demo console [s]."),
-    arm: str = typer.Option("panda", help="Arm to simulate."),
-    seed: int = typer.Option(0, help="Seed of the model mismatch and sensor noise."),
+    scenario: Annotated[str, typer.Argument(help="Scenario file or shipped name.")] = "default",
+    host: Annotated[str, typer.Option(help="Bind address of server and consoles.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Server port (consoles: 8081, 8082, ...).")] = 8000,
+    low_poly: Annotated[bool, typer.Option("--low-poly", help="Collision meshes, no shadows.")] = (
+        False
+    ),
+    log: Annotated[Path | None, typer.Option(help="Session log (default out/up/NAME.sqlite).")] = (
+        None
+    ),
+    resume: Annotated[bool, typer.Option(help="Resume the session in --log.")] = False,
 ) -> None:
-    """Run the system. For now: a headless demo of the simulated arm and a delayed ghost."""
-    import numpy as np
+    """Live: server + simulated arm(s) + one browser console per operator; prints the URLs."""
+    from console.launch import run_up
+    from mmteleop.errors import MMTeleopError
 
-    from robot_model.executor import Executor
-    from robot_model.plant import Plant, PlantConfig
-    from robot_model.predictor import FastPredictor
+    try:
+        raise typer.Exit(run_up(scenario, host=host, port=port, low_poly=low_poly, log=log,
+                                resume=resume))  # fmt: skip
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
 
-    cfg = PlantConfig(arm=arm, seed=seed)
-    plant = Plant(cfg)
-    executor = Executor(plant)
-    ghost = FastPredictor(cfg)
-    home = np.array(plant.q)
-    period = cfg.period_s
-    t_plan = period * np.arange(1, round(duration / period) + 1)
-    amp = 0.3 * np.ones(plant.arm.nq)
-    qs = (
-        home + amp * np.sin(2 * np.pi * t_plan[:, None] / 10.0) * np.minimum(1, t_plan / 3)[:, None]
-    )
-    items = [(float(t) + delay, q) for t, q in zip(t_plan, qs, strict=True)]
-    # Sent at t=0, the sequence reaches the arm after `delay`; t_e = t_s + tau_T (Eq. 12).
-    result = executor.submit("demo", "c1", [(t, q) for t, q in items], now=delay)
-    ghost.add_setpoints((i, t, q) for i, (t, q) in enumerate(items))
-    measurements: list = []
-    table = Table(
-        "t [s]", "measured age [s]", "|ghost - true| [mdeg]", "|last measured - true| [mdeg]"
-    )
-    ghost.update(plant.measure())
-    for t in np.arange(period, duration + 2 * delay, period):
-        executor.advance_to(float(t))
-        measurements.append(plant.measure())
-        while measurements and measurements[0].t_m <= t - delay:
-            ghost.update(measurements.pop(0))
-        if round(t / period) % round(2.0 / period) == 0:
-            q_ghost, _ = ghost.state_at(float(t))
-            last = ghost.last_measurement
-            assert last is not None
-            err = np.degrees(np.abs(q_ghost - plant.q)).mean() * 1e3
-            naive = np.degrees(np.abs(last.q - plant.q)).mean() * 1e3
-            table.add_row(f"{t:.1f}", f"{t - last.t_m:.2f}", f"{err:.3f}", f"{naive:.1f}")
-    out.print(
-        f"[bold]{arm}[/]: {len(result.accepted)} setpoints queued, {len(result.rejected)} rejected"
-    )
-    out.print(table)
+
+@app.command()
+def console(
+    operator: Annotated[str, typer.Option(help="Console id to operate, e.g. c1.")],
+    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    token: Annotated[str | None, typer.Option(help="Operator token (or MMTELEOP_TOKEN).")] = None,
+    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
+    host: Annotated[str, typer.Option(help="Bind address of the console.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Console port (next free one if busy).")] = 8081,
+    low_poly: Annotated[bool, typer.Option("--low-poly", help="Collision meshes, no shadows.")] = (
+        False
+    ),
+) -> None:
+    """One operator's browser console (viser) joining a server elsewhere."""
+    from console.launch import run_one_console
+    from mmteleop.errors import MMTeleopError
+    from server.live.cli import resolve_token
+
+    try:
+        tok = resolve_token(operator, token, token_file)
+        raise typer.Exit(run_one_console(server_url, operator, tok, host=host, port=port,
+                                         low_poly=low_poly))  # fmt: skip
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
 
 
 _REPORT_DIR = Path("report")

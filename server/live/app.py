@@ -29,7 +29,7 @@ from scenarios.config import load_scenario, resolve_scenario
 from server.live.auth import AuthError, TokenStore, token_hash
 from server.live.engine import LiveEngine
 from server.live.guard import IngressError
-from server.live.routes import auth, control, health, session, timesync, ws
+from server.live.routes import auth, control, health, overview, session, timesync, ws
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 from server.live.state import LiveState
@@ -213,6 +213,7 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         control.router,
         control.safety,
         ws.router,
+        overview.router,
     ):
         app.include_router(r)
     app.add_middleware(

@@ -35,13 +35,13 @@ def _consoles(request: Request) -> dict[str, dict[str, Any]]:
 
 
 @router.get("/", include_in_schema=False)
-def page() -> FileResponse:
+async def page() -> FileResponse:
     """The overview page (static; its data needs a token)."""
     return FileResponse(STATIC / "overview.html", media_type="text/html")
 
 
 @router.get("/static/{name}", include_in_schema=False)
-def asset(name: str) -> FileResponse:
+async def asset(name: str) -> FileResponse:
     """The page's script and style."""
     if name not in _FILES:
         raise HTTPException(404, f"no static file {name!r}")
@@ -56,7 +56,7 @@ class ConsoleLink(BaseModel):
 
 
 @router.post("/overview/consoles", summary="Register this console's URL")
-def register(link: ConsoleLink, request: Request, who: OperatorDep) -> dict[str, Any]:
+async def register(link: ConsoleLink, request: Request, who: OperatorDep) -> dict[str, Any]:
     who.require_console(link.console_id)
     state = request.app.state.live
     entry = {"url": link.url, "t": state.now()}
@@ -65,5 +65,5 @@ def register(link: ConsoleLink, request: Request, who: OperatorDep) -> dict[str,
 
 
 @router.get("/overview/consoles", summary="The registered console URLs")
-def consoles(request: Request, who: PrincipalDep) -> dict[str, Any]:
+async def consoles(request: Request, who: PrincipalDep) -> dict[str, Any]:
     return dict(_consoles(request))

@@ -1,0 +1,129 @@
+"""The network side of an operator console: the scripted client with a human agent.
+
+:class:`OperatorClient` *is* :class:`server.live.client.ScriptedClient` (same
+WebSocket session, authentication, NTP-style time sync, reconnects, acks); only
+the agent differs: a :class:`~console.operator.HumanAgent` configured exactly as
+the scripted one (it is built by :func:`server.live.client.build_agent` and takes
+its settings). GUI actions arrive from viser's worker threads and run on the
+client's event loop through :meth:`OperatorClient.act`, so the agent is only ever
+touched by one thread.
+
+Safety and supervision use the REST API with the operator's token: e-stop and
+reset (``/safety``), and registering the console's URL for the overview page.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+from typing import Any
+
+import httpx
+from websockets.exceptions import ConnectionClosed
+
+from console.agent import Outgoing
+from console.operator import HumanAgent, HumanBehaviour
+from robot_model.model import load_arm
+from server.live.client import ClientError, ScriptedClient, build_agent
+
+Action = Callable[[HumanAgent, float], list[Outgoing] | None]
+
+
+def human_agent(scenario: Any, console_id: str) -> HumanAgent:
+    """The console's agent as :func:`build_agent` configures it, with GUI behaviours."""
+    base = build_agent(scenario, console_id, "idle")
+    behaviours = {o: HumanBehaviour(load_arm(cfg.arm)) for o, cfg in base.objects.items()}
+    agent = HumanAgent(
+        base.id,
+        base.consoles,
+        base.objects,
+        behaviours,
+        config=base.config,
+        weights=base.weights,
+        sequence_starts=base._seq_starts,
+        node_id=base.node_id,
+    )
+    agent.delays = base.delays  # the scenario's delay estimator (running max or window)
+    return agent
+
+
+class OperatorClient(ScriptedClient):
+    """A console played by a person (see module doc); runs until :meth:`stop`."""
+
+    def __init__(self, url: str, console_id: str, token: str) -> None:
+        super().__init__(url, console_id, token, duration_s=math.inf)
+        self.ready = asyncio.Event()
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.answers_sent: list[str] = []  # kinds of messages sent by GUI actions
+        self.failure: BaseException | None = None
+
+    @property
+    def human(self) -> HumanAgent | None:
+        """The agent, once the scenario is known."""
+        return self.agent if isinstance(self.agent, HumanAgent) else None
+
+    async def run(self) -> Any:
+        """Fetch the scenario, build the human agent, keep the session up until stopped."""
+        self.loop = asyncio.get_running_loop()
+        try:
+            self.scenario = sc = await self.fetch_scenario()
+            self.agent = human_agent(sc, self.console_id)
+        except BaseException as err:
+            self.failure = err
+            self.ready.set()
+            raise
+        self.ready.set()
+        while not self._stop.is_set():
+            with contextlib.suppress(OSError, ConnectionClosed, TimeoutError):
+                await self._session(math.inf)
+            if self._stop.is_set():
+                break
+            await asyncio.sleep(0.5)  # reconnect with the same token
+        return self.stats
+
+    @property
+    def connected(self) -> bool:
+        return self._ws is not None and self._offset.ready
+
+    # -- GUI actions (any thread) -----------------------------------------------------
+    def act(self, action: Action) -> None:
+        """Run ``action(agent, now)`` on the client's loop and send what it returns."""
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        loop.call_soon_threadsafe(lambda: loop.create_task(self._act(action)))
+
+    async def _act(self, action: Action) -> None:
+        agent = self.human
+        if agent is None or not self._offset.ready:
+            return
+        outs = action(agent, self.now()) or []
+        for dst, msg in outs:
+            self.answers_sent.append(str(getattr(msg, "kind", type(msg).__name__)))
+            await self.send(dst, msg)
+
+    # -- REST (safety, overview) -----------------------------------------------------------
+    async def post(self, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+        """POST to the server with the operator token; the JSON answer (or the error)."""
+        headers = {"Authorization": f"Bearer {self.token}"}
+        try:
+            async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=5.0) as http:
+                r = await http.post(path, json=body or {})
+        except httpx.HTTPError as err:
+            raise ClientError(f"{self.url}{path}: {err}") from None
+        data: dict[str, Any] = r.json() if r.content else {}
+        if r.status_code >= 400:
+            data.setdefault("detail", r.text)
+            data["status"] = r.status_code
+        return data
+
+    async def health(self) -> dict[str, Any] | None:
+        """``GET /health`` (no token), or None if the server does not answer."""
+        try:
+            async with httpx.AsyncClient(base_url=self.url, timeout=2.0) as http:
+                r = await http.get("/health")
+            return dict(r.json()) if r.status_code == 200 else None
+        except (httpx.HTTPError, ValueError):
+            return None

@@ -1,0 +1,264 @@
+"""A human operator's console logic: the GUI's joint target as the behaviour.
+
+Theory of operation
+-------------------
+:class:`HumanBehaviour` is a :class:`~console.behaviours.Behaviour` whose target is
+a step function of time: the joint target the operator last *sent* (sliders or the
+IK gizmo), from the moment of "Send" on. Before the first "Send" it holds the
+arm's goal as first measured, so taking control does not move the arm.
+
+:class:`HumanAgent` is the scripted :class:`~console.agent.ConsoleAgent` with three
+differences, all additive (it overrides two hooks and adds three actions):
+
+* it asks for permission only while the operator wants control (button "Request
+  control"), and never releases by itself (button "Release");
+* a monitor (no group this sub-task) may still ask: the node answers with its
+  reason (``not_in_group``), which the console shows;
+* it records the shared intent (fused sequences) it sees, and scores every
+  measurement as it arrives: the prediction it held for ``t_m`` against the
+  measured ``q(t_m)`` (the paper-style error; a live console has no ground truth).
+
+Everything else (``t_e`` by Eq. 12 / 23, chunking, fusion, prediction) is the
+agent's normal planning path: "Send" only changes the behaviour's target.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from console.agent import ConsoleAgent, Outgoing, track_many
+from console.roles import Role
+from mmteleop.errors import ConfigError
+from mmteleop.messages import BaseMessage, CommandSequence, OperationRequest, Release, StateSample
+from robot_model.model import ArmModel, FloatArray
+from robot_model.predictor import FastPredictor
+
+_MARGIN = 0.05  # [rad] the GUI keeps targets this far inside the joint limits
+PLAN_HORIZON_S = 30.0  # [s] longest previewed plan
+PLAN_TOL_RAD = 1e-4  # [rad] a previewed plan ends when every joint is this close
+
+
+class HumanBehaviour:
+    """Operator intent from the GUI: the sent target from its send time on."""
+
+    def __init__(self, arm: ArmModel) -> None:
+        self.arm = arm
+        self.lower = np.asarray(arm.limits.lower) + _MARGIN
+        self.upper = np.asarray(arm.limits.upper) - _MARGIN
+        self._t: list[float] = [-math.inf]
+        self._q: list[FloatArray] = [np.clip(np.array(arm.home), self.lower, self.upper)]
+        self.seeded = False
+
+    def clip(self, q: Sequence[float] | FloatArray) -> FloatArray:
+        """``q`` inside the joint limits (with margin); refuses wrong sizes / NaN."""
+        qa = self.arm.check_q(q, "target")
+        return np.clip(qa, self.lower, self.upper)
+
+    def seed(self, q: FloatArray) -> None:
+        """Hold ``q`` (the first measured goal) until the operator sends a target."""
+        if not self.seeded:
+            self._q[0] = self.clip(q)
+            self.seeded = True
+
+    def set_target(self, q: Sequence[float] | FloatArray, t_from: float) -> FloatArray:
+        """Aim at ``q`` from time ``t_from`` [s] on; returns the clipped target."""
+        qa = self.clip(q)
+        while len(self._t) > 1 and self._t[-1] >= t_from:  # a newer send replaces later steps
+            self._t.pop()
+            self._q.pop()
+        self._t.append(t_from)
+        self._q.append(qa)
+        if len(self._t) > 64:  # old steps are never asked for again
+            del self._t[1:-32], self._q[1:-32]
+        self.seeded = True
+        return qa
+
+    @property
+    def current(self) -> FloatArray:
+        """The latest sent (or seeded) target."""
+        return self._q[-1]
+
+    def target(self, t: float) -> FloatArray:
+        return self.targets(np.array([t]))[0]
+
+    def targets(self, t: FloatArray) -> FloatArray:
+        idx = np.searchsorted(np.asarray(self._t), np.asarray(t, dtype=np.float64), side="right")
+        return np.stack(self._q)[np.maximum(idx - 1, 0)]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A previewed plan: setpoints and the predicted trajectory through them."""
+
+    t_e: FloatArray  # (n,) execution times [s]
+    setpoints: FloatArray  # (n, nq) [rad]
+    t: FloatArray  # (m,) times of the predicted trajectory [s]
+    q: FloatArray  # (m, nq) predicted joint angles [rad]
+
+
+@dataclass(frozen=True)
+class SharedIntent:
+    """A shared (fused) command sequence seen by this console."""
+
+    origin: str
+    fused_from: tuple[str, ...]
+    t_e: FloatArray  # (n,) [s]
+    q: FloatArray  # (n, nq) [rad]
+
+
+class HumanAgent(ConsoleAgent):
+    """A :class:`ConsoleAgent` driven by a person through the GUI (see module doc)."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        for obj, b in self.behaviours.items():
+            if not isinstance(b, HumanBehaviour):
+                raise ConfigError(f"HumanAgent needs a HumanBehaviour for {obj}, got {b!r}")
+        self.want_control = False
+        self.shared: dict[str, SharedIntent] = {}
+        self.errors: deque[tuple[float, float, float]] = deque(maxlen=4000)  # t_m, signed, abs
+        self.answers: deque[tuple[float, BaseMessage]] = deque(maxlen=50)
+
+    # -- hooks of the scripted agent ----------------------------------------------------
+    def _request(self, now: float) -> list[Outgoing]:
+        if not self.want_control:
+            return []
+        return super()._request(now)
+
+    def _release_if_done(self, now: float) -> list[Outgoing]:
+        return []  # the operator releases (button), not the planner
+
+    def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
+        n_before = len(self.arrivals)
+        answer_before = self.last_answer
+        out = super().handle(msg, src, now)
+        if isinstance(msg, StateSample):
+            b = self.behaviours.get(msg.object_id)
+            if isinstance(b, HumanBehaviour):
+                b.seed(np.asarray(msg.q_goal))
+            for obj, t_m, q_pred in self.arrivals[n_before:]:
+                if obj == msg.object_id:
+                    e = np.degrees(q_pred - np.asarray(msg.q)) * 1e3  # [mdeg]
+                    self.errors.append((t_m, float(e.mean()), float(np.abs(e).mean())))
+            del self.arrivals[:]  # scored here; nothing else reads them in a live console
+        elif isinstance(msg, CommandSequence) and msg.shared:
+            self._record_shared(msg)
+        if self.last_answer is not answer_before and self.last_answer is not None:
+            self.answers.append((now, self.last_answer))
+        return out
+
+    def on_timer(self, now: float) -> list[Outgoing]:
+        out = super().on_timer(now)
+        for _, m in out:
+            if isinstance(m, CommandSequence) and m.shared and m.origin == self.id:
+                self._record_shared(m)
+        return out
+
+    def _record_shared(self, seq: CommandSequence) -> None:
+        if not seq.commands:
+            return
+        self.shared[seq.object_id] = SharedIntent(
+            origin=seq.origin,
+            fused_from=tuple(seq.fused_from or ()),
+            t_e=np.array([c.t_e for c in seq.commands]),
+            q=np.array([c.q for c in seq.commands]),
+        )
+
+    # -- operator actions --------------------------------------------------------------
+    @property
+    def may_request(self) -> bool:
+        """Whether "Request control" makes sense now (observers may not command, Eq. 20)."""
+        return not self.holding and self.role is not Role.OBSERVER
+
+    @property
+    def may_send(self) -> bool:
+        """Whether "Send" would reach the arm (permission and a commanding role)."""
+        return self.holding and self.role in (Role.PRIMARY, Role.AUXILIARY)
+
+    def request_control(self, now: float) -> list[Outgoing]:
+        """The operator asks to operate its group (or, as a monitor, to operate at all)."""
+        self.want_control = True
+        self._requested_at = None
+        if self.group is None:  # monitor: ask anyway, the node says why not
+            if self.table is None or not self.objects:
+                return []
+            obj = next(iter(self.objects))
+            grp = self.table.group_of_object(obj)
+            gid = grp.group_id if grp is not None else self.table.groups[0].group_id
+            req = OperationRequest(console_id=self.id, group_id=gid, object_ids=[obj], t_s=now)
+            return [(self.node_id, req)]
+        out = self._request(now)
+        self._next_wake = min(self._next_wake, now)
+        return out
+
+    def release(self, now: float) -> list[Outgoing]:
+        """The operator gives the permission back (or withdraws its request)."""
+        self.want_control = False
+        g = self.group
+        if g is None or not (self.holding or self._requested_at is not None):
+            return []
+        self.holding = False
+        self._requested_at = None
+        self._plans.clear()
+        for p in [*self.pred.values(), *self.shadow.values()]:
+            p.clear_after(now + (self.tau_T() or 0.0))
+        return [(self.node_id, Release(console_id=self.id, group_id=g.group_id, t_s=now))]
+
+    def send_target(
+        self, q: Sequence[float] | FloatArray, now: float, obj: str | None = None
+    ) -> FloatArray:
+        """ "Send": the planner aims at ``q`` from now on (chunks follow Eq. 12 / 23)."""
+        obj = obj or self.object_id
+        if obj is None or obj not in self.behaviours:
+            raise ConfigError(f"{self.id} has no object to command (role {self.role.value})")
+        b = self.behaviours[obj]
+        assert isinstance(b, HumanBehaviour)
+        qa = b.set_target(q, now)
+        self._next_wake = min(self._next_wake, now)
+        return qa
+
+    def plan_preview(self, q: Sequence[float] | FloatArray, now: float) -> Plan | None:
+        """ "Plan": the setpoints "Send" would produce now and their predicted trajectory."""
+        obj = self.object_id
+        if obj is None or obj not in self.pred or self.pred[obj].last_measurement is None:
+            return None
+        p = self.pred[obj]
+        b = self.behaviours[obj]
+        assert isinstance(b, HumanBehaviour)
+        target = b.clip(q)
+        period = self.config.command_period_s
+        lead = self._lead(self.tau_T(obj) or 0.0)
+        last = p.last_setpoint_time()
+        t0 = max(now + lead, (last + period) if last is not None else -math.inf)
+        t0 = math.ceil(t0 / period - 1e-9) * period
+        q0, v0 = p.state_at(max(t0 - period, p.last_measurement.t_m))  # type: ignore[union-attr]
+        n = round(PLAN_HORIZON_S / period)
+        qs, _ = track_many(q0, v0, np.tile(target, (n, 1)), p.arm.limits.velocity, period)
+        done = np.nonzero(np.abs(qs - target).max(axis=1) < PLAN_TOL_RAD)[0]
+        n_used = int(done[0]) + 1 if done.size else n
+        t_e = (t0 + period * np.arange(n_used)).astype(np.float64)
+        qs = qs[:n_used]
+        preview = FastPredictor(p.config, check_limits=False)
+        preview.update(p.last_measurement)  # type: ignore[arg-type]
+        known = [
+            (i, float(k) * p.dt, g)
+            for i, (k, g) in enumerate(zip(p.schedule.ticks, p.schedule.goals, strict=True))
+            if float(k) * p.dt < t0 - 1e-9
+        ]
+        preview.add_setpoints(
+            [
+                *known,
+                *(
+                    (("plan", i), float(t), sp)
+                    for i, (t, sp) in enumerate(zip(t_e, qs, strict=True))
+                ),
+            ]
+        )
+        t_start = max(now, p.last_measurement.t_m)  # type: ignore[union-attr]
+        traj = preview.trajectory(t_start, float(t_e[-1]) + 1.0, 0.1)
+        return Plan(t_e=t_e, setpoints=qs, t=traj.t, q=traj.q)

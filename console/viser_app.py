@@ -1,0 +1,437 @@
+"""One operator console: a viser server in the browser, a client of the mediation server.
+
+Theory of operation
+-------------------
+:class:`ConsoleApp` owns three things and runs them on one asyncio loop:
+
+* an :class:`~console.client_ui.OperatorClient` (the scripted client's session
+  with a :class:`~console.operator.HumanAgent`): it joins the server with the
+  operator's token and follows the group table and roles the server sends;
+* a :class:`viser.ViserServer` on its own port (default 8081; viser takes the next
+  free port when that one is busy, :attr:`ConsoleApp.url` is the real one) with
+  the scene (:mod:`console.scene`) and the panel (:mod:`console.controls`);
+* the update loop (``rate_hz``, 30 by default): it reads the agent and poses the
+  drawings. The panel (texts, enabled controls) refreshes at 4 Hz, the trails
+  and plots at 2 Hz, the e-stop state (``GET /health``) at 1 Hz.
+
+GUI actions are handed to the client's loop (:meth:`OperatorClient.act`) and go
+through the agent's normal paths; the answer of the node is shown as it comes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import viser
+
+from console.client_ui import OperatorClient
+from console.controls import ConsolePanel, PanelView
+from console.operator import HumanAgent, Plan
+from console.roles import Role
+from console.scene import (
+    MEASURED,
+    MONITOR,
+    PREDICTED,
+    SHARED,
+    TARGET,
+    ArmDrawing,
+    Trail,
+    base_of,
+    setup_stage,
+)
+from mmteleop.messages import Deny, Grant, Queued, Released
+from robot_model.model import FloatArray
+
+PANEL_PERIOD_S = 0.25
+SLOW_PERIOD_S = 0.5
+HEALTH_PERIOD_S = 1.0
+TRAIL_STEP_S = 0.1  # [s] sampling of the predicted trajectory drawn as a trail
+TRAIL_MAX_S = 30.0  # [s] longest trail drawn
+
+
+@dataclass
+class LoopStats:
+    """What the update loop did (for the benchmark and the status panel)."""
+
+    frames: int = 0
+    scene_s: float = 0.0  # [s] Python time spent posing drawings, in total
+    started: float = field(default_factory=time.perf_counter)
+    periods: deque[float] = field(default_factory=lambda: deque(maxlen=300))
+
+    @property
+    def rate_hz(self) -> float:
+        """Mean rate over the last periods [Hz]."""
+        p = list(self.periods)
+        return len(p) / sum(p) if p and sum(p) > 0 else 0.0
+
+
+@dataclass
+class _ObjectView:
+    measured: ArmDrawing
+    predicted: ArmDrawing
+    target: ArmDrawing
+    shared: ArmDrawing
+    trail: Trail
+    plan_trail: Trail
+    shared_trail: Trail
+    label: Any
+    monitor: bool = False
+
+
+def describe_answer(msg: object | None) -> str:
+    """The node's latest answer in words (shown under "Request control")."""
+    if msg is None:
+        return "node: *no request yet*"
+    if isinstance(msg, Grant):
+        return f"node: **granted** {', '.join(msg.object_ids)} (lease {msg.lease_s:g} s)"
+    if isinstance(msg, Queued):
+        return f"node: **queued**, position {msg.position} in {msg.group_id}"
+    if isinstance(msg, Deny):
+        return f"node: **denied** ({msg.reason.value}): {msg.detail}"
+    if isinstance(msg, Released):
+        return f"node: **released** ({msg.reason.value})"
+    return f"node: {type(msg).__name__}"
+
+
+class ConsoleApp:
+    """One operator's browser console (see module doc).
+
+    Args:
+        server_url: the mediation server, ``http://127.0.0.1:8000``.
+        console_id: the operator's console id.
+        token: its operator token.
+        host, port: where the console serves (``port=0``: any free port).
+        low_poly: collision meshes, no shadows (headless browsers, slow machines).
+        rate_hz: update loop rate [Hz].
+    """
+
+    def __init__(
+        self,
+        server_url: str,
+        console_id: str,
+        token: str,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8081,
+        low_poly: bool = False,
+        rate_hz: float = 30.0,
+    ) -> None:
+        self.client = OperatorClient(server_url, console_id, token)
+        self.console_id = console_id
+        self.host = host
+        self.port = port
+        self.low_poly = low_poly
+        self.rate_hz = rate_hz
+        self.viser: viser.ViserServer | None = None
+        self.panel: ConsolePanel | None = None
+        self.stats = LoopStats()
+        self.started = asyncio.Event()
+        self._views: dict[str, _ObjectView] = {}
+        self._plan: Plan | None = None
+        self._estop: str | None = None
+        self._delays: deque[tuple[float, float, float, float, float]] = deque(maxlen=1200)
+        self._next_panel = self._next_slow = self._next_health = 0.0
+        self._stop = asyncio.Event()
+        self._target_seen = -1
+        self._seeded = False
+
+    @property
+    def url(self) -> str:
+        """The console's real URL (after :meth:`run` started it)."""
+        if self.viser is None:
+            return f"http://{self.host}:{self.port}"
+        return f"http://{self.host}:{self.viser.get_port()}"
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.client.stop()
+
+    # -- running ---------------------------------------------------------------------------
+    async def run(self) -> None:
+        """Join the server, serve the console, update it until :meth:`stop`."""
+        client_task = asyncio.create_task(self.client.run(), name=f"client-{self.console_id}")
+        try:
+            await self.client.ready.wait()
+            if self.client.failure is not None:
+                await client_task  # raises the client's error
+            self._build()
+            self.started.set()
+            with contextlib.suppress(Exception):
+                await self.client.post(
+                    "/overview/consoles", {"console_id": self.console_id, "url": self.url}
+                )
+            await self._loop()
+        finally:
+            self.client.stop()
+            client_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await client_task
+            if self.viser is not None:
+                self.viser.stop()
+
+    def _build(self) -> None:
+        agent = self.client.human
+        sc = self.client.scenario
+        assert agent is not None and sc is not None
+        srv = viser.ViserServer(
+            host=self.host, port=self.port, label=f"mmteleop {self.console_id}", verbose=False
+        )
+        self.viser = srv
+        setup_stage(srv, len(sc.object_ids), low_poly=self.low_poly)
+        for i, obj in enumerate(sc.object_ids):
+            arm = agent.objects[obj].arm
+            base = base_of(i)
+            lp = self.low_poly
+            self._views[obj] = _ObjectView(
+                measured=ArmDrawing(
+                    srv, f"{obj}/measured", arm, base=base, color=MEASURED, low_poly=lp
+                ),
+                predicted=ArmDrawing(
+                    srv,
+                    f"{obj}/predicted",
+                    arm,
+                    base=base,
+                    color=PREDICTED,
+                    opacity=0.35,
+                    low_poly=lp,
+                ),
+                target=ArmDrawing(
+                    srv, f"{obj}/target", arm, base=base, color=TARGET, opacity=0.3, low_poly=lp
+                ),
+                shared=ArmDrawing(
+                    srv, f"{obj}/shared", arm, base=base, color=SHARED, opacity=0.25, low_poly=lp
+                ),
+                trail=Trail(srv, f"/{obj}_trail_pred", PREDICTED),
+                plan_trail=Trail(srv, f"/{obj}_trail_plan", TARGET),
+                shared_trail=Trail(srv, f"/{obj}_trail_shared", SHARED),
+                label=srv.scene.add_label(
+                    f"/{obj}_label", f"{obj}", position=base, anchor="bottom-left"
+                ),
+            )
+            v = self._views[obj]
+            for d in (v.predicted, v.target, v.shared):
+                d.visible = False
+        first = sc.object_ids[0]
+        main = self._views[first]
+        self.ee_frame = srv.scene.add_frame("/ee_measured", axes_length=0.1, axes_radius=0.004)
+        self.panel = ConsolePanel(
+            srv,
+            self.console_id,
+            main.measured.arm,
+            self._on_action,
+            ee_world=main.measured.ee_world,
+            base=main.measured.base,
+        )
+
+    def _on_action(self, name: str) -> None:
+        """A button was pressed (viser worker thread)."""
+        panel = self.panel
+        assert panel is not None
+        if name == "request":
+            self.client.act(lambda a, now: a.request_control(now))
+        elif name == "release":
+            self.client.act(lambda a, now: a.release(now))
+        elif name == "send":
+            q = panel.target
+            self.client.act(lambda a, now: self._send(a, q, now))
+        elif name == "plan":
+            q = panel.target
+            self.client.act(lambda a, now: self._preview(a, q, now))
+        elif name == "reset_target":
+            self.client.act(lambda a, now: self._reset_target(a))
+        elif name in ("estop", "reset_estop"):
+            path = "/safety/estop" if name == "estop" else "/safety/reset"
+            loop = self.client.loop
+            if loop is not None:
+                asyncio.run_coroutine_threadsafe(self._safety(path), loop)
+
+    def _send(self, a: HumanAgent, q: FloatArray, now: float) -> None:
+        if not a.may_send:
+            return
+        a.send_target(q, now)
+        self._plan = a.plan_preview(q, now)
+        a.counts["gui_sends"] += 1
+
+    def _preview(self, a: HumanAgent, q: FloatArray, now: float) -> None:
+        self._plan = a.plan_preview(q, now)
+
+    def _reset_target(self, a: HumanAgent) -> None:
+        obj = a.object_id or next(iter(a.objects))
+        s = a.latest.get(obj)
+        if s is not None and self.panel is not None:
+            self.panel.set_target(np.asarray(s.q))
+
+    async def _safety(self, path: str) -> None:
+        body = {"reason": "pressed in the console"} if path.endswith("estop") else None
+        ans = await self.client.post(path, body)
+        if "status" in ans and self.panel is not None:
+            self.panel.estop_md.content = f"e-stop: {ans.get('detail')}"
+        self._next_health = 0.0
+
+    async def _loop(self) -> None:
+        period = 1.0 / self.rate_hz
+        last = time.perf_counter()
+        while not self._stop.is_set():
+            t0 = time.perf_counter()
+            self.stats.periods.append(t0 - last)
+            last = t0
+            self.update()
+            self.stats.frames += 1
+            spent = time.perf_counter() - t0
+            if time.monotonic() >= self._next_health:
+                self._next_health = time.monotonic() + HEALTH_PERIOD_S
+                h = await self.client.health()
+                if h is not None:
+                    self._estop = "latched" if h.get("estop") else None
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stop.wait(), max(0.0, period - spent))
+
+    # -- one frame -------------------------------------------------------------------------
+    def update(self) -> None:
+        """Pose every drawing from the agent's state now; refresh panel, trails, plots."""
+        agent, panel = self.client.human, self.panel
+        if agent is None or panel is None or not self.client.connected:
+            return
+        now = self.client.now()
+        t0 = time.perf_counter()
+        obj = agent.object_id
+        group_objs = set(agent.group.objects) if agent.group else set()
+        for o, v in self._views.items():
+            s = agent.latest.get(o)
+            if s is None:
+                continue
+            monitor = o not in group_objs
+            if monitor != v.monitor:
+                v.monitor = monitor
+                for m in v.measured.meshes:
+                    m.color = MONITOR if monitor else MEASURED
+            v.measured.set_q(np.asarray(s.q))
+            q_pred = agent.predicted_now(now) if o == obj else None
+            if q_pred is None and o in agent.pred and agent.pred[o].last_measurement is not None:
+                q_pred = agent.pred[o].state_at(max(now, s.t_m))[0]
+            v.predicted.visible = q_pred is not None
+            if q_pred is not None:
+                v.predicted.set_q(q_pred)
+            shared = agent.shared.get(o)
+            show_shared = shared is not None and shared.t_e[0] - 1.0 <= now <= shared.t_e[-1] + 2.0
+            v.shared.visible = show_shared
+            if show_shared and shared is not None:
+                k = int(np.clip(np.searchsorted(shared.t_e, now), 0, len(shared.t_e) - 1))
+                v.shared.set_q(shared.q[k])
+            monitor_txt = " (monitoring)" if monitor else ""
+            text = f"{o}{monitor_txt}: measured {now - s.t_m:.2f} s ago"
+            if v.label.text != text:
+                v.label.text = text
+            if o == obj:
+                m = v.measured.ee_world(np.asarray(s.q))
+                self.ee_frame.position = np.array(m.translation)
+        if obj is not None:
+            v = self._views[obj]
+            if not self._seeded and obj in agent.latest:
+                panel.set_target(np.asarray(agent.latest[obj].q_goal))
+                self._seeded = True
+            if panel.target_version != self._target_seen:
+                self._target_seen = panel.target_version
+                v.target.set_q(panel.target)
+            v.target.visible = agent.role in (Role.PRIMARY, Role.AUXILIARY)
+        self.stats.scene_s += time.perf_counter() - t0
+        mono = time.monotonic()
+        if mono >= self._next_panel:
+            self._next_panel = mono + PANEL_PERIOD_S
+            panel.show(self._panel_view(agent, now))
+        if mono >= self._next_slow:
+            self._next_slow = mono + SLOW_PERIOD_S
+            self._slow(agent, now)
+
+    def _panel_view(self, agent: HumanAgent, now: float) -> PanelView:
+        role = agent.role
+        g = agent.group
+        commanding = role in (Role.PRIMARY, Role.AUXILIARY)
+        return PanelView(
+            console_id=agent.id,
+            role=role.value,
+            group=f"{g.group_id} ({g.group_kind.value}, primary {g.primary})" if g else "-",
+            holding=agent.holding,
+            may_request=agent.may_request and self._estop is None,
+            may_release=agent.holding or agent.want_control,
+            may_send=agent.may_send and self._estop is None,
+            may_edit=commanding or g is None,
+            answer=describe_answer(agent.last_answer),
+            status_md=self._status(agent, now),
+            estop=self._estop,
+        )
+
+    def _status(self, agent: HumanAgent, now: float) -> str:
+        st = self.client.stats
+        obj = agent.object_id
+        row = agent.delays.console_row(agent.id, now)
+        fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+        tau_u = agent.delays.get(agent.id, obj) if obj else None
+        tau_d = agent.delays.get(obj, agent.id) if obj else None
+        peers = [c for c in (agent.group.consoles if agent.group else ()) if c != agent.id]
+        tau_c = [v for c in peers if (v := agent.delays.get(agent.id, c)) is not None]
+        ratio = (
+            float(np.mean(tau_c)) / (tau_u + tau_d)
+            if tau_c and tau_u is not None and tau_d is not None and tau_u + tau_d > 0
+            else None
+        )
+        k_p = agent.roles.k_p if agent.roles is not None else agent.config.k_p
+        cons = ", ".join(f"{k} {fmt(v)}" for k, v in row.consoles_s.items() if k != agent.id)
+        objs = ", ".join(f"{k} {fmt(v)}" for k, v in row.objects_s.items())
+        off = "-" if st.offset_s is None else f"{st.offset_s * 1e3:+.1f} ms"
+        err = "" if st.sync_error_s is None else f" (±{st.sync_error_s * 1e3:.1f} ms)"
+        sub = agent.table.subtask_index if agent.table else "-"
+        return (
+            f"session t = {now:.2f} s · sub-task {sub}\n\n"
+            f"clock offset {off}{err}\n\n"
+            f"T_i: consoles [{cons}] · objects [{objs}] · node {fmt(row.node_s)} s\n\n"
+            f"tau_u {fmt(tau_u)} s · tau_d {fmt(tau_d)} s · "
+            f"**tau_T {fmt(agent.tau_T())} s** · k_p {fmt(k_p) if k_p else 'auto'} · "
+            f"R {fmt(ratio)}\n\n"
+            f"sent {agent.counts['sent']} setpoints · rejected {agent.counts['rejected']} "
+            f"(late {agent.counts['late']}) · fused {agent.counts['fused']} · "
+            f"loop {self.stats.rate_hz:.0f} Hz"
+        )
+
+    def _slow(self, agent: HumanAgent, now: float) -> None:
+        obj = agent.object_id
+        panel = self.panel
+        assert panel is not None
+        if obj is not None:
+            v = self._views[obj]
+            p = agent.pred.get(obj)
+            last = p.last_setpoint_time() if p is not None else None
+            if p is not None and p.last_measurement is not None and last is not None and last > now:
+                t0 = max(now, p.last_measurement.t_m)
+                traj = p.trajectory(t0, min(last + 1.0, t0 + TRAIL_MAX_S), TRAIL_STEP_S)
+                v.trail.set(v.predicted.ee_path(traj.q))
+            else:
+                v.trail.set(None)
+            plan = self._plan
+            v.plan_trail.set(v.target.ee_path(plan.q) if plan is not None else None)
+            sh = agent.shared.get(obj)
+            if sh is not None and sh.t_e[-1] > now:
+                future = sh.q[sh.t_e >= now][::2]
+                v.shared_trail.set(v.shared.ee_path(future))
+            else:
+                v.shared_trail.set(None)
+            tau_u = agent.delays.get(agent.id, obj)
+            tau_d = agent.delays.get(obj, agent.id)
+            node = agent.delays.get(agent.id, agent.node_id)
+            tau_T = agent.tau_T()
+            nan = float("nan")
+            self._delays.append((now, tau_u or nan, tau_d or nan, node or nan, tau_T or nan))
+        errs = np.array(agent.errors, dtype=np.float64).reshape(-1, 3)[-600:]
+        panel.plot(errs, np.array(self._delays, dtype=np.float64).reshape(-1, 5)[-600:])
+
+
+def run_console_blocking(app: ConsoleApp) -> None:
+    """Run one console until Ctrl-C (``mmteleop console``)."""
+    with contextlib.suppress(KeyboardInterrupt):
+        asyncio.run(app.run())
