@@ -37,24 +37,21 @@ infeasible segment falls back to :class:`ReferencePredictor` and says so
 
 from __future__ import annotations
 
-import math
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
-from numba import njit
 
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
+from robot_model._predictor_data import Schedule, Segments, powers_for
 from robot_model.dynamics import nominal_dynamics
 from robot_model.executor import Executor
 from robot_model.model import FloatArray, _frozen, load_arm
 from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
-
-_POW_TABLE = 4096  # ticks of A^n kept in the direct table
+from robot_model.predictor_kernels import _anchor_kernel, _eval_kernel, _extend_kernel
 
 
 @dataclass(frozen=True)
@@ -65,366 +62,6 @@ class Prediction:
     q: FloatArray  # [rad] (n, nq)
     dq: FloatArray  # [rad/s] (n, nq)
     linear: bool  # True: exact shortcut (torques and joints stayed inside limits)
-
-
-class _Schedule:
-    """Known setpoints ordered by execution tick, then by insertion (numpy-native).
-
-    ``ticks``, ``goals`` and the sort keys live in arrays the kernel reads directly;
-    an insertion or removal is one ``searchsorted`` plus a memmove.
-    """
-
-    def __init__(self, nq: int) -> None:
-        self.ticks = np.zeros(0, dtype=np.int64)
-        self.goals = np.zeros((0, nq))
-        self._sort = np.zeros(0, dtype=np.int64)  # tick * 2**31 + insertion order
-        self._keys: list[Hashable] = []
-        self._where: dict[Hashable, int] = {}  # key -> sort value
-        self._order = 0
-
-    def add(self, key: Hashable, tick: int, q: FloatArray) -> int | None:
-        if key in self._where:
-            return None
-        sv = tick * 2**31 + self._order
-        self._order += 1
-        pos = len(self._keys)
-        if pos and sv < self._sort[-1]:
-            pos = int(np.searchsorted(self._sort, sv))
-        self.ticks = np.insert(self.ticks, pos, tick)
-        self.goals = np.insert(self.goals, pos, q, axis=0)
-        self._sort = np.insert(self._sort, pos, sv)
-        self._keys.insert(pos, key)
-        self._where[key] = sv
-        return tick
-
-    def extend(
-        self, keys: list[Hashable], ticks: npt.NDArray[np.int64], goals: FloatArray
-    ) -> int | None:
-        """Append several new setpoints at once; returns the earliest tick added."""
-        fresh = [i for i, k in enumerate(keys) if k not in self._where]
-        if not fresh:
-            return None
-        t = ticks[fresh]
-        if (len(self._keys) and t[0] < self.ticks[-1]) or np.any(np.diff(t) < 0):
-            first = None
-            for i in fresh:
-                tick = self.add(keys[i], int(ticks[i]), goals[i])
-                first = tick if first is None or (tick is not None and tick < first) else first
-            return first
-        sv = t * 2**31 + self._order + np.arange(len(fresh))
-        self._order += len(fresh)
-        self.ticks = np.concatenate([self.ticks, t])
-        self.goals = np.concatenate([self.goals, goals[fresh]])
-        self._sort = np.concatenate([self._sort, sv])
-        for i, v in zip(fresh, sv.tolist(), strict=True):
-            self._keys.append(keys[i])
-            self._where[keys[i]] = v
-        return int(t[0])
-
-    def replace(self, old: Hashable, new: Hashable, tick: int, q: FloatArray) -> bool:
-        """Swap setpoint ``old`` for ``new`` at the same tick in place (False if absent)."""
-        sv = self._where.get(old)
-        if sv is None or new in self._where or sv >> 31 != tick:
-            return False
-        pos = int(np.searchsorted(self._sort, sv))
-        del self._where[old]
-        self._where[new] = sv
-        self._keys[pos] = new
-        self.goals = self.goals.copy() if not self.goals.flags.writeable else self.goals
-        self.goals[pos] = q
-        return True
-
-    def remove(self, key: Hashable) -> int | None:
-        sv = self._where.pop(key, None)
-        if sv is None:
-            return None
-        pos = int(np.searchsorted(self._sort, sv))
-        tick = int(self.ticks[pos])
-        self.ticks = np.delete(self.ticks, pos)
-        self.goals = np.delete(self.goals, pos, axis=0)
-        self._sort = np.delete(self._sort, pos)
-        del self._keys[pos]
-        return tick
-
-    def prune_before(self, tick: int) -> None:
-        """Forget setpoints that executed before ``tick`` (they can no longer matter)."""
-        cut = int(np.searchsorted(self.ticks, tick, side="left"))
-        if cut:
-            for key in self._keys[:cut]:
-                del self._where[key]
-            del self._keys[:cut]
-            self.ticks, self.goals, self._sort = (
-                self.ticks[cut:],
-                self.goals[cut:],
-                self._sort[cut:],
-            )
-
-    def keys_after(self, tick: int) -> list[Hashable]:
-        return self._keys[self.first_after(tick) :]
-
-    def first_after(self, tick: int) -> int:
-        """Index of the first setpoint with execution tick > ``tick``."""
-        return int(np.searchsorted(self.ticks, tick, side="right"))
-
-    def __len__(self) -> int:
-        return len(self._keys)
-
-
-@njit(cache=True)
-def _anchor_kernel(
-    seg_tick,
-    seg_z,
-    seg_r,
-    seg_s,
-    seg_goal,
-    seg_ramp_end,
-    seg_ramping,
-    i,
-    k,
-    dt,
-    q,
-    dq,
-    q_ref,
-    dq_ref,
-    q_goal,
-    w,
-    ramp_end,
-    table,
-    span,
-    dev,
-):  # pragma: no cover
-    """Does the measured controller state match segment ``i`` at tick ``k``?
-
-    If so, write the deviation ``z_measured - z_base(k)`` into ``dev`` and return True.
-    """
-    steps = k - seg_tick[i]
-    nq = q.shape[0]
-    for j in range(nq):
-        r = seg_r[i, j] + seg_s[i, j] * (steps * dt)
-        if abs(r - q_ref[j]) > 1e-9 or abs(seg_s[i, j] - dq_ref[j]) > 1e-9:
-            return False
-        if abs(seg_goal[i, j] - q_goal[j]) > 1e-12:
-            return False
-    if not (seg_ramp_end[i] == ramp_end or (not seg_ramping[i] and ramp_end <= k)):
-        return False
-    pw = _power(steps, table, span)
-    for j in range(nq):
-        z0, z1, z2 = seg_z[i, 0, j], seg_z[i, 1, j], seg_z[i, 2, j]
-        zm = (q[j] - q_ref[j], dq[j] - dq_ref[j], w[j])
-        for a in range(3):
-            dev[a, j] = zm[a] - (pw[a, 0] * z0 + pw[a, 1] * z1 + pw[a, 2] * z2)
-    return True
-
-
-@njit(cache=True)
-def _power(steps, table, span):  # pragma: no cover
-    size = table.shape[0]
-    hi, lo = steps // size, steps % size
-    pw = table[lo].copy()
-    tmp = np.empty((3, 3))
-    for _ in range(hi):
-        for a in range(3):
-            for b in range(3):
-                tmp[a, b] = span[a, 0] * pw[0, b] + span[a, 1] * pw[1, b] + span[a, 2] * pw[2, b]
-        pw[:, :] = tmp
-    return pw
-
-
-@njit(cache=True)
-def _eval_kernel(
-    seg_tick, seg_z, seg_r, seg_s, i, k, dt, dev, dev_tick, table, span, q_out, dq_out
-):  # pragma: no cover
-    """Predicted q, dq at tick ``k`` in segment ``i``, plus the propagated deviation."""
-    steps = k - seg_tick[i]
-    pa = _power(steps, table, span)
-    pd = _power(k - dev_tick, table, span)
-    for j in range(q_out.shape[0]):
-        z0, z1, z2 = seg_z[i, 0, j], seg_z[i, 1, j], seg_z[i, 2, j]
-        d0, d1, d2 = dev[0, j], dev[1, j], dev[2, j]
-        e = (
-            pa[0, 0] * z0
-            + pa[0, 1] * z1
-            + pa[0, 2] * z2
-            + pd[0, 0] * d0
-            + pd[0, 1] * d1
-            + pd[0, 2] * d2
-        )
-        ed = (
-            pa[1, 0] * z0
-            + pa[1, 1] * z1
-            + pa[1, 2] * z2
-            + pd[1, 0] * d0
-            + pd[1, 1] * d1
-            + pd[1, 2] * d2
-        )
-        q_out[j] = seg_r[i, j] + seg_s[i, j] * (steps * dt) + e
-        dq_out[j] = seg_s[i, j] + ed
-
-
-@cache
-def _powers(gains: ctl.Gains, dt: float) -> _Powers:
-    """The shared power table for one controller (built once per process)."""
-    return _Powers(np.array(ctl.error_transition(gains, dt)))
-
-
-class _Powers:
-    """``A^n`` for any ``n >= 0``: a direct table, then powers of the table's span."""
-
-    def __init__(self, a: FloatArray, size: int = _POW_TABLE) -> None:
-        table = np.empty((size, 3, 3))
-        table[0] = np.eye(3)
-        filled = 1
-        while filled < size:  # doubling: A^(filled + i) = A^filled @ A^i
-            m = min(filled, size - filled)
-            table[filled : filled + m] = table[filled - 1] @ a @ table[:m]
-            filled += m
-        table.setflags(write=False)
-        self.table = table
-        self.size = size
-        self.span = a @ table[-1]  # A^size
-        self._big: list[FloatArray] = [np.eye(3)]
-
-    def __call__(self, n: int) -> FloatArray:
-        if n < self.size:
-            return self.table[n]
-        hi, lo = divmod(n, self.size)
-        while len(self._big) <= hi:
-            self._big.append(self.span @ self._big[-1])
-        return self._big[hi] @ self.table[lo]
-
-    def many(self, n: npt.NDArray[np.int64]) -> FloatArray:
-        if n.size and int(n.max()) < self.size:
-            return self.table[n]
-        return np.stack([self(int(k)) for k in n])
-
-
-@njit(cache=True)
-def _extend_kernel(
-    tick,
-    z,
-    r,
-    s,
-    goal,
-    ramp_end,
-    ramping,
-    n,
-    next_sp,
-    sched_ticks,
-    sched_goals,
-    vmax,
-    period,
-    dt,
-    k_target,
-    table,
-    span,
-):  # pragma: no cover  (numba; tested through FastPredictor)
-    """Append segments from event to event until the next event is after ``k_target``.
-
-    Returns ``(n, next_sp)``; stops early when the arrays are full.
-    """
-    nq = r.shape[1]
-    size = table.shape[0]
-    m = sched_ticks.shape[0]
-    cap = tick.shape[0]
-    pw = np.empty((3, 3))
-    tmp = np.empty((3, 3))
-    while n < cap:
-        i = n - 1
-        has_sp = next_sp < m
-        t_sp = sched_ticks[next_sp] if has_sp else 0
-        ev = -1
-        if has_sp:
-            ev = t_sp
-        if ramping[i] and (ev < 0 or ramp_end[i] < ev):
-            ev = ramp_end[i]
-        if ev < 0 or ev > k_target:
-            break
-        steps = ev - tick[i]
-        hi, lo = steps // size, steps % size
-        pw[:, :] = table[lo]
-        for _ in range(hi):
-            for a in range(3):
-                for b in range(3):
-                    tmp[a, b] = (
-                        span[a, 0] * pw[0, b] + span[a, 1] * pw[1, b] + span[a, 2] * pw[2, b]
-                    )
-            pw[:, :] = tmp
-        for j in range(nq):
-            z0, z1, z2 = z[i, 0, j], z[i, 1, j], z[i, 2, j]
-            z[n, 0, j] = pw[0, 0] * z0 + pw[0, 1] * z1 + pw[0, 2] * z2
-            z[n, 1, j] = pw[1, 0] * z0 + pw[1, 1] * z1 + pw[1, 2] * z2
-            z[n, 2, j] = pw[2, 0] * z0 + pw[2, 1] * z1 + pw[2, 2] * z2
-            r[n, j] = r[i, j] + s[i, j] * (steps * dt)
-            s[n, j] = s[i, j]
-            goal[n, j] = goal[i, j]
-        tick[n] = ev
-        ramp_end[n] = ramp_end[i]
-        ramping[n] = ramping[i]
-        if has_sp and t_sp == ev:
-            while next_sp < m and sched_ticks[next_sp] == ev:
-                need = 0.0
-                for j in range(nq):
-                    need = max(need, abs(sched_goals[next_sp, j] - r[n, j]) / vmax[j])
-                n_r = max(period, math.ceil(need / dt - 1e-9))
-                for j in range(nq):
-                    s_new = (sched_goals[next_sp, j] - r[n, j]) / (n_r * dt)
-                    z[n, 1, j] += s[n, j] - s_new
-                    s[n, j] = s_new
-                    goal[n, j] = sched_goals[next_sp, j]
-                ramp_end[n] = ev + n_r
-                ramping[n] = True
-                next_sp += 1
-        else:  # ramp end: the reference lands exactly on the goal
-            for j in range(nq):
-                z[n, 0, j] += r[n, j] - goal[n, j]
-                z[n, 1, j] += s[n, j]
-                r[n, j] = goal[n, j]
-                s[n, j] = 0.0
-            ramping[n] = False
-        n += 1
-    return n, next_sp
-
-
-def _close(a: FloatArray, b: FloatArray, tol: float) -> bool:
-    return bool(np.max(np.abs(a - b)) <= tol)
-
-
-class _Segments:
-    """Growable arrays of base segments (one row per reference event)."""
-
-    def __init__(self, nq: int, cap: int = 1024) -> None:
-        self.n = 0
-        self.nq = nq
-        self._alloc(cap)
-
-    def _alloc(self, cap: int) -> None:
-        nq = self.nq
-        self.tick = np.zeros(cap, dtype=np.int64)
-        self.z = np.zeros((cap, 3, nq))
-        self.r = np.zeros((cap, nq))
-        self.s = np.zeros((cap, nq))
-        self.goal = np.zeros((cap, nq))
-        self.ramp_end = np.zeros(cap, dtype=np.int64)
-        self.ramping = np.zeros(cap, dtype=np.bool_)
-        self.feasible = np.full(cap, -1, dtype=np.int8)  # -1 unchecked, 0 no, 1 yes
-
-    _FIELDS = ("tick", "z", "r", "s", "goal", "ramp_end", "ramping", "feasible")
-
-    def grow(self) -> None:
-        old = {f: getattr(self, f) for f in self._FIELDS}
-        self._alloc(2 * old["tick"].shape[0])
-        for f, arr in old.items():
-            getattr(self, f)[: self.n] = arr[: self.n]
-
-    def drop_before(self, i: int) -> None:
-        for f in self._FIELDS:
-            arr = getattr(self, f)
-            arr[: self.n - i] = arr[i : self.n].copy()
-        self.n -= i
-
-    def index(self, k: int) -> int:
-        """Row of the segment containing tick ``k``."""
-        return int(np.searchsorted(self.tick[: self.n], k, side="right")) - 1
 
 
 class FastPredictor:
@@ -443,11 +80,11 @@ class FastPredictor:
         self.check_limits = check_limits
         self.nominal = nominal_dynamics(self.arm, gravity=config.gravity)
         self._data = self.nominal.model.createData()
-        self._pow = _powers(config.gains, config.dt)
+        self._pow = powers_for(config.gains, config.dt)
         self._gains = config.gains
         self._vmax = np.array(self.arm.limits.velocity)
-        self.schedule = _Schedule(self.arm.nq)
-        self._seg = _Segments(self.arm.nq)
+        self.schedule = Schedule(self.arm.nq)
+        self._seg = Segments(self.arm.nq)
         self._next_sp = 0
         self._dev_tick = 0
         self._dev: FloatArray = np.zeros((3, self.arm.nq))
