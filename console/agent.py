@@ -44,10 +44,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from console.behaviours import Behaviour
 from console.fusion import fuse
+from console.planning import PlanState, _command, measurement_of, track_many
 from console.roles import Role, assign_roles, assign_roles_system
 from mmteleop.errors import ConfigError, MMTeleopError, ProtocolError
 from mmteleop.messages import (
@@ -114,94 +114,12 @@ class ConsoleConfig:
             raise ConfigError(f"share_route must be 'direct' or 'node', got {self.share_route!r}")
 
 
-def _command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
-    return Command(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
-
-
-def measurement_of(s: StateSample) -> Measurement:
-    """The predictor's view of a state sample."""
-    n = len(s.q)
-    return Measurement(
-        t_m=s.t_m,
-        q=np.asarray(s.q),
-        dq=np.asarray(s.dq),
-        q_ref=np.asarray(s.q_ref),
-        dq_ref=np.asarray(s.dq_ref),
-        q_goal=np.asarray(s.q_goal),
-        t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
-        w=np.asarray(s.w) if s.w is not None else np.zeros(n),
-    )
-
-
 SM_K_P = 1.5  # automatic k_p of single-console groups (Eq. 12 margin over the uplink)
 ROLES_PERIOD_S = 1.0  # [s] the primary re-evaluates roles and tau_T (Eqs. 20-22)
 REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whether to ask
 REST_LOOKAHEAD_S = 5.0  # [s] an SM operator is "at rest" if its intent holds this long
 REST_TOL_RAD = 1e-4  # [rad] and stays this close to the arm's goal
 REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
-SPEED_FRAC = 0.5  # planned setpoints move at most at this fraction of the velocity limits
-ACCEL_MAX = 2.0  # [rad/s^2] and accelerate at most this much
-
-
-@njit(cache=True)
-def _track_kernel(q, v, targets, vlim, dt, accel, speed_frac, out_q, out_v):  # pragma: no cover
-    for k in range(targets.shape[0]):
-        for j in range(q.shape[0]):
-            e = targets[k, j] - q[j]
-            ae = abs(e)
-            want = min(min(speed_frac * vlim[j], math.sqrt(2.0 * accel * ae)), ae / dt)
-            want = want if e >= 0 else -want
-            dv = min(max(want - v[j], -accel * dt), accel * dt)
-            v[j] += dv
-            q[j] += v[j] * dt
-            out_q[k, j] = q[j]
-            out_v[k, j] = v[j]
-
-
-def track_many(
-    q: FloatArray, v: FloatArray, targets: FloatArray, vlim: FloatArray, dt: float
-) -> tuple[FloatArray, FloatArray]:
-    """Velocity- and acceleration-bounded approach of a stream of targets.
-
-    Each step moves towards its target no faster than ``SPEED_FRAC`` of the velocity
-    limit and never faster than the braking curve ``sqrt(2 a |e|)``, so setpoints
-    arrive without overshoot and the reference slope never jumps by more than
-    ``ACCEL_MAX * dt`` (the arm's controller stays far from saturation).
-    Returns the setpoints ``(n, nq)`` and their rates ``(n, nq)``.
-    """
-    out_q = np.empty_like(targets)
-    out_v = np.empty_like(targets)
-    _track_kernel(
-        np.array(q, dtype=np.float64),
-        np.array(v, dtype=np.float64),
-        np.ascontiguousarray(targets, dtype=np.float64),
-        np.asarray(vlim, dtype=np.float64),
-        dt,
-        ACCEL_MAX,
-        SPEED_FRAC,
-        out_q,
-        out_v,
-    )
-    return out_q, out_v
-
-
-def track(
-    q: FloatArray, v: FloatArray, target: FloatArray, vlim: FloatArray, dt: float
-) -> tuple[FloatArray, FloatArray]:
-    """One step of :func:`track_many`."""
-    out_q, out_v = track_many(q, v, np.asarray(target, dtype=np.float64)[None, :], vlim, dt)
-    return out_q[0], out_v[0]
-
-
-@dataclass
-class _PlanState:
-    """Planning state of one commanded object."""
-
-    next_tick: int | None = None  # next own tick to plan
-    last_q: FloatArray | None = None  # last planned setpoint (None: restart from prediction)
-    last_v: FloatArray | None = None
-    seq_no: int = 0
-    seq_index: int = 0
 
 
 class ConsoleAgent:
@@ -248,7 +166,7 @@ class ConsoleAgent:
         self.aux_late: Counter[str] = Counter()  # primary: late auxiliary setpoints by origin
         self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
-        self._plans: dict[str, _PlanState] = {}
+        self._plans: dict[str, PlanState] = {}
         self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
         self._last_sent: dict[str, tuple[str, int]] = {}  # object -> last command sent
         self.releases = 0
@@ -725,7 +643,7 @@ class ConsoleAgent:
         tau_T = self.tau_T(obj)
         if tau_T is None or obj not in self.pred:
             return []
-        ps = self._plans.setdefault(obj, _PlanState())
+        ps = self._plans.setdefault(obj, PlanState())
         g = self.group
         if (
             g is not None

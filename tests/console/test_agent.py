@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from console.agent import ACCEL_MAX, SPEED_FRAC, ConsoleAgent, ConsoleConfig, track_many
+from console.agent import ConsoleAgent, ConsoleConfig
 from console.behaviours import make_behaviour
+from console.planning import ACCEL_MAX, SPEED_FRAC, track_many
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     Deny,
