@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import math
 from collections.abc import Callable
 from typing import Any
@@ -25,8 +26,11 @@ from websockets.exceptions import ConnectionClosed
 
 from console.agent import Outgoing
 from console.operator import HumanAgent, HumanBehaviour
+from mmteleop.errors import MMTeleopError
+from mmteleop.messages import decode
 from robot_model.model import load_arm
 from server.live.client import ClientError, ScriptedClient, build_agent
+from server.node import NODE_ID
 
 Action = Callable[[HumanAgent, float], list[Outgoing] | None]
 
@@ -56,7 +60,7 @@ class OperatorClient(ScriptedClient):
         super().__init__(url, console_id, token, duration_s=math.inf)
         self.ready = asyncio.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
-        self.answers_sent: list[str] = []  # kinds of messages sent by GUI actions
+        self.actions_sent: list[str] = []  # kinds of messages sent by GUI actions
         self.failure: BaseException | None = None
 
     @property
@@ -83,6 +87,23 @@ class OperatorClient(ScriptedClient):
             await asyncio.sleep(0.5)  # reconnect with the same token
         return self.stats
 
+    async def _timer_loop(self, end: float) -> None:
+        # Deliveries that arrive before the clock is synchronised are dropped by the
+        # scripted client, the group table sent at connect among them: fetch it.
+        agent = self.human
+        if agent is not None and agent.table is None:
+            with contextlib.suppress(httpx.HTTPError, MMTeleopError, ValueError, KeyError):
+                await self._fetch_table(agent)
+        await super()._timer_loop(end)
+
+    async def _fetch_table(self, agent: HumanAgent) -> None:
+        headers = {"Authorization": f"Bearer {self.token}"}
+        async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=5.0) as http:
+            data = (await http.get("/session/groups")).json()
+        if data.get("groups") and agent.table is None:
+            table = decode(json.dumps(data["groups"]))
+            await self._send_all(agent.handle(table, NODE_ID, self.now()))
+
     @property
     def connected(self) -> bool:
         return self._ws is not None and self._offset.ready
@@ -101,7 +122,7 @@ class OperatorClient(ScriptedClient):
             return
         outs = action(agent, self.now()) or []
         for dst, msg in outs:
-            self.answers_sent.append(str(getattr(msg, "kind", type(msg).__name__)))
+            self.actions_sent.append(str(getattr(msg, "kind", type(msg).__name__)))
             await self.send(dst, msg)
 
     # -- REST (safety, overview) -----------------------------------------------------------

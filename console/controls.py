@@ -76,9 +76,8 @@ class ConsolePanel:
         self._target = np.array(arm.home, dtype=np.float64)
         self.target_version = 0  # bumped on every change (the app redraws the target ghost)
         gui = server.gui
-        server.gui.configure_theme(
-            control_layout="fixed", control_width="medium", show_logo=False, show_share_button=False
-        )
+        server.gui.configure_theme(show_logo=False, show_share_button=False)
+        server.gui.main_panel.dock_right()
         self.title = gui.add_markdown(f"## Console {console_id}")
         self.badge = gui.add_html(self._badge_html("monitor", "-", False))
         with gui.add_folder("Permission"):

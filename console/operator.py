@@ -133,6 +133,13 @@ class HumanAgent(ConsoleAgent):
     def _release_if_done(self, now: float) -> list[Outgoing]:
         return []  # the operator releases (button), not the planner
 
+    def _wants_motion(self, obj: str, now: float) -> bool:
+        # A person who presses "Request control" wants it even with the arm at rest
+        # (the scripted SM operator only asks when its intent moves).
+        if self.want_control and not self.holding:
+            return True
+        return super()._wants_motion(obj, now)
+
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         n_before = len(self.arrivals)
         answer_before = self.last_answer

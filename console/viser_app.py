@@ -45,7 +45,7 @@ from console.scene import (
     base_of,
     setup_stage,
 )
-from mmteleop.messages import Deny, Grant, Queued, Released
+from mmteleop.messages import Deny, Grant, GroupKind, Queued, Released
 from robot_model.model import FloatArray
 
 PANEL_PERIOD_S = 0.25
@@ -356,7 +356,10 @@ class ConsoleApp:
         return PanelView(
             console_id=agent.id,
             role=role.value,
-            group=f"{g.group_id} ({g.group_kind.value}, primary {g.primary})" if g else "-",
+            group="-"
+            if g is None
+            else f"{g.group_id} ({g.group_kind.value}"
+            + (f", primary {g.primary})" if g.group_kind is GroupKind.MM_SS else ")"),
             holding=agent.holding,
             may_request=agent.may_request and self._estop is None,
             may_release=agent.holding or agent.want_control,

@@ -1,0 +1,130 @@
+"""Operator consoles in a real browser (Debian chromium, Playwright, low-poly scene).
+
+One live system per module (``conftest.live_system``): ``mmteleop server`` on the
+hand-over scenario (c1 operates g1 in sub-task 0; c2 only monitors it) and the
+viser consoles of c1 and c2. The tests run in file order and build on each other:
+c1 gets control, sends a target, and c2's request is refused meanwhile.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import pytest
+
+from console.operator import HumanAgent
+from server.live.sessionlog import open_readonly
+from tests.e2e.conftest import ARTIFACTS, LiveSystem
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def pages(browser: Any, live_system: LiveSystem) -> dict[str, Any]:
+    """One open page per console, GUI loaded."""
+    out = {}
+    for c in ("c1", "c2"):
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(live_system.url(c))
+        page.get_by_role("button", name="Request control").wait_for(timeout=30_000)
+        out[c] = page
+    return out
+
+
+def _agent(sys_: LiveSystem, c: str) -> HumanAgent:
+    a = sys_.apps[c].client.human
+    assert a is not None
+    return a
+
+
+def _logged_commands(sys_: LiveSystem, console: str) -> int:
+    db = open_readonly(sys_.server.log)
+    try:
+        row = db.execute(
+            "SELECT COUNT(*) FROM events "
+            "WHERE dir = 'in' AND src = ? AND kind = 'command_sequence'",
+            (console,),
+        ).fetchone()
+        return int(row[0])
+    finally:
+        db.close()
+
+
+def test_console_page_loads_with_webgl_and_gui(pages: dict[str, Any]) -> None:
+    """The console page has a WebGL canvas and the operator controls."""
+    page = pages["c1"]
+    assert page.evaluate("() => !!document.createElement('canvas').getContext('webgl2')")
+    assert page.locator("canvas").count() >= 1
+    for name in ("Request control", "Release", "Plan", "Send", "E-STOP"):
+        assert page.get_by_role("button", name=name, exact=True).count() == 1, name
+    assert page.get_by_role("slider").count() == 7
+    page.get_by_text("Console c1").wait_for()
+
+
+def test_request_control_is_granted(pages: dict[str, Any], live_system: LiveSystem) -> None:
+    """Clicking "Request control" makes the node grant c1 (answer shown, badge updated)."""
+    page = pages["c1"]
+    page.get_by_role("button", name="Request control").click()
+    try:
+        page.get_by_text("granted").wait_for(timeout=15_000)
+    except Exception as err:
+        a = _agent(live_system, "c1")
+        cl = live_system.apps["c1"].client
+        raise AssertionError(
+            f"{a.last_answer} {cl.actions_sent} {a.group} {a.want_control} "
+            f"{cl.stats.errors[-3:]} {cl.connected} {dict(cl.stats.received)}"
+        ) from err
+    page.get_by_text("holding control").wait_for(timeout=5_000)
+    assert _agent(live_system, "c1").holding
+
+
+def test_second_console_is_refused_while_first_holds(
+    pages: dict[str, Any], live_system: LiveSystem
+) -> None:
+    """c2 (monitoring g1 in this sub-task) asks while c1 holds control: the node denies it."""
+    page = pages["c2"]
+    page.get_by_text("monitor").first.wait_for(timeout=10_000)
+    page.get_by_role("button", name="Request control").click()
+    page.get_by_text("denied").wait_for(timeout=15_000)
+    page.get_by_text("not_in_group").wait_for()
+    assert _agent(live_system, "c1").holding
+    assert not _agent(live_system, "c2").holding
+    assert page.get_by_role("button", name="Send").is_disabled()
+
+
+def test_slider_and_send_produce_a_logged_command(
+    pages: dict[str, Any], live_system: LiveSystem
+) -> None:
+    """Moving joint 1 and pressing "Send" reaches the arm as a logged command sequence."""
+    page = pages["c1"]
+    before = _logged_commands(live_system, "c1")
+    box = page.locator('input[class*="NumberInput"]').first
+    box.fill("0.3")
+    box.press("Enter")
+    panel = live_system.apps["c1"].panel
+    assert panel is not None
+    end = time.monotonic() + 5
+    while abs(panel.target[0] - 0.3) > 1e-6 and time.monotonic() < end:
+        time.sleep(0.05)
+    assert panel.target[0] == pytest.approx(0.3)
+    send = page.get_by_role("button", name="Send")
+    assert send.is_enabled()
+    send.click()
+    end = time.monotonic() + 15
+    while _logged_commands(live_system, "c1") <= before and time.monotonic() < end:
+        time.sleep(0.2)
+    assert _logged_commands(live_system, "c1") > before
+    agent = _agent(live_system, "c1")
+    assert agent.counts["gui_sends"] >= 1 and agent.counts["sent"] > 0
+
+
+def test_screenshot_artefact(pages: dict[str, Any]) -> None:
+    """A screenshot of c1's console is written to artifacts/ (after the arm started moving)."""
+    page = pages["c1"]
+    page.wait_for_timeout(1500)
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / "console_c1.png"
+    page.screenshot(path=str(path))
+    pages["c2"].screenshot(path=str(ARTIFACTS / "console_c2.png"))
+    assert path.stat().st_size > 10_000
