@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 
@@ -74,7 +75,7 @@ async def run_consoles(
     ]
     tasks = [asyncio.create_task(a.run(), name=f"console-{a.console_id}") for a in apps]
     try:
-        pending = {asyncio.create_task(a.started.wait()) for a in apps}
+        pending: set[asyncio.Task[Any]] = {asyncio.create_task(a.started.wait()) for a in apps}
         while pending:  # every console up, or the first failure raised
             done, pending = await asyncio.wait(
                 pending | set(tasks), return_when=asyncio.FIRST_COMPLETED
