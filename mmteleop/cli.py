@@ -228,6 +228,52 @@ def export(
         out.print(str(path))
 
 
+@app.command()
+def score(
+    log: Annotated[Path, typer.Argument(help="Session log (SQLite) of a live session.")],
+    scenario: Annotated[
+        str | None,
+        typer.Option(help="Scenario file (default: the shipped scenario the log names)."),
+    ] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Where metrics.json, metrics.csv, errors.csv go "
+            "(default: LOG_STEM.score beside the log).",
+        ),
+    ] = None,
+    period: Annotated[float, typer.Option(help="Scoring grid (s).")] = 0.25,
+    warmup: Annotated[float, typer.Option(help="Leave out the first seconds.")] = 0.0,
+) -> None:
+    """Score a live session from its log: each console's prediction replayed from what it
+    received, against the measured states (sensor noise included); prints the metrics."""
+    from mmteleop.errors import MMTeleopError
+    from scenarios.live_score import replay_log, write_score
+    from scenarios.metrics import metrics_table
+
+    try:
+        result = replay_log(log, scenario, record_period_s=period, warmup_s=warmup)
+    except MMTeleopError as exc:
+        out.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    out.print(metrics_table(result.metrics))
+    arrival = ", ".join(
+        f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
+        if v["E_arrival_abs_mdeg"] is not None
+    )  # fmt: skip
+    out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
+    for note in result.notes:
+        out.print(f"note: {note}")
+    folder = (
+        out_dir
+        if out_dir is not None
+        else log.with_name(log.name.removesuffix(".sqlite") + ".score")
+    )
+    files = write_score(result, folder)
+    out.print("wrote " + ", ".join(str(f) for f in files))
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

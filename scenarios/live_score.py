@@ -1,0 +1,552 @@
+"""Score a live session from its session log (``mmteleop score LOG``).
+
+Theory of operation
+-------------------
+The live server logs every message it delivers to a console (``out`` rows, at the
+delivery time), every message a console sent (``in`` rows) and every state sample
+its hosted arms took (``sample`` rows, with the sample's stamp ``t_m``); see
+:mod:`server.live.sessionlog`. That is enough to rebuild, console by console,
+what each console's prediction was: :func:`replay_log` feeds, per console, a
+:class:`~robot_model.predictor.FastPredictor` built from the scenario's plant
+config of the console's object with exactly what that console received, in the
+order and at the times it received it, the way
+:class:`~console.agent.ConsoleAgent` does:
+
+* group tables delivered to it (its group and object; every queued setpoint after
+  a sub-task switch is forgotten), and ``Released`` answers about itself (the same);
+* state samples delivered to it: the predictor re-anchors on each
+  (:func:`~console.planning.measurement_of`), the naive baseline is the last one;
+* shared (fused) command sequences from its group's primary: they replace its own
+  setpoints of the same ticks (``("own", k)`` -> ``("fused", k)``);
+* its own command sequences, from their ``in`` rows (or refused-input rows: the
+  console had planned them anyway), at the time stamped on the commands (``t_s``,
+  when the console planned them): an auxiliary's or a Type 2 console's own
+  setpoints; a primary's fused sequences replace its own setpoints;
+* rejections delivered to it: the rejected ticks are removed.
+
+A shadow predictor fed only the console's own sequences (never the shared ones)
+is the no-sharing baseline. On a fixed grid (default every 0.25 s, a multiple of
+the sample period, starting at the first sample stamp so grid times are sample
+stamps) each console's predicted-now, naive and no-sharing angles go into a
+:class:`~scenarios.trace.Trace`, which :func:`~scenarios.metrics.compute_metrics`
+scores like a virtual-time run. The paper-style ``E_arrival`` (the prediction a
+console held for ``t_m`` when the measurement of ``t_m`` arrived) comes with it.
+
+What the log does not have, and what stands in for it:
+
+* **No ground truth.** The log holds the arm's *measured* states, not the true
+  plant state, so the "truth" scored against is the measured samples (at the grid
+  times, which are sample stamps; interpolated between stamps for a second arm
+  whose stamps differ). Measured values include the scenario's sensor noise
+  (``noise_q``, 2e-5 rad std by default), which adds a floor of about
+  ``0.8 * noise_q`` to every absolute error (~1 mdeg at the default).
+* **Which sample a delivery carried.** Sample deliveries are logged without a
+  body, so the k-th delivery of object ``g`` to console ``c`` in a server run is
+  paired with the k-th sample of ``g`` emitted to ``c`` in that run (lost ones
+  taken out). Exact on links that do not reorder or duplicate; where the emulated
+  delay reorders samples the console is credited with the k-th oldest sample
+  rather than the newest of the k it had (conservative); duplicating links make
+  the pairing drift (a note says so).
+* **A primary's own plan.** A primary keeps its own setpoints until it fuses them;
+  only the fused sequences leave it, so its replay (and its no-sharing shadow)
+  knows its plan from the moment the fused sequence went out.
+* **Counters.** ``sent``: commands in the console's own sequences; ``fused``:
+  commands of its fused sequences with two or more contributors (sequence-level
+  ``fused_from``, so an upper bound per tick); ``rejected`` / ``late``: rejections
+  delivered to it (``late`` ones for ``late``); a primary's count of late
+  auxiliary setpoints is not in the log.
+* ``R`` uses the delay rows each console reported to the node (its estimator's
+  values, not the running mean the virtual-time runner records).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+from collections import Counter, defaultdict
+from collections.abc import Hashable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from console.planning import measurement_of
+from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.messages import (
+    CommandSequence,
+    DelayRow,
+    Grant,
+    Group,
+    GroupTable,
+    Rejection,
+    Released,
+    ReleaseReason,
+    StateSample,
+    decode,
+)
+from robot_model.model import FloatArray
+from robot_model.plant import Measurement, PlantConfig
+from robot_model.predictor import FastPredictor
+from scenarios.config import Scenario, load_scenario, resolve_scenario
+from scenarios.metrics import RunMetrics, compute_metrics, write_metrics
+from scenarios.trace import RAD_TO_MDEG, ConsoleSample, FrozenTrace, Trace
+from server.live.sessionlog import SessionLogError, open_readonly
+
+__all__ = [
+    "DEFAULT_RECORD_PERIOD_S",
+    "LiveReplay",
+    "replay_log",
+    "score_log",
+    "write_score",
+]
+
+DEFAULT_RECORD_PERIOD_S = 0.25
+"""Grid of the scored samples [s] (rounded to a multiple of the sample period)."""
+
+_EVENT, _RECORD = 0, 1  # at equal times, what arrived is handled before the grid sample
+
+
+@dataclass(frozen=True)
+class LiveReplay:
+    """A scored live session.
+
+    Attributes:
+        scenario: The scenario the session ran.
+        trace: The rebuilt trace (truth = measured samples, see the module docstring).
+        metrics: ``compute_metrics`` of the trace.
+        arrival: Console -> paper-style ``E_arrival_{signed,abs,p}_mdeg`` (None if none).
+        notes: What the scorer had to approximate for this log.
+    """
+
+    scenario: Scenario
+    trace: FrozenTrace
+    metrics: RunMetrics
+    arrival: dict[str, dict[str, float | None]]
+    notes: tuple[str, ...]
+
+
+# -- the per-console replay -----------------------------------------------------------------------
+class _ConsoleReplay:
+    """What :class:`~console.agent.ConsoleAgent` does with its inputs, prediction only."""
+
+    def __init__(self, cid: str, plants: dict[str, PlantConfig], period_s: float) -> None:
+        self.id = cid
+        self.plants = plants
+        self.period = period_s
+        self.table: GroupTable | None = None
+        self.group: Group | None = None
+        self.pred: dict[str, FastPredictor] = {}
+        self.shadow: dict[str, FastPredictor] = {}
+        self.latest: dict[str, StateSample] = {}
+        self.pending: dict[str, Measurement] = {}  # the shadow is brought up to date lazily
+        self.seq_tick: dict[tuple[str, int], int] = {}
+        self.own_seen: set[tuple[str, int, int]] = set()
+        self.counts: Counter[str] = Counter()
+        self.arrivals: list[tuple[float, float, float]] = []  # (t_m, signed, abs) [rad]
+        self.skipped = 0  # setpoints the predictor refused (non-agent clients)
+
+    @property
+    def object_id(self) -> str | None:
+        return self.group.objects[0] if self.group else None
+
+    def _tick(self, t_e: float) -> int:
+        return round(t_e / self.period)
+
+    # inputs --------------------------------------------------------------------------------------
+    def on_table(self, table: GroupTable, now: float) -> None:
+        self.table = table
+        self.group = table.group_of_console(self.id)
+        for p in [*self.pred.values(), *self.shadow.values()]:
+            p.clear_after(now)  # a new sub-task resets every permission
+        for obj in self.group.objects if self.group else ():
+            if obj not in self.pred:
+                cfg = self.plants[obj]
+                self.pred[obj] = FastPredictor(cfg)
+                self.shadow[obj] = FastPredictor(cfg, check_limits=False)
+                if obj in self.latest:
+                    m = measurement_of(self.latest[obj])
+                    self.pred[obj].update(m)
+                    self.shadow[obj].update(m)
+
+    def on_sample(self, s: StateSample, record: bool = True) -> None:
+        old = self.latest.get(s.object_id)
+        if old is not None and old.t_m >= s.t_m:
+            return
+        self.latest[s.object_id] = s
+        p = self.pred.get(s.object_id)
+        if p is None:
+            return
+        last = p.last_measurement
+        if record and last is not None and s.t_m > last.t_m:
+            e = p.state_at(s.t_m)[0] - np.asarray(s.q)
+            self.arrivals.append((s.t_m, float(e.mean()), float(np.abs(e).mean())))
+        m = measurement_of(s)
+        p.update(m)
+        self.pending[s.object_id] = m
+
+    def on_answer(self, msg: Grant | Released, now: float) -> None:
+        t = self.table
+        switch = isinstance(msg, Released) and msg.reason is ReleaseReason.SUBTASK_SWITCH
+        if (
+            t is None
+            or msg.t_s < t.t_start
+            or (switch and msg.t_s <= t.t_start)
+            or (self.group is not None and msg.group_id != self.group.group_id)
+            or msg.console_id != self.id
+        ):
+            return  # an earlier sub-task's answer, or one the primary relays for others
+        if isinstance(msg, Grant):
+            for s in msg.states:
+                self.on_sample(s, record=False)
+        else:
+            for p in [*self.pred.values(), *self.shadow.values()]:
+                p.clear_after(now)
+
+    def on_received_commands(self, seq: CommandSequence) -> None:
+        g = self.group
+        if g is None or seq.object_id not in g.objects or not seq.shared or g.primary == self.id:
+            return  # only shared intent from the primary enters the prediction
+        p = self.pred.get(seq.object_id)
+        if p is not None:
+            self._replace(p, seq)
+
+    def on_own_commands(self, seq: CommandSequence) -> None:
+        # A primary sends each fused chunk to the arm and to the consoles (or the
+        # node): apply it once. (seq_id, index) alone recurs: ids restart per sub-task.
+        ks = [self._tick(c.t_e) for c in seq.commands]
+        key = (seq.seq_id, seq.commands[0].index if seq.commands else -1, ks[0] if ks else -1)
+        if key in self.own_seen:
+            return
+        self.own_seen.add(key)
+        for c, k in zip(seq.commands, ks, strict=True):
+            self.seq_tick[(seq.seq_id, c.index)] = k
+        self.counts["sent"] += len(seq.commands)
+        if seq.shared and len(seq.fused_from) >= 2:
+            self.counts["fused"] += len(seq.commands)
+        p, sh = self.pred.get(seq.object_id), self.shadow.get(seq.object_id)
+        if p is None or sh is None or not seq.commands:
+            return
+        keys: list[Hashable] = [("own", k) for k in ks]
+        t_es = np.array([k * self.period for k in ks])
+        qs = np.array([c.q for c in seq.commands], dtype=np.float64)
+        try:
+            sh.add_setpoint_array(keys, t_es, qs)
+            if seq.shared:
+                self._replace(p, seq)  # the primary's fused commands replace its own
+            else:
+                p.add_setpoint_array(keys, t_es, qs)
+        except ConfigError:
+            self.skipped += len(ks)  # e.g. an out-of-limit target the arm refused
+
+    def _replace(self, p: FastPredictor, seq: CommandSequence) -> None:
+        rows = [
+            (("own", self._tick(c.t_e)), ("fused", self._tick(c.t_e)), c.t_e, c.q)
+            for c in seq.commands
+        ]
+        try:
+            p.replace_setpoints(rows)
+        except ConfigError:
+            self.skipped += len(rows)
+
+    def on_rejection(self, rej: Rejection) -> None:
+        self.counts["rejected"] += 1
+        if rej.reason.value == "late":
+            self.counts["late"] += 1
+        obj = rej.rejected_by if rej.rejected_by in self.pred else self.object_id
+        if rej.seq_id is None or obj not in self.pred:
+            return
+        ticks = (
+            [self.seq_tick.get((rej.seq_id, rej.index))]
+            if rej.index is not None
+            else [k for (sid, _), k in self.seq_tick.items() if sid == rej.seq_id]
+        )
+        for k in ticks:
+            if k is not None:
+                for key in (("own", k), ("fused", k)):
+                    self.pred[obj].remove_setpoint(key)
+                    self.shadow[obj].remove_setpoint(key)
+
+    # outputs -------------------------------------------------------------------------------------
+    def _now(self, table: dict[str, FastPredictor], obj: str, t: float) -> FloatArray | None:
+        p = table.get(obj)
+        last = None if p is None else p.last_measurement
+        if p is None or last is None or t < last.t_m:
+            return None
+        return p.state_at(t)[0]
+
+    def sample(self, t: float) -> ConsoleSample | None:
+        obj = self.object_id
+        if obj is None:
+            return None
+        if obj in self.pending and obj in self.shadow:
+            self.shadow[obj].update(self.pending.pop(obj))
+        last = self.latest.get(obj)
+        return ConsoleSample(
+            obj,
+            self._now(self.pred, obj, t),
+            None if last is None else np.asarray(last.q),
+            self._now(self.shadow, obj, t),
+        )
+
+    def delays(self, row: DelayRow) -> tuple[float | None, float, float] | None:
+        obj, g = self.object_id, self.group
+        if obj is None or g is None:
+            return None
+        up, down = row.to_objects.get(obj), row.from_objects.get(obj)
+        peers = [row.to_consoles.get(k) for k in g.consoles if k != self.id]
+        if up is None or down is None or any(p is None for p in peers):
+            return None
+        tau_c = float(np.mean([p for p in peers if p is not None])) if peers else 0.0
+        return tau_c, up, down
+
+
+# -- reading the log ------------------------------------------------------------------------------
+def _scenario_of(db: sqlite3.Connection, scenario: Scenario | str | Path | None) -> Scenario:
+    row = db.execute("SELECT value FROM session WHERE key = 'scenario'").fetchone()
+    name = None if row is None else str(row[0])
+    if isinstance(scenario, Scenario):
+        sc = scenario
+    elif scenario is not None:
+        sc = load_scenario(resolve_scenario(scenario))
+    elif name is None:
+        raise ConfigError("the log names no scenario; pass the scenario file (--scenario FILE)")
+    else:
+        try:
+            sc = load_scenario(resolve_scenario(name))
+        except ConfigError:
+            raise ConfigError(
+                f"the log's scenario {name!r} is not a shipped scenario; pass its file "
+                "(--scenario FILE)"
+            ) from None
+    if name is not None and sc.name != name:
+        raise ConfigError(f"the log is of scenario {name!r}, not {sc.name!r}")
+    return sc
+
+
+def _command_in_raw(body: str | None) -> CommandSequence | None:
+    """The command sequence inside a refused-input row, if it is a well-formed one."""
+    if not body:
+        return None
+    try:
+        raw = json.loads(body).get("raw")
+        frame = json.loads(raw) if isinstance(raw, str) else None
+        msg = frame.get("msg") if isinstance(frame, dict) else None
+        if not isinstance(msg, dict) or msg.get("kind") != "command_sequence":
+            return None
+        seq = decode(json.dumps(msg))
+    except (ValueError, TypeError, AttributeError, MMTeleopError):
+        return None
+    return seq if isinstance(seq, CommandSequence) else None
+
+
+def _cmd_time(row_t: float, seq: CommandSequence) -> float:
+    stamps = [c.t_s for c in seq.commands if c.t_s is not None and math.isfinite(c.t_s)]
+    return min(row_t, min(stamps)) if stamps else row_t
+
+
+def _interp(t: FloatArray, stamps: FloatArray, q: FloatArray) -> FloatArray:
+    return np.column_stack([np.interp(t, stamps, q[:, j]) for j in range(q.shape[1])])
+
+
+def replay_log(
+    path: str | Path,
+    scenario: Scenario | str | Path | None = None,
+    *,
+    record_period_s: float = DEFAULT_RECORD_PERIOD_S,
+    warmup_s: float = 0.0,
+) -> LiveReplay:
+    """Rebuild every console's prediction from a session log and score it.
+
+    Args:
+        path: The session log (SQLite; may belong to a running server).
+        scenario: The scenario (object, file or shipped name); default: the one the
+            log names (only shipped scenarios can be found by name).
+        record_period_s: Grid of the scored samples [s].
+        warmup_s: Passed to :func:`~scenarios.metrics.compute_metrics`.
+
+    Raises:
+        SessionLogError: No such log, or no state samples in it.
+        ConfigError: The scenario cannot be found or does not match the log.
+    """
+    db = open_readonly(path)
+    try:
+        sc = _scenario_of(db, scenario)
+        rows = db.execute(
+            "SELECT id, t, run, dir, src, dst, kind, body FROM events WHERE "
+            "(dir IN ('in', 'out', 'drop') AND kind IN ('state_sample', 'command_sequence', "
+            "'group_table', 'released', 'grant', 'rejection', 'delay_row')) "
+            "OR dir = 'sample' OR (dir = 'event' AND kind = 'lost') "
+            "OR (dir = 'reject' AND body LIKE '%command_sequence%') ORDER BY id"
+        ).fetchall()
+        last_t = db.execute("SELECT MAX(t) FROM events").fetchone()[0]
+    except sqlite3.Error as err:
+        raise SessionLogError(f"{path}: cannot read the session log: {err}") from None
+    finally:
+        db.close()
+    return _replay(sc, rows, last_t, record_period_s, warmup_s)
+
+
+def _replay(
+    sc: Scenario,
+    rows: list[tuple[Any, ...]],
+    last_t: float | None,
+    record_period_s: float,
+    warmup_s: float,
+) -> LiveReplay:
+    m = sc.method
+    consoles, objects = sc.console_ids, sc.object_ids
+    plants = {o: sc.plant_config(o) for o in objects}
+    notes: list[str] = [
+        "scored against the measured state samples (the log has no ground truth): "
+        "errors include the sensor noise"
+    ]
+    # 1. State samples: what each arm emitted, and which emission each delivery carried.
+    emitted: dict[str, list[tuple[int, int, float, StateSample]]] = defaultdict(list)
+    lost: dict[tuple[int, str, str], list[int]] = defaultdict(list)
+    delivered: dict[tuple[int, str, str], list[tuple[int, float, str, str | None]]]
+    delivered = defaultdict(list)
+    events: list[tuple[float, int, int, str, str, Any]] = []  # (t, prio, id, console, what, x)
+    for rid, t, run, d, src, dst, kind, body in rows:
+        if d == "sample":
+            s = decode(body)
+            if isinstance(s, StateSample):
+                emitted[s.object_id].append((rid, run, t, s))
+        elif d == "event":
+            if src in objects and dst in consoles and '"state_sample"' in (body or ""):
+                lost[(run, src, dst)].append(rid)
+        elif d in ("out", "drop") and kind == "state_sample":
+            if src in objects and dst in consoles:
+                delivered[(run, src, dst)].append((rid, t, d, body))
+        elif d == "out" and dst in consoles and body:
+            events.append((t, _EVENT, rid, dst, "recv", decode(body)))
+        elif d == "in" and src in consoles and body:
+            msg = decode(body)
+            if isinstance(msg, CommandSequence) and msg.origin == src:
+                events.append((_cmd_time(t, msg), _EVENT, rid, src, "own", msg))
+            elif isinstance(msg, DelayRow):
+                events.append((t, _EVENT, rid, src, "delays", msg))
+        elif d == "reject" and src in consoles:
+            seq = _command_in_raw(body)
+            if seq is not None and seq.origin == src:
+                events.append((_cmd_time(t, seq), _EVENT, rid, src, "own", seq))
+    if not emitted:
+        raise SessionLogError("the log has no state samples: nothing to score")
+    for (run, obj, cid), dels in delivered.items():
+        pool = [e for e in emitted[obj] if e[1] == run]
+        for lid in lost.get((run, obj, cid), []):
+            before = [i for i, e in enumerate(pool) if e[0] < lid]
+            if before:
+                pool.pop(before[-1])
+        for (rid, t, d, body), (_, _, _, s) in zip(dels, pool, strict=False):
+            if d == "out":
+                msg = decode(body) if body else s
+                events.append((t, _EVENT, rid, cid, "recv", msg))
+        if len(dels) > len(pool):
+            notes.append(f"{obj}->{cid}: more sample deliveries than samples (duplicates?)")
+    links = sc.link_table()
+    dup = [f"{o}->{c}" for o in objects for c in consoles if links.spec(o, c).duplicate > 0]
+    if dup:
+        notes.append("links duplicate samples, so the sample pairing is approximate: "
+                     + ", ".join(dup))  # fmt: skip
+
+    # 2. The grid and the truth (measured samples).
+    truth: dict[str, tuple[FloatArray, FloatArray]] = {}
+    for obj in objects:
+        by_t = {round(s.t_m, 9): s for _, _, _, s in emitted.get(obj, [])}
+        if not by_t:
+            raise SessionLogError(f"the log has no state samples of {obj!r}: nothing to score")
+        stamps = np.array(sorted(by_t))
+        truth[obj] = (stamps, np.array([by_t[k].q for k in sorted(by_t)], dtype=np.float64))
+    dt = m.sample_period_s * max(1, round(record_period_s / m.sample_period_s))
+    t0 = min(float(v[0][0]) for v in truth.values())
+    t1 = min(float(v[0][-1]) for v in truth.values())
+    grid: FloatArray = t0 + dt * np.arange(math.floor((t1 - t0) / dt + 1e-9) + 1, dtype=np.float64)
+    q_true = {obj: _interp(grid, *truth[obj]) for obj in objects}
+    for k, t in enumerate(grid.tolist()):
+        events.append((t, _RECORD, k, "", "record", None))
+    events.sort(key=lambda e: (e[0], e[1], e[2]))
+
+    # 3. Replay.
+    duration = max(float(last_t or grid[-1]), float(grid[-1]))
+    trace = Trace(sc.name, sc.seed, duration, consoles, objects)
+    starts = sorted(t for st in sc.subtasks for t in st.starts)
+    trace.set_periods(
+        [(st.t_start, st.t_end, (st.primaries or {}).get(objects[0])) for st in sc.subtasks],
+        starts,
+    )
+    reps = {c: _ConsoleReplay(c, plants, m.command_period_s) for c in consoles}
+    for t, _, k, cid, what, x in events:
+        if what == "record":
+            samples = {c: cs for c, r in reps.items() if (cs := r.sample(t)) is not None}
+            trace.add_sample(t, {o: q_true[o][k] for o in objects}, samples)
+            continue
+        rep = reps[cid]
+        if what == "own":
+            rep.on_own_commands(x)
+        elif what == "delays":
+            d = rep.delays(x)
+            if d is not None:
+                trace.add_delay(cid, t, *d)
+        elif isinstance(x, StateSample):
+            rep.on_sample(x)
+        elif isinstance(x, CommandSequence):
+            rep.on_received_commands(x)
+        elif isinstance(x, GroupTable):
+            rep.on_table(x, t)
+        elif isinstance(x, Grant | Released):
+            rep.on_answer(x, t)
+        elif isinstance(x, Rejection):
+            rep.on_rejection(x)
+    for c, r in reps.items():
+        for name in ("sent", "rejected", "fused", "late"):
+            trace.add_count(c, name, r.counts[name])
+        if r.skipped:
+            notes.append(f"{c}: {r.skipped} setpoints outside the arm's limits left out")
+    frozen = trace.freeze()
+    metrics = compute_metrics(frozen, warmup_s=warmup_s)
+    arrival = {c: _arrival(r.arrivals, frozen.t_s[0] + warmup_s) for c, r in reps.items()}
+    return LiveReplay(sc, frozen, metrics, arrival, tuple(notes))
+
+
+def _arrival(rows: Iterable[tuple[float, float, float]], t_from: float) -> dict[str, float | None]:
+    a = np.array([r for r in rows if r[0] >= t_from]).reshape(-1, 3)
+    if not len(a):
+        return dict.fromkeys(("E_arrival_signed_mdeg", "E_arrival_abs_mdeg", "E_arrival_p_mdeg"))
+    return {
+        "E_arrival_signed_mdeg": float(a[:, 1].mean() * RAD_TO_MDEG),
+        "E_arrival_abs_mdeg": float(a[:, 2].mean() * RAD_TO_MDEG),
+        "E_arrival_p_mdeg": float(a[:, 2].max() * RAD_TO_MDEG),
+    }
+
+
+def score_log(
+    path: str | Path,
+    scenario: Scenario | str | Path | None = None,
+    *,
+    record_period_s: float = DEFAULT_RECORD_PERIOD_S,
+    warmup_s: float = 0.0,
+) -> tuple[RunMetrics, FrozenTrace]:
+    """The metrics and the rebuilt trace of a live session (see :func:`replay_log`).
+
+    The "truth" is the arm's measured samples: errors include the sensor noise.
+    """
+    r = replay_log(path, scenario, record_period_s=record_period_s, warmup_s=warmup_s)
+    return r.metrics, r.trace
+
+
+def write_score(replay: LiveReplay, out_dir: str | Path) -> tuple[Path, ...]:
+    """Write ``metrics.json`` (with ``E_arrival_*``, ``truth`` and ``notes``), ``metrics.csv``
+    and ``errors.csv`` into ``out_dir``; returns the files."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path, csv_path = write_metrics(replay.metrics, out)
+    data: dict[str, Any] = json.loads(json_path.read_text())
+    for row in data["consoles"]:
+        row.update(replay.arrival.get(row["console"], {}))
+    data["source"] = "live session log"
+    data["truth"] = "measured state samples (sensor noise included)"
+    data["notes"] = list(replay.notes)
+    json_path.write_text(json.dumps(data, indent=2))
+    return json_path, csv_path, replay.trace.errors_csv(out / "errors.csv")

@@ -1,0 +1,237 @@
+"""Scoring a live session from its log (``scenarios/live_score.py``, ``mmteleop score``).
+
+The log comes from a real live engine (node, arm, emulated links, session log)
+with three real console agents attached as sockets, all under one virtual clock
+(no network: exact and ~3 s), on the live tests' MM/SS scenario shortened to 10 s.
+The agents' own predictions are recorded while it runs, so the replay can be held
+to them exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sqlite3
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from mmteleop.cli import app
+from mmteleop.errors import ConfigError
+from mmteleop.messages import decode
+from robot_model.model import FloatArray
+from scenarios.config import load_scenario
+from scenarios.live_score import replay_log, score_log
+from scenarios.metrics import RunMetrics
+from server.live.client import build_agent
+from server.live.engine import LiveEngine
+from server.live.sessionlog import SessionLog, SessionLogError
+from tests.server.live.conftest import SCENARIO
+
+DURATION_S = 10.0
+GRID_S = 0.05  # the agents' predictions are recorded on the sample grid
+
+
+Seen = dict[str, dict[int, tuple[FloatArray | None, FloatArray | None, FloatArray | None]]]
+"""Console -> grid index -> (predicted now, no-sharing shadow, last measured q)."""
+
+
+@dataclass
+class LiveRun:
+    scenario: Path
+    log: Path
+    seen: Seen
+
+
+def _short_scenario(folder: Path) -> Path:
+    text = SCENARIO.read_text()
+    edits = [("duration_s = 20.0", "duration_s = 10.0"), ("t_end = 10.0", "t_end = 5.0"),
+             ("t_start = 10.0", "t_start = 5.0"), ("t_end = 20.0", "t_end = 10.0")]  # fmt: skip
+    for old, new in edits:
+        text = text.replace(old, new)
+    path = folder / "live_short.toml"
+    path.write_text(text)
+    return path
+
+
+def _run(scenario_path: Path, log_path: Path, duration_s: float = DURATION_S) -> LiveRun:
+    sc = load_scenario(scenario_path)
+    log = SessionLog(log_path)
+    log.set("scenario", sc.name)  # as the live app does
+    eng = LiveEngine(sc, log)
+    agents = {c: build_agent(sc, c) for c in sc.console_ids}
+    boxes: dict[str, deque[str]] = {c: deque() for c in sc.console_ids}
+    seen: Seen = {c: {} for c in sc.console_ids}
+    for c in sc.console_ids:
+        eng.connect(c, boxes[c].append, 0.0)
+
+    def settle(t: float) -> None:
+        busy = True
+        while busy:
+            busy = False
+            for c, a in agents.items():
+                while boxes[c]:
+                    busy = True
+                    frame = json.loads(boxes[c].popleft())
+                    msg = decode(json.dumps(frame["msg"]))
+                    for dst, m in a.handle(msg, frame["src"], t):
+                        eng.ingress(c, dst, m, t)
+                if a.next_timer() <= t:
+                    busy = True
+                    for dst, m in a.on_timer(t):
+                        eng.ingress(c, dst, m, t)
+
+    t, rec = 0.0, 0.0
+    while t < duration_s:
+        t = min(eng.next_due(), rec, *(a.next_timer() for a in agents.values()))
+        eng.pump(t)
+        settle(t)
+        if t >= rec:
+            k = round(t / GRID_S)
+            for c, a in agents.items():
+                obj = a.object_id
+                last = a.latest.get(obj) if obj is not None else None
+                naive = None if last is None else np.asarray(last.q)
+                seen[c][k] = (a.predicted_now(t), a.predicted_now(t, shadow=True), naive)
+            rec = (k + 1) * GRID_S
+    log.close()
+    return LiveRun(scenario_path, log_path, seen)
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory: pytest.TempPathFactory) -> LiveRun:
+    folder = tmp_path_factory.mktemp("live_score")
+    return _run(_short_scenario(folder), folder / "session.sqlite")
+
+
+@pytest.fixture(scope="module")
+def scored(live_run: LiveRun) -> RunMetrics:
+    metrics, _ = score_log(live_run.log, live_run.scenario)
+    return metrics
+
+
+def _edited_copy(src: Path, dst: Path, sql: str) -> Path:
+    shutil.copy(src, dst)
+    with sqlite3.connect(dst) as db:
+        db.execute(sql)
+    return dst
+
+
+def test_the_replay_is_each_consoles_own_prediction(live_run: LiveRun) -> None:
+    """What each console showed (predicted now, naive) is rebuilt exactly from the log."""
+    r = replay_log(live_run.log, live_run.scenario)
+    trace = r.trace
+    assert trace.n_samples == 40 and np.allclose(np.diff(trace.t_s), 0.25)
+    for c in trace.consoles:
+        ct = trace.console(c)
+        compared = 0
+        for i, t in enumerate(trace.t_s):
+            q_hat, q_shadow, naive = live_run.seen[c][round(t / GRID_S)]
+            if q_hat is None:
+                assert np.isnan(ct.q_hat_rad[i]).all()
+                continue
+            np.testing.assert_allclose(ct.q_hat_rad[i, :7], q_hat, atol=1e-9, err_msg=f"{c} {t}")
+            assert naive is not None
+            np.testing.assert_allclose(ct.q_naive_rad[i, :7], naive, atol=0)
+            if c == "c3":  # never primary: its shadow knew exactly its own sequences
+                assert q_shadow is not None
+                np.testing.assert_allclose(ct.q_noshare_rad[i, :7], q_shadow, atol=1e-9)
+            compared += 1
+        assert compared >= 38, c
+    assert r.notes and "measured" in r.notes[0]
+
+
+def test_a_console_that_knows_every_command_predicts_well(tmp_path: Path) -> None:
+    """c1 alone on the arm (SM group): every executed command is its own; c2, c3 watch."""
+    text = SCENARIO.read_text()
+    text = text[: text.index("[[subtasks]]")].replace("duration_s = 20.0", "duration_s = 6.0")
+    text += '[[subtasks]]\nt_start = 0.0\nt_end = 6.0\nneeds = { c1 = ["g1"] }\n'
+    (tmp_path / "sm.toml").write_text(text)
+    run = _run(tmp_path / "sm.toml", tmp_path / "sm.sqlite", 6.0)
+    metrics, _ = score_log(run.log, run.scenario)
+    c1 = metrics.console("c1")
+    assert c1.n_samples >= 20 and c1.e_abs_mdeg is not None and c1.naive_e_abs_mdeg is not None
+    assert c1.e_abs_mdeg < 20.0  # sensor noise and model mismatch only
+    assert c1.naive_e_abs_mdeg > 10 * c1.e_abs_mdeg  # the arm moved; a stale view lags
+    assert c1.sent > 0 and c1.fused == 0 and c1.rejected == 0
+    assert metrics.console("c2").n_samples == 0  # in no group: nothing to predict
+
+
+def test_mm_ss_metrics(scored: RunMetrics) -> None:
+    for cm in scored.consoles:
+        assert cm.n_samples >= 38 and cm.e_abs_mdeg is not None
+        assert cm.naive_e_abs_mdeg is not None and cm.noshare_e_abs_mdeg is not None
+        assert cm.sent > 0 and cm.r is not None and 0 < cm.r < 1
+        assert len(cm.e_ma_abs_mdeg) == 2
+    c1 = scored.console("c1")  # the primary of the first period fused the others' commands
+    assert c1.fused > 0 and c1.rejected > 0  # (its last fused ticks refused at the switch)
+
+
+def test_a_console_never_told_the_fused_commands_is_worse(
+    live_run: LiveRun, scored: RunMetrics, tmp_path: Path
+) -> None:
+    """The same session with the shared sequences to c3 taken out of the log: c3 then
+    predicts from its own commands only, i.e. exactly its no-sharing baseline."""
+    untold = _edited_copy(
+        live_run.log,
+        tmp_path / "untold.sqlite",
+        "DELETE FROM events WHERE dir = 'out' AND dst = 'c3' AND kind = 'command_sequence'",
+    )
+    metrics, _ = score_log(untold, live_run.scenario)
+    told, blind = scored.console("c3"), metrics.console("c3")
+    assert blind.e_abs_mdeg is not None and told.e_abs_mdeg is not None
+    assert blind.e_abs_mdeg > told.e_abs_mdeg
+    assert blind.e_abs_mdeg == pytest.approx(told.noshare_e_abs_mdeg, rel=1e-9)
+    for c in ("c1", "c2"):  # the others are untouched
+        assert metrics.console(c).e_abs_mdeg == scored.console(c).e_abs_mdeg
+
+
+def test_truth_is_the_measured_samples(live_run: LiveRun) -> None:
+    _, trace = score_log(live_run.log, live_run.scenario)
+    with sqlite3.connect(live_run.log) as db:
+        rows = [json.loads(b) for (b,) in db.execute("SELECT body FROM events WHERE dir='sample'")]
+    by_t = {round(s["t_m"], 6): s["q"] for s in rows}
+    for i, t in enumerate(trace.t_s):
+        np.testing.assert_array_equal(trace.q_true_rad["g1"][i], by_t[round(float(t), 6)])
+
+
+def test_score_command(live_run: LiveRun, tmp_path: Path) -> None:
+    runner = CliRunner()
+    res = runner.invoke(
+        app,
+        [
+            "score",
+            str(live_run.log),
+            "--scenario",
+            str(live_run.scenario),
+            "--out",
+            str(tmp_path / "s"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "live_mmss" in res.output and "measurement arrival" in res.output
+    data = json.loads((tmp_path / "s" / "metrics.json").read_text())
+    assert [c["console"] for c in data["consoles"]] == ["c1", "c2", "c3"]
+    for row in data["consoles"]:
+        for key in ("R", "E_abs_mdeg", "E_ma_abs_mdeg", "naive_E_abs_mdeg",
+                    "noshare_E_abs_mdeg", "E_arrival_abs_mdeg"):  # fmt: skip
+            assert row[key] is not None, key
+    assert "measured" in data["truth"]
+    assert (tmp_path / "s" / "metrics.csv").is_file() and (tmp_path / "s" / "errors.csv").is_file()
+    # The log names an unshipped scenario: without --scenario the command says what to do.
+    res = runner.invoke(app, ["score", str(live_run.log), "--out", str(tmp_path / "t")])
+    assert res.exit_code == 2 and "--scenario" in res.output
+
+
+def test_bad_inputs(live_run: LiveRun, tmp_path: Path) -> None:
+    with pytest.raises(SessionLogError, match="no such session log"):
+        score_log(tmp_path / "missing.sqlite", live_run.scenario)
+    with pytest.raises(ConfigError, match="not 'paper-group4'"):
+        score_log(live_run.log, "paper/group4")
+    empty = _edited_copy(live_run.log, tmp_path / "e.sqlite", "DELETE FROM events")
+    with pytest.raises(SessionLogError, match="no state samples"):
+        score_log(empty, live_run.scenario)
