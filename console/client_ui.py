@@ -120,7 +120,9 @@ class OperatorClient(ScriptedClient):
         agent = self.human
         if agent is None or not self._offset.ready:
             return
-        outs = action(agent, self.now()) or []
+        outs = action(agent, self.now())
+        if not isinstance(outs, list):
+            return
         for dst, msg in outs:
             self.actions_sent.append(str(getattr(msg, "kind", type(msg).__name__)))
             await self.send(dst, msg)

@@ -2,8 +2,8 @@
 
 Each drawn arm is an :class:`ArmDrawing`: one viser mesh per geometry object of
 the Pinocchio :class:`~pinocchio.GeometryModel` under a parent frame at the arm's
-base, posed by forward kinematics (one frame per joint, the meshes fixed in
-it). Meshes are converted once per (arm, kind) and shared by every drawing. A
+base, posed by forward kinematics (nested joint frames, the meshes fixed in
+them). Meshes are converted once per (arm, kind) and shared by every drawing. A
 drawing skips the update when the configuration did not move (viser sends every
 property change over the socket).
 
@@ -99,18 +99,22 @@ class ArmDrawing:
         self._data = self.arm.model.createData()
         self.root = server.scene.add_frame(f"/{name}", show_axes=False, position=base)
         self.base = np.asarray(base, dtype=np.float64)
-        # One frame per moving joint, meshes fixed inside it: a re-posing sends one
-        # pose per joint instead of one per geometry object.
+        # One frame per joint, nested like the kinematic tree and posed by the joint's
+        # relative placement: a revolute joint only changes its frame's rotation, so a
+        # re-posing sends one message per joint.
         model = self.arm.model
-        self._joints = sorted({int(o.parentJoint) for o in self.geom.geometryObjects} - {0})
+        self._paths = {0: f"/{name}"}
+        for j in range(1, model.njoints):
+            self._paths[j] = f"{self._paths[int(model.parents[j])]}/{model.names[j]}"
         self.frames = {
-            j: server.scene.add_frame(f"/{name}/{model.names[j]}", show_axes=False)
-            for j in self._joints
+            j: server.scene.add_frame(self._paths[j], show_axes=False)
+            for j in range(1, model.njoints)
         }
+        self._pos = {j: np.zeros(3) for j in self.frames}
         self.meshes = []
         for obj, p in zip(self.geom.geometryObjects, mesh_parts(arm_name, kind), strict=True):
             j = int(obj.parentJoint)
-            parent = f"/{name}/{model.names[j]}" if j else f"/{name}"
+            parent = self._paths[j]
             pl = obj.placement
             self.meshes.append(
                 server.scene.add_mesh_simple(
@@ -148,8 +152,11 @@ class ArmDrawing:
         model = self.arm.model
         pin.forwardKinematics(model, self._data, qa)
         for j, h in self.frames.items():
-            m = self._data.oMi[j]
-            h.position = np.array(m.translation)
+            m = self._data.liMi[j]
+            t = np.array(m.translation)
+            if not np.array_equal(t, self._pos[j]):
+                self._pos[j] = t
+                h.position = t
             h.wxyz = _wxyz(m.rotation)
         self.updates += 1
         return True

@@ -277,20 +277,22 @@ class ConsoleApp:
     async def _loop(self) -> None:
         period = 1.0 / self.rate_hz
         last = time.perf_counter()
+        deadline = last
         while not self._stop.is_set():
             t0 = time.perf_counter()
             self.stats.periods.append(t0 - last)
             last = t0
             self.update()
             self.stats.frames += 1
-            spent = time.perf_counter() - t0
             if time.monotonic() >= self._next_health:
                 self._next_health = time.monotonic() + HEALTH_PERIOD_S
                 h = await self.client.health()
                 if h is not None:
                     self._estop = "latched" if h.get("estop") else None
+            # Fixed-rate schedule: a late frame shortens the next wait (no drift).
+            deadline = max(deadline + period, time.perf_counter() - period)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._stop.wait(), max(0.0, period - spent))
+                await asyncio.wait_for(self._stop.wait(), max(0.0, deadline - time.perf_counter()))
 
     # -- one frame -------------------------------------------------------------------------
     def update(self) -> None:

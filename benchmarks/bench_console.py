@@ -1,0 +1,133 @@
+"""Console update loop rate with two arms and a browser connected; cost of one update.
+
+Starts ``mmteleop server`` on ``benchmarks/two_arms.toml`` (two Pandas), a scripted
+operator moving g2 (so the monitored arm moves too), and the viser console of c1
+(low-poly), which takes control of g1 and sends a new target every 2 s. A headless
+Debian chromium shows the console. Prints, measured in this run:
+
+* the console's update loop rate [Hz] with the browser connected (target >= 30 Hz);
+* the Python time of one scene update (``ConsoleApp.update``) [ms], mean and p95,
+  and of one arm re-posing (``ArmDrawing.set_q``) as the baseline it is made of.
+
+Run: ``.venv/bin/python benchmarks/bench_console.py [--seconds 20]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from console.viser_app import ConsoleApp  # noqa: E402
+from server.live.client import ScriptedClient  # noqa: E402
+from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
+from tests.server.live.serverproc import ServerProcess  # noqa: E402
+
+
+async def drive(app: ConsoleApp, seconds: float, timings: list[float]) -> None:
+    await app.started.wait()
+    client = app.client
+    while not client.connected:
+        await asyncio.sleep(0.1)
+    client.act(lambda a, now: a.request_control(now))
+    end = time.monotonic() + seconds
+    k = 0
+    while time.monotonic() < end:
+        await asyncio.sleep(2.0)
+        k += 1
+        agent = client.human
+        if agent is not None and agent.may_send and app.panel is not None:
+            q = app.panel.target
+            q[0] = 0.4 * np.sin(k)
+            app.panel.set_target(q)
+            client.act(lambda a, now, q=q: a.send_target(q, now))
+        # time the update itself (the loop also calls it, this adds samples)
+        t0 = time.perf_counter()
+        app.update()
+        timings.append(time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp())
+    server = ServerProcess(HERE / "two_arms.toml", tmp / "bench.sqlite")
+    app = ConsoleApp(server.url, "c1", server.tokens["c1"], port=0, low_poly=True)
+    scripted = ScriptedClient(server.url, "c2", server.tokens["c2"], duration_s=1e9)
+    timings: list[float] = []
+    loop_box: dict[str, asyncio.AbstractEventLoop] = {}
+
+    async def run_all() -> None:
+        loop_box["loop"] = asyncio.get_running_loop()
+        tasks = [asyncio.create_task(app.run()), asyncio.create_task(scripted.run())]
+        await drive(app, args.seconds + 8.0, timings)
+        app.stop()
+        scripted.stop()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+    th = threading.Thread(target=lambda: asyncio.run(run_all()), daemon=True)
+    th.start()
+    try:
+        while not app.started.is_set():
+            time.sleep(0.2)
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            page = b.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(app.url)
+            page.get_by_role("button", name="Send").wait_for(timeout=60_000)
+            time.sleep(5.0)  # warm-up: grant, first chunks
+            f0, s0 = app.stats.frames, app.stats.scene_s
+            t0 = time.perf_counter()
+            time.sleep(args.seconds)
+            dt = time.perf_counter() - t0
+            frames, scene = app.stats.frames - f0, app.stats.scene_s - s0
+            moved = sum(v.measured.updates + v.predicted.updates for v in app._views.values())
+            b.close()
+        th.join(30)
+    finally:
+        server.stop()
+    # baseline: one re-posing of one arm (the unit the update is made of)
+    v = next(iter(app._views.values()))
+    import viser
+
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    from console.scene import ArmDrawing
+
+    d = ArmDrawing(srv, "bench", "panda", low_poly=True)
+    home = np.array(d.arm.home)
+    t1 = time.perf_counter()
+    n = 300
+    for i in range(n):
+        d.set_q(home + 1e-3 * (i % 50))
+    set_q_ms = (time.perf_counter() - t1) / n * 1e3
+    srv.stop()
+    del v
+    ut = np.array(timings) * 1e3
+    print("\nconsole benchmark (two arms, low-poly, chromium connected)")
+    print(
+        f"  update loop rate        {frames / dt:6.1f} Hz   (target >= 30 Hz, set {app.rate_hz:g})"
+    )
+    print(f"  scene posing per frame  {scene / max(frames, 1) * 1e3:6.2f} ms  (mean, in the loop)")
+    if ut.size:
+        print(
+            f"  one full update()       {ut.mean():6.2f} ms mean, "
+            f"{np.percentile(ut, 95):.2f} ms p95"
+        )
+    print(f"  one arm re-posing       {set_q_ms:6.2f} ms  (baseline: ArmDrawing.set_q)")
+    print(f"  drawings re-posed       {moved} in the run")
+
+
+if __name__ == "__main__":
+    main()

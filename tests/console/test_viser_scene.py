@@ -1,0 +1,69 @@
+"""The viser scene and the overview route (no browser needed)."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from console.scene import ArmDrawing, Trail, mesh_parts, setup_stage
+from robot_model.model import ArmModel
+from tests.server.live.conftest import auth, open_live
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[viser.ViserServer]:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+def test_low_poly_meshes_are_small(panda: ArmModel) -> None:
+    """The collision meshes of the Panda have under 5,000 triangles in all."""
+    parts = mesh_parts("panda", "collision")
+    assert 0 < sum(len(p.faces) for p in parts) < 5000
+
+
+def test_drawing_skips_unchanged_configurations(server: viser.ViserServer, panda: ArmModel) -> None:
+    """Posing twice at the same q sends nothing the second time."""
+    setup_stage(server, 1, low_poly=True)
+    d = ArmDrawing(server, "t/measured", "panda", low_poly=True)
+    q = np.array(panda.home)
+    assert d.set_q(q) and not d.set_q(q + 1e-7) and d.set_q(q + 1e-3)
+    assert d.updates == 2
+    trail = Trail(server, "/t_trail", (255, 0, 0))
+    trail.set(d.ee_path(np.stack([q, q + 0.1, q + 0.2])))
+    trail.set(None)
+    assert trail.handle is not None and not trail.handle.visible
+
+
+def test_ee_path_follows_forward_kinematics(server: viser.ViserServer, panda: ArmModel) -> None:
+    """The end-effector path matches ``ee_pose`` plus the drawing's base offset."""
+    d = ArmDrawing(server, "t2/x", "panda", base=(0.0, 1.2, 0.0), low_poly=True)
+    q = np.array(panda.home)
+    got = d.ee_path(q[None, :])[0]
+    assert np.allclose(got, panda.ee_pose(q).translation + np.array([0.0, 1.2, 0.0]))
+
+
+async def test_overview_page_and_console_links(tmp_path: Path) -> None:
+    """``/`` is served without a token; console links need one; observers cannot register."""
+    async with open_live(tmp_path) as lv:
+        page = await lv.http.get("/")
+        assert page.status_code == 200 and "mmteleop" in page.text
+        assert (await lv.http.get("/static/overview.js")).status_code == 200
+        assert (await lv.http.get("/overview/consoles")).status_code == 401
+        body = {"console_id": "c1", "url": "http://127.0.0.1:8081"}
+        r = await lv.http.post("/overview/consoles", json=body, headers=auth("c1"))
+        assert r.status_code == 200
+        r = await lv.http.post("/overview/consoles", json=body, headers=auth("c2"))
+        assert r.status_code == 403
+        r = await lv.http.post("/overview/consoles", json=body, headers=auth("viewer"))
+        assert r.status_code == 403
+        links = (await lv.http.get("/overview/consoles", headers=auth("viewer"))).json()
+        assert links["c1"]["url"] == "http://127.0.0.1:8081"
