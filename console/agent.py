@@ -509,6 +509,13 @@ class ConsoleAgent:
         )
         return [*out, (g.objects[0], perm)]
 
+    def _send_margin(self, tau_u: float) -> float:
+        """How long before a tick's deadline the primary sends it: the configured margin,
+        but never more than half the slack ``tau_T - tau_u`` (short delays), so the
+        primary's own plan for a tick always exists before the tick is sent."""
+        tau_T = self.roles.tau_T_s if self.roles is not None else tau_u
+        return max(0.0, min(self.config.send_margin_s, 0.5 * (tau_T - tau_u)))
+
     def _is_primary_mm(self) -> bool:
         g = self.group
         return g is not None and g.group_kind is GroupKind.MM_SS and g.primary == self.id
@@ -536,7 +543,7 @@ class ConsoleAgent:
             pending = [min(d) for d in (self._own, *self._aux.values()) if d]
             if self._fuses() and pending and self.object_id is not None:
                 tau_u = self.delays.get(self.id, self.object_id) or 0.0
-                times.append(min(pending) * period - tau_u - cfg.send_margin_s)
+                times.append(min(pending) * period - tau_u - self._send_margin(tau_u))
         t = min(times)
         return max(t, now + 1e-6) if t <= now else t
 
@@ -702,7 +709,11 @@ class ConsoleAgent:
             out.append((obj, seq))  # SM group or Type 2: straight to the arm
         elif g.primary == self.id:
             for c in cmds:
-                self._own[round(c.t_e / period)] = np.asarray(c.q)
+                k = round(c.t_e / period)
+                if self._sent_tick is not None and k <= self._sent_tick:
+                    self.counts["skipped"] += 1  # already sent (forwarded at its deadline)
+                else:
+                    self._own[k] = np.asarray(c.q)
         elif g.primary is not None:
             out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
         if cfg.uses_method and now >= self._next_share:
@@ -746,9 +757,10 @@ class ConsoleAgent:
         wanted = set(self._own)
         for c in active:
             wanted.update(self._aux[c])
+        margin = self._send_margin(tau_u)
         for k in sorted(wanted):
             complete = k in self._own and all(k in self._aux[c] for c in active)
-            if complete or now >= k * period - tau_u - cfg.send_margin_s:
+            if complete or now >= k * period - tau_u - margin:
                 ready.append(k)
             else:
                 break
