@@ -11,8 +11,9 @@ touching the arm:
   (``WRONG_LENGTH``), a non-finite value (``NON_FINITE``), a joint outside its limits
   (``OUT_OF_LIMITS``), ``t_e`` not strictly increasing (``MALFORMED``), or a step that
   implies a speed above a joint's velocity limit (``TOO_FAST``; implied speed = step
-  between consecutive setpoints / ramp time, one command period; the first setpoint
-  is compared with the setpoint that will precede it);
+  between consecutive setpoints / the time between their ``t_e``, at least one
+  command period; the first setpoint is compared with the setpoint that will precede
+  it, or with the goal the arm holds, from when the arm reaches it);
 * a setpoint that arrives after its ``t_e`` is rejected alone (``LATE``, with how
   late); the rest of its sequence still executes.
 
@@ -187,8 +188,8 @@ class Executor:
                 fresh.append(k)
         if fresh:
             k0 = fresh[0]
-            prev = self._predecessor(t_es[k0])
-            fast = self._too_fast(prev, qs[k0])
+            prev, t_prev = self._predecessor(t_es[k0], now)
+            fast = self._too_fast(prev, qs[k0], t_es[k0] - t_prev)
             if fast:
                 detail = (
                     f"first setpoint (index {first_index + k0}) from the preceding setpoint: {fast}"
@@ -261,8 +262,10 @@ class Executor:
             )
         return None
 
-    def _too_fast(self, q_from: FloatArray, q_to: FloatArray) -> str:
-        speed = np.abs(q_to - q_from) / self.plant.config.period_s
+    def _too_fast(self, q_from: FloatArray, q_to: FloatArray, dt_s: float = 0.0) -> str:
+        # Implied speed: the step over the time between the two setpoints, at least
+        # one command period (the ramp time; longer ramps are stretched to vmax).
+        speed = np.abs(q_to - q_from) / max(self.plant.config.period_s, dt_s)
         over = np.flatnonzero(speed > self.arm.limits.velocity * (1 + 1e-9))
         if not over.size:
             return ""
@@ -272,12 +275,19 @@ class Executor:
             f"limit {self.arm.limits.velocity[j]:.4f} rad/s"
         )
 
-    def _predecessor(self, t_e: float) -> FloatArray:
+    def _predecessor(self, t_e: float, now: float) -> tuple[FloatArray, float]:
+        """The setpoint that will precede one due at ``t_e``, and when it is due.
+
+        Without a queued predecessor it is the goal the arm holds, reached (at the
+        latest) at the end of its ramp or now, whichever is later.
+        """
         best: Setpoint | None = None
         for *_, sp in self._heap:
             if sp.t_e < t_e and (best is None or sp.t_e > best.t_e):
                 best = sp
-        return best.q if best is not None else self.goal
+        if best is not None:
+            return best.q, best.t_e
+        return self.goal, max(now, self.plant.ramp_end_tick * self.plant.dt)
 
     # -- executing -----------------------------------------------------------
     def advance_to(self, t: float) -> list[ExecEvent]:

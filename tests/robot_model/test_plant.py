@@ -127,12 +127,28 @@ def test_too_fast_step_is_rejected() -> None:
 
 
 def test_first_setpoint_is_checked_against_the_current_hold() -> None:
-    """A sequence starting far from where the arm will be is refused as too fast."""
+    """A sequence starting far from the held goal, too soon to get there, is refused."""
     plant, ex = make()
     far = plant.arm.home.copy()
     far[1] += 0.3
-    res = ex.submit("s", "c1", [(0.5, far)], now=0.0)
+    res = ex.submit("s", "c1", [(0.1, far)], now=0.0)  # 0.3 rad in 0.1 s = 3 rad/s
     assert res.rejected[0].reason is RejectReason.TOO_FAST
+    assert "panda_joint2 would move at 3.0000 rad/s" in res.rejected[0].detail
+
+
+def test_a_later_far_start_is_accepted_and_executed_within_velocity_limits() -> None:
+    """The same jump with enough time before it is accepted; the ramp keeps under vmax."""
+    plant, ex = make()
+    far = plant.arm.home.copy()
+    far[1] += 0.3
+    res = ex.submit("s", "c1", [(0.5, far)], now=0.0)  # 0.3 rad over 0.5 s: 0.6 rad/s
+    assert res.accepted == (0,) and not res.rejected
+    peak = 0.0
+    for t in np.arange(0.5, 1.5, 0.002):
+        ex.advance_to(float(t))
+        peak = max(peak, float(np.abs(plant.controller_state().dq_ref).max()))
+    assert peak <= plant.arm.limits.velocity[1] + 1e-9
+    assert np.abs(plant.q - far).max() < 2e-3
 
 
 def test_non_increasing_t_e_is_malformed() -> None:
