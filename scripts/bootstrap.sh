@@ -23,11 +23,29 @@ if [ ! -x "$VENV/bin/python" ]; then
   fi
   "$VENV/bin/python" -m pip install -q --upgrade pip
 fi
+# Extras to install (scripts/test adds "ray" so the Ray executor is tested too).
+EXTRAS="${MMTELEOP_EXTRAS:-dev}"
 STAMP="$VENV/.mmteleop-installed"
-WANT="$(sha256sum "$ROOT/pyproject.toml" | cut -d' ' -f1)"
-if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
-  echo "[bootstrap] installing mmteleop and its dependencies into .venv"
-  "$VENV/bin/python" -m pip install -q -e "$ROOT[dev]" 2>&1 | grep -v "^WARNING: Location" || true
+HASH="$(sha256sum "$ROOT/pyproject.toml" | cut -d' ' -f1)"
+WANT="$HASH $EXTRAS"
+needs_install() {  # unless pyproject is unchanged and every wanted extra is installed
+  [ -f "$STAMP" ] || return 0
+  read -r have_hash have_extras < "$STAMP" || return 0
+  [ "$have_hash" = "$HASH" ] || return 0
+  for e in ${EXTRAS//,/ }; do
+    case ",$have_extras," in *",$e,"*) ;; *) return 0 ;; esac
+  done
+  return 1
+}
+if needs_install; then
+  echo "[bootstrap] installing mmteleop[$EXTRAS] and its dependencies into .venv"
+  LOG="$(mktemp)"
+  if ! "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]" >"$LOG" 2>&1; then
+    grep -v "^WARNING: Location" "$LOG" >&2
+    echo "[bootstrap] pip install failed" >&2
+    exit 1
+  fi
+  rm -f "$LOG"
   "$VENV/bin/python" -c "import mmteleop, pinocchio" >/dev/null
   echo "$WANT" > "$STAMP"
 fi
