@@ -264,7 +264,7 @@ class ConsoleAgent:
         if isinstance(msg, OperationRequest):
             return self._forward_request(msg, src, now)
         if isinstance(msg, Rejection):
-            return self._on_rejection(msg)
+            return self._on_rejection(msg, now)
         if isinstance(msg, ExecutionReport):
             self.counts["stable"] += 1
             self._stable[msg.object_id] = (msg.seq_id, msg.index)
@@ -416,10 +416,15 @@ class ConsoleAgent:
                 return out
         return []
 
-    def _on_rejection(self, rej: Rejection) -> list[Outgoing]:
+    def _on_rejection(self, rej: Rejection, now: float) -> list[Outgoing]:
         self.counts["rejected"] += 1
         if rej.reason.value == "late":
             self.counts["late"] += 1
+            est = self.delays.get(self.id, rej.rejected_by)
+            if est is not None and rej.late_by_s is not None:
+                # A late arrival is an uplink delay sample the probes missed: it raises
+                # the estimate (and so tau_T) like a probe would (Eq. 13/16).
+                self.delays.observe_delay(self.id, rej.rejected_by, est + rej.late_by_s, now)
         if rej.reason.value in ("too_fast", "late"):
             # Re-plan the next chunk (own and fused) from the re-anchored prediction.
             for ps in self._plans.values():
