@@ -10,7 +10,8 @@ Theory of operation
 * a :class:`viser.ViserServer` on its own port (default 8081; viser takes the next
   free port when that one is busy, :attr:`ConsoleApp.url` is the real one) with
   the scene (:mod:`console.scene`) and the panel (:mod:`console.controls`);
-* the update loop (``rate_hz``, 30 by default): it reads the agent and poses the
+* the update loop (``rate_hz``, 32 by default, so that scheduling jitter on a busy
+  machine still leaves >= 30 frames per second): it reads the agent and poses the
   drawings. The panel (texts, enabled controls) refreshes at 4 Hz, the trails
   and plots at 2 Hz, the e-stop state (``GET /health``) at 1 Hz.
 
@@ -120,7 +121,7 @@ class ConsoleApp:
         host: str = "127.0.0.1",
         port: int = 8081,
         low_poly: bool = False,
-        rate_hz: float = 30.0,
+        rate_hz: float = 32.0,
     ) -> None:
         self.client = OperatorClient(server_url, console_id, token)
         self.console_id = console_id
@@ -137,6 +138,7 @@ class ConsoleApp:
         self._estop: str | None = None
         self._delays: deque[tuple[float, float, float, float, float]] = deque(maxlen=1200)
         self._next_panel = self._next_slow = self._next_health = 0.0
+        self._health_task: asyncio.Task[None] | None = None
         self._stop = asyncio.Event()
         self._target_seen = -1
         self._seeded = False
@@ -274,6 +276,14 @@ class ConsoleApp:
             self.panel.estop_md.content = f"e-stop: {ans.get('detail')}"
         self._next_health = 0.0
 
+    async def _poll_health(self) -> None:
+        try:
+            h = await self.client.health()
+            if h is not None:
+                self._estop = "latched" if h.get("estop") else None
+        finally:
+            self._health_task = None
+
     async def _loop(self) -> None:
         period = 1.0 / self.rate_hz
         last = time.perf_counter()
@@ -284,11 +294,10 @@ class ConsoleApp:
             last = t0
             self.update()
             self.stats.frames += 1
-            if time.monotonic() >= self._next_health:
+            if time.monotonic() >= self._next_health and self._health_task is None:
+                # In the background: an HTTP round trip must not stall a frame.
                 self._next_health = time.monotonic() + HEALTH_PERIOD_S
-                h = await self.client.health()
-                if h is not None:
-                    self._estop = "latched" if h.get("estop") else None
+                self._health_task = asyncio.create_task(self._poll_health())
             # Fixed-rate schedule: a late frame shortens the next wait (no drift).
             deadline = max(deadline + period, time.perf_counter() - period)
             with contextlib.suppress(TimeoutError):
