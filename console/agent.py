@@ -47,7 +47,14 @@ import numpy as np
 
 from console.behaviours import Behaviour
 from console.fusion import fuse
-from console.planning import PlanState, _command, measurement_of, track_many
+from console.planning import (
+    PlanState,
+    _command,
+    forget_ticks,
+    measurement_of,
+    rejected_ticks,
+    track_many,
+)
 from console.roles import Role, assign_roles, assign_roles_system
 from mmteleop.errors import ConfigError, MMTeleopError, ProtocolError
 from mmteleop.messages import (
@@ -432,16 +439,8 @@ class ConsoleAgent:
             self._fq = None
         obj = rej.rejected_by if rej.rejected_by in self.pred else self.object_id
         if rej.seq_id is not None and obj in self.pred:
-            ticks = (
-                [self._seq_tick.get((rej.seq_id, rej.index))]
-                if rej.index is not None
-                else [k for (sid, _), k in self._seq_tick.items() if sid == rej.seq_id]
-            )
-            for k in ticks:
-                if k is not None:
-                    for key in (("own", k), ("fused", k)):
-                        self.pred[obj].remove_setpoint(key)
-                        self.shadow[obj].remove_setpoint(key)
+            ticks = rejected_ticks(self._seq_tick, rej.seq_id, rej.index)
+            forget_ticks((self.pred[obj], self.shadow[obj]), ticks)
         return []
 
     # -- timer -------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,6 +12,7 @@ from numba import njit
 from mmteleop.messages import Command, StateSample
 from robot_model.model import FloatArray
 from robot_model.plant import Measurement
+from robot_model.predictor import FastPredictor
 
 
 def _command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
@@ -95,3 +97,22 @@ class PlanState:
     last_v: FloatArray | None = None
     seq_no: int = 0
     seq_index: int = 0
+
+
+def rejected_ticks(
+    seq_tick: Mapping[tuple[str, int], int], seq_id: str, index: int | None
+) -> list[int]:
+    """Ticks of a refused setpoint (``index``) or of a whole refused sequence (``None``)."""
+    if index is not None:
+        k = seq_tick.get((seq_id, index))
+        return [] if k is None else [k]
+    return [k for (sid, _), k in seq_tick.items() if sid == seq_id]
+
+
+def forget_ticks(predictors: Iterable[FastPredictor], ticks: Iterable[int]) -> None:
+    """Remove the own and fused setpoints of ``ticks`` from every predictor."""
+    ticks = list(ticks)
+    for p in predictors:
+        for k in ticks:
+            p.remove_setpoint(("own", k))
+            p.remove_setpoint(("fused", k))

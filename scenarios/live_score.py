@@ -72,7 +72,7 @@ from typing import Any
 
 import numpy as np
 
-from console.planning import measurement_of
+from console.planning import forget_ticks, measurement_of, rejected_ticks
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.messages import (
     CommandSequence,
@@ -257,16 +257,8 @@ class _ConsoleReplay:
         obj = rej.rejected_by if rej.rejected_by in self.pred else self.object_id
         if rej.seq_id is None or obj not in self.pred:
             return
-        ticks = (
-            [self.seq_tick.get((rej.seq_id, rej.index))]
-            if rej.index is not None
-            else [k for (sid, _), k in self.seq_tick.items() if sid == rej.seq_id]
-        )
-        for k in ticks:
-            if k is not None:
-                for key in (("own", k), ("fused", k)):
-                    self.pred[obj].remove_setpoint(key)
-                    self.shadow[obj].remove_setpoint(key)
+        ticks = rejected_ticks(self.seq_tick, rej.seq_id, rej.index)
+        forget_ticks((self.pred[obj], self.shadow[obj]), ticks)
 
     # outputs -------------------------------------------------------------------------------------
     def _now(self, table: dict[str, FastPredictor], obj: str, t: float) -> FloatArray | None:
