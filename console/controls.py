@@ -5,6 +5,11 @@ tells it; it does not talk to the network. Its callbacks run on viser's worker
 threads: they only update the target (under a lock) and call the app's
 ``on_action(name)`` hook, which hands the action to the client's event loop.
 
+The "Command object" dropdown (shown only when the group lets the console command
+several objects, SM/MS) calls the app's ``on_select(object_id)`` hook; the app then
+calls :meth:`ConsolePanel.select` with that object's arm, which rebuilds the joint
+sliders and moves the gizmo.
+
 Buttons and their action names: "Request control" (``request``), "Release"
 (``release``), "Plan" (``plan``), "Send" (``send``), "Target = measured"
 (``reset_target``), "E-STOP" (``estop``), "Reset e-stop" (``reset_estop``).
@@ -66,8 +71,12 @@ class ConsolePanel:
         *,
         ee_world: Callable[[FloatArray], pin.SE3],
         base: FloatArray,
+        object_id: str | None = None,
+        on_select: Callable[[str], None] | None = None,
     ) -> None:
         self.server = server
+        self.object_id = object_id  # the object the target is for (None: not known yet)
+        self.on_select = on_select
         self.arm = arm
         self.on_action = on_action
         self._ee_world = ee_world
@@ -85,17 +94,12 @@ class ConsolePanel:
             self.release_btn = gui.add_button("Release", disabled=True)
             self.answer = gui.add_markdown("node: *no request yet*")
         with gui.add_folder("Target"):
-            lo, hi = arm.limits.lower, arm.limits.upper
-            self.sliders = [
-                gui.add_slider(
-                    name,
-                    min=float(lo[i]),
-                    max=float(hi[i]),
-                    step=1e-3,
-                    initial_value=float(np.clip(arm.home[i], lo[i], hi[i])),
-                )
-                for i, name in enumerate(arm.joint_names)
-            ]
+            first = object_id or "-"
+            self.object_dd = gui.add_dropdown(
+                "Command object", options=(first,), initial_value=first, visible=False
+            )
+            self.joints = gui.add_folder("Joints")
+            self.sliders = self._add_sliders(arm)
             self.ik_status = gui.add_markdown("drag the gizmo to move the end effector (IK)")
             self.reset_btn = gui.add_button("Target = measured")
             self.plan_btn = gui.add_button("Plan")
@@ -133,8 +137,7 @@ class ConsolePanel:
         self.gizmo = server.scene.add_transform_controls(
             "/target_gizmo", scale=0.2, depth_test=False, disable_sliders=True
         )
-        for s in self.sliders:
-            s.on_update(self._on_slider)
+        self.object_dd.on_update(self._on_dropdown)
         self.gizmo.on_update(self._on_gizmo)
         buttons = {
             "request": self.request_btn,
@@ -148,6 +151,73 @@ class ConsolePanel:
         for name, btn in buttons.items():
             btn.on_click(self._clicker(name))
         self._place_gizmo()
+
+    def _add_sliders(self, arm: ArmModel) -> list[viser.GuiSliderHandle[float]]:
+        lo, hi = arm.limits.lower, arm.limits.upper
+        with self.joints:
+            sliders = [
+                self.server.gui.add_slider(
+                    name,
+                    min=float(lo[i]),
+                    max=float(hi[i]),
+                    step=1e-3,
+                    initial_value=float(np.clip(arm.home[i], lo[i], hi[i])),
+                )
+                for i, name in enumerate(arm.joint_names)
+            ]
+        for s in sliders:
+            s.on_update(self._on_slider)
+        return sliders
+
+    # -- the commanded object ---------------------------------------------------------------
+    def set_objects(self, objects: tuple[str, ...]) -> None:
+        """The objects the console may command now (the dropdown shows only for several)."""
+        if len(objects) > 1 and tuple(self.object_dd.options) != objects:
+            self.object_dd.options = objects
+        options = self.object_dd.options
+        if self.object_id in options and self.object_dd.value != self.object_id:
+            self.object_dd.value = self.object_id  # type: ignore[misc]  # client=None
+        _set(self.object_dd, "visible", len(objects) > 1)
+
+    def _on_dropdown(self, event: viser.GuiEvent) -> None:
+        if event.client is None or self.on_select is None:
+            return  # set by the program
+        value = str(self.object_dd.value)
+        if value != self.object_id:
+            self.on_select(value)
+
+    def select(
+        self,
+        object_id: str,
+        arm: ArmModel,
+        q: FloatArray,
+        *,
+        ee_world: Callable[[FloatArray], pin.SE3],
+        base: FloatArray,
+    ) -> None:
+        """Command ``object_id`` (arm ``arm``) from target ``q``: new sliders, gizmo moved."""
+        qa = np.clip(np.asarray(q, dtype=np.float64), arm.limits.lower, arm.limits.upper)
+        with self._lock:
+            old = self.sliders
+            rebuild = arm is not self.arm
+            self.object_id = object_id
+            self.arm = arm
+            self._ee_world = ee_world
+            self._base = np.asarray(base, dtype=np.float64)
+            self._target = qa
+            self.target_version += 1
+        if rebuild:
+            for s in old:
+                s.remove()
+            self.sliders = self._add_sliders(arm)
+        self.set_target(qa)
+        if self.object_dd.value != object_id and object_id in self.object_dd.options:
+            self.object_dd.value = object_id  # type: ignore[misc]
+
+    def command(self) -> tuple[str | None, FloatArray]:
+        """The object and the target for it, read together (for "Plan" and "Send")."""
+        with self._lock:
+            return self.object_id, self._target.copy()
 
     def _clicker(self, name: str) -> Callable[[viser.GuiEvent], None]:
         def click(_event: viser.GuiEvent) -> None:
@@ -183,6 +253,8 @@ class ConsolePanel:
             return  # set by the program
         q = np.array([s.value for s in self.sliders], dtype=np.float64)
         with self._lock:
+            if len(q) != len(self._target):
+                return  # a slider of the arm just replaced
             self._target = q
             self.target_version += 1
         self._place_gizmo()

@@ -229,9 +229,11 @@ class HumanAgent(ConsoleAgent):
         self._next_wake = min(self._next_wake, now)
         return qa
 
-    def plan_preview(self, q: Sequence[float] | FloatArray, now: float) -> Plan | None:
+    def plan_preview(
+        self, q: Sequence[float] | FloatArray, now: float, obj: str | None = None
+    ) -> Plan | None:
         """ "Plan": the setpoints "Send" would produce now and their predicted trajectory."""
-        obj = self.object_id
+        obj = obj or self.object_id
         if obj is None or obj not in self.pred or self.pred[obj].last_measurement is None:
             return None
         p = self.pred[obj]

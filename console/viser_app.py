@@ -15,6 +15,11 @@ Theory of operation
   drawings. The panel (texts, enabled controls) refreshes at 4 Hz, the trails
   and plots at 2 Hz, the e-stop state (``GET /health``) at 1 Hz.
 
+In an SM/MS group (several objects, one console) the "Command object" dropdown
+picks the object the sliders, gizmo, target ghost, "Plan" and "Send" act on
+(:attr:`ConsoleApp.selected`); it falls back to the group's first object when the
+group table no longer lists the chosen one.
+
 GUI actions are handed to the client's loop (:meth:`OperatorClient.act`) and go
 through the agent's normal paths; the answer of the node is shown as it comes.
 """
@@ -33,7 +38,7 @@ import viser
 
 from console.client_ui import OperatorClient
 from console.controls import ConsolePanel, PanelView
-from console.operator import HumanAgent, Plan
+from console.operator import HumanAgent, HumanBehaviour, Plan
 from console.roles import Role
 from console.scene import (
     MEASURED,
@@ -47,7 +52,7 @@ from console.scene import (
     setup_stage,
 )
 from mmteleop.messages import Deny, Grant, GroupKind, Queued, Released
-from robot_model.model import FloatArray
+from robot_model.model import FloatArray, load_arm
 
 PANEL_PERIOD_S = 0.25
 SLOW_PERIOD_S = 0.5
@@ -135,6 +140,8 @@ class ConsoleApp:
         self.started = asyncio.Event()
         self._views: dict[str, _ObjectView] = {}
         self._plan: Plan | None = None
+        self._plan_obj: str | None = None
+        self.selected: str | None = None  # the object the panel commands (None: group's first)
         self._estop: str | None = None
         self._delays: deque[tuple[float, float, float, float, float]] = deque(maxlen=1200)
         self._next_panel = self._next_slow = self._next_health = 0.0
@@ -229,7 +236,42 @@ class ConsoleApp:
             self._on_action,
             ee_world=main.measured.ee_world,
             base=main.measured.base,
+            object_id=first,
+            on_select=self._on_select,
         )
+
+    def _on_select(self, obj: str) -> None:
+        """The "Command object" dropdown changed (viser worker thread)."""
+        self.client.act(lambda a, now: self._select(a, obj))
+
+    def commanded_object(self, a: HumanAgent) -> str | None:
+        """The object the panel commands: the chosen one while the group lists it."""
+        objs = a._commanded()
+        if self.selected in objs:
+            return self.selected
+        return a.object_id
+
+    def _select(self, a: HumanAgent, obj: str) -> None:
+        """Command ``obj``: sliders of its arm, gizmo at its end effector, its target."""
+        panel = self.panel
+        if panel is None or obj not in a._commanded() or obj not in self._views:
+            return
+        self.selected = obj
+        self._panel_object(a, obj)
+
+    def _panel_object(self, a: HumanAgent, obj: str) -> None:
+        panel, v = self.panel, self._views[obj]
+        assert panel is not None
+        arm = load_arm(a.objects[obj].arm)
+        b = a.behaviours[obj]
+        q = b.current if isinstance(b, HumanBehaviour) else np.asarray(arm.home)
+        if old := self._views.get(panel.object_id or ""):
+            old.target.visible = False
+            for trail in (old.trail, old.plan_trail, old.shared_trail):
+                trail.set(None)
+        panel.select(obj, arm, q, ee_world=v.measured.ee_world, base=v.measured.base)
+        self._plan = None
+        self._target_seen = -1
 
     def _on_action(self, name: str) -> None:
         """A button was pressed (viser worker thread)."""
@@ -240,11 +282,11 @@ class ConsoleApp:
         elif name == "release":
             self.client.act(lambda a, now: a.release(now))
         elif name == "send":
-            q = panel.target
-            self.client.act(lambda a, now: self._send(a, q, now))
+            obj, q = panel.command()
+            self.client.act(lambda a, now: self._send(a, q, now, obj))
         elif name == "plan":
-            q = panel.target
-            self.client.act(lambda a, now: self._preview(a, q, now))
+            obj, q = panel.command()
+            self.client.act(lambda a, now: self._preview(a, q, now, obj))
         elif name == "reset_target":
             self.client.act(lambda a, now: self._reset_target(a))
         elif name in ("estop", "reset_estop"):
@@ -253,18 +295,22 @@ class ConsoleApp:
             if loop is not None:
                 asyncio.run_coroutine_threadsafe(self._safety(path), loop)
 
-    def _send(self, a: HumanAgent, q: FloatArray, now: float) -> None:
-        if not a.may_send:
+    def _send(self, a: HumanAgent, q: FloatArray, now: float, obj: str | None = None) -> None:
+        obj = obj or a.object_id
+        if not a.may_send or obj not in a._commanded():
             return
-        a.send_target(q, now)
-        self._plan = a.plan_preview(q, now)
+        a.send_target(q, now, obj)
+        self._plan, self._plan_obj = a.plan_preview(q, now, obj), obj
         a.counts["gui_sends"] += 1
 
-    def _preview(self, a: HumanAgent, q: FloatArray, now: float) -> None:
-        self._plan = a.plan_preview(q, now)
+    def _preview(self, a: HumanAgent, q: FloatArray, now: float, obj: str | None = None) -> None:
+        obj = obj or a.object_id
+        if obj is not None and obj not in a._commanded():
+            return
+        self._plan, self._plan_obj = a.plan_preview(q, now, obj), obj
 
     def _reset_target(self, a: HumanAgent) -> None:
-        obj = a.object_id or next(iter(a.objects))
+        obj = self.commanded_object(a) or next(iter(a.objects))
         s = a.latest.get(obj)
         if s is not None and self.panel is not None:
             self.panel.set_target(np.asarray(s.q))
@@ -311,7 +357,9 @@ class ConsoleApp:
             return
         now = self.client.now()
         t0 = time.perf_counter()
-        obj = agent.object_id
+        obj = self.commanded_object(agent)
+        if obj is not None and obj != panel.object_id and obj in self._views:
+            self._panel_object(agent, obj)  # the group changed: back to its first object
         group_objs = set(agent.group.objects) if agent.group else set()
         for o, v in self._views.items():
             s = agent.latest.get(o)
@@ -323,7 +371,7 @@ class ConsoleApp:
                 for m in v.measured.meshes:
                     m.color = MONITOR if monitor else MEASURED
             v.measured.set_q(np.asarray(s.q))
-            q_pred = agent.predicted_now(now) if o == obj else None
+            q_pred = agent.predicted_now(now) if o == agent.object_id else None
             if q_pred is None and o in agent.pred and agent.pred[o].last_measurement is not None:
                 q_pred = agent.pred[o].state_at(max(now, s.t_m))[0]
             v.predicted.visible = q_pred is not None
@@ -355,6 +403,7 @@ class ConsoleApp:
         mono = time.monotonic()
         if mono >= self._next_panel:
             self._next_panel = mono + PANEL_PERIOD_S
+            panel.set_objects(agent._commanded())
             panel.show(self._panel_view(agent, now))
         if mono >= self._next_slow:
             self._next_slow = mono + SLOW_PERIOD_S
@@ -414,7 +463,7 @@ class ConsoleApp:
         )
 
     def _slow(self, agent: HumanAgent, now: float) -> None:
-        obj = agent.object_id
+        obj = self.commanded_object(agent)
         panel = self.panel
         assert panel is not None
         if obj is not None:
@@ -427,7 +476,7 @@ class ConsoleApp:
                 v.trail.set(v.predicted.ee_path(traj.q))
             else:
                 v.trail.set(None)
-            plan = self._plan
+            plan = self._plan if self._plan_obj == obj else None
             v.plan_trail.set(v.target.ee_path(plan.q) if plan is not None else None)
             sh = agent.shared.get(obj)
             if sh is not None and sh.t_e[-1] > now:
