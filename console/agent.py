@@ -52,6 +52,7 @@ from console.planning import (
     _command,
     forget_ticks,
     measurement_of,
+    predictor_pair,
     rejected_ticks,
     track_many,
 )
@@ -300,13 +301,9 @@ class ConsoleAgent:
             self._perm_serial = 0
         for obj in self.group.objects if self.group else ():
             if obj not in self.pred:
-                cfg = self.objects[obj]
-                self.pred[obj] = FastPredictor(cfg)
-                self.shadow[obj] = FastPredictor(cfg, check_limits=False)
-                if obj in self.latest:
-                    m = measurement_of(self.latest[obj])
-                    self.pred[obj].update(m)
-                    self.shadow[obj].update(m)
+                self.pred[obj], self.shadow[obj] = predictor_pair(
+                    self.objects[obj], self.latest.get(obj)
+                )
         return []
 
     def _request(self, now: float) -> list[Outgoing]:

@@ -11,7 +11,7 @@ from numba import njit
 
 from mmteleop.messages import Command, StateSample
 from robot_model.model import FloatArray
-from robot_model.plant import Measurement
+from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor import FastPredictor
 
 
@@ -116,3 +116,16 @@ def forget_ticks(predictors: Iterable[FastPredictor], ticks: Iterable[int]) -> N
         for k in ticks:
             p.remove_setpoint(("own", k))
             p.remove_setpoint(("fused", k))
+
+
+def predictor_pair(
+    config: PlantConfig, latest: StateSample | None
+) -> tuple[FastPredictor, FastPredictor]:
+    """A console's predictor of one object and its no-sharing shadow, anchored on
+    ``latest`` when a measured state is already known."""
+    main, shadow = FastPredictor(config), FastPredictor(config, check_limits=False)
+    if latest is not None:
+        m = measurement_of(latest)
+        main.update(m)
+        shadow.update(m)
+    return main, shadow

@@ -72,7 +72,7 @@ from typing import Any
 
 import numpy as np
 
-from console.planning import forget_ticks, measurement_of, rejected_ticks
+from console.planning import forget_ticks, measurement_of, predictor_pair, rejected_ticks
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.messages import (
     CommandSequence,
@@ -162,13 +162,9 @@ class _ConsoleReplay:
             p.clear_after(now)  # a new sub-task resets every permission
         for obj in self.group.objects if self.group else ():
             if obj not in self.pred:
-                cfg = self.plants[obj]
-                self.pred[obj] = FastPredictor(cfg)
-                self.shadow[obj] = FastPredictor(cfg, check_limits=False)
-                if obj in self.latest:
-                    m = measurement_of(self.latest[obj])
-                    self.pred[obj].update(m)
-                    self.shadow[obj].update(m)
+                self.pred[obj], self.shadow[obj] = predictor_pair(
+                    self.plants[obj], self.latest.get(obj)
+                )
 
     def on_sample(self, s: StateSample, record: bool = True) -> None:
         old = self.latest.get(s.object_id)
