@@ -2,7 +2,9 @@
 
 Prints figures and ratios measured in this run (targets on a 2-core machine):
 plant >= 100x real time; 20 s prediction <= 16 ms; ghost refresh at a 20 s loop
-delay <= 2 ms; fast predictor vs 1 kHz reference rollout <= 1e-3 deg.
+delay <= 2 ms; fast predictor vs 1 kHz reference rollout <= 1e-3 deg. The plant step
+is timed twice: the fused numba tick loop (the default) and the Pinocchio
+``rnea``/``aba`` fallback loop (``Plant(..., fused=False)``), with their ratio.
 
 Run: ``.venv/bin/python benchmarks/bench_robot_model.py``
 """
@@ -55,6 +57,9 @@ def main() -> None:
     n_steps = 20000
     step_s = best_of(lambda: plant.run(n_steps), 3) / n_steps
     rtf = cfg.dt / step_s
+    slow = Plant(cfg, fused=False)
+    slow.run(100)
+    slow_s = best_of(lambda: slow.run(n_steps), 3) / n_steps
 
     items = sweep(np.array(plant.q), 0.0, 20.0)
     m0 = Plant(cfg).measure()
@@ -110,7 +115,14 @@ def main() -> None:
             "plant step (1 kHz)",
             f"{step_s * 1e6:.2f} us",
             f"{step_s / aba_s:.2f}x aba",
-            f"real-time factor {rtf:.0f}x (target >= 100x) {'OK' if rtf >= 100 else 'MISS'}",
+            f"real-time factor {rtf:.0f}x (target >= 100x) {'OK' if rtf >= 100 else 'MISS'}"
+            f"{'' if plant.fused else ' [Pinocchio loop: model not supported by the kernel]'}",
+        ),
+        (
+            "plant step, Pinocchio loop",
+            f"{slow_s * 1e6:.2f} us",
+            f"{slow_s / aba_s:.2f}x aba",
+            f"fused kernel is {slow_s / step_s:.1f}x faster",
         ),
         (
             "prediction, 20 s horizon",

@@ -173,6 +173,9 @@ class ConsoleAgent:
         self.counts: Counter[str] = Counter()
         self.aux_late: Counter[str] = Counter()  # primary: late auxiliary setpoints by origin
         self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
+        # Keep arrivals only for samples taken on this grid [s] (None: every sample);
+        # a scorer that reads a coarser grid spares the predictions it would drop.
+        self.arrival_grid_s: float | None = None
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
         self._plans: dict[str, PlanState] = {}
         self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
@@ -384,12 +387,24 @@ class ConsoleAgent:
             self.delays.observe(s.object_id, self.id, s.t_m, now, now)
         if s.object_id in self.pred:
             p = self.pred[s.object_id]
-            if record and p.last_measurement is not None and s.t_m > p.last_measurement.t_m:
+            if (
+                record
+                and p.last_measurement is not None
+                and s.t_m > p.last_measurement.t_m
+                and self._on_arrival_grid(s.t_m)
+            ):
                 self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
             m = measurement_of(s)
             p.update(m)
             self._shadow_pending[s.object_id] = m  # the baseline is brought up to date lazily
         return []
+
+    def _on_arrival_grid(self, t_m: float) -> bool:
+        grid = self.arrival_grid_s
+        if grid is None:
+            return True
+        k = t_m / grid
+        return abs(k - round(k)) < 1e-6
 
     def _on_commands(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
         g = self.group

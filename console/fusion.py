@@ -201,6 +201,15 @@ def _check_weights(ids: list[str], weights: Mapping[str, float]) -> FloatArray:
 
 
 def _stack_stream(cid: str, stream: Mapping[int, npt.ArrayLike]) -> tuple[IntArray, FloatArray]:
+    if stream and all(type(k) is int for k in stream):
+        # Fast path (plain int ticks, equal-length finite vectors); anything else goes
+        # through the checks below, which name the offending entry.
+        try:
+            values = np.array(list(stream.values()), dtype=np.float64)
+        except ValueError:
+            values = np.empty((0, 0))
+        if values.ndim == 2 and values.shape[1] > 0 and np.isfinite(values).all():
+            return np.fromiter(stream, dtype=np.int64, count=len(stream)), values
     ticks = np.array([_check_tick(k, f"stream of {cid!r}") for k in stream], dtype=np.int64)
     rows: list[FloatArray] = []
     for k, c in stream.items():
@@ -284,7 +293,14 @@ def fuse(
     num = np.einsum("cn,cnj->nj", wp, values - ref[None])
     commands = ref + num / den[:, None]
 
-    contributors = tuple(tuple(ids[i] for i in np.flatnonzero(contrib[:, j])) for j in range(n))
+    patterns: dict[tuple[bool, ...], tuple[str, ...]] = {}
+    rows: list[tuple[str, ...]] = []
+    for col in map(tuple, contrib.T.tolist()):
+        ids_on = patterns.get(col)
+        if ids_on is None:
+            ids_on = patterns[col] = tuple(cid for cid, on in zip(ids, col, strict=True) if on)
+        rows.append(ids_on)
+    contributors = tuple(rows)
     return FusionResult(
         primary=primary_id,
         ticks=_readonly(all_ticks.astype(np.int64)),

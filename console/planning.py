@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -10,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from mmteleop.messages import Command, StateSample
-from robot_model.model import FloatArray
+from robot_model.model import FloatArray, _frozen
 from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor import FastPredictor
 
@@ -19,19 +20,37 @@ def _command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
     return Command(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
 
 
+# One state sample goes to every console of the group (and the node), the last one a
+# loop delay after the first: its conversion is kept for the latest samples (20 s of
+# 20 Hz samples of several arms), keyed by identity (the entry holds the sample, so
+# its id cannot be reused while cached).
+_CONVERTED: dict[int, tuple[StateSample, Measurement]] = {}
+_CONVERTED_MAX = 2048
+_CONVERTED_LOCK = threading.Lock()
+
+
 def measurement_of(s: StateSample) -> Measurement:
-    """The predictor's view of a state sample."""
+    """The predictor's view of a state sample (read-only arrays, shared between callers)."""
+    with _CONVERTED_LOCK:
+        hit = _CONVERTED.get(id(s))
+    if hit is not None and hit[0] is s:
+        return hit[1]
     n = len(s.q)
-    return Measurement(
+    m = Measurement(
         t_m=s.t_m,
-        q=np.asarray(s.q),
-        dq=np.asarray(s.dq),
-        q_ref=np.asarray(s.q_ref),
-        dq_ref=np.asarray(s.dq_ref),
-        q_goal=np.asarray(s.q_goal),
+        q=_frozen(s.q),
+        dq=_frozen(s.dq),
+        q_ref=_frozen(s.q_ref),
+        dq_ref=_frozen(s.dq_ref),
+        q_goal=_frozen(s.q_goal),
         t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
-        w=np.asarray(s.w) if s.w is not None else np.zeros(n),
+        w=_frozen(s.w if s.w is not None else np.zeros(n)),
     )
+    with _CONVERTED_LOCK:
+        if len(_CONVERTED) >= _CONVERTED_MAX:
+            del _CONVERTED[next(iter(_CONVERTED))]
+        _CONVERTED[id(s)] = (s, m)
+    return m
 
 
 SPEED_FRAC = 0.5  # planned setpoints move at most at this fraction of the velocity limits

@@ -30,8 +30,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 from mmteleop.errors import ConfigError, ProtocolError
 
@@ -87,9 +86,11 @@ class VirtualClock:
         return f"VirtualClock(now={self._now!r})"
 
 
-@dataclass(frozen=True)
-class ScheduledEvent(Generic[T]):
-    """One entry of an :class:`EventQueue`; also the handle used to cancel it."""
+class ScheduledEvent(NamedTuple, Generic[T]):
+    """One entry of an :class:`EventQueue`; also the handle used to cancel it.
+
+    Immutable (a named tuple: one is made for every event, so it must be cheap).
+    """
 
     time_s: float
     """When the event is due [s]."""
@@ -246,6 +247,10 @@ class Scheduler(Generic[T]):
         """Run the earliest event, if any, and return it (``None`` when empty)."""
         if self.queue.next_time() is None:
             return None
+        return self._run_next(handler)
+
+    def _run_next(self, handler: Handler[T]) -> ScheduledEvent[T]:
+        """Run the earliest event (the queue is known not to be empty)."""
         event = self.queue.pop()
         self.clock.advance_to(event.time_s)
         self._processed += 1
@@ -288,7 +293,7 @@ class Scheduler(Generic[T]):
                     f"run_until({t_end!r}) stopped after max_events={max_events} events at "
                     f"{self.clock.now!r} s with {len(self.queue)} still due or pending"
                 )
-            self.step(handler)
+            self._run_next(handler)
             ran += 1
         if math.isfinite(t_end):
             self.clock.advance_to(t_end)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Hashable
+from collections.abc import Hashable, Iterable
 from functools import cache
 
 import numpy as np
@@ -36,7 +36,7 @@ class Schedule:
         self._order += 1
         pos = len(self._keys)
         if pos and sv < self._sort[-1]:
-            pos = int(np.searchsorted(self._sort, sv))
+            pos = int(self._sort.searchsorted(sv))
         self.ticks = np.insert(self.ticks, pos, tick)
         self.goals = np.insert(self.goals, pos, q, axis=0)
         self._sort = np.insert(self._sort, pos, sv)
@@ -47,33 +47,50 @@ class Schedule:
     def extend(
         self, keys: list[Hashable], ticks: npt.NDArray[np.int64], goals: FloatArray
     ) -> int | None:
-        """Append several new setpoints at once; returns the earliest tick added."""
-        fresh = [i for i, k in enumerate(keys) if k not in self._where]
+        """Insert several new setpoints at once; returns the earliest tick added.
+
+        Keys already known (or repeated) are skipped. Appending in tick order is a
+        concatenation; otherwise the new rows are merged in with one ``insert`` per array.
+        """
+        fresh: list[int] = []
+        seen: set[Hashable] = set()
+        for i, k in enumerate(keys):
+            if k not in self._where and k not in seen:
+                seen.add(k)
+                fresh.append(i)
         if not fresh:
             return None
-        t = ticks[fresh]
-        if (len(self._keys) and t[0] < self.ticks[-1]) or np.any(np.diff(t) < 0):
-            first = None
-            for i in fresh:
-                tick = self.add(keys[i], int(ticks[i]), goals[i])
-                first = tick if first is None or (tick is not None and tick < first) else first
-            return first
+        t = np.asarray(ticks, dtype=np.int64)[fresh]
+        g = np.asarray(goals, dtype=np.float64)[fresh]
         sv = t * 2**31 + self._order + np.arange(len(fresh))
         self._order += len(fresh)
-        self.ticks = np.concatenate([self.ticks, t])
-        self.goals = np.concatenate([self.goals, goals[fresh]])
-        self._sort = np.concatenate([self._sort, sv])
-        for i, v in zip(fresh, sv.tolist(), strict=True):
-            self._keys.append(keys[i])
-            self._where[keys[i]] = v
-        return int(t[0])
+        new_keys = [keys[i] for i in fresh]
+        if (len(self._keys) and sv[0] < self._sort[-1]) or np.any(np.diff(sv) < 0):
+            order = np.argsort(sv, kind="stable")
+            sv, t, g = sv[order], t[order], g[order]
+            new_keys = [new_keys[i] for i in order.tolist()]
+            pos = self._sort.searchsorted(sv)
+            self.ticks = np.insert(self.ticks, pos, t)
+            self.goals = np.insert(self.goals, pos, g, axis=0)
+            self._sort = np.insert(self._sort, pos, sv)
+            # Back to front, so earlier positions still refer to the old list.
+            for p, key in zip(pos.tolist()[::-1], new_keys[::-1], strict=True):
+                self._keys.insert(p, key)
+        else:
+            self.ticks = np.concatenate([self.ticks, t])
+            self.goals = np.concatenate([self.goals, g])
+            self._sort = np.concatenate([self._sort, sv])
+            self._keys.extend(new_keys)
+        for key, v in zip(new_keys, sv.tolist(), strict=True):
+            self._where[key] = v
+        return int(t.min())
 
     def replace(self, old: Hashable, new: Hashable, tick: int, q: FloatArray) -> bool:
         """Swap setpoint ``old`` for ``new`` at the same tick in place (False if absent)."""
         sv = self._where.get(old)
         if sv is None or new in self._where or sv >> 31 != tick:
             return False
-        pos = int(np.searchsorted(self._sort, sv))
+        pos = int(self._sort.searchsorted(sv))
         del self._where[old]
         self._where[new] = sv
         self._keys[pos] = new
@@ -85,7 +102,7 @@ class Schedule:
         sv = self._where.pop(key, None)
         if sv is None:
             return None
-        pos = int(np.searchsorted(self._sort, sv))
+        pos = int(self._sort.searchsorted(sv))
         tick = int(self.ticks[pos])
         self.ticks = np.delete(self.ticks, pos)
         self.goals = np.delete(self.goals, pos, axis=0)
@@ -93,9 +110,24 @@ class Schedule:
         del self._keys[pos]
         return tick
 
-    def prune_before(self, tick: int) -> None:
-        """Forget setpoints that executed before ``tick`` (they can no longer matter)."""
-        cut = int(np.searchsorted(self.ticks, tick, side="left"))
+    def remove_many(self, keys: Iterable[Hashable]) -> list[int]:
+        """Forget several setpoints at once; returns the ticks of those that were known."""
+        svs = [self._where.pop(k) for k in dict.fromkeys(keys) if k in self._where]
+        if not svs:
+            return []
+        pos = self._sort.searchsorted(np.array(svs, dtype=np.int64))
+        gone = self.ticks[pos].tolist()
+        self.ticks = np.delete(self.ticks, pos)
+        self.goals = np.delete(self.goals, pos, axis=0)
+        self._sort = np.delete(self._sort, pos)
+        for p in sorted(pos.tolist(), reverse=True):
+            del self._keys[p]
+        return gone
+
+    def prune_before(self, tick: int) -> int:
+        """Forget setpoints that executed before ``tick`` (they can no longer matter);
+        returns how many were dropped (indices into the arrays shift by that much)."""
+        cut = int(self.ticks.searchsorted(tick, side="left"))
         if cut:
             for key in self._keys[:cut]:
                 del self._where[key]
@@ -105,13 +137,14 @@ class Schedule:
                 self.goals[cut:],
                 self._sort[cut:],
             )
+        return cut
 
     def keys_after(self, tick: int) -> list[Hashable]:
         return self._keys[self.first_after(tick) :]
 
     def first_after(self, tick: int) -> int:
         """Index of the first setpoint with execution tick > ``tick``."""
-        return int(np.searchsorted(self.ticks, tick, side="right"))
+        return int(self.ticks.searchsorted(tick, side="right"))
 
     def __len__(self) -> int:
         return len(self._keys)
@@ -193,4 +226,4 @@ class Segments:
 
     def index(self, k: int) -> int:
         """Row of the segment containing tick ``k``."""
-        return int(np.searchsorted(self.tick[: self.n], k, side="right")) - 1
+        return int(self.tick[: self.n].searchsorted(k, side="right")) - 1

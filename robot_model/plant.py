@@ -1,8 +1,13 @@
 """The simulated remote arm ("plant"): 1 kHz forward dynamics under its joint controller.
 
-The plant integrates the *true* dynamics (Pinocchio ABA on a perturbed model, true
-friction) with a fixed step, driven by the on-board controller of
-:mod:`robot_model.controller`, which only knows the *nominal* model. Measured states
+The plant integrates the *true* dynamics (articulated-body forward dynamics on a
+perturbed model, true friction) with a fixed step, driven by the on-board controller
+of :mod:`robot_model.controller`, which only knows the *nominal* model (its inverse
+dynamics by RNEA). For a serial chain of revolute joints -- every registry arm --
+the whole tick loop runs in one numba kernel on arrays copied from the Pinocchio
+models at construction (:mod:`robot_model.chain_kernels`; it matches Pinocchio's
+``rnea``/``aba`` to round-off). Any other model, or ``fused=False``, steps with
+Pinocchio's ``rnea``/``aba`` from a Python loop instead. Measured states
 carry seeded Gaussian sensor noise; the controller's own (digital) state -- reference,
 slope, active goal, ramp end -- is reported exactly, as a real arm reports its
 commanded position.
@@ -21,6 +26,7 @@ import pinocchio as pin
 
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
+from robot_model.chain_kernels import Chain, chain_arrays, run_ticks_kernel
 from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
 from robot_model.model import ArmModel, FloatArray, _frozen, load_arm
 
@@ -104,7 +110,11 @@ class ControllerState:
 
 
 class Plant:
-    """One simulated arm at the remote site."""
+    """One simulated arm at the remote site.
+
+    ``fused=False`` forces the Pinocchio loop even where the fused numba kernel
+    applies (for comparisons and benchmarks); :attr:`fused` says which one runs.
+    """
 
     def __init__(
         self,
@@ -113,6 +123,7 @@ class Plant:
         *,
         tick0: int = 0,
         true: Dynamics | None = None,
+        fused: bool = True,
     ) -> None:
         self.config = cfg = config or PlantConfig()
         self.arm: ArmModel = load_arm(cfg.arm)
@@ -120,6 +131,12 @@ class Plant:
         self.true = true or true_dynamics(self.arm, cfg.mismatch, cfg.seed, gravity=cfg.gravity)
         self._nom_data = self.nominal.model.createData()
         self._true_data = self.true.model.createData()
+        self._chains: tuple[Chain, Chain] | None = None
+        if fused:
+            try:
+                self._chains = (chain_arrays(self.nominal.model), chain_arrays(self.true.model))
+            except ValueError:
+                self._chains = None  # not a serial revolute chain: the Pinocchio loop runs
         self._rng = np.random.default_rng([cfg.seed, 1])
         n = self.arm.nq
         lim = self.arm.limits
@@ -148,6 +165,11 @@ class Plant:
     @property
     def dt(self) -> float:
         return self.config.dt
+
+    @property
+    def fused(self) -> bool:
+        """Whether the tick loop runs in the fused numba kernel (else Pinocchio's)."""
+        return self._chains is not None
 
     @property
     def t(self) -> float:
@@ -249,8 +271,24 @@ class Plant:
         ctl.set_reference_kernel(x, self._p, x[ctl.XGOAL].copy(), np.zeros(self.arm.nq))
 
     def _run_raw(self, n: int, stop_when_stable: bool) -> bool:
-        # The hot loop: two Pinocchio calls and two numba kernels per tick.
+        # The hot loop: nominal RNEA + torque_kernel, true ABA + integrate_kernel per tick.
         x, p, dt = self._x, self._p, self.dt
+        if self._chains is not None:
+            nom_c, true_c = self._chains
+            done, stable = run_ticks_kernel(
+                nom_c.table,
+                nom_c.gravity,
+                true_c.table,
+                true_c.gravity,
+                x,
+                p,
+                dt,
+                n,
+                stop_when_stable,
+            )
+            self.tick += done
+            return bool(stable)
+        # Fallback: two Pinocchio calls and the same two numba kernels per tick.
         q, v, a, tau = x[ctl.XQ], x[ctl.XV], x[ctl.XA], x[ctl.XTAU]
         nom, nd = self.nominal.model, self._nom_data
         tru, td = self.true.model, self._true_data

@@ -37,6 +37,7 @@ infeasible segment falls back to :class:`ReferencePredictor` and says so
 
 from __future__ import annotations
 
+import math
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
 
@@ -47,11 +48,15 @@ import pinocchio as pin
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
 from robot_model._predictor_data import Schedule, Segments, powers_for
+from robot_model.chain_kernels import Chain, chain_arrays, rnea_many_kernel
 from robot_model.dynamics import nominal_dynamics
 from robot_model.executor import Executor
 from robot_model.model import FloatArray, _frozen, load_arm
 from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
 from robot_model.predictor_kernels import _anchor_kernel, _eval_kernel, _extend_kernel
+
+PRUNE_AT = 256  # a schedule this long drops the setpoints before the measurement (once
+# at least half that many can go, so the copy is rare)
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,10 @@ class FastPredictor:
         self.check_limits = check_limits
         self.nominal = nominal_dynamics(self.arm, gravity=config.gravity)
         self._data = self.nominal.model.createData()
+        try:  # batch RNEA of the feasibility check in numba where the arm allows it
+            self._chain: Chain | None = chain_arrays(self.nominal.model)
+        except ValueError:
+            self._chain = None
         self._pow = powers_for(config.gains, config.dt)
         self._gains = config.gains
         self._vmax = np.array(self.arm.limits.velocity)
@@ -130,18 +139,44 @@ class FastPredictor:
     def replace_setpoints(
         self, rows: Iterable[tuple[Hashable, Hashable, float, npt.ArrayLike]]
     ) -> None:
-        """Several :meth:`replace_setpoint` at once (one invalidation)."""
+        """Several :meth:`replace_setpoint` at once (one invalidation).
+
+        Rows whose ``old`` setpoint is not known (or sits at another tick) become a
+        removal of ``old`` plus an insertion of ``new``, done together at the end.
+        """
+        batch = list(rows)
+        if not batch:
+            return
+        try:
+            qs = np.array([r[3] for r in batch], dtype=np.float64)
+        except ValueError:
+            qs = np.empty(0)  # ragged: checked one by one below
+        if qs.shape != (len(batch), self.arm.nq) or not np.isfinite(qs).all():
+            for r in batch:
+                self.arm.check_q(r[3], "setpoint")  # raises, naming the bad vector
         first: int | None = None
-        for old, new, t_e, q in rows:
-            qa = np.asarray(q, dtype=np.float64)
-            if qa.shape != (self.arm.nq,) or not np.isfinite(qa).all():
-                self.arm.check_q(qa, "setpoint")
-            tick = int(np.ceil(t_e / self.dt - 1e-9))
-            if not self.schedule.replace(old, new, tick, qa):
-                self.schedule.remove(old)
-                if self.schedule.add(new, tick, _frozen(qa)) is None:
-                    continue
-            first = tick if first is None else min(first, tick)
+        gone: list[Hashable] = []
+        keys: list[Hashable] = []
+        ticks: list[int] = []
+        goals: list[FloatArray] = []
+        dt = self.dt
+        for (old, new, t_e, _), qa in zip(batch, qs, strict=True):
+            tick = math.ceil(t_e / dt - 1e-9)
+            if self.schedule.replace(old, new, tick, qa):
+                first = tick if first is None else min(first, tick)
+            else:
+                gone.append(old)
+                keys.append(new)
+                ticks.append(tick)
+                goals.append(qa)
+        if keys:
+            changed = self.schedule.remove_many(gone)
+            added = self.schedule.extend(keys, np.array(ticks, dtype=np.int64), np.array(goals))
+            if added is not None:
+                changed.append(added)
+            if changed:
+                low = min(changed)
+                first = low if first is None else min(first, low)
         if first is not None:
             self._invalidate(first)
 
@@ -207,6 +242,11 @@ class FastPredictor:
                 self._dev_tick = k
                 if i > 256:  # older segments can never be asked for again
                     seg.drop_before(i)
+                sched = self.schedule
+                if sched.ticks.shape[0] > PRUNE_AT and sched.ticks[PRUNE_AT // 2] < k - 1:
+                    # Setpoints folded into segments before the measurement can never
+                    # matter again (as in _rebuild); the next one's index shifts.
+                    self._next_sp -= self.schedule.prune_before(k - 1)
                 return
         self._rebuild(m)
 
@@ -223,7 +263,8 @@ class FastPredictor:
             )
         self._extend(k)
         seg = self._seg
-        q, dq = np.empty(self.arm.nq), np.empty(self.arm.nq)
+        out = np.empty((2, self.arm.nq))
+        q, dq = out[0], out[1]
         _eval_kernel(
             seg.tick,
             seg.z,
@@ -327,11 +368,13 @@ class FastPredictor:
         seg = self._seg
         last = seg.n - 1
         sched = self.schedule
-        nxt = int(sched.ticks[self._next_sp]) if self._next_sp < len(sched) else None
-        due = [t for t in (nxt, seg.ramp_end[last] if seg.ramping[last] else None) if t is not None]
-        if not due or min(due) > k_target:
-            return  # no event before k_target: the last segment already covers it
         ticks, goals = sched.ticks, sched.goals
+        sp = self._next_sp
+        if not (
+            (sp < ticks.shape[0] and ticks[sp] <= k_target)
+            or (seg.ramping[last] and seg.ramp_end[last] <= k_target)
+        ):
+            return  # no event before k_target: the last segment already covers it
         while True:
             n0 = seg.n
             seg.n, self._next_sp = _extend_kernel(
@@ -372,9 +415,18 @@ class FastPredictor:
         q = seg.r[todo] + z[:, 0]
         v = seg.s[todo] + z[:, 1]
         a = -g.kp * z[:, 0] - g.kd * z[:, 1] + g.ki * z[:, 2]
-        tau = np.empty_like(q)
-        for i in range(todo.size):
-            tau[i] = pin.rnea(nom.model, self._data, q[i], v[i], a[i])
+        if self._chain is not None:
+            tau = rnea_many_kernel(
+                self._chain.table,
+                self._chain.gravity,
+                np.ascontiguousarray(q),
+                np.ascontiguousarray(v),
+                np.ascontiguousarray(a),
+            )
+        else:
+            tau = np.empty_like(q)
+            for i in range(todo.size):
+                tau[i] = pin.rnea(nom.model, self._data, q[i], v[i], a[i])
         tau += nom.viscous * v + nom.coulomb * np.tanh(v / ctl.COULOMB_EPS)
         ok = (np.abs(tau) <= lim.effort).all(axis=1)
         ok &= ((q >= lim.lower) & (q <= lim.upper)).all(axis=1)

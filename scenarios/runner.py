@@ -21,7 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -41,20 +41,18 @@ from server.remote import RemoteSite
 _EPS = 1e-9
 
 
-@dataclass(frozen=True)
-class _Deliver:
+# Event payloads: named tuples, since one is made for every message and timer.
+class _Deliver(NamedTuple):
     dst: str
     src: str
     msg: BaseMessage
 
 
-@dataclass(frozen=True)
-class _Timer:
+class _Timer(NamedTuple):
     party: str
 
 
-@dataclass(frozen=True)
-class _Record:
+class _Record(NamedTuple):
     pass
 
 
@@ -165,18 +163,21 @@ class VirtualRun:
         self._truth_hist: dict[str, dict[int, np.ndarray]] = {g: {} for g in self.remotes}
         # Paper-style error: prediction for t_m held when the measurement of t_m arrived.
         self.arrival_err: dict[str, list[tuple[float, float, float]]] = {c: [] for c in console_ids}
+        for agent in self.consoles.values():
+            agent.arrival_grid_s = self._sample_dt  # only these arrivals are scored (_record)
 
     # -- plumbing ---------------------------------------------------------------------
     def _send(self, src: str, outs: list[tuple[str, BaseMessage]], now: float) -> None:
+        stats, parties, link = self.stats, self.parties, self.links.link
         for dst, msg in outs:
-            if dst not in self.parties:
+            if dst not in parties:
                 continue
-            times = self.links.transmit(src, dst, now)
-            self.stats.messages += 1
+            times = link(src, dst).transmit(now)
+            stats.messages += 1
             kind = getattr(msg, "kind", type(msg).__name__)
-            self.stats.by_kind[kind] = self.stats.by_kind.get(kind, 0) + 1
+            stats.by_kind[kind] = stats.by_kind.get(kind, 0) + 1
             if not times:
-                self.stats.lost += 1
+                stats.lost += 1
             for t in times:
                 self.sched.schedule(max(t, now), _Deliver(dst, src, msg))
 

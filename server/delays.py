@@ -294,6 +294,7 @@ class DelayMatrix:
         self._mean_samples = mean_samples
         self._tolerance_s = float(negative_tolerance_s)
         self._pairs: dict[tuple[str, str], _Pair] = {}
+        self._kinds: dict[tuple[str, str], DelayKind] = {}  # memo of kind()
         self._now: float | None = None
 
     def _role(self, party: str) -> str:
@@ -312,6 +313,9 @@ class DelayMatrix:
         Raises:
             ProtocolError: unknown party, a party to itself, or object -> object.
         """
+        known = self._kinds.get((src, dst))
+        if known is not None:
+            return known
         roles = (self._role(src), self._role(dst))
         if src == dst:
             raise ProtocolError(f"no delay from {src!r} to itself")
@@ -326,6 +330,7 @@ class DelayMatrix:
         }
         if roles not in table:
             raise ProtocolError(f"no delay is kept from {roles[0]} {src!r} to {roles[1]} {dst!r}")
+        self._kinds[(src, dst)] = table[roles]
         return table[roles]
 
     def _tick(self, now: float) -> float:
@@ -411,8 +416,16 @@ class DelayMatrix:
 
     def get(self, src: str, dst: str, now: float | None = None) -> float | None:
         """The delay estimate [s] of ``src -> dst`` at ``now``, ``None`` if never measured."""
-        stat = self.stat(src, dst, now)
-        return None if stat is None else stat.estimate_s
+        self.kind(src, dst)
+        pair = self._pairs.get((src, dst))
+        if pair is None:
+            return None
+        if now is not None:
+            self._tick(now)
+        estimate = pair.estimator.estimate(self._now)
+        if estimate is None:  # cannot happen once a sample is in
+            raise ProtocolError(f"estimator of {src}->{dst} lost its estimate")
+        return estimate
 
     def require(self, src: str, dst: str, now: float | None = None) -> float:
         """Like :meth:`get`, but an unmeasured pair raises :class:`ProtocolError`."""

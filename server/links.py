@@ -209,7 +209,7 @@ class Link:
         self._delay_rng = np.random.default_rng(delay_ss)
         self._dup_delay_rng = np.random.default_rng(dup_delay_ss)
         self._walk_rng = np.random.default_rng(walk_ss)
-        lo, hi = spec.bounds_s
+        self._lo, self._hi = lo, hi = spec.bounds_s
         self._walk: list[float] = [min(max(spec.base_s, lo), hi)]
         self.sent = 0
         self.lost = 0
@@ -229,8 +229,7 @@ class Link:
         if spec.dist is DelayDist.NONE:
             return spec.base_s
         if spec.dist is DelayDist.UNIFORM:
-            lo, hi = spec.bounds_s
-            return float(rng.uniform(lo, hi))
+            return float(rng.uniform(self._lo, self._hi))
         if spec.dist is DelayDist.GAUSSIAN:
             while True:  # acceptance >= 1/2 since base_s >= 0
                 d = float(rng.normal(spec.base_s, spec.fluct_s))
@@ -239,7 +238,9 @@ class Link:
         return self._walk_at(t_s)
 
     def _walk_value(self, k: int) -> float:
-        lo, hi = self.spec.bounds_s
+        if k < len(self._walk):
+            return self._walk[k]
+        lo, hi = self._lo, self._hi
         step = self.spec.walk_step_s
         while len(self._walk) <= k:
             v = self._walk[-1]
@@ -261,8 +262,7 @@ class Link:
         if frac == 0.0:
             return a
         b = self._walk_value(k + 1)
-        lo, hi = self.spec.bounds_s
-        return min(max(a + (b - a) * frac, lo), hi)
+        return min(max(a + (b - a) * frac, self._lo), self._hi)
 
     def delay_at(self, t_send_s: float) -> float:
         """One draw of the delay [s] a message sent at ``t_send_s`` [s] would see.
@@ -278,8 +278,11 @@ class Link:
         """
         t_send_s = self._check_time(t_send_s)
         self.sent += 1
-        lost = self._loss_rng.random() < self.spec.loss
-        dup = self._dup_rng.random() < self.spec.duplicate
+        # Each effect has its own generator, so skipping the draw of an effect that
+        # cannot happen (probability 0) leaves every other stream unchanged.
+        spec = self.spec
+        lost = spec.loss > 0.0 and self._loss_rng.random() < spec.loss
+        dup = spec.duplicate > 0.0 and self._dup_rng.random() < spec.duplicate
         first = t_send_s + self._draw(self._delay_rng, t_send_s)
         if lost:
             self.lost += 1
