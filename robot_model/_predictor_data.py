@@ -52,20 +52,28 @@ class Schedule:
         Keys already known (or repeated) are skipped. Appending in tick order is a
         concatenation; otherwise the new rows are merged in with one ``insert`` per array.
         """
-        fresh: list[int] = []
-        seen: set[Hashable] = set()
-        for i, k in enumerate(keys):
-            if k not in self._where and k not in seen:
-                seen.add(k)
-                fresh.append(i)
-        if not fresh:
+        where = self._where
+        t = np.asarray(ticks, dtype=np.int64)
+        g = np.asarray(goals, dtype=np.float64)
+        if any(k in where for k in keys) or len(set(keys)) != len(keys):
+            fresh: list[int] = []
+            seen: set[Hashable] = set()
+            for i, k in enumerate(keys):
+                if k not in where and k not in seen:
+                    seen.add(k)
+                    fresh.append(i)
+            if not fresh:
+                return None
+            t, g = t[fresh], g[fresh]
+            new_keys = [keys[i] for i in fresh]
+        elif not keys:
             return None
-        t = np.asarray(ticks, dtype=np.int64)[fresh]
-        g = np.asarray(goals, dtype=np.float64)[fresh]
-        sv = t * 2**31 + self._order + np.arange(len(fresh))
-        self._order += len(fresh)
-        new_keys = [keys[i] for i in fresh]
-        if (len(self._keys) and sv[0] < self._sort[-1]) or np.any(np.diff(sv) < 0):
+        else:
+            new_keys = list(keys)
+        n = len(new_keys)
+        sv = t * 2**31 + (self._order + np.arange(n))
+        self._order += n
+        if (self._keys and sv[0] < self._sort[-1]) or (n > 1 and (sv[1:] < sv[:-1]).any()):
             order = np.argsort(sv, kind="stable")
             sv, t, g = sv[order], t[order], g[order]
             new_keys = [new_keys[i] for i in order.tolist()]
@@ -81,8 +89,7 @@ class Schedule:
             self.goals = np.concatenate([self.goals, g])
             self._sort = np.concatenate([self._sort, sv])
             self._keys.extend(new_keys)
-        for key, v in zip(new_keys, sv.tolist(), strict=True):
-            self._where[key] = v
+        where.update(zip(new_keys, sv.tolist(), strict=True))
         return int(t.min())
 
     def replace(self, old: Hashable, new: Hashable, tick: int, q: FloatArray) -> bool:

@@ -101,7 +101,7 @@ def ramp_ticks(
     r: FloatArray, goal: FloatArray, vmax: FloatArray, period_ticks: int, dt: float
 ) -> int:
     """Ticks a ramp from ``r`` to ``goal`` takes: the period, stretched to respect ``vmax``."""
-    need = float(np.max(np.abs(goal - r) / vmax)) / dt
+    need = float((np.abs(goal - r) / vmax).max()) / dt
     return max(period_ticks, math.ceil(need - 1e-9))
 
 

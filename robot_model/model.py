@@ -86,7 +86,7 @@ class ArmModel:
         arr = np.asarray(q, dtype=np.float64)
         if arr.shape != (self.nq,):
             raise ConfigError(f"{what} must have {self.nq} joint values, got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ConfigError(f"{what} has non-finite values: {arr.tolist()}")
         return arr
 

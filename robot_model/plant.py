@@ -30,6 +30,9 @@ from robot_model.chain_kernels import Chain, chain_arrays, run_ticks_kernel
 from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
 from robot_model.model import ArmModel, FloatArray, _frozen, load_arm
 
+# Rows of the controller state a measurement reports, in Measurement's order.
+_MEASURED_ROWS = np.array([ctl.XQ, ctl.XV, ctl.XR, ctl.XS, ctl.XGOAL, ctl.XW])
+
 
 @dataclass(frozen=True)
 class PlantConfig:
@@ -307,15 +310,24 @@ class Plant:
         """A measured state sample at the current time."""
         cfg, x = self.config, self._x
         n = self.arm.nq
-        q = x[ctl.XQ] + (self._rng.normal(0.0, cfg.noise_q, n) if cfg.noise_q else 0.0)
-        dq = x[ctl.XV] + (self._rng.normal(0.0, cfg.noise_dq, n) if cfg.noise_dq else 0.0)
+        # One copy of the rows a sample reports; the returned arrays are read-only views.
+        rows = x[_MEASURED_ROWS]
+        if cfg.noise_q and cfg.noise_dq:
+            # One draw of 2n normals is the same stream as a draw of n for q, then n for dq.
+            scale = np.array([[cfg.noise_q], [cfg.noise_dq]])
+            rows[:2] += self._rng.standard_normal((2, n)) * scale
+        elif cfg.noise_q:
+            rows[0] += self._rng.normal(0.0, cfg.noise_q, n)
+        elif cfg.noise_dq:
+            rows[1] += self._rng.normal(0.0, cfg.noise_dq, n)
+        rows.setflags(write=False)
         return Measurement(
             t_m=self.t,
-            q=_frozen(q),
-            dq=_frozen(dq),
-            q_ref=_frozen(x[ctl.XR]),
-            dq_ref=_frozen(x[ctl.XS]),
-            q_goal=_frozen(x[ctl.XGOAL]),
+            q=rows[0],
+            dq=rows[1],
+            q_ref=rows[2],
+            dq_ref=rows[3],
+            q_goal=rows[4],
             t_ramp_end=self.ramp_end_tick * self.dt,
-            w=_frozen(x[ctl.XW]),
+            w=rows[5],
         )
