@@ -84,7 +84,7 @@ from mmteleop.messages import (
     StateSample,
 )
 from robot_model.model import FloatArray
-from robot_model.plant import Measurement, PlantConfig
+from robot_model.plant import PlantConfig
 from robot_model.predictor import FastPredictor
 from server.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
 from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
@@ -199,7 +199,6 @@ class ConsoleAgent:
         self._next_roles = 0.0
         self._next_share = 0.0
         self._next_passive: dict[str, float] = {}
-        self._shadow_pending: dict[str, Measurement] = {}
 
     # -- queries for the runtime, the metrics and the viewer ----------------------
     @property
@@ -223,8 +222,6 @@ class ConsoleAgent:
         """Predicted-now joint angles of the group's object (None before any sample)."""
         obj = self.object_id
         table = self.shadow if shadow else self.pred
-        if shadow and obj in self._shadow_pending:
-            self.shadow[obj].update(self._shadow_pending.pop(obj))
         if obj is None or obj not in table or table[obj].last_measurement is None:
             return None
         if t < table[obj].last_measurement.t_m:  # type: ignore[union-attr]
@@ -396,7 +393,7 @@ class ConsoleAgent:
                 self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
             m = measurement_of(s)
             p.update(m)
-            self._shadow_pending[s.object_id] = m  # the baseline is brought up to date lazily
+            self.shadow[s.object_id].update(m)  # both anchor lazily, when next asked
         return []
 
     def _on_arrival_grid(self, t_m: float) -> bool:
@@ -812,8 +809,7 @@ class ConsoleAgent:
         fq, fv = track_many(self._fq, fv0, np.asarray(result.commands), vlim, period)
         self._fq, self._fv = fq[-1], fv[-1]
         sid = f"{self.id}-F{self._fused_no}"
-        for i, k in enumerate(ticks):
-            who = result.fused_from(k)
+        for i, (k, who) in enumerate(zip(ticks, result.contributors, strict=True)):
             if len(who) > 1:
                 self.counts["fused"] += 1
             contributors.update(who)

@@ -193,6 +193,9 @@ def _check_weights(ids: list[str], weights: Mapping[str, float]) -> FloatArray:
     out = np.empty(len(ids))
     for i, cid in enumerate(ids):
         w = weights[cid]
+        if type(w) is float and 0.0 <= w < math.inf:  # the common case, checked cheaply
+            out[i] = w
+            continue
         ok = isinstance(w, numbers.Real) and not isinstance(w, bool)
         if not (ok and math.isfinite(float(w)) and float(w) >= 0.0):
             raise ConfigError(f"weight of console {cid!r} must be a finite number >= 0, got {w!r}")

@@ -105,6 +105,34 @@ class Schedule:
         self.goals[pos] = q
         return True
 
+    def replace_many(
+        self,
+        olds: list[Hashable],
+        news: list[Hashable],
+        ticks: list[int],
+        goals: FloatArray,
+    ) -> list[int]:
+        """:meth:`replace` row by row, with one array update; returns the rows replaced."""
+        where = self._where
+        done: list[int] = []
+        svs: list[int] = []
+        for i, (old, new, tick) in enumerate(zip(olds, news, ticks, strict=True)):
+            sv = where.get(old)
+            if sv is None or new in where or sv >> 31 != tick:
+                continue
+            del where[old]
+            where[new] = sv
+            done.append(i)
+            svs.append(sv)
+        if done:
+            pos = self._sort.searchsorted(np.array(svs, dtype=np.int64))
+            for p, i in zip(pos.tolist(), done, strict=True):
+                self._keys[p] = news[i]
+            if not self.goals.flags.writeable:
+                self.goals = self.goals.copy()
+            self.goals[pos] = goals[done]
+        return done
+
     def remove(self, key: Hashable) -> int | None:
         sv = self._where.pop(key, None)
         if sv is None:

@@ -149,7 +149,8 @@ class Executor:
                 (), (Rejection(seq_id, None, RejectReason.MALFORMED, "empty sequence"),)
             )
         qs: list[FloatArray] = []
-        if self._all_valid(items):
+        valid = self._all_valid(items)
+        if valid:
             qs = list(np.array([q for _, q in items], dtype=np.float64))
         else:  # find and name the first problem
             for k, (t_e, q) in enumerate(items):
@@ -159,7 +160,8 @@ class Executor:
                     return SubmitResult((), (bad,))
                 qs.append(np.asarray(q, dtype=np.float64))
         t_es = [float(t) for t, _ in items]
-        for k in range(1, len(items)):
+        # _all_valid already checked increasing t_e and every step's speed.
+        for k in range(1, 1 if valid else len(items)):
             if not t_es[k] > t_es[k - 1]:
                 idx = first_index + k
                 detail = f"t_e must increase: index {idx} has t_e={t_es[k]} after {t_es[k - 1]}"
@@ -282,7 +284,8 @@ class Executor:
         latest) at the end of its ramp or now, whichever is later.
         """
         best: Setpoint | None = None
-        for *_, sp in self._heap:
+        for item in self._heap:
+            sp = item[4]
             if sp.t_e < t_e and (best is None or sp.t_e > best.t_e):
                 best = sp
         if best is not None:

@@ -37,7 +37,6 @@ infeasible segment falls back to :class:`ReferencePredictor` and says so
 
 from __future__ import annotations
 
-import math
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
 
@@ -97,8 +96,9 @@ class FastPredictor:
         self._next_sp = 0
         self._dev_tick = 0
         self._dev: FloatArray = np.zeros((3, self.arm.nq))
-        self._last: Measurement | None = None
-        self.rebuilds = 0  # base rebuilds from a measurement (diagnostics)
+        self._last: Measurement | None = None  # the measurement anchored on
+        self._pending: Measurement | None = None  # a newer one, anchored when next needed
+        self._rebuilds = 0
         self.fallbacks = 0  # predictions that needed the reference rollout
 
     # -- inputs --------------------------------------------------------------
@@ -107,10 +107,18 @@ class FastPredictor:
 
     @property
     def last_measurement(self) -> Measurement | None:
-        return self._last
+        """The newest measurement given to :meth:`update`."""
+        return self._pending if self._pending is not None else self._last
+
+    @property
+    def rebuilds(self) -> int:
+        """Base rebuilds from a measurement so far (diagnostics)."""
+        self._flush()
+        return self._rebuilds
 
     def add_setpoint(self, key: Hashable, t_e: float, q: npt.ArrayLike) -> None:
         """A setpoint that will execute at ``t_e`` (duplicates by key are ignored)."""
+        self._flush()
         qa = self.arm.check_q(q, "setpoint")
         tick = int(np.ceil(t_e / self.dt - 1e-9))
         if self.schedule.add(key, tick, _frozen(qa)) is not None:
@@ -127,6 +135,7 @@ class FastPredictor:
         self, keys: list[Hashable], t_e: npt.ArrayLike, goals: npt.ArrayLike
     ) -> None:
         """Setpoints as arrays: ``keys`` (n), ``t_e`` (n,) [s], ``goals`` (n, nq) [rad]."""
+        self._flush()
         goals = np.asarray(goals, dtype=np.float64)
         if goals.ndim != 2 or goals.shape[1] != self.arm.nq or not np.isfinite(goals).all():
             for q in goals if goals.ndim == 2 else [goals]:
@@ -144,6 +153,7 @@ class FastPredictor:
         Rows whose ``old`` setpoint is not known (or sits at another tick) become a
         removal of ``old`` plus an insertion of ``new``, done together at the end.
         """
+        self._flush()
         batch = list(rows)
         if not batch:
             return
@@ -154,21 +164,17 @@ class FastPredictor:
         if qs.shape != (len(batch), self.arm.nq) or not np.isfinite(qs).all():
             for r in batch:
                 self.arm.check_q(r[3], "setpoint")  # raises, naming the bad vector
-        first: int | None = None
-        gone: list[Hashable] = []
-        keys: list[Hashable] = []
-        ticks: list[int] = []
-        goals: list[FloatArray] = []
-        dt = self.dt
-        for (old, new, t_e, _), qa in zip(batch, qs, strict=True):
-            tick = math.ceil(t_e / dt - 1e-9)
-            if self.schedule.replace(old, new, tick, qa):
-                first = tick if first is None else min(first, tick)
-            else:
-                gone.append(old)
-                keys.append(new)
-                ticks.append(tick)
-                goals.append(qa)
+        olds = [r[0] for r in batch]
+        news = [r[1] for r in batch]
+        tick_arr = np.ceil(np.array([r[2] for r in batch], dtype=np.float64) / self.dt - 1e-9)
+        ticks_all = tick_arr.astype(np.int64).tolist()
+        done = self.schedule.replace_many(olds, news, ticks_all, qs)
+        first: int | None = min(ticks_all[i] for i in done) if done else None
+        left = sorted(set(range(len(batch))) - set(done))
+        gone = [olds[i] for i in left]
+        keys = [news[i] for i in left]
+        ticks = [ticks_all[i] for i in left]
+        goals = [qs[i] for i in left]
         if keys:
             changed = self.schedule.remove_many(gone)
             added = self.schedule.extend(keys, np.array(ticks, dtype=np.int64), np.array(goals))
@@ -182,6 +188,7 @@ class FastPredictor:
 
     def replace_setpoint(self, old: Hashable, new: Hashable, t_e: float, q: npt.ArrayLike) -> None:
         """Replace setpoint ``old`` by ``new`` (e.g. own guess -> fused command), same tick."""
+        self._flush()
         qa = self.arm.check_q(q, "setpoint")
         tick = int(np.ceil(t_e / self.dt - 1e-9))
         if self.schedule.replace(old, new, tick, qa):
@@ -192,6 +199,7 @@ class FastPredictor:
 
     def clear_after(self, t: float) -> int:
         """Forget every setpoint due after ``t`` (a permission ended); returns how many."""
+        self._flush()
         tick = int(np.ceil(t / self.dt - 1e-9))
         gone = self.schedule.keys_after(tick)
         for key in gone:
@@ -202,12 +210,30 @@ class FastPredictor:
 
     def remove_setpoint(self, key: Hashable) -> None:
         """Forget a setpoint (rejected, or replaced by a fused one)."""
+        self._flush()
         tick = self.schedule.remove(key)
         if tick is not None:
             self._invalidate(tick)
 
     def update(self, m: Measurement) -> None:
-        """Anchor on a new measured state (older-than-latest samples are ignored)."""
+        """Anchor on a new measured state (older-than-latest samples are ignored).
+
+        Lazily: the newest measurement is anchored on when the predictor is next asked
+        or changed. What it predicts depends only on the newest measurement and the
+        known setpoints, so a run of samples between two questions costs one anchoring.
+        """
+        newest = self.last_measurement
+        if newest is not None and m.t_m <= newest.t_m:
+            return
+        self._pending = m
+
+    def _flush(self) -> None:
+        m = self._pending
+        if m is not None:
+            self._pending = None
+            self._anchor(m)
+
+    def _anchor(self, m: Measurement) -> None:
         if self._last is not None and m.t_m <= self._last.t_m:
             return
         self._last = m
@@ -253,6 +279,7 @@ class FastPredictor:
     # -- outputs -------------------------------------------------------------
     def state_at(self, t: float) -> tuple[FloatArray, FloatArray]:
         """Predicted ``(q, dq)`` at time ``t`` (>= the last measurement); linear shortcut."""
+        self._flush()
         if self._last is None:
             raise ConfigError("no measured state yet: call update() first")
         k = round(t / self.dt)
@@ -289,6 +316,7 @@ class FastPredictor:
         linear shortcut is approximate (``Prediction.linear`` False); with
         ``fallback`` the 1 kHz reference rollout is used instead.
         """
+        self._flush()
         if self._last is None:
             raise ConfigError("no measured state yet: call update() first")
         ts = np.atleast_1d(np.asarray(times, dtype=np.float64))
@@ -350,7 +378,7 @@ class FastPredictor:
         self._next_sp = self.schedule.first_after(k)
         self._dev = np.zeros((3, self.arm.nq))
         self._dev_tick = k
-        self.rebuilds += 1
+        self._rebuilds += 1
 
     def _invalidate(self, tick: int) -> None:
         seg = self._seg

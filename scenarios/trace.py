@@ -115,7 +115,7 @@ def _vector(value: object, name: str) -> FloatArray | None:
         raise ConfigError(f"{name} must be a joint vector of numbers, got {value!r}") from exc
     if arr.ndim != 1 or arr.size == 0:
         raise ConfigError(f"{name} must be a non-empty 1-D joint vector, got shape {arr.shape}")
-    if not np.isfinite(arr).all():  # the method: np.all's wrapper costs more than the check
+    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():  # sum: the cheap test
         raise ConfigError(f"{name} must be finite, got {arr!r}")
     return _readonly(arr)
 

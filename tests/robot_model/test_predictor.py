@@ -98,6 +98,7 @@ def test_consistent_measurement_updates_without_rebuild(exact_cfg: PlantConfig) 
     for t in np.arange(0.05, 8.0, 0.05):
         ex.advance_to(float(t))
         fp.update(plant.measure())
+        fp.state_at(float(t))  # anchor on each one (updates are lazy)
     assert fp.rebuilds == rebuilds
     fresh = FastPredictor(cfg)
     fresh.update(fp.last_measurement)  # type: ignore[arg-type]
@@ -181,3 +182,30 @@ def test_predictor_needs_a_measurement(exact_cfg: PlantConfig) -> None:
     """Asking for a prediction before any measured state is a clear error."""
     with pytest.raises(ConfigError, match="no measured state yet"):
         FastPredictor(exact_cfg).state_at(0.0)
+
+
+def test_updates_are_lazy_and_only_the_newest_counts() -> None:
+    """Samples between two questions are anchored once, on the newest: the answer is
+    the one of a predictor that anchored on every sample."""
+    cfg = PlantConfig()
+    plant = Plant(cfg)
+    ex = Executor(plant)
+    items = sweep(np.array(plant.q), 0.2, 10.0)
+    ex.submit("s", "c1", items, now=0.0)
+    res = ex.submit("x", "c2", [(3.025, items[59][1] + 0.002)], now=0.0)  # unknown to both
+    assert not res.rejected
+    lazy, eager = anchored(cfg, items), anchored(cfg, items)
+    for t in np.arange(0.05, 6.0, 0.05):
+        ex.advance_to(float(t))
+        m = plant.measure()
+        lazy.update(m)
+        eager.update(m)
+        eager.state_at(float(t))
+        assert lazy.last_measurement is m
+        if round(t / 0.05) % 20 == 0:
+            ahead = float(t) + np.array([0.0, 1.0, 3.0])
+            np.testing.assert_allclose(lazy.predict(ahead).q, eager.predict(ahead).q, atol=1e-9)
+    assert eager.rebuilds >= 2  # the unknown command shows in the measurements
+    assert lazy.rebuilds <= eager.rebuilds
+    with pytest.raises(ConfigError, match="before the last measurement"):
+        lazy.state_at(1.0)

@@ -118,8 +118,10 @@ def test_pruning_old_setpoints_changes_no_prediction(monkeypatch) -> None:  # ty
         ex.advance_to(0.05 * k)
         m = plant.measure()
         pruned.update(m)
+        pruned.state_at(m.t_m)  # updates are lazy: anchor now
         monkeypatch.setattr(pred_mod, "PRUNE_AT", 10**9)
         full.update(m)
+        full.state_at(m.t_m)
         monkeypatch.setattr(pred_mod, "PRUNE_AT", 256)
         if k % 50 == 0:
             ahead = m.t_m + np.array([0.0, 0.5, 2.0, 5.0])
