@@ -700,38 +700,49 @@ class ConsoleAgent:
         targets = self.behaviours[obj].targets((ks * period).astype(np.float64))
         last_v = ps.last_v if ps.last_v is not None else np.zeros_like(ps.last_q)
         qs, vs = track_many(ps.last_q, last_v, targets, p.arm.limits.velocity, period)
-        cmds: list[Command] = []
-        for k, q in zip(ks.tolist(), qs, strict=True):
-            cmds.append(_command(ps.seq_index, q, k * period, now))
+        g = self.group
+        fuses_here = (
+            g is not None
+            and g.group_kind is GroupKind.MM_SS
+            and cfg.uses_method
+            and g.primary == self.id
+        )
+        first_index = ps.seq_index
+        tick_list = ks.tolist()
+        for k in tick_list:
             self._seq_tick[(seq_id, ps.seq_index)] = k
             ps.seq_index += 1
         ps.last_q, ps.last_v = qs[-1], vs[-1]
         ps.next_tick = k1 + 1
         self._last_sent[obj] = (seq_id, ps.seq_index - 1)
-        keys: list[Hashable] = [("own", k) for k in ks.tolist()]
+        keys: list[Hashable] = [("own", k) for k in tick_list]
         t_es = ks * period
         p.add_setpoint_array(keys, t_es, qs)
         self.shadow[obj].add_setpoint_array(keys, t_es, qs)
-        self.counts["sent"] += len(cmds)
-        seq = CommandSequence(
-            seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds, shared=False
-        )
-        g = self.group
+        self.counts["sent"] += len(tick_list)
         out: list[Outgoing] = []
-        if g is None or g.group_kind is not GroupKind.MM_SS or not cfg.uses_method:
-            out.append((obj, seq))  # SM group or Type 2: straight to the arm
-        elif g.primary == self.id:
-            for c in cmds:
-                k = round(c.t_e / period)
+        if fuses_here:
+            # The primary's own chunk goes into its fusion buffer, not onto the wire.
+            for k, q in zip(tick_list, qs, strict=True):
                 if self._sent_tick is not None and k <= self._sent_tick:
                     self.counts["skipped"] += 1  # already sent (forwarded at its deadline)
                 else:
-                    self._own[k] = np.asarray(c.q)
-        elif g.primary is not None:
-            out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
+                    self._own[k] = q
+        else:
+            cmds = [
+                _command(first_index + i, q, k * period, now)
+                for i, (k, q) in enumerate(zip(tick_list, qs, strict=True))
+            ]
+            seq = CommandSequence(
+                seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds, shared=False
+            )
+            if g is None or g.group_kind is not GroupKind.MM_SS or not cfg.uses_method:
+                out.append((obj, seq))  # SM group or Type 2: straight to the arm
+            elif g.primary is not None:
+                out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
         if cfg.uses_method and now >= self._next_share:
             self._next_share = now + cfg.share_prediction_s
-            out += self._share_prediction(obj, seq_id, now, cmds[-1].t_e)
+            out += self._share_prediction(obj, seq_id, now, tick_list[-1] * period)
         return out
 
     def _share_prediction(self, obj: str, seq_id: str, now: float, t_last: float) -> list[Outgoing]:
