@@ -26,7 +26,8 @@ import pinocchio as pin
 
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
-from robot_model.chain_kernels import Chain, chain_arrays, run_ticks_kernel
+from robot_model.chain import Chain, chain_arrays
+from robot_model.chain_kernels import run_ticks_kernel
 from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
 from robot_model.model import ArmModel, FloatArray, _frozen, load_arm
 

@@ -47,7 +47,8 @@ import pinocchio as pin
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
 from robot_model._predictor_data import Schedule, Segments, powers_for
-from robot_model.chain_kernels import Chain, chain_arrays, rnea_many_kernel
+from robot_model.chain import Chain, chain_arrays
+from robot_model.chain_kernels import rnea_many_kernel
 from robot_model.dynamics import nominal_dynamics
 from robot_model.executor import Executor
 from robot_model.model import FloatArray, _frozen, load_arm

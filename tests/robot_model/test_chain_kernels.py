@@ -9,9 +9,9 @@ import pytest
 from robot_model import controller as ctl
 from robot_model import plant as plant_module
 from robot_model.arms import available_arms
+from robot_model.chain import chain_arrays
 from robot_model.chain_kernels import (
     aba_kernel,
-    chain_arrays,
     rnea_kernel,
     rnea_many_kernel,
     run_ticks_kernel,
