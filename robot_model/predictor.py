@@ -9,8 +9,8 @@ ones it received). It must show the arm *as it is now* and plan ahead to ``t'_E`
 Two predictors roll the console's *nominal* model (same controller, nominal
 parameters, no noise):
 
-* :class:`ReferencePredictor` steps the 1 kHz plant itself (Pinocchio ABA) on the
-  nominal model. It is the definition of "the nominal prediction" and the fallback.
+* :class:`~robot_model.reference.ReferencePredictor` steps the 1 kHz plant itself on
+  the nominal model. It is the definition of "the nominal prediction" and the fallback.
 * :class:`FastPredictor` uses the fact that the controller's inverse-dynamics law
   cancels the nominal dynamics exactly: in error coordinates
   ``z = [q - r, dq - s, w]`` every joint follows ``z_{k+1} = A z_k`` between
@@ -30,15 +30,15 @@ from the measurement. Segments are built lazily, up to the latest time asked for
 
 Torque feasibility. The linear law holds while the controller torque stays inside
 the effort limits and the joints inside their limits. Each segment's start (where
-the acceleration jumps) is checked with Pinocchio RNEA; a prediction that crosses an
-infeasible segment falls back to :class:`ReferencePredictor` and says so
-(``Prediction.linear`` is False then).
+the acceleration jumps) is checked with RNEA (the numba chain kernel, or Pinocchio for
+an arm that is not a serial revolute chain); a prediction that crosses an infeasible
+segment falls back to the reference rollout and says so (``Prediction.linear`` is
+False then).
 """
 
 from __future__ import annotations
 
 from collections.abc import Hashable, Iterable
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -50,23 +50,15 @@ from robot_model._predictor_data import Schedule, Segments, powers_for
 from robot_model.chain import Chain, chain_arrays
 from robot_model.chain_kernels import rnea_many_kernel
 from robot_model.dynamics import nominal_dynamics
-from robot_model.executor import Executor
 from robot_model.model import FloatArray, _frozen, load_arm
-from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
+from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor_kernels import _anchor_kernel, _eval_kernel, _extend_kernel
+from robot_model.reference import Prediction, ReferencePredictor
+
+__all__ = ["FastPredictor", "Prediction", "ReferencePredictor"]
 
 PRUNE_AT = 256  # a schedule this long drops the setpoints before the measurement (once
 # at least half that many can go, so the copy is rare)
-
-
-@dataclass(frozen=True)
-class Prediction:
-    """A predicted trajectory sampled at ``t``."""
-
-    t: FloatArray  # [s] (n,)
-    q: FloatArray  # [rad] (n, nq)
-    dq: FloatArray  # [rad/s] (n, nq)
-    linear: bool  # True: exact shortcut (torques and joints stayed inside limits)
 
 
 class FastPredictor:
@@ -460,37 +452,3 @@ class FastPredictor:
         ok = (np.abs(tau) <= lim.effort).all(axis=1)
         ok &= ((q >= lim.lower) & (q <= lim.upper)).all(axis=1)
         seg.feasible[todo] = ok
-
-
-class ReferencePredictor:
-    """The 1 kHz nominal rollout: the plant itself, nominal parameters, no noise."""
-
-    def __init__(self, config: PlantConfig) -> None:
-        self.config = config.nominal()
-
-    def plant_from(self, m: Measurement) -> Plant:
-        """A noise-free nominal plant in the measured state."""
-        cfg = self.config
-        tick = round(m.t_m / cfg.dt)
-        plant = Plant(cfg, m.q, tick0=tick)
-        ctrl = ControllerState(tick, m.q_ref, m.dq_ref, m.q_goal, round(m.t_ramp_end / cfg.dt), m.w)
-        plant.reset_state(m.q, m.dq, ctrl)
-        return plant
-
-    def predict(
-        self, m: Measurement, schedule: list[tuple[float, FloatArray]], times: npt.ArrayLike
-    ) -> Prediction:
-        """Roll forward from ``m`` through the setpoints executing after ``t_m``."""
-        plant = self.plant_from(m)
-        ex = Executor(plant)
-        for i, (t_e, q) in enumerate(schedule):
-            if round(np.ceil(t_e / plant.dt - 1e-9)) > plant.tick:
-                ex.submit_trusted(f"p{i}", "predictor", t_e, q)
-        ts = np.atleast_1d(np.asarray(times, dtype=np.float64))
-        order = np.argsort(ts)
-        q_out = np.empty((ts.size, plant.arm.nq))
-        dq_out = np.empty_like(q_out)
-        for i in order:
-            ex.advance_to(float(ts[i]))
-            q_out[i], dq_out[i] = plant.q, plant.dq
-        return Prediction(ts, q_out, dq_out, False)
