@@ -1,0 +1,220 @@
+"""What every part of a console shares: its settings, constants and state.
+
+:class:`AgentState` holds a console's state (set up in ``__init__``) and the queries
+on it; the console's behaviour is split by concern into mixins over it --
+:class:`console.agent_planning.Planner` (the operator's chunks of setpoints) and
+:class:`console.agent_primary.Primary` (what a primary does for its group: roles,
+fusion, arbitration in system mode) -- joined in :class:`console.agent.ConsoleAgent`,
+which handles the messages and timers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from console.behaviours import Behaviour
+from console.planning import PlanState
+from console.roles import Role
+from mmteleop.errors import ConfigError
+from mmteleop.messages import (
+    BaseMessage,
+    Deny,
+    Grant,
+    Group,
+    GroupKind,
+    GroupRoles,
+    GroupTable,
+    Queued,
+    Released,
+    StateSample,
+)
+from robot_model.model import FloatArray
+from robot_model.plant import PlantConfig
+from robot_model.predictor import FastPredictor
+from server.arbiter import GroupArbiter
+from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
+
+Outgoing = tuple[str, BaseMessage]
+NODE_ID = "S"
+
+
+@dataclass(frozen=True)
+class ConsoleConfig:
+    """Settings of one console."""
+
+    uses_method: bool = True  # False: Type 2 (no sharing, no fusion)
+    k_p: float | None = None  # None: automatic (Eq. 22 upper bound; 1.2 in SM groups)
+    command_period_s: float = 0.05
+    chunk_s: float = 1.0  # setpoints are sent in chunks of this length
+    primary_processing_s: float = 0.01  # dt_p of Eq. 23
+    probe_period_s: float = 1.0
+    row_period_s: float = 2.0
+    predict_step_s: float = 2.0  # sampling of the trajectory sent to the node
+    share_prediction_s: float = 10.0  # how often the predicted trajectory goes to the node
+    passive_delay_s: float = 0.5  # downlink delay measured from a state sample this often
+    send_margin_s: float = 0.5  # the primary sends a tick this long before its deadline
+    active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
+    share_route: str = "direct"  # "direct" (console -> console) or "node" (via S)
+    arbiter: str = "node"  # "primary": in MM/SS groups the primary arbitrates (§7)
+    lease_s: float = 10.0  # [s] leases the primary grants in "primary" mode
+
+    def __post_init__(self) -> None:
+        if self.arbiter not in ("node", "primary"):
+            raise ConfigError(f"arbiter must be 'node' or 'primary', got {self.arbiter!r}")
+        if self.k_p is not None and not self.k_p > 1.0:
+            raise ConfigError(f"k_p must be > 1 (Eq. 22) or None for automatic, got {self.k_p!r}")
+        if self.share_route not in ("direct", "node"):
+            raise ConfigError(f"share_route must be 'direct' or 'node', got {self.share_route!r}")
+
+
+SM_K_P = 1.5  # automatic k_p of single-console groups (Eq. 12 margin over the uplink)
+ROLES_PERIOD_S = 1.0  # [s] the primary re-evaluates roles and tau_T (Eqs. 20-22)
+REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whether to ask
+REST_LOOKAHEAD_S = 5.0  # [s] an SM operator is "at rest" if its intent holds this long
+REST_TOL_RAD = 1e-4  # [rad] and stays this close to the arm's goal
+REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
+
+
+class AgentState:
+    """A console's state and the queries on it (see the module docstring)."""
+
+    def __init__(
+        self,
+        console_id: str,
+        consoles: Sequence[str],
+        objects: Mapping[str, PlantConfig],
+        behaviour: Behaviour | Mapping[str, Behaviour],
+        *,
+        config: ConsoleConfig | None = None,
+        weights: Mapping[str, float] | None = None,
+        sequence_starts: Sequence[float] = (0.0,),
+        estimator: Callable[[], DelayEstimator] = RunningMax,
+        node_id: str = NODE_ID,
+    ) -> None:
+        self.id = console_id
+        self.consoles = tuple(consoles)
+        self.objects = dict(objects)
+        # One operator intent per object (arms differ in home pose and limits).
+        self.behaviours: dict[str, Behaviour] = (
+            dict(behaviour)
+            if isinstance(behaviour, Mapping)
+            else dict.fromkeys(self.objects, behaviour)
+        )
+        self.config = cfg = config or ConsoleConfig()
+        self.weights = dict(weights or {c: 1.0 for c in self.consoles})
+        self.node_id = node_id
+        self.delays = DelayMatrix(self.consoles, list(self.objects), node_id, estimator=estimator)
+        peers = [c for c in self.consoles if c != console_id] + list(self.objects)
+        self.prober = DelayProber(console_id, peers, cfg.probe_period_s)
+        self._seq_starts = sorted(sequence_starts)
+        self.table: GroupTable | None = None
+        self.group: Group | None = None
+        self.roles: GroupRoles | None = None
+        self.holding = False
+        self._requested_at: float | None = None
+        self.pred: dict[str, FastPredictor] = {}
+        self.shadow: dict[str, FastPredictor] = {}
+        self.latest: dict[str, StateSample] = {}
+        self.counts: Counter[str] = Counter()
+        self.aux_late: Counter[str] = Counter()  # primary: late auxiliary setpoints by origin
+        self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
+        # Keep arrivals only for samples taken on this grid [s] (None: every sample);
+        # a scorer that reads a coarser grid spares the predictions it would drop.
+        self.arrival_grid_s: float | None = None
+        self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
+        self._plans: dict[str, PlanState] = {}
+        self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
+        self._last_sent: dict[str, tuple[str, int]] = {}  # object -> last command sent
+        self.releases = 0
+        self.arbiter: GroupArbiter | None = None  # §7 system mode, when primary
+        self._perm_serial = 0
+        self._seq_tick: dict[tuple[str, int], int] = {}
+        self._own: dict[int, FloatArray] = {}
+        self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
+        self._aux_seen: dict[str, float] = {}
+        self._joined: set[str] = set()
+        self._sent_tick: int | None = None
+        self._fused_no = 0
+        self._fq: FloatArray | None = None  # last fused setpoint sent, and its rate
+        self._fv: FloatArray | None = None
+        self._fq_tick = -1
+        self._next_wake = 0.0
+        self._next_row = 0.0
+        self._last_roles_sent = -math.inf
+        self._next_roles = 0.0
+        self._next_share = 0.0
+        self._next_passive: dict[str, float] = {}
+
+    @property
+    def role(self) -> Role:
+        """This console's role in its group now."""
+        g = self.group
+        if g is None:
+            return Role.MONITOR
+        if g.group_kind is not GroupKind.MM_SS or g.primary == self.id:
+            return Role.PRIMARY
+        if self.roles is None:
+            return Role.OBSERVER  # no announcement yet: may not command
+        return Role.AUXILIARY if self.roles.roles.get(self.id) == "auxiliary" else Role.OBSERVER
+
+    @property
+    def object_id(self) -> str | None:
+        """The object this console predicts and commands (its group's first)."""
+        return self.group.objects[0] if self.group else None
+
+    def predicted_now(self, t: float, shadow: bool = False) -> FloatArray | None:
+        """Predicted-now joint angles of the group's object (None before any sample)."""
+        obj = self.object_id
+        table = self.shadow if shadow else self.pred
+        if obj is None or obj not in table or table[obj].last_measurement is None:
+            return None
+        if t < table[obj].last_measurement.t_m:  # type: ignore[union-attr]
+            return None
+        return table[obj].state_at(t)[0]
+
+    def tau_T(self, obj: str | None = None) -> float | None:
+        """The delay threshold this console uses now [s] (None: not known yet)."""
+        g = self.group
+        obj = obj or self.object_id
+        if g is None or obj is None:
+            return None
+        if g.group_kind is GroupKind.MM_SS and self.config.uses_method:
+            return self.roles.tau_T_s if self.roles else None  # the primary's (Eqs. 21, 23)
+        # Single-console group, or a Type 2 console using its own uplink (Eq. 12).
+        tau_u = self.delays.get(self.id, obj)
+        return None if tau_u is None else (self.config.k_p or SM_K_P) * tau_u
+
+    def next_timer(self) -> float:
+        return self._next_wake
+
+    def _is_primary_mm(self) -> bool:
+        g = self.group
+        return g is not None and g.group_kind is GroupKind.MM_SS and g.primary == self.id
+
+    def _fuses(self) -> bool:
+        return self._is_primary_mm() and self.config.uses_method and self.holding
+
+    def _commanded(self) -> tuple[str, ...]:
+        """Objects this console plans for: all of an SM/MS group, the one of an MM/SS."""
+        g = self.group
+        if g is None:
+            return ()
+        return tuple(g.objects) if g.group_kind is not GroupKind.MM_SS else tuple(g.objects[:1])
+
+    def _lead(self, tau_T: float) -> float:
+        sharing_aux = self.role is Role.AUXILIARY and self.config.uses_method
+        return tau_T + (self.config.primary_processing_s if sharing_aux else 0.0)
+
+    def _send_margin(self, tau_u: float) -> float:
+        """How long before a tick's deadline the primary sends it: the configured margin,
+        but never more than half the slack ``tau_T - tau_u`` (short delays), so the
+        primary's own plan for a tick always exists before the tick is sent."""
+        tau_T = self.roles.tau_T_s if self.roles is not None else tau_u
+        return max(0.0, min(self.config.send_margin_s, 0.5 * (tau_T - tau_u)))
+
+    def _on_answer(self, msg: Grant | Queued | Deny | Released, now: float) -> list[Outgoing]:
+        """Take a grant/queued/deny/released answer (the console's message handler)."""
+        raise NotImplementedError  # defined by ConsoleAgent
