@@ -10,12 +10,9 @@ less the receiver-minus-sender clock offset when one is known
 and an NTP exchange for :mod:`mmteleop.timesync`.
 
 Each sample updates the estimate of its directed pair through a policy
-(:class:`DelayEstimator`):
-
-- :class:`RunningMax` is the paper's rule ``tau = max(tau, dt)`` (Eq. 13, 15, 16);
-  it never recovers from a spike.
-- :class:`SlidingWindowMax` is the maximum over the samples of the last
-  ``window_s`` seconds; after a spike it comes back down.
+(:class:`DelayEstimator`, :mod:`server.estimators`): :class:`RunningMax` (the
+paper's rule, Eq. 13) or :class:`SlidingWindowMax`. Probing lives in
+:mod:`server.probes`; both modules are re-exported here.
 
 :class:`DelayMatrix` keeps one party's view, named as in METHOD §3:
 ``T_c[i][k]`` console i -> console k, ``T_u[i][j]`` console i -> object j,
@@ -35,155 +32,35 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from types import MappingProxyType
-from typing import Any, NamedTuple, Protocol
+from typing import Any
 
 from mmteleop.errors import ConfigError, ProtocolError
-from mmteleop.timesync import SyncExchange
+from server.estimators import (
+    DelayEstimator,
+    EstimatorPolicy,
+    RunningMax,
+    SlidingWindowMax,
+    _finite,
+    make_estimator,
+    one_way_delay,
+)
+from server.probes import DelayProber, Probe, ProbeResult
 
-
-def _finite(value: float, name: str, error: type[Exception] = ProtocolError) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise error(f"{name} must be finite, got {value!r}")
-    return value
-
-
-def one_way_delay(t_send_s: float, t_recv_s: float, offset_s: float = 0.0) -> float:
-    """One-way delay [s] from a send stamp and a receive stamp.
-
-    Args:
-        t_send_s: send time on the sender's clock [s].
-        t_recv_s: receive time on the receiver's clock [s].
-        offset_s: receiver clock minus sender clock [s] (0 if the clocks agree).
-
-    Returns:
-        ``t_recv_s - t_send_s - offset_s``; may be negative if ``offset_s`` is wrong.
-    """
-    return (
-        _finite(t_recv_s, "t_recv_s")
-        - _finite(t_send_s, "t_send_s")
-        - _finite(offset_s, "offset_s")
-    )
-
-
-class DelayEstimator(Protocol):
-    """A policy turning delay samples into a delay estimate."""
-
-    def update(self, delay_s: float, now: float) -> float:
-        """Add a sample ``delay_s`` >= 0 [s] observed at ``now`` [s]; return the estimate."""
-        ...
-
-    def estimate(self, now: float | None = None) -> float | None:
-        """The estimate [s] at ``now`` (default: the last update), ``None`` before any sample."""
-        ...
-
-
-def _check_sample(delay_s: float, now: float) -> tuple[float, float]:
-    delay_s = _finite(delay_s, "delay_s")
-    if delay_s < 0:
-        raise ProtocolError(f"delay sample {delay_s!r} s is negative; a delay is >= 0")
-    return delay_s, _finite(now, "now")
-
-
-class RunningMax:
-    """The paper's rule ``tau = max(tau, dt)`` (Eq. 13).
-
-    Args:
-        initial_s: starting estimate [s], or ``None`` (no estimate until a sample).
-    """
-
-    def __init__(self, initial_s: float | None = None) -> None:
-        if initial_s is not None and (not math.isfinite(initial_s) or initial_s < 0):
-            raise ConfigError(f"initial_s must be a finite delay >= 0 or None, got {initial_s!r}")
-        self._tau = initial_s
-
-    def update(self, delay_s: float, now: float) -> float:
-        """Add a sample; the estimate only ever grows."""
-        delay_s, _ = _check_sample(delay_s, now)
-        self._tau = delay_s if self._tau is None else max(self._tau, delay_s)
-        return self._tau
-
-    def estimate(self, now: float | None = None) -> float | None:
-        """The largest sample so far [s] (``now`` is ignored)."""
-        return self._tau
-
-
-class SlidingWindowMax:
-    """Maximum of the samples observed in ``[now - window_s, now]``.
-
-    When no sample is that recent the latest one is kept, so a silent link keeps
-    its last known delay rather than losing it.
-
-    Args:
-        window_s: window length [s], > 0.
-    """
-
-    def __init__(self, window_s: float) -> None:
-        if not math.isfinite(window_s) or window_s <= 0:
-            raise ConfigError(f"window_s must be a finite time > 0, got {window_s!r}")
-        self.window_s = float(window_s)
-        self._candidates: deque[tuple[float, float]] = deque()  # (time, delay), delays decreasing
-        self._now: float | None = None
-
-    def _advance(self, now: float) -> None:
-        if self._now is not None and now < self._now:
-            raise ProtocolError(f"time went backwards: asked at {now!r} s after {self._now!r} s")
-        self._now = now
-
-    def _evict(self) -> None:
-        if self._now is None:
-            return
-        horizon = self._now - self.window_s
-        while len(self._candidates) > 1 and self._candidates[0][0] < horizon:
-            self._candidates.popleft()
-
-    def update(self, delay_s: float, now: float) -> float:
-        """Add a sample; older, smaller samples can no longer be the maximum."""
-        delay_s, now = _check_sample(delay_s, now)
-        self._advance(now)
-        while self._candidates and self._candidates[-1][1] <= delay_s:
-            self._candidates.pop()
-        self._candidates.append((now, delay_s))
-        self._evict()
-        return self._candidates[0][1]
-
-    def estimate(self, now: float | None = None) -> float | None:
-        """The window maximum [s] at ``now`` (default: the last time seen)."""
-        if now is not None:
-            self._advance(_finite(now, "now"))
-            self._evict()
-        return self._candidates[0][1] if self._candidates else None
-
-
-class EstimatorPolicy(StrEnum):
-    """Names of the estimator policies, as used in scenario files."""
-
-    RUNNING_MAX = "running_max"
-    """:class:`RunningMax`, the paper's default."""
-    SLIDING_WINDOW_MAX = "sliding_window_max"
-    """:class:`SlidingWindowMax`, needs ``window_s``."""
-
-
-def make_estimator(policy: str, window_s: float | None = None) -> Callable[[], DelayEstimator]:
-    """A factory of estimators by policy name (for :class:`DelayMatrix`).
-
-    Raises:
-        ConfigError: unknown policy, or a window given to/missing from the wrong policy.
-    """
-    try:
-        which = EstimatorPolicy(policy)
-    except ValueError:
-        choices = ", ".join(repr(p.value) for p in EstimatorPolicy)
-        raise ConfigError(f"unknown delay estimator {policy!r}; choose one of {choices}") from None
-    if which is EstimatorPolicy.RUNNING_MAX:
-        if window_s is not None:
-            raise ConfigError(f"'running_max' takes no window_s (got {window_s!r})")
-        return RunningMax
-    if window_s is None:
-        raise ConfigError("'sliding_window_max' needs window_s [s]")
-    width_s = float(window_s)
-    SlidingWindowMax(width_s)  # validate now, not at first use
-    return lambda: SlidingWindowMax(width_s)
+__all__ = [
+    "ConsoleRow",
+    "DelayEstimator",
+    "DelayKind",
+    "DelayMatrix",
+    "DelayProber",
+    "DelayStat",
+    "EstimatorPolicy",
+    "Probe",
+    "ProbeResult",
+    "RunningMax",
+    "SlidingWindowMax",
+    "make_estimator",
+    "one_way_delay",
+]
 
 
 class DelayKind(StrEnum):
@@ -484,183 +361,4 @@ class DelayMatrix:
             consoles_s=MappingProxyType(peers),
             objects_s=MappingProxyType(objects),
             node_s=self.get(self.node, console),
-        )
-
-
-class Probe(NamedTuple):
-    """A probe due to be sent (prober -> peer)."""
-
-    dst: str
-    probe_id: int
-    t_send_s: float
-    """Send stamp, prober's clock [s]."""
-
-
-@dataclass(frozen=True)
-class ProbeResult:
-    """An answered probe: prober ``src`` -> peer ``dst`` -> back."""
-
-    src: str
-    dst: str
-    probe_id: int
-    t_send_s: float
-    """Probe sent, prober's clock [s]."""
-    t_remote_recv_s: float
-    """Probe received, peer's clock [s]."""
-    t_remote_reply_s: float | None
-    """Echo sent, peer's clock [s], if the peer stamped it."""
-    t_recv_s: float
-    """Echo received, prober's clock [s]."""
-
-    def forward_s(self, offset_s: float = 0.0) -> float:
-        """Delay ``src -> dst`` [s]; ``offset_s`` is peer clock minus prober clock."""
-        return one_way_delay(self.t_send_s, self.t_remote_recv_s, offset_s)
-
-    def backward_s(self, offset_s: float = 0.0) -> float | None:
-        """Delay ``dst -> src`` [s] if the reply was stamped; same ``offset_s``."""
-        if self.t_remote_reply_s is None:
-            return None
-        return one_way_delay(self.t_remote_reply_s, self.t_recv_s, -offset_s)
-
-    def exchange(self) -> SyncExchange | None:
-        """The probe as a time-sync exchange (needs the reply stamp)."""
-        if self.t_remote_reply_s is None:
-            return None
-        return SyncExchange(
-            self.t_send_s, self.t_remote_recv_s, self.t_remote_reply_s, self.t_recv_s
-        )
-
-
-class DelayProber:
-    """When to probe which peer, and matching of echoes to probes (sans-IO).
-
-    Probes go to every peer at ``start_s``, ``start_s + period_s``, ...; a poll
-    that comes late sends one round, stamped with the actual ``now``, and keeps
-    the grid (no burst of missed rounds).
-
-    Args:
-        party: this party's id.
-        peers: ids to probe, in order.
-        period_s: time between rounds [s], > 0.
-        start_s: time of the first round [s].
-        timeout_s: unanswered probes older than this [s] are dropped as lost
-            (``None``: kept until answered).
-    """
-
-    def __init__(
-        self,
-        party: str,
-        peers: Sequence[str],
-        period_s: float,
-        start_s: float = 0.0,
-        timeout_s: float | None = None,
-    ) -> None:
-        if not peers or len(set(peers)) != len(peers) or party in peers:
-            raise ConfigError(
-                f"peers must be distinct ids other than {party!r}, got {list(peers)!r}"
-            )
-        if not math.isfinite(period_s) or period_s <= 0:
-            raise ConfigError(f"period_s must be a finite time > 0, got {period_s!r}")
-        if timeout_s is not None and not timeout_s > 0:
-            raise ConfigError(f"timeout_s must be > 0 or None, got {timeout_s!r}")
-        self.party = party
-        self.peers = tuple(peers)
-        self.period_s = float(period_s)
-        self.timeout_s = timeout_s
-        self._next_due = _finite(start_s, "start_s", ConfigError)
-        self._next_id = 0
-        self._outstanding: dict[int, Probe] = {}
-        self.answered = 0
-        self.expired = 0
-        self.stale_echoes = 0
-
-    @property
-    def next_due_s(self) -> float:
-        """When the next round is due [s]."""
-        return self._next_due
-
-    @property
-    def outstanding(self) -> int:
-        """Probes sent and not yet answered or expired."""
-        return len(self._outstanding)
-
-    @property
-    def sent(self) -> int:
-        """Probes sent so far."""
-        return self._next_id
-
-    def poll(self, now: float) -> list[Probe]:
-        """The probes to send at ``now`` [s] (empty if no round is due)."""
-        now = _finite(now, "now")
-        if self.timeout_s is not None:
-            for pid, probe in list(self._outstanding.items()):
-                if now - probe.t_send_s > self.timeout_s:
-                    del self._outstanding[pid]
-                    self.expired += 1
-        if now < self._next_due:
-            return []
-        probes = []
-        for peer in self.peers:
-            probe = Probe(peer, self._next_id, now)
-            self._next_id += 1
-            self._outstanding[probe.probe_id] = probe
-            probes.append(probe)
-        missed = math.floor((now - self._next_due) / self.period_s)
-        self._next_due += (missed + 1) * self.period_s
-        return probes
-
-    def on_echo(
-        self,
-        dst: str,
-        probe_id: int,
-        t_remote_recv_s: float,
-        now: float,
-        t_remote_reply_s: float | None = None,
-    ) -> ProbeResult | None:
-        """Match an echo from ``dst`` arriving at ``now`` [s] to its probe.
-
-        Returns:
-            The result, or ``None`` for an echo of a probe already answered or
-            expired (duplicates and late echoes are normal on a lossy link).
-
-        Raises:
-            ProtocolError: a probe id never sent, sent to another peer, or stamps
-                out of order. A refused echo changes nothing.
-        """
-        probe = self._outstanding.get(probe_id)
-        if probe is None:
-            if isinstance(probe_id, int) and 0 <= probe_id < self._next_id:
-                self.stale_echoes += 1
-                return None
-            raise ProtocolError(
-                f"{self.party}: echo for probe id {probe_id!r}, which was never sent "
-                f"(ids sent: 0..{self._next_id - 1})"
-            )
-        if probe.dst != dst:
-            raise ProtocolError(
-                f"{self.party}: echo for probe {probe_id} came from {dst!r}, "
-                f"but it was sent to {probe.dst!r}"
-            )
-        now = _finite(now, "now")
-        _finite(t_remote_recv_s, "t_remote_recv_s")
-        if now < probe.t_send_s:
-            raise ProtocolError(
-                f"{self.party}: echo of probe {probe_id} at {now!r} s precedes its send "
-                f"time {probe.t_send_s!r} s"
-            )
-        if t_remote_reply_s is not None and t_remote_reply_s < t_remote_recv_s:
-            raise ProtocolError(
-                f"{self.party}: peer {dst!r} replied at {t_remote_reply_s!r} s, before it "
-                f"received probe {probe_id} at {t_remote_recv_s!r} s"
-            )
-        del self._outstanding[probe_id]
-        self.answered += 1
-        return ProbeResult(
-            src=self.party,
-            dst=dst,
-            probe_id=probe_id,
-            t_send_s=probe.t_send_s,
-            t_remote_recv_s=float(t_remote_recv_s),
-            t_remote_reply_s=None if t_remote_reply_s is None else float(t_remote_reply_s),
-            t_recv_s=now,
         )
