@@ -119,6 +119,37 @@ def test_slider_and_send_produce_a_logged_command(
     assert agent.counts["gui_sends"] >= 1 and agent.counts["sent"] > 0
 
 
+def test_plan_previews_without_sending(pages: dict[str, Any], live_system: LiveSystem) -> None:
+    """A new target and "Plan": the console previews the setpoints "Send" would make
+    (ending at the target) and their predicted path, and sends nothing."""
+    page = pages["c1"]
+    app = live_system.apps["c1"]
+    box = page.locator('input[class*="NumberInput"]').first
+    box.fill("0.1")
+    box.press("Enter")
+    panel = app.panel
+    assert panel is not None
+    end = time.monotonic() + 5
+    while abs(panel.target[0] - 0.1) > 1e-6 and time.monotonic() < end:
+        time.sleep(0.05)
+    assert panel.target[0] == pytest.approx(0.1)
+    sends = _agent(live_system, "c1").counts["gui_sends"]
+    app._plan = None
+    page.get_by_role("button", name="Plan", exact=True).click()
+    end = time.monotonic() + 10
+    while app._plan is None and time.monotonic() < end:
+        time.sleep(0.05)
+    plan = app._plan
+    assert plan is not None
+    assert plan.setpoints.shape[1] == 7 and len(plan.t_e) == len(plan.setpoints) >= 1
+    assert plan.setpoints[-1][0] == pytest.approx(0.1, abs=1e-3)  # it ends at the target
+    assert (plan.t_e[1:] > plan.t_e[:-1]).all() and plan.q.shape[1] == 7
+    time.sleep(1.0)
+    agent = _agent(live_system, "c1")
+    assert agent.counts["gui_sends"] == sends  # previewing is not sending:
+    assert agent.behaviours["g1"].current[0] == pytest.approx(0.3)  # still the sent target
+
+
 def test_screenshot_artefact(pages: dict[str, Any]) -> None:
     """A screenshot of c1's console is written to artifacts/ (after the arm started moving)."""
     page = pages["c1"]
@@ -128,3 +159,44 @@ def test_screenshot_artefact(pages: dict[str, Any]) -> None:
     page.screenshot(path=str(path))
     pages["c2"].screenshot(path=str(ARTIFACTS / "console_c2.png"))
     assert path.stat().st_size > 10_000
+
+
+def _events(sys_: LiveSystem, kind: str) -> list[str]:
+    db = open_readonly(sys_.server.log)
+    try:
+        rows = db.execute(
+            "SELECT src FROM events WHERE dir = 'event' AND kind = ? ORDER BY id", (kind,)
+        ).fetchall()
+        return [r[0] for r in rows]
+    finally:
+        db.close()
+
+
+def test_estop_from_any_console_holds_the_arm_until_reset(
+    pages: dict[str, Any], live_system: LiveSystem
+) -> None:
+    """c2 (only monitoring) presses E-STOP: it is latched for everyone, c1 may not send,
+    the arm holds its goal; "Reset e-stop" releases it."""
+    c1, c2 = pages["c1"], pages["c2"]
+    c2.get_by_role("button", name="E-STOP", exact=True).click()
+    end = time.monotonic() + 10
+    while "c2" not in _events(live_system, "estop") and time.monotonic() < end:
+        time.sleep(0.1)
+    assert "c2" in _events(live_system, "estop")
+    c1.get_by_text("latched").first.wait_for(timeout=10_000)
+    send = c1.get_by_role("button", name="Send")
+    end = time.monotonic() + 5
+    while send.is_enabled() and time.monotonic() < end:
+        time.sleep(0.1)
+    assert send.is_disabled()
+    agent = _agent(live_system, "c1")
+    time.sleep(1.5)  # samples taken after the latch have arrived
+    goal = list(agent.latest["g1"].q_goal)
+    time.sleep(1.5)
+    assert list(agent.latest["g1"].q_goal) == goal  # the arm holds one goal
+    c2.get_by_role("button", name="Reset e-stop", exact=True).click()
+    end = time.monotonic() + 10
+    while "c2" not in _events(live_system, "reset") and time.monotonic() < end:
+        time.sleep(0.1)
+    assert "c2" in _events(live_system, "reset")
+    c1.get_by_text("e-stop: released").wait_for(timeout=10_000)
