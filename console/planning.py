@@ -35,16 +35,17 @@ def measurement_of(s: StateSample) -> Measurement:
         hit = _CONVERTED.get(id(s))
     if hit is not None and hit[0] is s:
         return hit[1]
-    n = len(s.q)
+    w = s.w if s.w is not None else [0.0] * len(s.q)
+    rows = _frozen([s.q, s.dq, s.q_ref, s.dq_ref, s.q_goal, w])  # one conversion, row views
     m = Measurement(
         t_m=s.t_m,
-        q=_frozen(s.q),
-        dq=_frozen(s.dq),
-        q_ref=_frozen(s.q_ref),
-        dq_ref=_frozen(s.dq_ref),
-        q_goal=_frozen(s.q_goal),
+        q=rows[0],
+        dq=rows[1],
+        q_ref=rows[2],
+        dq_ref=rows[3],
+        q_goal=rows[4],
         t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
-        w=_frozen(s.w if s.w is not None else np.zeros(n)),
+        w=rows[5],
     )
     with _CONVERTED_LOCK:
         if len(_CONVERTED) >= _CONVERTED_MAX:

@@ -178,6 +178,23 @@ class EventQueue(Generic[T]):
         del self._pending[seq]
         return ScheduledEvent(t, seq, item)
 
+    def _pop_due_item(self, t_end: float) -> tuple[float, T] | None:
+        """Remove and return ``(time, item)`` of the earliest pending event if it is
+        due at or before ``t_end`` (the scheduler's hot path: no handle is made)."""
+        heap, cancelled = self._heap, self._cancelled
+        while heap:
+            t, seq, item = heap[0]
+            if cancelled and seq in cancelled:
+                heapq.heappop(heap)
+                cancelled.discard(seq)
+                continue
+            if t > t_end:
+                return None
+            heapq.heappop(heap)
+            del self._pending[seq]
+            return t, item
+        return None
+
     def pop_due(self, t: float) -> list[ScheduledEvent[T]]:
         """Remove and return every pending event due at or before ``t`` [s], in order."""
         t = _finite_time(t, "pop_due time")
@@ -287,13 +304,25 @@ class Scheduler(Generic[T]):
         if max_events is not None and max_events < 0:
             raise ConfigError(f"max_events must be >= 0 or None, got {max_events!r}")
         ran = 0
-        while (nxt := self.queue.next_time()) is not None and nxt <= t_end:
+        queue, clock = self.queue, self.clock
+        while True:
             if max_events is not None and ran >= max_events:
-                raise ProtocolError(
-                    f"run_until({t_end!r}) stopped after max_events={max_events} events at "
-                    f"{self.clock.now!r} s with {len(self.queue)} still due or pending"
-                )
-            self._run_next(handler)
+                nxt = queue.next_time()
+                if nxt is not None and nxt <= t_end:
+                    raise ProtocolError(
+                        f"run_until({t_end!r}) stopped after max_events={max_events} events at "
+                        f"{clock.now!r} s with {len(queue)} still due or pending"
+                    )
+            due = queue._pop_due_item(t_end)
+            if due is None:
+                break
+            t, item = due
+            clock.advance_to(t)
+            self._processed += 1
+            follow_ups = handler(t, item)
+            if follow_ups is not None:
+                for t_next, next_item in follow_ups:
+                    self.schedule(t_next, next_item)
             ran += 1
         if math.isfinite(t_end):
             self.clock.advance_to(t_end)

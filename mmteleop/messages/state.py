@@ -48,6 +48,8 @@ class StateSample(BaseMessage):
         n = len(self.q)
         for name in ("dq", "q_ref", "dq_ref", "q_goal"):
             check_same_length(name, "q", getattr(self, name), n)
+        if self.w is not None:
+            check_same_length("w", "q", self.w, n)
         if (self.last_seq_id is None) != (self.last_index is None):
             raise ValueError("last_seq_id and last_index must be given together")
         return self

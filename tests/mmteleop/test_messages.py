@@ -382,6 +382,10 @@ def test_state_vectors_need_same_length() -> None:
     """A state sample whose vectors differ in length is refused, naming the field."""
     with pytest.raises(ValidationError, match=r"dq has 1 joints but q has 7"):
         StateSample(object_id="g1", t_m=0.0, q=Q7, dq=[0.0], q_ref=Q7, dq_ref=Q7, q_goal=Q7)
+    with pytest.raises(ValidationError, match=r"w has 2 joints but q has 7"):
+        StateSample(
+            object_id="g1", t_m=0.0, q=Q7, dq=Q7, q_ref=Q7, dq_ref=Q7, q_goal=Q7, w=[0.0, 0.0]
+        )
 
 
 def test_trajectory_needs_one_row_per_time() -> None:
