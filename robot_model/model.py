@@ -7,6 +7,7 @@ plant's perturbed "true" model) works on a copy from :meth:`ArmModel.copy_model`
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Literal
@@ -61,8 +62,9 @@ class ArmModel:
     def name(self) -> str:
         return self.spec.name
 
-    @property
+    @functools.cached_property
     def nq(self) -> int:
+        """Number of actuated joints (read once from the model: asked on hot paths)."""
         return int(self.model.nq)
 
     @property
