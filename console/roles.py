@@ -41,7 +41,8 @@ fusion and the remote site have to treat such commands as late. A single-console
 
 In the MM/SS *system* mode (§7) the primary also plays the mediation node and
 Eq. 27 bounds ``k_p`` by the primary's delays to *all* other consoles:
-:func:`k_p_bounds_system` and :func:`assign_roles_system`.
+:func:`k_p_bounds_system` and :func:`assign_roles_system`. The threshold and the
+bounds (Eqs. 21, 22, 27) live in :mod:`console.threshold`, re-exported here.
 
 All times and delays are in seconds, in the common time base.
 """
@@ -54,6 +55,20 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from console.threshold import (
+    _check_delay,
+    _check_in_bounds,
+    _check_threshold,
+    _check_time,
+    _check_uplink,
+    _fmt_intervals,
+    admissible_k_p,
+    k_p_bounds,
+    k_p_bounds_system,
+    tau_threshold,
+    validate_k_p,
+    validate_k_p_system,
+)
 from mmteleop.errors import ConfigError, ProtocolError
 
 __all__ = [
@@ -96,161 +111,6 @@ class Role(enum.Enum):
     def may_command(self) -> bool:
         """Whether commands from a console in this role are accepted."""
         return self in (Role.PRIMARY, Role.AUXILIARY)
-
-
-# --------------------------------------------------------------------------- checks
-
-
-def _check_delay(name: str, value_s: float) -> float:
-    """A one-way delay: finite and >= 0 [s]."""
-    value = float(value_s)
-    if not math.isfinite(value) or value < 0.0:
-        raise ConfigError(f"{name} must be a finite delay >= 0 s, got {value_s!r}")
-    return value
-
-
-def _check_uplink(tau_pu_s: float) -> float:
-    """The primary's uplink delay: finite and > 0 [s] (it divides Eq. 22)."""
-    value = float(tau_pu_s)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ConfigError(f"tau_pu_s must be a finite uplink delay > 0 s, got {tau_pu_s!r}")
-    return value
-
-
-def _check_threshold(tau_T_s: float) -> float:
-    """A delay threshold: finite and > 0 [s]."""
-    value = float(tau_T_s)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ConfigError(f"tau_T_s must be a finite threshold > 0 s, got {tau_T_s!r}")
-    return value
-
-
-def _check_time(name: str, value_s: float) -> float:
-    """A time stamp in the common time base: finite [s]."""
-    value = float(value_s)
-    if not math.isfinite(value):
-        raise ConfigError(f"{name} must be a finite time in s, got {value_s!r}")
-    return value
-
-
-def _check_delays(name: str, delays_s: Mapping[str, float]) -> dict[str, float]:
-    return {cid: _check_delay(f"{name}[{cid!r}]", d) for cid, d in delays_s.items()}
-
-
-def _fmt_intervals(intervals: Iterable[tuple[float, float]]) -> str:
-    return " U ".join(f"({lo:.6g}, {hi:.6g}]" for lo, hi in intervals)
-
-
-# ------------------------------------------------------------------- Eqs. 21, 22, 27
-
-
-def tau_threshold(k_p: float, tau_pu_s: float) -> float:
-    """Delay threshold ``tau_T = k_p * tau_p^u`` (Eq. 21).
-
-    Args:
-        k_p: Threshold coefficient (finite, > 0; Eq. 22 is checked elsewhere).
-        tau_pu_s: Primary -> object uplink delay [s], > 0.
-
-    Returns:
-        ``tau_T`` [s].
-    """
-    k = float(k_p)
-    if not math.isfinite(k) or k <= 0.0:
-        raise ConfigError(f"k_p must be finite and > 0, got {k_p!r}")
-    return k * _check_uplink(tau_pu_s)
-
-
-def _bounds(tau_pu_s: float, delays_s: Mapping[str, float], what: str) -> tuple[float, float]:
-    tau_u = _check_uplink(tau_pu_s)
-    delays = _check_delays(what, delays_s)
-    if not delays:
-        raise ConfigError(
-            f"{what} is empty: the k_p upper bound needs at least one console delay "
-            "(pass all other group consoles' delays when no console is an auxiliary)"
-        )
-    return 1.0, 1.0 + max(delays.values()) / tau_u
-
-
-def k_p_bounds(tau_pu_s: float, tau_py_s: Mapping[str, float]) -> tuple[float, float]:
-    """Eq. 22 bounds on ``k_p``: ``(1, 1 + max_y tau_p^y / tau_p^u]``.
-
-    Args:
-        tau_pu_s: Primary -> object uplink delay [s], > 0.
-        tau_py_s: Primary -> auxiliary ``y`` delays [s]. With no auxiliaries pass the
-            delays to all other group consoles (the rule :func:`assign_roles` uses);
-            an empty mapping is refused because the bound would be infinite.
-
-    Returns:
-        ``(low_exclusive, high_inclusive)``.
-    """
-    return _bounds(tau_pu_s, tau_py_s, "tau_py_s")
-
-
-def k_p_bounds_system(tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> tuple[float, float]:
-    """Eq. 27 bounds on ``k_p`` in MM/SS system mode (§7).
-
-    Args:
-        tau_pu_s: Primary -> object uplink delay [s], > 0.
-        tau_p_all_s: Primary -> console delays [s] for *every other* console of the
-            system (the primary itself excluded), non-empty.
-
-    Returns:
-        ``(low_exclusive, high_inclusive)`` = ``(1, 1 + max_x tau_p^x / tau_p^u)``.
-    """
-    return _bounds(tau_pu_s, tau_p_all_s, "tau_p_all_s")
-
-
-def _check_in_bounds(k_p: float, bounds: tuple[float, float], eq: str, extra: str = "") -> None:
-    low, high = bounds
-    k = float(k_p)
-    if not (math.isfinite(k) and low < k <= high):
-        raise ConfigError(f"k_p = {k_p!r} is outside the {eq} range ({low:.6g}, {high:.6g}]{extra}")
-
-
-def validate_k_p(k_p: float, tau_pu_s: float, tau_py_s: Mapping[str, float]) -> None:
-    """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 22 for ``tau_py_s``."""
-    _check_in_bounds(k_p, k_p_bounds(tau_pu_s, tau_py_s), "Eq. 22")
-
-
-def validate_k_p_system(k_p: float, tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> None:
-    """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 27 for ``tau_p_all_s``."""
-    _check_in_bounds(k_p, k_p_bounds_system(tau_pu_s, tau_p_all_s), "Eq. 27")
-
-
-def admissible_k_p(tau_pu_s: float, tau_p_to_s: Mapping[str, float]) -> list[tuple[float, float]]:
-    """Every ``k_p`` that :func:`assign_roles` accepts, as disjoint intervals.
-
-    Let ``d_1 <= ... <= d_n`` be the primary -> console delays and ``u = tau_p^u``.
-    ``tau_T`` in ``(d_i, d_{i+1}]`` makes the ``i`` nearest consoles auxiliaries,
-    and Eq. 22 then caps ``tau_T`` at ``u + d_i``; ``tau_T <= d_1`` (no auxiliary)
-    is capped only by ``k_p > 1``.
-
-    Args:
-        tau_pu_s: Primary -> object uplink delay [s], > 0.
-        tau_p_to_s: Primary -> other group console delays [s], non-empty.
-
-    Returns:
-        Sorted, merged ``(low_exclusive, high_inclusive)`` intervals of ``k_p``.
-    """
-    tau_u = _check_uplink(tau_pu_s)
-    delays = sorted(set(_check_delays("tau_p_to_s", tau_p_to_s).values()))
-    if not delays:
-        raise ConfigError("tau_p_to_s is empty: an MM/SS group needs consoles besides the primary")
-    # Candidate tau_T intervals (lo, hi]: no auxiliary, then each prefix of nearest consoles.
-    candidates = [(0.0, delays[0])]
-    for i, d_i in enumerate(delays):
-        nxt = delays[i + 1] if i + 1 < len(delays) else math.inf
-        candidates.append((d_i, min(nxt, tau_u + d_i)))
-    intervals: list[tuple[float, float]] = []
-    for lo_s, hi_s in candidates:
-        lo, hi = max(lo_s / tau_u, 1.0), hi_s / tau_u
-        if hi <= lo:
-            continue
-        if intervals and intervals[-1][1] >= lo:
-            intervals[-1] = (intervals[-1][0], max(intervals[-1][1], hi))
-        else:
-            intervals.append((lo, hi))
-    return intervals
 
 
 # ------------------------------------------------------------------------- Eq. 20
