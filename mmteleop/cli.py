@@ -155,7 +155,7 @@ def simulate(
 
     from mmteleop.errors import MMTeleopError
     from scenarios.config import load_scenario, resolve_scenario
-    from scenarios.metrics import metrics_table
+    from scenarios.metrics_io import metrics_table
     from scenarios.simulate import simulate as run_simulation
 
     try:
@@ -250,7 +250,7 @@ def score(
     received, against the measured states (sensor noise included); prints the metrics."""
     from mmteleop.errors import MMTeleopError
     from scenarios.live_score import replay_log, write_score
-    from scenarios.metrics import metrics_table
+    from scenarios.metrics_io import metrics_table
 
     try:
         result = replay_log(log, scenario, record_period_s=period, warmup_s=warmup)

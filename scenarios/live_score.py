@@ -90,7 +90,8 @@ from robot_model.model import FloatArray
 from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor import FastPredictor
 from scenarios.config import Scenario, load_scenario, resolve_scenario
-from scenarios.metrics import RunMetrics, compute_metrics, write_metrics
+from scenarios.metrics import RunMetrics, compute_metrics
+from scenarios.metrics_io import write_metrics
 from scenarios.trace import RAD_TO_MDEG, ConsoleSample, FrozenTrace, Trace
 from server.live.sessionlog import SessionLogError, open_readonly
 

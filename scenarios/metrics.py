@@ -39,23 +39,29 @@ Definitions, per console; angles in mdeg (1e-3 degree), converted from rad:
   ``noshare_*`` (``q_noshare``: own commands only): ``E_signed``, ``E_abs`` and
   ``E_p`` by the same definitions, on the scored samples where the baseline also
   exists, so method and baselines are compared on the same time span.
+
+Peaks are found in :mod:`scenarios.peaks`; writing and reading ``metrics.json`` /
+``metrics.csv`` and the CLI table are in :mod:`scenarios.metrics_io`.
 """
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from rich.table import Table
 
 from mmteleop.errors import ConfigError
+from scenarios.peaks import (
+    DEFAULT_PEAK_THRESHOLD_MDEG,
+    DEFAULT_SETTLE_FRACTION,
+    Peak,
+    _check_params,
+    find_peaks,
+)
 from scenarios.trace import RAD_TO_MDEG, ConsoleTrace, FrozenTrace, Period
 
 __all__ = [
@@ -66,91 +72,10 @@ __all__ = [
     "RunMetrics",
     "compute_metrics",
     "find_peaks",
-    "metrics_table",
-    "read_metrics",
-    "write_metrics",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-
-DEFAULT_PEAK_THRESHOLD_MDEG = 50.0
-"""Level [mdeg] above which ``|e|`` is a peak (see the module docstring for why)."""
-
-DEFAULT_SETTLE_FRACTION = 0.1
-"""A peak has settled when ``|e|`` is back below this fraction of its maximum."""
-
-
-@dataclass(frozen=True)
-class Peak:
-    """One excursion of ``|e|`` above the threshold.
-
-    Attributes:
-        t_peak_s: Time of the excursion's maximum [s].
-        e_peak_mdeg: The maximum [mdeg].
-        t_settle_s: When ``|e|`` dropped below the settle level [s]; ``None`` if
-            it never did before the samples end.
-    """
-
-    t_peak_s: float
-    e_peak_mdeg: float
-    t_settle_s: float | None
-
-    @property
-    def settle_time_s(self) -> float | None:
-        """``t_settle_s - t_peak_s`` [s], ``None`` if unsettled."""
-        return None if self.t_settle_s is None else self.t_settle_s - self.t_peak_s
-
-
-def find_peaks(
-    t_s: npt.ArrayLike,
-    e_abs_mdeg: npt.ArrayLike,
-    *,
-    threshold_mdeg: float = DEFAULT_PEAK_THRESHOLD_MDEG,
-    settle_fraction: float = DEFAULT_SETTLE_FRACTION,
-) -> tuple[Peak, ...]:
-    """The excursions of ``e_abs_mdeg`` above ``threshold_mdeg`` and when each settled.
-
-    Args:
-        t_s: ``(n,)`` increasing sample times [s].
-        e_abs_mdeg: ``(n,)`` absolute error at those times [mdeg], finite.
-        threshold_mdeg: Peak level [mdeg], > 0.
-        settle_fraction: Settle level as a fraction of the peak, in ``[0, 1)``.
-
-    Returns:
-        The peaks in time order.
-
-    Raises:
-        ConfigError: Bad parameters, shapes or non-finite values.
-    """
-    _check_params(threshold_mdeg, settle_fraction)
-    t = np.asarray(t_s, dtype=np.float64)
-    e = np.asarray(e_abs_mdeg, dtype=np.float64)
-    if t.ndim != 1 or t.shape != e.shape:
-        raise ConfigError(f"t_s and e_abs_mdeg must be 1-D of one length, got {t.shape}, {e.shape}")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e))):
-        raise ConfigError("t_s and e_abs_mdeg must be finite")
-    above = np.concatenate(([0], (e > threshold_mdeg).astype(np.int8), [0]))
-    edges = np.flatnonzero(np.diff(above))
-    peaks = []
-    for start, end in zip(edges[0::2], edges[1::2], strict=True):
-        k = int(start + np.argmax(e[start:end]))
-        level = max(settle_fraction * e[k], threshold_mdeg)
-        below = np.flatnonzero(e[k + 1 :] < level)
-        t_settle: float | None = None
-        if below.size:
-            m = k + 1 + int(below[0])
-            frac = (e[m - 1] - level) / (e[m - 1] - e[m])  # e[m-1] >= level > e[m]
-            t_settle = float(t[m - 1] + frac * (t[m] - t[m - 1]))
-        peaks.append(Peak(float(t[k]), float(e[k]), t_settle))
-    return tuple(peaks)
-
-
-def _check_params(threshold_mdeg: float, settle_fraction: float) -> None:
-    if not (math.isfinite(threshold_mdeg) and threshold_mdeg > 0.0):
-        raise ConfigError(f"peak_threshold_mdeg must be finite and > 0, got {threshold_mdeg!r}")
-    if not (math.isfinite(settle_fraction) and 0.0 <= settle_fraction < 1.0):
-        raise ConfigError(f"settle_fraction must be in [0, 1), got {settle_fraction!r}")
 
 
 @dataclass(frozen=True)
@@ -459,106 +384,3 @@ def compute_metrics(
         settle_fraction=fraction,
         warmup_s=warmup,
     )
-
-
-def _csv_cell(value: Any) -> str:
-    if value is None:
-        return ""
-    return repr(value) if isinstance(value, float) else str(value)
-
-
-def _csv_rows(metrics: RunMetrics) -> tuple[list[str], list[list[str]]]:
-    n_periods = len(metrics.periods)
-    header = ["scenario", "seed", "duration_s"]
-    for key, name in _JSON_KEYS:
-        if name == "settle_times_s":
-            continue  # variable length: in metrics.json only
-        if name in ("e_ma_abs_mdeg", "e_ma_signed_mdeg"):
-            stem = "E_ma" if name == "e_ma_abs_mdeg" else "E_ma_signed"
-            header += [f"{stem}_{i + 1}" for i in range(n_periods)]
-        else:
-            header.append(key)
-    rows = []
-    for cm in metrics.consoles:
-        row: list[Any] = [metrics.scenario, metrics.seed, metrics.duration_s]
-        for _, name in _JSON_KEYS:
-            if name == "settle_times_s":
-                continue
-            value = getattr(cm, name)
-            row += list(value) if isinstance(value, tuple) else [value]
-        rows.append([_csv_cell(v) for v in row])
-    return header, rows
-
-
-def write_metrics(metrics: RunMetrics, out_dir: str | Path) -> tuple[Path, Path]:
-    """Write ``out_dir/metrics.json`` and ``out_dir/metrics.csv`` (created if missing).
-
-    The CSV has one row per console with flat columns; ``E_ma`` becomes
-    ``E_ma_1, E_ma_2, ...`` (absolute) and ``E_ma_signed_1, ...``; empty cells
-    stand for ``None``. The per-peak settle times are in the JSON only.
-
-    Returns:
-        The JSON and CSV paths.
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    json_path = out / "metrics.json"
-    csv_path = out / "metrics.csv"
-    json_path.write_text(
-        json.dumps(metrics.to_json_dict(), indent=2, allow_nan=False) + "\n", encoding="utf-8"
-    )
-    header, rows = _csv_rows(metrics)
-    with csv_path.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(header)
-        writer.writerows(rows)
-    return json_path, csv_path
-
-
-def read_metrics(path: str | Path) -> RunMetrics:
-    """Read a ``metrics.json`` (or the directory holding one) written by :func:`write_metrics`.
-
-    Raises:
-        ConfigError: Not a metrics document.
-    """
-    p = Path(path)
-    if p.is_dir():
-        p = p / "metrics.json"
-    return RunMetrics.from_json_dict(json.loads(p.read_text(encoding="utf-8")))
-
-
-def _fmt(value: float | None, digits: int = 2) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
-
-
-def metrics_table(metrics: RunMetrics) -> Table:
-    """A rich table of the run's metrics for the CLI (one row per console)."""
-    table = Table(
-        title=f"{metrics.scenario}  (seed {metrics.seed}, {metrics.duration_s:g} s)",
-        caption="errors in mdeg (1e-3 deg); E signed, |E| absolute; E_ma per period (|e|)",
-    )
-    table.add_column("console")
-    table.add_column("R", justify="right")
-    table.add_column("E", justify="right")
-    table.add_column("|E|", justify="right")
-    for i, p in enumerate(metrics.periods):
-        label = f" [{p.primary}]" if p.primary else ""
-        table.add_column(f"E_ma{i + 1}{label}", justify="right")
-    for name in ("E_p", "t_p [s]", "late", "rej.", "fused", "naive |E|", "noshare |E|"):
-        table.add_column(name, justify="right")
-    for cm in metrics.consoles:
-        table.add_row(
-            cm.console,
-            _fmt(cm.r, 3),
-            _fmt(cm.e_signed_mdeg),
-            _fmt(cm.e_abs_mdeg),
-            *(_fmt(v) for v in cm.e_ma_abs_mdeg),
-            _fmt(cm.e_p_mdeg, 1),
-            _fmt(cm.t_p_s),
-            str(cm.late),
-            str(cm.rejected),
-            str(cm.fused),
-            _fmt(cm.naive_e_abs_mdeg),
-            _fmt(cm.noshare_e_abs_mdeg),
-        )
-    return table

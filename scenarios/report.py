@@ -34,7 +34,7 @@ from mmteleop.errors import ConfigError
 from scenarios.config import load_scenario, resolve_scenario
 from scenarios.executors import Executor, SerialExecutor
 from scenarios.jobs import RunJob, RunOutcome, run_job
-from scenarios.metrics import write_metrics
+from scenarios.metrics_io import write_metrics
 from scenarios.paper_tables import PAPER_GROUPS, PaperRow, paper_row
 from scenarios.sweeps import SweepPoint, fastest_route, ratio_sweep, route_sweep, team_sweep
 

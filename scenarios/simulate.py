@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 
 from scenarios.config import Scenario
-from scenarios.metrics import RunMetrics, compute_metrics, write_metrics
+from scenarios.metrics import RunMetrics, compute_metrics
+from scenarios.metrics_io import write_metrics
 from scenarios.runner import RunStats, VirtualRun
 from scenarios.trace import RAD_TO_MDEG, FrozenTrace
 

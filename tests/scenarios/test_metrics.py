@@ -15,15 +15,8 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
-from scenarios.metrics import (
-    ConsoleMetrics,
-    RunMetrics,
-    compute_metrics,
-    find_peaks,
-    metrics_table,
-    read_metrics,
-    write_metrics,
-)
+from scenarios.metrics import ConsoleMetrics, RunMetrics, compute_metrics, find_peaks
+from scenarios.metrics_io import metrics_table, read_metrics, write_metrics
 from scenarios.trace import RAD_TO_MDEG, ConsoleSample, FrozenTrace, Period, Trace, load_npz
 
 DT_S = 0.05

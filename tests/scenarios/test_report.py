@@ -23,7 +23,8 @@ from scenarios.executors import (
 )
 from scenarios.findings import FLAT_LEVEL_MDEG, check_flat, rank_correlation
 from scenarios.jobs import RunJob, RunOutcome, arrival_metrics, run_job
-from scenarios.metrics import RunMetrics, compute_metrics, read_metrics
+from scenarios.metrics import RunMetrics, compute_metrics
+from scenarios.metrics_io import read_metrics
 from scenarios.paper_tables import PAPER_ROWS, paper_row
 from scenarios.report import FIGURE_FILES, TABLE_FILES, ReportConfig
 from scenarios.report_md import _f
