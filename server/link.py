@@ -1,0 +1,288 @@
+"""One emulated directed link: its spec, delay models and seeded draws (METHOD §3, §8).
+
+Theory of operation
+-------------------
+A :class:`Link` is built from a :class:`LinkSpec`: a base one-way delay ``base_s``
+plus a fluctuation drawn from one of the :class:`DelayDist` models, an optional loss
+probability and an optional duplication probability. ``Link.transmit(t_send_s)``
+returns the delivery times of one message: none if lost, two if duplicated. The
+table of links between all parties is :class:`server.links.LinkTable`.
+
+Determinism: each link draws from its own numpy Generators, seeded from the
+table's master seed and a hash of ``(src, dst)``, so a run is a function of the
+seed alone and adding a link never changes the draws of another. Loss,
+duplication and delay use separate streams, so changing the loss probability
+does not change which delays are drawn.
+
+Delay models (``lo = max(0, base_s - fluct_s)``, ``hi = base_s + fluct_s``):
+
+- ``none``: always ``base_s`` (``fluct_s`` must be 0).
+- ``uniform``: uniform in ``[lo, hi]``.
+- ``gaussian``: normal with mean ``base_s`` and sigma ``fluct_s``, redrawn until
+  it is >= 0 (truncated normal).
+- ``random_walk``: a function of the send time, like the paper's Fig. 5 trace
+  (a constant with random fluctuation): starting at ``base_s`` at ``t0_s``, every
+  ``walk_period_s`` the value moves by a uniform step in
+  ``[-walk_step_s, walk_step_s]``, reflected into ``[lo, hi]``; between steps the
+  delay is interpolated linearly.
+
+A duplicate copy's delay is a second, independent draw of the delay model (for
+``none`` and ``random_walk`` it equals the first: both copies arrive together).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from mmteleop.errors import ConfigError, ProtocolError
+
+_WALK_CHUNK = 1024  # walk steps are drawn in fixed blocks so queries never change the draws
+
+
+class DelayDist(StrEnum):
+    """Distribution of a link's delay around ``base_s``."""
+
+    NONE = "none"
+    """Constant ``base_s``."""
+    UNIFORM = "uniform"
+    """Uniform in ``[max(0, base_s - fluct_s), base_s + fluct_s]``."""
+    GAUSSIAN = "gaussian"
+    """Normal(``base_s``, sigma ``fluct_s``), truncated at 0."""
+    RANDOM_WALK = "random_walk"
+    """Bounded random walk in time inside ``[max(0, base_s - fluct_s), base_s + fluct_s]``."""
+
+
+def _choices(enum: type[StrEnum]) -> str:
+    return ", ".join(repr(m.value) for m in enum)
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """Delay, loss and duplication of one directed link.
+
+    Attributes:
+        base_s: base one-way delay [s], >= 0.
+        fluct_s: fluctuation [s], >= 0 (half-width for uniform and random walk,
+            sigma for gaussian).
+        dist: delay model, see :class:`DelayDist`.
+        loss: probability in [0, 1] that a message is lost.
+        duplicate: probability in [0, 1] that a delivered message arrives twice.
+        walk_step_s: largest step of the random walk [s], >= 0.
+        walk_period_s: time between random-walk steps [s], > 0.
+    """
+
+    base_s: float = 0.0
+    fluct_s: float = 0.0
+    dist: DelayDist = DelayDist.NONE
+    loss: float = 0.0
+    duplicate: float = 0.0
+    walk_step_s: float = 0.05
+    walk_period_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "dist", DelayDist(self.dist))
+        except ValueError:
+            raise ConfigError(
+                f"dist={self.dist!r} is not a delay model; choose one of {_choices(DelayDist)}"
+            ) from None
+        for name in ("base_s", "fluct_s", "loss", "duplicate", "walk_step_s", "walk_period_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ConfigError(f"{name} must be finite, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        for name in ("base_s", "fluct_s", "walk_step_s"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.walk_period_s <= 0:
+            raise ConfigError(f"walk_period_s must be > 0, got {self.walk_period_s!r}")
+        for name in ("loss", "duplicate"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(
+                    f"{name} must be a probability in [0, 1], got {getattr(self, name)!r}"
+                )
+        if self.dist is DelayDist.NONE and self.fluct_s != 0:
+            raise ConfigError(
+                f"fluct_s={self.fluct_s!r} has no effect with dist='none'; set fluct_s=0 or "
+                f"choose dist from {_choices(DelayDist)}"
+            )
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], where: str = "link") -> LinkSpec:
+        """Build a spec from a config table (e.g. a TOML section).
+
+        Args:
+            data: keys are the field names of :class:`LinkSpec`.
+            where: the config path used in error messages, e.g. ``"links.c1->g1"``.
+
+        Raises:
+            ConfigError: unknown key or bad value; the message names it.
+        """
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{where} must be a table of link settings, got {data!r}")
+        valid = [f.name for f in fields(cls)]
+        for key in data:
+            if key not in valid:
+                raise ConfigError(
+                    f"{where}: unknown key {key!r}; valid keys are {', '.join(valid)}"
+                )
+        try:
+            return cls(**data)
+        except ConfigError as err:
+            raise ConfigError(f"{where}.{err}") from None
+
+    def to_dict(self) -> dict[str, float | str]:
+        """The spec as a plain table (inverse of :meth:`from_mapping`)."""
+        out: dict[str, float | str] = asdict(self)
+        out["dist"] = self.dist.value
+        return out
+
+    @property
+    def bounds_s(self) -> tuple[float, float]:
+        """Smallest and largest delay the model can produce [s]."""
+        if self.dist is DelayDist.NONE:
+            return (self.base_s, self.base_s)
+        if self.dist is DelayDist.GAUSSIAN:
+            return (0.0, math.inf)
+        return (max(0.0, self.base_s - self.fluct_s), self.base_s + self.fluct_s)
+
+
+def _check_seed(seed: object) -> None:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
+
+
+def link_seed(seed: int, src: str, dst: str) -> np.random.SeedSequence:
+    """The seed sequence of link ``src -> dst`` under master ``seed``.
+
+    Derived from a hash of the names (not Python's salted ``hash``), so it is the
+    same in every process and independent of which other links exist.
+    """
+    _check_seed(seed)
+    name = f"{len(src)}:{src}|{len(dst)}:{dst}".encode()
+    digest = hashlib.blake2b(name, digest_size=16).digest()
+    words = tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))
+    return np.random.SeedSequence(int(seed), spawn_key=words)
+
+
+class Link:
+    """One directed emulated link.
+
+    Args:
+        spec: the link's delay, loss and duplication.
+        seed: a seed sequence (see :func:`link_seed`) or an integer.
+        t0_s: start of the emulation [s]; the random walk starts here.
+        name: label for error messages, e.g. ``"c1->g1"``.
+    """
+
+    def __init__(
+        self,
+        spec: LinkSpec,
+        seed: np.random.SeedSequence | int = 0,
+        t0_s: float = 0.0,
+        name: str = "link",
+    ) -> None:
+        if not math.isfinite(t0_s):
+            raise ConfigError(f"t0_s must be finite, got {t0_s!r}")
+        self.spec = spec
+        self.name = name
+        self.t0_s = float(t0_s)
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        loss_ss, dup_ss, delay_ss, dup_delay_ss, walk_ss = ss.spawn(5)
+        self._loss_rng = np.random.default_rng(loss_ss)
+        self._dup_rng = np.random.default_rng(dup_ss)
+        self._delay_rng = np.random.default_rng(delay_ss)
+        self._dup_delay_rng = np.random.default_rng(dup_delay_ss)
+        self._walk_rng = np.random.default_rng(walk_ss)
+        self._lo, self._hi = lo, hi = spec.bounds_s
+        self._walk: list[float] = [min(max(spec.base_s, lo), hi)]
+        self.sent = 0
+        self.lost = 0
+        self.duplicated = 0
+
+    def __repr__(self) -> str:
+        return f"Link({self.name!r}, {self.spec!r})"
+
+    def _check_time(self, t_s: float) -> float:
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise ProtocolError(f"{self.name}: send time must be finite, got {t_s!r}")
+        return t_s
+
+    def _draw(self, rng: np.random.Generator, t_s: float) -> float:
+        spec = self.spec
+        if spec.dist is DelayDist.NONE:
+            return spec.base_s
+        if spec.dist is DelayDist.UNIFORM:
+            return float(rng.uniform(self._lo, self._hi))
+        if spec.dist is DelayDist.GAUSSIAN:
+            while True:  # acceptance >= 1/2 since base_s >= 0
+                d = float(rng.normal(spec.base_s, spec.fluct_s))
+                if d >= 0.0:
+                    return d
+        return self._walk_at(t_s)
+
+    def _walk_value(self, k: int) -> float:
+        if k < len(self._walk):
+            return self._walk[k]
+        lo, hi = self._lo, self._hi
+        step = self.spec.walk_step_s
+        while len(self._walk) <= k:
+            v = self._walk[-1]
+            for s in self._walk_rng.uniform(-step, step, size=_WALK_CHUNK):
+                v += float(s)
+                if v > hi:
+                    v = 2.0 * hi - v
+                if v < lo:
+                    v = 2.0 * lo - v
+                v = min(max(v, lo), hi)  # a step wider than the band
+                self._walk.append(v)
+        return self._walk[k]
+
+    def _walk_at(self, t_s: float) -> float:
+        x = max(t_s - self.t0_s, 0.0) / self.spec.walk_period_s
+        k = math.floor(x)
+        frac = x - k
+        a = self._walk_value(k)
+        if frac == 0.0:
+            return a
+        b = self._walk_value(k + 1)
+        return min(max(a + (b - a) * frac, self._lo), self._hi)
+
+    def delay_at(self, t_send_s: float) -> float:
+        """One draw of the delay [s] a message sent at ``t_send_s`` [s] would see.
+
+        For ``random_walk`` this is the walk's value at that time (no draw).
+        """
+        return self._draw(self._delay_rng, self._check_time(t_send_s))
+
+    def transmit(self, t_send_s: float) -> list[float]:
+        """Delivery times [s] of one message sent at ``t_send_s`` [s], earliest first.
+
+        Empty if the message is lost, two entries if it is duplicated.
+        """
+        t_send_s = self._check_time(t_send_s)
+        self.sent += 1
+        # Each effect has its own generator, so skipping the draw of an effect that
+        # cannot happen (probability 0) leaves every other stream unchanged.
+        spec = self.spec
+        lost = spec.loss > 0.0 and self._loss_rng.random() < spec.loss
+        dup = spec.duplicate > 0.0 and self._dup_rng.random() < spec.duplicate
+        first = t_send_s + self._draw(self._delay_rng, t_send_s)
+        if lost:
+            self.lost += 1
+            return []
+        if not dup:
+            return [first]
+        self.duplicated += 1
+        second = t_send_s + self._draw(self._dup_delay_rng, t_send_s)
+        return sorted((first, second))
