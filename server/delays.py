@@ -269,8 +269,8 @@ class DelayMatrix:
         if back is not None:
             self.observe_delay(result.dst, result.src, back, now)
 
-    def stat(self, src: str, dst: str, now: float | None = None) -> DelayStat | None:
-        """Everything known about ``src -> dst``, or ``None`` before its first sample."""
+    def _estimate(self, src: str, dst: str, now: float | None) -> tuple[_Pair, float] | None:
+        """The pair ``src -> dst`` and its estimate at ``now``; ``None`` before a sample."""
         self.kind(src, dst)
         pair = self._pairs.get((src, dst))
         if pair is None:
@@ -280,6 +280,14 @@ class DelayMatrix:
         estimate = pair.estimator.estimate(self._now)
         if estimate is None:  # cannot happen once a sample is in
             raise ProtocolError(f"estimator of {src}->{dst} lost its estimate")
+        return pair, estimate
+
+    def stat(self, src: str, dst: str, now: float | None = None) -> DelayStat | None:
+        """Everything known about ``src -> dst``, or ``None`` before its first sample."""
+        known = self._estimate(src, dst, now)
+        if known is None:
+            return None
+        pair, estimate = known
         return DelayStat(
             src=src,
             dst=dst,
@@ -292,17 +300,10 @@ class DelayMatrix:
         )
 
     def get(self, src: str, dst: str, now: float | None = None) -> float | None:
-        """The delay estimate [s] of ``src -> dst`` at ``now``, ``None`` if never measured."""
-        self.kind(src, dst)
-        pair = self._pairs.get((src, dst))
-        if pair is None:
-            return None
-        if now is not None:
-            self._tick(now)
-        estimate = pair.estimator.estimate(self._now)
-        if estimate is None:  # cannot happen once a sample is in
-            raise ProtocolError(f"estimator of {src}->{dst} lost its estimate")
-        return estimate
+        """The delay estimate [s] of ``src -> dst`` at ``now``, ``None`` if never measured
+        (the estimate alone: cheaper than :meth:`stat`, asked on every plan and fusion)."""
+        known = self._estimate(src, dst, now)
+        return None if known is None else known[1]
 
     def require(self, src: str, dst: str, now: float | None = None) -> float:
         """Like :meth:`get`, but an unmeasured pair raises :class:`ProtocolError`."""
