@@ -45,13 +45,7 @@ from console.agent_state import (
     ConsoleConfig,
     Outgoing,
 )
-from console.planning import (
-    forget_ticks,
-    measurement_of,
-    predictor_pair,
-    rejected_ticks,
-    track_many,
-)
+from console.planning import rejected_ticks, track_many
 from console.roles import Role
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import (
@@ -69,6 +63,7 @@ from mmteleop.messages import (
     OperationRequest,
     Queued,
     Rejection,
+    RejectReason,
     Release,
     Released,
     ReleaseReason,
@@ -118,8 +113,12 @@ class ConsoleAgent(Planner, Primary):
         raise MMTeleopError(f"console {self.id}: unexpected {type(msg).__name__} from {src}")
 
     def _on_table(self, table: GroupTable, now: float) -> list[Outgoing]:
+        resent = self.table is not None and self.table.subtask_index == table.subtask_index
         self.table = table
         self.group = table.group_of_console(self.id)
+        if not self._windows or self._windows[-1][0] != table.t_start:
+            primaries = {o: g.primary for g in table.groups if g.primary for o in g.objects}
+            self._windows.append((table.t_start, table.t_end, primaries))
         self.roles = None
         self.holding = False
         self._requested_at = None
@@ -129,19 +128,17 @@ class ConsoleAgent(Planner, Primary):
         self._joined.clear()
         self._sent_tick = None
         self._fq = None
-        for p in [*self.pred.values(), *self.shadow.values()]:
-            # A new sub-task resets every permission: nothing queued will execute.
-            p.clear_after(now)
+        if not resent:
+            # A new sub-task resets every permission: nothing queued for it will run.
+            # (Nobody plans past its window's end, so nothing of the old one is lost.)
+            self.book.clear_from(table.t_start, now)
         self.arbiter = None
         if self._system_mode():
             assert self.group is not None
             self.arbiter = GroupArbiter(self.group, self.config.lease_s)
             self._perm_serial = 0
         for obj in self.group.objects if self.group else ():
-            if obj not in self.pred:
-                self.pred[obj], self.shadow[obj] = predictor_pair(
-                    self.objects[obj], self.latest.get(obj)
-                )
+            self.book.track(obj, self.objects[obj], self.latest.get(obj))
         return []
 
     def _request(self, now: float) -> list[Outgoing]:
@@ -185,11 +182,13 @@ class ConsoleAgent(Planner, Primary):
             for s in msg.states:  # reload the monitoring model of the other groups' objects
                 self._on_sample(s, now, record=False)
         elif isinstance(msg, Released):
+            aux = self.role is Role.AUXILIARY
             self.holding = False
             self._requested_at = None
             self._plans.clear()
-            for p in [*self.pred.values(), *self.shadow.values()]:
-                p.clear_after(now)
+            # The arm drops this console's queue; an auxiliary's own setpoints were only
+            # stand-ins, and the primary's shared commands still run.
+            self.book.clear_from(now, now, own_only=aux)
         elif isinstance(msg, Deny):
             self._requested_at = now + 3.0  # back off before asking again
         return []
@@ -202,8 +201,8 @@ class ConsoleAgent(Planner, Primary):
         if record and now >= self._next_passive.get(s.object_id, 0.0):
             self._next_passive[s.object_id] = now + self.config.passive_delay_s
             self.delays.observe(s.object_id, self.id, s.t_m, now, now)
-        if s.object_id in self.pred:
-            p = self.pred[s.object_id]
+        if s.object_id in self.book:
+            p = self.book.predictor(s.object_id)
             if (
                 record
                 and p.last_measurement is not None
@@ -211,9 +210,7 @@ class ConsoleAgent(Planner, Primary):
                 and self._on_arrival_grid(s.t_m)
             ):
                 self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
-            m = measurement_of(s)
-            p.update(m)
-            self.shadow[s.object_id].update(m)  # both anchor lazily, when next asked
+            self.book.measured(s)  # both predictors anchor lazily, when next asked
         return []
 
     def _on_arrival_grid(self, t_m: float) -> bool:
@@ -227,16 +224,8 @@ class ConsoleAgent(Planner, Primary):
         g = self.group
         if g is None or seq.object_id not in g.objects:
             return []
-        if seq.shared and g.primary != self.id:
-            # Shared intent from the primary: it replaces this console's own guesses.
-            p = self.pred.get(seq.object_id)
-            if p is not None:
-                period = self.config.command_period_s
-                p.replace_setpoints(
-                    (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
-                    for c in seq.commands
-                )
-            return []
+        if seq.shared and seq.origin != self.id:
+            return self._on_shared(seq, src, now)
         if g.primary == self.id and not seq.shared and self.config.uses_method:
             period = self.config.command_period_s
             self._aux_seen[src] = now
@@ -252,24 +241,51 @@ class ConsoleAgent(Planner, Primary):
                 return out
         return []
 
+    def _on_shared(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
+        """Shared intent: the fused commands replace this console's own stand-ins.
+
+        Only the primary's commands for its own window count: the arm dropped, at the
+        sub-task switch, whatever an earlier primary had queued for later, and it
+        never took another console's "shared" commands at all.
+        """
+        via_node = self.config.share_route == "node" and src == self.node_id
+        sender = seq.origin if via_node else src
+        if sender != seq.origin or seq.object_id not in self.book:
+            return []
+        period = self.config.command_period_s
+        obj = seq.object_id
+        ticks: list[int] = []
+        qs: list[list[float]] = []
+        for c in seq.commands:
+            if self._window_primary(obj, c.t_e) == sender:
+                ticks.append(round(c.t_e / period))
+                qs.append(c.q)
+        if ticks:
+            self.book.share(obj, ticks, np.asarray(qs, dtype=np.float64), now, sender)
+        return []
+
     def _on_rejection(self, rej: Rejection, now: float) -> list[Outgoing]:
         self.counts["rejected"] += 1
-        if rej.reason.value == "late":
+        late = rej.reason is RejectReason.LATE
+        if late:
             self.counts["late"] += 1
-            est = self.delays.get(self.id, rej.rejected_by)
-            if est is not None and rej.late_by_s is not None:
+            sent = self._sent_time(rej.seq_id, rej.index)
+            if sent is not None and rej.rejected_by in self.objects:
                 # A late arrival is an uplink delay sample the probes missed: it raises
-                # the estimate (and so tau_T) like a probe would (Eq. 13/16).
-                self.delays.observe_delay(self.id, rej.rejected_by, est + rej.late_by_s, now)
-        if rej.reason.value in ("too_fast", "late"):
+                # the estimate (and so tau_T) like a probe would (Eq. 13/16), and it
+                # is the freshest known sample of the link's drift.
+                self.delays.observe_delay(
+                    self.id, rej.rejected_by, max(0.0, rej.t_s - sent), now, sent_at=sent
+                )
+        if late or rej.reason is RejectReason.TOO_FAST:
             # Re-plan the next chunk (own and fused) from the re-anchored prediction.
             for ps in self._plans.values():
                 ps.last_q = None
             self._fq = None
-        obj = rej.rejected_by if rej.rejected_by in self.pred else self.object_id
-        if rej.seq_id is not None and obj in self.pred:
+        obj = rej.rejected_by if rej.rejected_by in self.book else self.object_id
+        if rej.seq_id is not None and obj is not None:
             ticks = rejected_ticks(self._seq_tick, rej.seq_id, rej.index)
-            forget_ticks((self.pred[obj], self.shadow[obj]), ticks)
+            self.book.forget(obj, ticks, now)
         return []
 
     def on_timer(self, now: float) -> list[Outgoing]:
@@ -315,12 +331,13 @@ class ConsoleAgent(Planner, Primary):
                     tau_T, ps = self.tau_T(obj), self._plans.get(obj)
                     if tau_T is None or ps is None or ps.next_tick is None:
                         times.append(now + period)
-                    else:
+                    elif self.table is None or ps.next_tick * period < self.table.t_end:
                         times.append(ps.next_tick * period - self._lead(tau_T))
+                    # else: the window is planned to its end; the next table wakes us
             pending = [min(d) for d in (self._own, *self._aux.values()) if d]
-            if self._fuses() and pending and self.object_id is not None:
-                tau_u = self.delays.get(self.id, self.object_id) or 0.0
-                times.append(min(pending) * period - tau_u - self._send_margin(tau_u))
+            tau_T = self.tau_T()
+            if self._fuses() and pending and tau_T is not None:
+                times.append(min(pending) * period - tau_T)  # the tick's deadline
         t = min(times)
         return max(t, now + 1e-6) if t <= now else t
 

@@ -13,7 +13,6 @@ An SM operator at rest releases once its last sequence is complete and stable
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable
 
 import numpy as np
 
@@ -64,7 +63,7 @@ class Planner(AgentState):
     def _plan_object(self, obj: str, now: float) -> list[Outgoing]:
         cfg = self.config
         tau_T = self.tau_T(obj)
-        if tau_T is None or obj not in self.pred:
+        if tau_T is None or obj not in self.book or self.table is None:
             return []
         ps = self._plans.setdefault(obj, PlanState())
         g = self.group
@@ -83,13 +82,20 @@ class Planner(AgentState):
             ps.next_tick = first_due
             ps.last_q = None
         k0 = ps.next_tick
+        # The permission ends with the sub-task window: nothing is planned to run after
+        # it (the arm would drop it at the switch, unseen by the other consoles).
+        k_last = math.ceil(self.table.t_end / period - 1e-9) - 1
+        if k0 > k_last:
+            return []  # the window's last tick is planned
         if k0 * period - lead > now + 1e-9:
             return []  # the next chunk's planned send time has not come
-        k1 = math.floor((now + cfg.chunk_s + lead) / period + 1e-9)
+        k1 = min(math.floor((now + cfg.chunk_s + lead) / period + 1e-9), k_last)
         if ps.last_q is None or self._starts_new_sequence((k0 - 1) * period - lead, now):
-            ps.seq_no += 1
+            # Sequence ids never repeat in a session: the arm ignores a (seq_id, index)
+            # it has seen, also one from an earlier sub-task.
+            self._seq_no[obj] = ps.seq_no = self._seq_no.get(obj, 0) + 1
             ps.seq_index = 0
-        p = self.pred[obj]
+        p = self.book.predictor(obj)
         if ps.last_q is None:
             if p.last_measurement is None:
                 return []
@@ -118,10 +124,10 @@ class Planner(AgentState):
         ps.last_q, ps.last_v = qs[-1], vs[-1]
         ps.next_tick = k1 + 1
         self._last_sent[obj] = (seq_id, ps.seq_index - 1)
-        keys: list[Hashable] = [("own", k) for k in tick_list]
-        t_es = ks * period
-        p.add_setpoint_array(keys, t_es, qs)
-        self.shadow[obj].add_setpoint_array(keys, t_es, qs)
+        # Straight to the arm (SM group, Type 2): what runs. To the primary, or into the
+        # primary's fusion buffer: a stand-in for the fused command.
+        direct = g is None or g.group_kind is not GroupKind.MM_SS or not cfg.uses_method
+        self.book.plan(obj, tick_list, qs, now, sent=direct)
         self.counts["sent"] += len(tick_list)
         out: list[Outgoing] = []
         if fuses_here:
@@ -139,9 +145,10 @@ class Planner(AgentState):
             seq = CommandSequence(
                 seq_id=seq_id, origin=self.id, object_id=obj, commands=cmds, shared=False
             )
-            if g is None or g.group_kind is not GroupKind.MM_SS or not cfg.uses_method:
+            if direct:
+                self._note_sent(seq_id, first_index, now)
                 out.append((obj, seq))  # SM group or Type 2: straight to the arm
-            elif g.primary is not None:
+            elif g is not None and g.primary is not None:
                 out.append((g.primary, seq))  # Eq. 23: auxiliary commands go to the primary
         if cfg.uses_method and now >= self._next_share:
             self._next_share = now + cfg.share_prediction_s
@@ -149,7 +156,7 @@ class Planner(AgentState):
         return out
 
     def _share_prediction(self, obj: str, seq_id: str, now: float, t_last: float) -> list[Outgoing]:
-        p = self.pred[obj]
+        p = self.book.predictor(obj)
         if p.last_measurement is None:
             return []
         t0 = max(now, p.last_measurement.t_m)

@@ -5,10 +5,13 @@
 * Requests: an auxiliary asks the primary, which forwards the request to the node
   (observers are refused) and relays the answer.
 * Fusion (Eq. 24): the primary keeps its own and the auxiliaries' setpoints per tick;
-  a tick is sent as soon as every recently active auxiliary has contributed, or at
-  its deadline ``t_e - tau_u - margin``. The fused chunk, passed through the same
-  speed/acceleration bounds as any plan, goes to the object and, as shared intent,
-  to the other group consoles. Auxiliary setpoints for a tick already sent are late.
+  a tick is sent as soon as the primary's own setpoint and every recently active
+  auxiliary's are in, and at the latest at its deadline ``t_e - tau_T``, the
+  primary's planned send time (Eq. 23). Auxiliaries plan early enough to be there
+  by then, and every auxiliary (``tau_p^q < tau_T``, Eq. 20) then holds the fused
+  tick before it runs. The fused chunk, passed through the same speed/acceleration
+  bounds as any plan, goes to the object and, as shared intent, to the other group
+  consoles. Auxiliary setpoints for a tick already sent are late.
 * System mode (§7, ``arbiter = "primary"``): the primary arbitrates its group itself
   (a local :class:`~server.arbiter.GroupArbiter`) and tells the object who may command.
 """
@@ -97,13 +100,13 @@ class Primary(AgentState):
             return []
         tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
         k_p = self.config.k_p or 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
+        floor = self._floor(obj, tau_pu)
         assign = assign_roles_system if self.arbiter is not None else assign_roles  # Eq. 27
         try:
-            ra = assign(self.id, g.consoles, tau_p, tau_pu, k_p)
+            ra = assign(self.id, g.consoles, tau_p, tau_pu, k_p, floor_s=floor)
         except MMTeleopError:
-            ra = assign_roles(
-                self.id, g.consoles, tau_p, tau_pu, 1.0 + max(tau_p.values()) / tau_pu
-            )
+            k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
+            ra = assign_roles(self.id, g.consoles, tau_p, tau_pu, k_auto, floor_s=floor)
         old = self.roles
         roles = {c: ra.role_of(c).name.lower() for c in g.consoles}
         changed = old is None or old.roles != roles or abs(old.tau_T_s - ra.tau_T_s) > 0.05
@@ -145,7 +148,9 @@ class Primary(AgentState):
             return []
         cfg = self.config
         period = cfg.command_period_s
-        tau_u = self.delays.get(self.id, obj) or 0.0
+        tau_T = self.tau_T()
+        if tau_T is None:
+            return []
         active = [
             c for c, t in self._aux_seen.items() if now - t <= cfg.active_aux_s and c in g.consoles
         ]
@@ -156,10 +161,9 @@ class Primary(AgentState):
         wanted = set(self._own)
         for c in active:
             wanted.update(self._aux[c])
-        margin = self._send_margin(tau_u)
         for k in sorted(wanted):
             complete = k in self._own and all(k in self._aux[c] for c in active)
-            if complete or now >= k * period - tau_u - margin:
+            if complete or now >= k * period - tau_T - 1e-9:
                 ready.append(k)
             else:
                 break
@@ -182,7 +186,7 @@ class Primary(AgentState):
         self._fused_no += 1
         contributors: set[str] = set()
         fused: list[Command] = []
-        p = self.pred[obj]
+        p = self.book.predictor(obj)
         ticks = result.ticks.tolist()
         if self._fq is None or self._fq_tick != ticks[0] - 1:
             t0 = (ticks[0] - 1) * period
@@ -210,10 +214,8 @@ class Primary(AgentState):
             shared=True,
             fused_from=sorted(contributors),
         )
-        p.replace_setpoints(
-            (("own", round(c.t_e / period)), ("fused", round(c.t_e / period)), c.t_e, c.q)
-            for c in fused
-        )
+        self.book.share(obj, ticks, fq, now, self.id)  # its own fused stream is what runs
+        self._note_sent(sid, 0, now)
         out: list[Outgoing] = [(obj, seq)]
         others = [c for c in g.consoles if c != self.id]
         if cfg.share_route == "node":

@@ -11,13 +11,15 @@ which handles the messages and timers.
 from __future__ import annotations
 
 import math
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from console.behaviours import Behaviour
+from console.book import Basis, CommandBook
 from console.planning import PlanState
 from console.roles import Role
+from console.threshold import ThresholdRule, delay_bound, threshold_floor
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     BaseMessage,
@@ -33,7 +35,6 @@ from mmteleop.messages import (
 )
 from robot_model.model import FloatArray
 from robot_model.plant import PlantConfig
-from robot_model.predictor import FastPredictor
 from server.arbiter import GroupArbiter
 from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
 
@@ -55,13 +56,21 @@ class ConsoleConfig:
     predict_step_s: float = 2.0  # sampling of the trajectory sent to the node
     share_prediction_s: float = 10.0  # how often the predicted trajectory goes to the node
     passive_delay_s: float = 0.5  # downlink delay measured from a state sample this often
-    send_margin_s: float = 0.5  # the primary sends a tick this long before its deadline
     active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
     share_route: str = "direct"  # "direct" (console -> console) or "node" (via S)
     arbiter: str = "node"  # "primary": in MM/SS groups the primary arbitrates (§7)
     lease_s: float = 10.0  # [s] leases the primary grants in "primary" mode
+    threshold: ThresholdRule = ThresholdRule.MARGIN  # how tau_T is chosen (console.threshold)
+    journal: bool = False  # keep the command book's journal (audit of a virtual run)
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "threshold", ThresholdRule(self.threshold))
+        except ValueError:
+            choices = ", ".join(repr(r.value) for r in ThresholdRule)
+            raise ConfigError(
+                f"threshold must be one of {choices}, got {self.threshold!r}"
+            ) from None
         if self.arbiter not in ("node", "primary"):
             raise ConfigError(f"arbiter must be 'node' or 'primary', got {self.arbiter!r}")
         if self.k_p is not None and not self.k_p > 1.0:
@@ -76,6 +85,7 @@ REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whethe
 REST_LOOKAHEAD_S = 5.0  # [s] an SM operator is "at rest" if its intent holds this long
 REST_TOL_RAD = 1e-4  # [rad] and stays this close to the arm's goal
 REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
+SENT_MEMORY = 4096  # sequences whose send times are kept for LATE answers
 
 
 class AgentState:
@@ -115,8 +125,13 @@ class AgentState:
         self.roles: GroupRoles | None = None
         self.holding = False
         self._requested_at: float | None = None
-        self.pred: dict[str, FastPredictor] = {}
-        self.shadow: dict[str, FastPredictor] = {}
+        # What each object is expected to run (own plan, shared intent) and its predictors.
+        self.book = CommandBook(console_id, cfg.command_period_s, journal=cfg.journal)
+        # The last sub-task windows: (t_start, t_end, object -> primary), newest last;
+        # shared commands are taken only from the primary of the window they run in.
+        self._windows: deque[tuple[float, float, dict[str, str]]] = deque(maxlen=4)
+        # seq_id -> [(first index, send time)] of the chunks sent to an arm (late feedback)
+        self._sent_at: dict[str, list[tuple[int, float]]] = {}
         self.latest: dict[str, StateSample] = {}
         self.counts: Counter[str] = Counter()
         self.aux_late: Counter[str] = Counter()  # primary: late auxiliary setpoints by origin
@@ -126,6 +141,7 @@ class AgentState:
         self.arrival_grid_s: float | None = None
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
         self._plans: dict[str, PlanState] = {}
+        self._seq_no: dict[str, int] = {}  # object -> last sequence number used
         self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
         self._last_sent: dict[str, tuple[str, int]] = {}  # object -> last command sent
         self.releases = 0
@@ -168,12 +184,24 @@ class AgentState:
     def predicted_now(self, t: float, shadow: bool = False) -> FloatArray | None:
         """Predicted-now joint angles of the group's object (None before any sample)."""
         obj = self.object_id
-        table = self.shadow if shadow else self.pred
-        if obj is None or obj not in table or table[obj].last_measurement is None:
+        if obj is None or obj not in self.book:
             return None
-        if t < table[obj].last_measurement.t_m:  # type: ignore[union-attr]
+        p = self.book.shadow(obj) if shadow else self.book.predictor(obj)
+        m = p.last_measurement
+        if m is None or t < m.t_m:
             return None
-        return table[obj].state_at(t)[0]
+        return p.state_at(t)[0]
+
+    @property
+    def sole_commander(self) -> bool:
+        """Whether no other console can command this console's object (SM group or the
+        primary): a tick it sent nothing for runs nothing."""
+        g = self.group
+        return g is not None and (g.group_kind is not GroupKind.MM_SS or g.primary == self.id)
+
+    def basis(self, now: float) -> Basis:
+        """What the predicted-now ghost of the group's object rests on at ``now``."""
+        return self.book.basis(self.object_id, now, sole=self.sole_commander)
 
     def tau_T(self, obj: str | None = None) -> float | None:
         """The delay threshold this console uses now [s] (None: not known yet)."""
@@ -185,7 +213,9 @@ class AgentState:
             return self.roles.tau_T_s if self.roles else None  # the primary's (Eqs. 21, 23)
         # Single-console group, or a Type 2 console using its own uplink (Eq. 12).
         tau_u = self.delays.get(self.id, obj)
-        return None if tau_u is None else (self.config.k_p or SM_K_P) * tau_u
+        if tau_u is None:
+            return None
+        return max((self.config.k_p or SM_K_P) * tau_u, self._floor(obj, tau_u))
 
     def next_timer(self) -> float:
         return self._next_wake
@@ -205,15 +235,60 @@ class AgentState:
         return tuple(g.objects) if g.group_kind is not GroupKind.MM_SS else tuple(g.objects[:1])
 
     def _lead(self, tau_T: float) -> float:
-        sharing_aux = self.role is Role.AUXILIARY and self.config.uses_method
-        return tau_T + (self.config.primary_processing_s if sharing_aux else 0.0)
+        """How long before its ``t_e`` a tick is sent (Eqs. 12, 23).
 
-    def _send_margin(self, tau_u: float) -> float:
-        """How long before a tick's deadline the primary sends it: the configured margin,
-        but never more than half the slack ``tau_T - tau_u`` (short delays), so the
-        primary's own plan for a tick always exists before the tick is sent."""
-        tau_T = self.roles.tau_T_s if self.roles is not None else tau_u
-        return max(0.0, min(self.config.send_margin_s, 0.5 * (tau_T - tau_u)))
+        The primary sends tick ``k`` at ``t_e - tau_T``. An auxiliary's tick must be at
+        the primary by then, so that the primary fuses it at once and every auxiliary
+        (``tau_p^q < tau_T``, Eq. 20) holds the fused tick before it runs: Eq. 23's
+        "planned send time to the primary" is the time it reaches the primary, and the
+        auxiliary sends that much earlier again, by a bound of its link to the primary.
+        """
+        g = self.group
+        if not (self.role is Role.AUXILIARY and self.config.uses_method and g and g.primary):
+            return tau_T
+        link = self.delays.get(self.id, g.primary)
+        if link is None:
+            return tau_T + self.config.primary_processing_s
+        if self.config.threshold is ThresholdRule.MARGIN:
+            d = self.delays
+            link = delay_bound(link, d.freshest(self.id, g.primary), d.drift(self.id, g.primary))
+        return tau_T + self.config.primary_processing_s + link
+
+    def _floor(self, obj: str, tau_u: float) -> float:
+        """The threshold rule's lowest ``tau_T`` for the uplink to ``obj`` [s]."""
+        d = self.delays
+        return threshold_floor(
+            self.config.threshold, tau_u, d.freshest(self.id, obj), d.drift(self.id, obj)
+        )
+
+    def _note_sent(self, seq_id: str, first_index: int, now: float) -> None:
+        """Remember when a chunk went to an arm (a LATE answer then measures its delay)."""
+        chunks = self._sent_at.get(seq_id)
+        if chunks is None:
+            if len(self._sent_at) >= SENT_MEMORY:
+                del self._sent_at[next(iter(self._sent_at))]
+            chunks = self._sent_at[seq_id] = []
+        chunks.append((first_index, now))
+
+    def _sent_time(self, seq_id: str | None, index: int | None) -> float | None:
+        """When the setpoint ``(seq_id, index)`` went out (``None``: not known)."""
+        chunks = self._sent_at.get(seq_id) if seq_id is not None else None
+        if not chunks:
+            return None
+        if index is None:
+            return chunks[0][1]
+        best = None
+        for first, t in chunks:
+            if first <= index:
+                best = t
+        return best
+
+    def _window_primary(self, obj: str, t_e: float) -> str | None:
+        """The primary of ``obj`` in the sub-task window that contains ``t_e``."""
+        for t0, t1, primaries in reversed(self._windows):
+            if t0 <= t_e < t1:
+                return primaries.get(obj)
+        return None
 
     def _on_answer(self, msg: Grant | Queued | Deny | Released, now: float) -> list[Outgoing]:
         """Take a grant/queued/deny/released answer (the console's message handler)."""

@@ -212,8 +212,7 @@ class HumanAgent(ConsoleAgent):
         self.holding = False
         self._requested_at = None
         self._plans.clear()
-        for p in [*self.pred.values(), *self.shadow.values()]:
-            p.clear_after(now + (self.tau_T() or 0.0))
+        self.book.clear_from(now + (self.tau_T() or 0.0), now)
         return [(self.node_id, Release(console_id=self.id, group_id=g.group_id, t_s=now))]
 
     def send_target(
@@ -234,9 +233,12 @@ class HumanAgent(ConsoleAgent):
     ) -> Plan | None:
         """ "Plan": the setpoints "Send" would produce now and their predicted trajectory."""
         obj = obj or self.object_id
-        if obj is None or obj not in self.pred or self.pred[obj].last_measurement is None:
+        if obj is None or obj not in self.book:
             return None
-        p = self.pred[obj]
+        p = self.book.predictor(obj)
+        m = p.last_measurement
+        if m is None:
+            return None
         b = self.behaviours[obj]
         assert isinstance(b, HumanBehaviour)
         target = b.clip(q)
@@ -245,7 +247,7 @@ class HumanAgent(ConsoleAgent):
         last = p.last_setpoint_time()
         t0 = max(now + lead, (last + period) if last is not None else -math.inf)
         t0 = math.ceil(t0 / period - 1e-9) * period
-        q0, v0 = p.state_at(max(t0 - period, p.last_measurement.t_m))  # type: ignore[union-attr]
+        q0, v0 = p.state_at(max(t0 - period, m.t_m))
         n = round(PLAN_HORIZON_S / period)
         qs, _ = track_many(q0, v0, np.tile(target, (n, 1)), p.arm.limits.velocity, period)
         done = np.nonzero(np.abs(qs - target).max(axis=1) < PLAN_TOL_RAD)[0]
@@ -253,7 +255,7 @@ class HumanAgent(ConsoleAgent):
         t_e = (t0 + period * np.arange(n_used)).astype(np.float64)
         qs = qs[:n_used]
         preview = FastPredictor(p.config, check_limits=False)
-        preview.update(p.last_measurement)  # type: ignore[arg-type]
+        preview.update(m)
         known = [
             (i, float(k) * p.dt, g)
             for i, (k, g) in enumerate(zip(p.schedule.ticks, p.schedule.goals, strict=True))
@@ -268,6 +270,6 @@ class HumanAgent(ConsoleAgent):
                 ),
             ]
         )
-        t_start = max(now, p.last_measurement.t_m)  # type: ignore[union-attr]
+        t_start = max(now, m.t_m)
         traj = preview.trajectory(t_start, float(t_e[-1]) + 1.0, 0.1)
         return Plan(t_e=t_e, setpoints=qs, t=traj.t, q=traj.q)

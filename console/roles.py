@@ -181,7 +181,7 @@ class RoleAssignment:
         primary: The primary console's id.
         roles: Console id -> role (read-only).
         k_p: The threshold coefficient used.
-        tau_T_s: Delay threshold ``k_p * tau_p^u`` [s] (Eq. 21).
+        tau_T_s: Delay threshold ``max(k_p * tau_p^u, floor)`` [s] (Eq. 21 and the margin rule).
         k_p_bounds: ``(low_exclusive, high_inclusive)`` that ``k_p`` was validated
             against (Eq. 22 or Eq. 27).
     """
@@ -231,12 +231,15 @@ def assign_roles(
     k_p: float,
     *,
     monitors: Iterable[str] = (),
+    floor_s: float = 0.0,
 ) -> RoleAssignment:
     """Roles and threshold of an MM/SS group, resolving Eqs. 20-22 together.
 
-    Rule: ``tau_T = k_p * tau_p^u``; classify with it (Eq. 20); validate ``k_p``
-    against Eq. 22 over the consoles classified auxiliary, or over all other group
-    consoles when none is (see the module docstring).
+    Rule: ``tau_T = max(k_p * tau_p^u, floor_s)``; classify with it (Eq. 20);
+    validate ``k_p`` against Eq. 22 over the consoles classified auxiliary, or over
+    all other group consoles when none is (see the module docstring). ``floor_s``
+    is the margin rule's bound of the uplink (:func:`console.threshold.threshold_floor`);
+    0 gives the paper's Eq. 21.
 
     Args:
         primary: The primary console's id.
@@ -246,6 +249,7 @@ def assign_roles(
         tau_pu_s: Primary -> object uplink delay [s], > 0.
         k_p: Threshold coefficient.
         monitors: Consoles outside the group (MONITOR).
+        floor_s: Lowest threshold [s], >= 0.
 
     Raises:
         ConfigError: Bad delays, ids, or a ``k_p`` outside Eq. 22; the message lists
@@ -258,7 +262,7 @@ def assign_roles(
             f"MM/SS group of primary {primary!r} has no other console; "
             "a single-console group uses Eq. 12 (execution_time_single_console)"
         )
-    tau_T = tau_threshold(k_p, tau_pu_s)
+    tau_T = max(tau_threshold(k_p, tau_pu_s), _check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T, monitors=monitor_list)
     auxiliaries = [cid for cid in others if roles[cid] is Role.AUXILIARY]
     basis = auxiliaries or others
@@ -281,6 +285,8 @@ def assign_roles_system(
     tau_p_to_s: Mapping[str, float],
     tau_pu_s: float,
     k_p: float,
+    *,
+    floor_s: float = 0.0,
 ) -> RoleAssignment:
     """Roles in MM/SS system mode (§7): Eq. 27 over all other consoles, then Eq. 20.
 
@@ -290,6 +296,7 @@ def assign_roles_system(
         tau_p_to_s: Primary -> console delays [s] for every other console.
         tau_pu_s: Primary -> object uplink delay [s], > 0.
         k_p: Threshold coefficient.
+        floor_s: Lowest threshold [s] (as in :func:`assign_roles`).
     """
     others = _group_members(primary, consoles, ())
     missing = [cid for cid in others if cid not in tau_p_to_s]
@@ -299,7 +306,7 @@ def assign_roles_system(
         )
     bounds = k_p_bounds_system(tau_pu_s, {cid: tau_p_to_s[cid] for cid in others})
     _check_in_bounds(k_p, bounds, "Eq. 27", f" over consoles {others!r}")
-    tau_T = tau_threshold(k_p, tau_pu_s)
+    tau_T = max(tau_threshold(k_p, tau_pu_s), _check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T)
     return RoleAssignment(primary, roles, float(k_p), tau_T, bounds)
 

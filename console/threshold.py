@@ -1,4 +1,4 @@
-"""The delay threshold ``tau_T`` and the bounds of ``k_p`` (METHOD §6, §7; Eqs. 21, 22, 27).
+"""The delay threshold ``tau_T`` and the bounds of ``k_p`` (Eqs. 12, 21, 22, 27).
 
 ``tau_T = k_p * tau_p^u`` (Eq. 21) with ``1 < k_p <= 1 + max_y(tau_p^y) / tau_p^u``
 (Eq. 22, y: the auxiliaries); in the MM/SS system mode Eq. 27 bounds ``k_p`` by the
@@ -6,24 +6,83 @@ primary's delays to *all* other consoles. :func:`admissible_k_p` lists the union
 admissible intervals, for error messages and for choosing ``k_p``. How the bounds
 and the roles (Eq. 20) depend on each other is in :mod:`console.roles`.
 
+The margin rule (:class:`ThresholdRule`, docs/method.md "Delay threshold"). Eq. 22
+caps ``k_p`` so that commands are not planned further ahead than the auxiliaries
+need; with consoles next door (``tau_c ~ 0``) it leaves ``k_p ~ 1`` and no room for
+a fluctuating uplink. The threshold must still be an upper bound of the uplink
+delay, and a console learns its uplink delay only a probe round trip after the
+fact: a drifting link moves on meanwhile. So :data:`ThresholdRule.MARGIN` (the
+default) takes
+
+    tau_T = max(k_p * tau_u, B_u),   B_u = max(tau_u, d_u + DRIFT_FACTOR * r_u)
+
+with ``tau_u`` the estimate (Eq. 13), ``d_u`` the delay of the most recently sent
+message whose delay is known, and ``r_u`` the root-mean-square change of the delay
+over one information age seen lately (``DelayMatrix.drift``: the fluctuation
+actually observed). :data:`ThresholdRule.PAPER` is Eq. 21 alone. The same bound
+(:func:`delay_bound`) is used wherever a console must be sure a message arrives in
+time (an auxiliary's commands to the primary).
+
 All times and delays are in seconds, in the common time base.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Iterable, Mapping
 
 from mmteleop.errors import ConfigError
 
 __all__ = [
+    "DRIFT_FACTOR",
+    "ThresholdRule",
     "admissible_k_p",
+    "delay_bound",
     "k_p_bounds",
     "k_p_bounds_system",
     "tau_threshold",
+    "threshold_floor",
     "validate_k_p",
     "validate_k_p_system",
 ]
+
+DRIFT_FACTOR = 5.0
+"""How many typical changes (root mean square) a delay bound adds to the freshest
+sample. The RMS is estimated from a few minutes of a link whose changes over one
+information age overlap: from about ``DRIFT_WINDOW_S / age`` independent ones (a
+dozen or two), so it can be some 20 % low; five estimated sigmas cover four true
+ones, a bound that roughly Gaussian changes exceed for fewer than one message in
+10^4."""
+
+
+class ThresholdRule(enum.StrEnum):
+    """How ``tau_T`` is chosen from ``k_p`` and the measured delays."""
+
+    PAPER = "paper"
+    """``tau_T = k_p * tau_u`` (Eq. 21; Eq. 12 in single-console groups)."""
+    MARGIN = "margin"
+    """``max(k_p * tau_u, delay bound)``: never below an honest upper bound of the
+    uplink (module docstring)."""
+
+
+def delay_bound(estimate_s: float, freshest_s: float | None, drift_s: float) -> float:
+    """An upper bound of a link's delay [s] (module docstring): the estimate, or the
+    freshest sample plus ``DRIFT_FACTOR`` typical changes, whichever is larger."""
+    est = _check_delay("estimate_s", estimate_s)
+    drift = _check_delay("drift_s", drift_s)
+    if freshest_s is None:
+        return est
+    return max(est, _check_delay("freshest_s", freshest_s) + DRIFT_FACTOR * drift)
+
+
+def threshold_floor(
+    rule: ThresholdRule, tau_u_s: float, freshest_s: float | None, drift_s: float
+) -> float:
+    """The lowest ``tau_T`` [s] the rule allows (0 for :data:`ThresholdRule.PAPER`)."""
+    if rule is ThresholdRule.PAPER:
+        return 0.0
+    return delay_bound(tau_u_s, freshest_s, drift_s)
 
 
 # --------------------------------------------------------------------------- checks

@@ -372,8 +372,10 @@ class ConsoleApp:
                     m.color = MONITOR if monitor else MEASURED
             v.measured.set_q(np.asarray(s.q))
             q_pred = agent.predicted_now(now) if o == agent.object_id else None
-            if q_pred is None and o in agent.pred and agent.pred[o].last_measurement is not None:
-                q_pred = agent.pred[o].state_at(max(now, s.t_m))[0]
+            if q_pred is None and o in agent.book:
+                po = agent.book.predictor(o)
+                if po.last_measurement is not None:
+                    q_pred = po.state_at(max(now, s.t_m))[0]
             v.predicted.visible = q_pred is not None
             if q_pred is not None:
                 v.predicted.set_q(q_pred)
@@ -468,7 +470,7 @@ class ConsoleApp:
         assert panel is not None
         if obj is not None:
             v = self._views[obj]
-            p = agent.pred.get(obj)
+            p = agent.book.predictor(obj) if obj in agent.book else None
             last = p.last_setpoint_time() if p is not None else None
             if p is not None and p.last_measurement is not None and last is not None and last > now:
                 t0 = max(now, p.last_measurement.t_m)

@@ -174,8 +174,31 @@ def simulate(
         if v["E_arrival_abs_mdeg"] is not None
     )  # fmt: skip
     out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
+    if result.audit is not None:
+        bad = sum(c.mismatches for c in result.audit.consoles)
+        out.print(f"consistency oracle: {bad} mismatched ticks; error budget: "
+                  f"mmteleop explain {out_dir}")  # fmt: skip
     out.print(f"{result.stats.events} events in {result.stats.wall_s:.1f} s wall; wrote "
               + ", ".join(str(f) for f in result.files))  # fmt: skip
+
+
+@app.command()
+def explain(
+    run_dir: Annotated[Path, typer.Argument(help="Folder of a `simulate` run (its audit.json).")],
+) -> None:
+    """Attribute each console's prediction error to its causes (the error budget):
+    unknown ticks, late or refused commands, stale shared intent, sub-task switch
+    transients, model mismatch plus noise."""
+    from mmteleop.errors import MMTeleopError
+    from scenarios.audit_io import budget_table, load_audit
+
+    try:
+        audit = load_audit(run_dir)
+    except MMTeleopError as exc:
+        out.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    for c in audit.consoles:
+        out.print(budget_table(audit, c))
 
 
 @app.command()

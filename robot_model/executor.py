@@ -60,6 +60,7 @@ class Setpoint:
     t_e: float  # [s] desired execution time
     q: FloatArray  # [rad]
     t_r: float  # [s] receipt time
+    priority: int = 0  # of two at one tick the higher wins (shared intent: 1)
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,7 @@ class Rejection:
     detail: str
     late_by_s: float | None = None
     origin: str = ""
+    t_e: float | None = None  # [s] execution time of a dropped queued setpoint
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,8 @@ class Executor:
         self._active_stable = True
         self._t_E: float | None = None
         self.stretched = 0  # ramps slowed down by the velocity guard
+        # Every applied setpoint with its plant tick, when asked for (an audit).
+        self.applied: list[tuple[int, Setpoint]] | None = None
 
     @property
     def pending(self) -> list[Setpoint]:
@@ -202,7 +206,7 @@ class Executor:
         events = []
         dt = self.plant.dt
         for k in fresh:
-            sp = Setpoint(seq_id, first_index + k, origin, t_es[k], _frozen(qs[k]), now)
+            sp = Setpoint(seq_id, first_index + k, origin, t_es[k], _frozen(qs[k]), now, priority)
             tick = int(np.ceil(sp.t_e / dt - 1e-9))
             heapq.heappush(self._heap, (tick, priority, now, next(self._order), sp))
             self._seen.add((seq_id, sp.index))
@@ -329,6 +333,8 @@ class Executor:
                     self._t_E,
                 )
             )
+        if self.applied is not None:
+            self.applied.append((plant.tick, sp))
         ramp_end = plant.apply_setpoint(sp.q)
         if ramp_end - plant.tick > plant.config.period_ticks:
             self.stretched += 1
@@ -351,7 +357,7 @@ class Executor:
         self._heap = keep
         why = f"dropped at t={now:.6f} s ({reason.value})"
         return [
-            Rejection(sp.seq_id, sp.index, reason, why, origin=sp.origin)
+            Rejection(sp.seq_id, sp.index, reason, why, origin=sp.origin, t_e=sp.t_e)
             for *_, sp in sorted(dropped)
         ]
 

@@ -208,6 +208,13 @@ class FastPredictor:
         if tick is not None:
             self._invalidate(tick)
 
+    def remove_setpoints(self, keys: Iterable[Hashable]) -> None:
+        """Forget several setpoints at once (unknown keys are ignored; one invalidation)."""
+        self._flush()
+        gone = self.schedule.remove_many(keys)
+        if gone:
+            self._invalidate(min(gone))
+
     def update(self, m: Measurement) -> None:
         """Anchor on a new measured state (older-than-latest samples are ignored).
 

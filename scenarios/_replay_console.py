@@ -8,27 +8,28 @@ predictor and no-sharing shadow, the group it was in, its own and the shared com
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Hashable
+from collections import Counter, deque
 
 import numpy as np
 
-from console.planning import forget_ticks, measurement_of, predictor_pair, rejected_ticks
+from console.book import CommandBook
+from console.planning import rejected_ticks
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     CommandSequence,
     DelayRow,
     Grant,
     Group,
+    GroupKind,
     GroupTable,
     Rejection,
+    RejectReason,
     Released,
     ReleaseReason,
     StateSample,
 )
 from robot_model.model import FloatArray
-from robot_model.plant import Measurement, PlantConfig
-from robot_model.predictor import FastPredictor
+from robot_model.plant import PlantConfig
 from scenarios.trace import ConsoleSample
 
 __all__ = ["ConsoleReplay"]
@@ -37,16 +38,18 @@ __all__ = ["ConsoleReplay"]
 class ConsoleReplay:
     """What :class:`~console.agent.ConsoleAgent` does with its inputs, prediction only."""
 
-    def __init__(self, cid: str, plants: dict[str, PlantConfig], period_s: float) -> None:
+    def __init__(
+        self, cid: str, plants: dict[str, PlantConfig], period_s: float, node_id: str = "S"
+    ) -> None:
         self.id = cid
         self.plants = plants
         self.period = period_s
+        self.node_id = node_id
         self.table: GroupTable | None = None
         self.group: Group | None = None
-        self.pred: dict[str, FastPredictor] = {}
-        self.shadow: dict[str, FastPredictor] = {}
+        self.book = CommandBook(cid, period_s)
+        self.windows: deque[tuple[float, float, dict[str, str]]] = deque(maxlen=4)
         self.latest: dict[str, StateSample] = {}
-        self.pending: dict[str, Measurement] = {}  # the shadow is brought up to date lazily
         self.seq_tick: dict[tuple[str, int], int] = {}
         self.own_seen: set[tuple[str, int, int]] = set()
         self.counts: Counter[str] = Counter()
@@ -60,33 +63,38 @@ class ConsoleReplay:
     def _tick(self, t_e: float) -> int:
         return round(t_e / self.period)
 
+    def _window_primary(self, obj: str, t_e: float) -> str | None:
+        for t0, t1, primaries in reversed(self.windows):
+            if t0 <= t_e < t1:
+                return primaries.get(obj)
+        return None
+
     # inputs --------------------------------------------------------------------------------------
     def on_table(self, table: GroupTable, now: float) -> None:
+        resent = self.table is not None and self.table.subtask_index == table.subtask_index
         self.table = table
         self.group = table.group_of_console(self.id)
-        for p in [*self.pred.values(), *self.shadow.values()]:
-            p.clear_after(now)  # a new sub-task resets every permission
+        if not self.windows or self.windows[-1][0] != table.t_start:
+            primaries = {o: g.primary for g in table.groups if g.primary for o in g.objects}
+            self.windows.append((table.t_start, table.t_end, primaries))
+        if not resent:
+            self.book.clear_from(table.t_start, now)  # a new sub-task resets every permission
         for obj in self.group.objects if self.group else ():
-            if obj not in self.pred:
-                self.pred[obj], self.shadow[obj] = predictor_pair(
-                    self.plants[obj], self.latest.get(obj)
-                )
+            self.book.track(obj, self.plants[obj], self.latest.get(obj))
 
     def on_sample(self, s: StateSample, record: bool = True) -> None:
         old = self.latest.get(s.object_id)
         if old is not None and old.t_m >= s.t_m:
             return
         self.latest[s.object_id] = s
-        p = self.pred.get(s.object_id)
-        if p is None:
+        if s.object_id not in self.book:
             return
+        p = self.book.predictor(s.object_id)
         last = p.last_measurement
         if record and last is not None and s.t_m > last.t_m:
             e = p.state_at(s.t_m)[0] - np.asarray(s.q)
             self.arrivals.append((s.t_m, float(e.mean()), float(np.abs(e).mean())))
-        m = measurement_of(s)
-        p.update(m)
-        self.pending[s.object_id] = m
+        self.book.measured(s)
 
     def on_answer(self, msg: Grant | Released, now: float) -> None:
         t = self.table
@@ -103,18 +111,37 @@ class ConsoleReplay:
             for s in msg.states:
                 self.on_sample(s, record=False)
         else:
-            for p in [*self.pred.values(), *self.shadow.values()]:
-                p.clear_after(now)
+            g = self.group
+            aux = g is not None and g.group_kind is GroupKind.MM_SS and g.primary != self.id
+            self.book.clear_from(now, now, own_only=aux)
 
-    def on_received_commands(self, seq: CommandSequence) -> None:
+    def on_received_commands(self, seq: CommandSequence, src: str, now: float) -> None:
         g = self.group
-        if g is None or seq.object_id not in g.objects or not seq.shared or g.primary == self.id:
+        if (
+            g is None
+            or seq.object_id not in g.objects
+            or not seq.shared
+            or seq.origin == self.id
+            or seq.object_id not in self.book
+        ):
             return  # only shared intent from the primary enters the prediction
-        p = self.pred.get(seq.object_id)
-        if p is not None:
-            self._replace(p, seq)
+        sender = seq.origin if src == self.node_id else src
+        if sender != seq.origin:
+            return
+        rows = [
+            (self._tick(c.t_e), c.q)
+            for c in seq.commands
+            if self._window_primary(seq.object_id, c.t_e) == sender
+        ]
+        if rows:
+            try:
+                qs = np.asarray([q for _, q in rows], dtype=np.float64)
+                self.book.share(seq.object_id, [k for k, _ in rows], qs, now, sender)
+            except ConfigError:
+                self.skipped += len(rows)
 
-    def on_own_commands(self, seq: CommandSequence) -> None:
+    def on_own_commands(self, seq: CommandSequence, now: float, *, direct: bool) -> None:
+        """The console's own sequence (``direct``: it went straight to the arm)."""
         # A primary sends each fused chunk to the arm and to the consoles (or the
         # node): apply it once. (seq_id, index) alone recurs: ids restart per sub-task.
         ks = [self._tick(c.t_e) for c in seq.commands]
@@ -127,46 +154,35 @@ class ConsoleReplay:
         self.counts["sent"] += len(seq.commands)
         if seq.shared and len(seq.fused_from) >= 2:
             self.counts["fused"] += len(seq.commands)
-        p, sh = self.pred.get(seq.object_id), self.shadow.get(seq.object_id)
-        if p is None or sh is None or not seq.commands:
+        obj = seq.object_id
+        if obj not in self.book or not seq.commands:
             return
-        keys: list[Hashable] = [("own", k) for k in ks]
-        t_es = np.array([k * self.period for k in ks])
         qs = np.array([c.q for c in seq.commands], dtype=np.float64)
         try:
-            sh.add_setpoint_array(keys, t_es, qs)
+            # A primary's own plan is not in the log: its fused sequences stand for it
+            # (in the shadow too) and are what runs.
+            self.book.plan(obj, ks, qs, now, sent=direct and not seq.shared)
             if seq.shared:
-                self._replace(p, seq)  # the primary's fused commands replace its own
-            else:
-                p.add_setpoint_array(keys, t_es, qs)
+                self.book.share(obj, ks, qs, now, self.id)
         except ConfigError:
             self.skipped += len(ks)  # e.g. an out-of-limit target the arm refused
 
-    def _replace(self, p: FastPredictor, seq: CommandSequence) -> None:
-        rows = [
-            (("own", self._tick(c.t_e)), ("fused", self._tick(c.t_e)), c.t_e, c.q)
-            for c in seq.commands
-        ]
-        try:
-            p.replace_setpoints(rows)
-        except ConfigError:
-            self.skipped += len(rows)
-
-    def on_rejection(self, rej: Rejection) -> None:
+    def on_rejection(self, rej: Rejection, now: float) -> None:
         self.counts["rejected"] += 1
-        if rej.reason.value == "late":
+        if rej.reason is RejectReason.LATE:
             self.counts["late"] += 1
-        obj = rej.rejected_by if rej.rejected_by in self.pred else self.object_id
-        if rej.seq_id is None or obj not in self.pred:
+        obj = rej.rejected_by if rej.rejected_by in self.book else self.object_id
+        if rej.seq_id is None or obj is None:
             return
-        ticks = rejected_ticks(self.seq_tick, rej.seq_id, rej.index)
-        forget_ticks((self.pred[obj], self.shadow[obj]), ticks)
+        self.book.forget(obj, rejected_ticks(self.seq_tick, rej.seq_id, rej.index), now)
 
     # outputs -------------------------------------------------------------------------------------
-    def _now(self, table: dict[str, FastPredictor], obj: str, t: float) -> FloatArray | None:
-        p = table.get(obj)
-        last = None if p is None else p.last_measurement
-        if p is None or last is None or t < last.t_m:
+    def _now(self, obj: str, t: float, shadow: bool) -> FloatArray | None:
+        if obj not in self.book:
+            return None
+        p = self.book.shadow(obj) if shadow else self.book.predictor(obj)
+        last = p.last_measurement
+        if last is None or t < last.t_m:
             return None
         return p.state_at(t)[0]
 
@@ -174,14 +190,12 @@ class ConsoleReplay:
         obj = self.object_id
         if obj is None:
             return None
-        if obj in self.pending and obj in self.shadow:
-            self.shadow[obj].update(self.pending.pop(obj))
         last = self.latest.get(obj)
         return ConsoleSample(
             obj,
-            self._now(self.pred, obj, t),
+            self._now(obj, t, shadow=False),
             None if last is None else np.asarray(last.q),
-            self._now(self.shadow, obj, t),
+            self._now(obj, t, shadow=True),
         )
 
     def delays(self, row: DelayRow) -> tuple[float | None, float, float] | None:

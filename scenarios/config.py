@@ -33,6 +33,7 @@ from pydantic import (
     model_validator,
 )
 
+from console.threshold import ThresholdRule
 from mmteleop.errors import ConfigError
 from mmteleop.messages import Assignment, SubtaskSchedule
 from robot_model.arms import available_arms
@@ -177,6 +178,9 @@ class MethodConfig(ConfigModel):
     primary_processing_s: NonNegative = 0.01
     """``dt_p`` of Eq. 23 [s]."""
     share_route: ShareRoute = ShareRoute.NODE
+    threshold: ThresholdRule = ThresholdRule.MARGIN
+    """How ``tau_T`` is chosen: ``"margin"`` (default: never below an honest bound of
+    the uplink delay) or ``"paper"`` (Eq. 21 alone); see docs/method.md."""
 
     @model_validator(mode="after")
     def _periods(self) -> MethodConfig:

@@ -229,7 +229,9 @@ def _replay(
     lost: dict[tuple[int, str, str], list[int]] = defaultdict(list)
     delivered: dict[tuple[int, str, str], list[tuple[int, float, str, str | None]]]
     delivered = defaultdict(list)
-    events: list[tuple[float, int, int, str, str, Any]] = []  # (t, prio, id, console, what, x)
+    # (t, prio, id, console, what, x, peer): peer is the sender of a received message,
+    # the destination of one the console sent.
+    events: list[tuple[float, int, int, str, str, Any, str]] = []
     for rid, t, run, d, src, dst, kind, body in rows:
         if d == "sample":
             s = decode(body)
@@ -242,17 +244,17 @@ def _replay(
             if src in objects and dst in consoles:
                 delivered[(run, src, dst)].append((rid, t, d, body))
         elif d == "out" and dst in consoles and body:
-            events.append((t, _EVENT, rid, dst, "recv", decode(body)))
+            events.append((t, _EVENT, rid, dst, "recv", decode(body), src))
         elif d == "in" and src in consoles and body:
             msg = decode(body)
             if isinstance(msg, CommandSequence) and msg.origin == src:
-                events.append((_cmd_time(t, msg), _EVENT, rid, src, "own", msg))
+                events.append((_cmd_time(t, msg), _EVENT, rid, src, "own", msg, dst))
             elif isinstance(msg, DelayRow):
-                events.append((t, _EVENT, rid, src, "delays", msg))
+                events.append((t, _EVENT, rid, src, "delays", msg, dst))
         elif d == "reject" and src in consoles:
             seq = _command_in_raw(body)
             if seq is not None and seq.origin == src:
-                events.append((_cmd_time(t, seq), _EVENT, rid, src, "own", seq))
+                events.append((_cmd_time(t, seq), _EVENT, rid, src, "own", seq, dst))
     if not emitted:
         raise SessionLogError("the log has no state samples: nothing to score")
     for (run, obj, cid), dels in delivered.items():
@@ -264,7 +266,7 @@ def _replay(
         for (rid, t, d, body), (_, _, _, s) in zip(dels, pool, strict=False):
             if d == "out":
                 msg = decode(body) if body else s
-                events.append((t, _EVENT, rid, cid, "recv", msg))
+                events.append((t, _EVENT, rid, cid, "recv", msg, obj))
         if len(dels) > len(pool):
             notes.append(f"{obj}->{cid}: more sample deliveries than samples (duplicates?)")
     links = sc.link_table()
@@ -287,7 +289,7 @@ def _replay(
     grid: FloatArray = t0 + dt * np.arange(math.floor((t1 - t0) / dt + 1e-9) + 1, dtype=np.float64)
     q_true = {obj: _interp(grid, *truth[obj]) for obj in objects}
     for k, t in enumerate(grid.tolist()):
-        events.append((t, _RECORD, k, "", "record", None))
+        events.append((t, _RECORD, k, "", "record", None, ""))
     events.sort(key=lambda e: (e[0], e[1], e[2]))
 
     # 3. Replay.
@@ -299,14 +301,14 @@ def _replay(
         starts,
     )
     reps = {c: ConsoleReplay(c, plants, m.command_period_s) for c in consoles}
-    for t, _, k, cid, what, x in events:
+    for t, _, k, cid, what, x, peer in events:
         if what == "record":
             samples = {c: cs for c, r in reps.items() if (cs := r.sample(t)) is not None}
             trace.add_sample(t, {o: q_true[o][k] for o in objects}, samples)
             continue
         rep = reps[cid]
         if what == "own":
-            rep.on_own_commands(x)
+            rep.on_own_commands(x, t, direct=peer in objects)
         elif what == "delays":
             d = rep.delays(x)
             if d is not None:
@@ -314,13 +316,13 @@ def _replay(
         elif isinstance(x, StateSample):
             rep.on_sample(x)
         elif isinstance(x, CommandSequence):
-            rep.on_received_commands(x)
+            rep.on_received_commands(x, peer, t)
         elif isinstance(x, GroupTable):
             rep.on_table(x, t)
         elif isinstance(x, Grant | Released):
             rep.on_answer(x, t)
         elif isinstance(x, Rejection):
-            rep.on_rejection(x)
+            rep.on_rejection(x, t)
     for c, r in reps.items():
         for name in ("sent", "rejected", "fused", "late"):
             trace.add_count(c, name, r.counts[name])

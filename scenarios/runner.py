@@ -27,6 +27,7 @@ import numpy as np
 
 from console.agent import ConsoleAgent, ConsoleConfig
 from console.behaviours import make_behaviour
+from console.book import GhostBasis
 from mmteleop.errors import ConfigError
 from mmteleop.messages import BaseMessage
 from mmteleop.vtime import Scheduler
@@ -56,6 +57,16 @@ class _Record(NamedTuple):
     pass
 
 
+class GhostRecord(NamedTuple):
+    """What one console's ghost rested on at one recorded sample (audit)."""
+
+    t: float  # [s]
+    obj: str  # the object it predicts
+    t_m: float | None  # [s] the measurement the prediction is anchored on
+    basis: GhostBasis
+    known_until_s: float | None  # [s] end of the known commands after the measurement
+
+
 @dataclass
 class RunStats:
     """What the run cost."""
@@ -79,6 +90,7 @@ class VirtualRun:
         seed: int | None = None,
         event_log: bool = False,
         record_period_s: float = 0.25,
+        audit: bool = False,
     ) -> None:
         self.scenario = sc = scenario if duration_s is None else scenario.with_duration(duration_s)
         self.seed = sc.seed if seed is None else seed
@@ -107,7 +119,7 @@ class VirtualRun:
         )
         plant_cfgs = {o.id: sc.plant_config(o.id) for o in sc.objects}
         self.remotes = {
-            g: RemoteSite(g, cfg, console_ids, sample_period_s=m.sample_period_s)
+            g: RemoteSite(g, cfg, console_ids, sample_period_s=m.sample_period_s, audit=audit)
             for g, cfg in plant_cfgs.items()
         }
         starts = sorted(t for st in sc.subtasks for t in st.starts)
@@ -135,6 +147,8 @@ class VirtualRun:
                 share_route="node" if str(m.share_route) == "node" else "direct",
                 arbiter=arbiter,
                 lease_s=m.lease_s,
+                threshold=m.threshold,
+                journal=audit,
             )
             self.consoles[c.id] = ConsoleAgent(
                 c.id,
@@ -165,6 +179,9 @@ class VirtualRun:
         self.arrival_err: dict[str, list[tuple[float, float, float]]] = {c: [] for c in console_ids}
         for agent in self.consoles.values():
             agent.arrival_grid_s = self._sample_dt  # only these arrivals are scored (_record)
+        # Audit: per console and sample, (t, t_m of the anchoring measurement, basis).
+        self.audit = audit
+        self.ghost_log: dict[str, list[GhostRecord]] = {c: [] for c in console_ids}
 
     # -- plumbing ---------------------------------------------------------------------
     def _send(self, src: str, outs: list[tuple[str, BaseMessage]], now: float) -> None:
@@ -223,6 +240,12 @@ class VirtualRun:
                 samples[cid] = ConsoleSample(None, None, None, None)
                 continue
             last = c.latest.get(obj)
+            if self.audit:
+                m = c.book.predictor(obj).last_measurement if obj in c.book else None
+                b = c.basis(now)
+                self.ghost_log[cid].append(
+                    GhostRecord(now, obj, None if m is None else m.t_m, b.kind, b.known_until_s)
+                )
             samples[cid] = ConsoleSample(
                 obj,
                 c.predicted_now(now),

@@ -8,7 +8,9 @@ Writes into ``out``:
   of ``t_m`` arrived, against the truth at ``t_m`` (what the paper's state set
   compares, METHOD §5 step 4);
 * ``errors.csv`` -- per-console error traces for plotting;
-* ``trace.npz`` -- the whole recorded run (reload with ``scenarios.trace.load_npz``).
+* ``trace.npz`` -- the whole recorded run (reload with ``scenarios.trace.load_npz``);
+* ``audit.json`` -- the consistency oracle's tick counts and each console's error
+  budget (:mod:`scenarios.budget`; ``mmteleop explain`` prints it).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from scenarios.audit_io import write_audit
+from scenarios.budget import RunAudit, audit_run
 from scenarios.config import Scenario
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.metrics_io import write_metrics
@@ -37,6 +41,7 @@ class SimulationResult:
     arrival: dict[str, dict[str, float | None]]  # console -> E_arrival_* [mdeg]
     stats: RunStats
     files: tuple[Path, ...]
+    audit: RunAudit | None = None
 
 
 def arrival_metrics(run: VirtualRun, warmup_s: float = 0.0) -> dict[str, dict[str, float | None]]:
@@ -59,12 +64,18 @@ def simulate(
     seed: int | None = None,
     out: Path | None = None,
     progress: Callable[[float], None] | None = None,
+    audit: bool = True,
 ) -> SimulationResult:
-    """Run ``scenario`` in virtual time; score it; write files when ``out`` is given."""
-    run = VirtualRun(scenario, duration_s=duration_s, seed=seed)
+    """Run ``scenario`` in virtual time; score it; write files when ``out`` is given.
+
+    With ``audit`` (the default) the run keeps what the consistency oracle needs and
+    the result carries its audit (tick fates, error budget).
+    """
+    run = VirtualRun(scenario, duration_s=duration_s, seed=seed, audit=audit)
     trace = run.run(progress=progress).freeze()
     metrics = compute_metrics(trace)
     arrival = arrival_metrics(run)
+    checked = audit_run(run, trace) if audit else None
     files: list[Path] = []
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -81,4 +92,6 @@ def simulate(
             trace.errors_csv(out / "errors.csv"),
             trace.save_npz(out / "trace.npz"),
         ]
-    return SimulationResult(metrics, trace, arrival, run.stats, tuple(files))
+        if checked is not None:
+            files.append(write_audit(checked, out))
+    return SimulationResult(metrics, trace, arrival, run.stats, tuple(files), checked)

@@ -26,6 +26,7 @@ Times passed as ``now`` must not go backwards. Everything here is sans-IO.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -118,6 +119,10 @@ class ConsoleRow:
         return [*self.consoles_s.values(), *self.objects_s.values(), self.node_s]
 
 
+DRIFT_WINDOW_S = 300.0
+"""How long a change of a link's delay counts towards :meth:`DelayMatrix.drift` [s]."""
+
+
 class _Pair:
     def __init__(self, kind: DelayKind, estimator: DelayEstimator, mean_samples: int) -> None:
         self.kind = kind
@@ -125,6 +130,46 @@ class _Pair:
         self.recent: deque[float] = deque(maxlen=mean_samples)
         self.samples = 0
         self.clamped = 0
+        # Samples by send time (t_sent, delay); squared changes of the delay over one
+        # information age (t_known, change^2) with their running sum.
+        self.by_sent: list[tuple[float, float]] = []
+        self.changes: deque[tuple[float, float]] = deque()
+        self._sum_sq = 0.0
+
+    def record(self, delay_s: float, now: float, sent_at: float) -> None:
+        by_sent = self.by_sent
+        i = bisect.bisect_left(by_sent, (sent_at, -math.inf))
+        # A sender relying on its freshest sample is short by the change of the delay
+        # over one information age: this sample's age when learned, plus the gap to
+        # the sample sent before it (the freshest a sender could have had then).
+        if i:
+            lag = (now - sent_at) + (sent_at - by_sent[i - 1][0])
+            j = bisect.bisect_left(by_sent, (sent_at - lag, -math.inf), 0, i)
+            if j < i:
+                change = delay_s - by_sent[j][1]
+                self.changes.append((now, change * change))
+                self._sum_sq += change * change
+        by_sent.insert(i, (sent_at, delay_s))
+        self._evict(now)
+        if len(by_sent) > 64 and self.changes:
+            # Samples older than the oldest kept change's partner are no longer needed.
+            keep = bisect.bisect_left(by_sent, (now - 2 * DRIFT_WINDOW_S, -math.inf))
+            if keep:
+                del by_sent[:keep]
+
+    def _evict(self, now: float) -> None:
+        horizon = now - DRIFT_WINDOW_S
+        while self.changes and self.changes[0][0] < horizon:
+            self._sum_sq -= self.changes.popleft()[1]
+
+    def drift(self, now: float | None) -> float:
+        if now is not None:
+            self._evict(now)
+        n = len(self.changes)
+        return math.sqrt(max(0.0, self._sum_sq) / n) if n else 0.0
+
+    def freshest(self) -> float | None:
+        return self.by_sent[-1][1] if self.by_sent else None
 
 
 _STATISTICS = ("estimate", "mean", "last")
@@ -217,8 +262,14 @@ class DelayMatrix:
         self._now = now
         return now
 
-    def observe_delay(self, src: str, dst: str, delay_s: float, now: float) -> float:
+    def observe_delay(
+        self, src: str, dst: str, delay_s: float, now: float, *, sent_at: float | None = None
+    ) -> float:
         """Record a measured one-way delay [s] of ``src -> dst``; return the new estimate.
+
+        Args:
+            sent_at: when the measured message was sent [s], if known; then the sample
+                also tells how fast the delay drifts (:meth:`drift`, :meth:`freshest`).
 
         Raises:
             ProtocolError: bad pair, ``now`` going backwards, or a delay more
@@ -240,7 +291,40 @@ class DelayMatrix:
             delay_s = 0.0
         pair.samples += 1
         pair.recent.append(delay_s)
-        return pair.estimator.update(delay_s, now)
+        estimate = pair.estimator.update(delay_s, now)
+        if sent_at is not None:
+            pair.record(delay_s, now, sent_at)
+        return estimate
+
+    def drift(self, src: str, dst: str, now: float | None = None) -> float:
+        """The typical change of the delay of ``src -> dst`` over one information age
+        [s]: the root mean square over the last :data:`DRIFT_WINDOW_S` seconds (0
+        before two samples with known send times).
+
+        A sample is learned some time after its message was sent (a probe's forward
+        leg, one round trip later): a sender relying on its freshest sample is short
+        by the change of the delay since. For each sample with a known send time the
+        change is its delay minus that of the sample sent one information age (its
+        age when learned, plus the gap to the sample sent before it) earlier. A
+        drifting link (a random walk) changes by its drift over that age; a link whose
+        delays are drawn independently by about its spread.
+        """
+        pair = self._pair(src, dst)
+        if pair is None:
+            return 0.0
+        if now is not None:
+            now = self._tick(now)
+        return pair.drift(now)
+
+    def freshest(self, src: str, dst: str) -> float | None:
+        """The delay of the most recently *sent* message of ``src -> dst`` whose delay is
+        known [s] (``None``: none with a known send time)."""
+        pair = self._pair(src, dst)
+        return None if pair is None else pair.freshest()
+
+    def _pair(self, src: str, dst: str) -> _Pair | None:
+        self.kind(src, dst)
+        return self._pairs.get((src, dst))
 
     def observe(
         self,
@@ -256,7 +340,9 @@ class DelayMatrix:
         Args:
             offset_s: ``dst``'s clock minus ``src``'s clock [s], if known.
         """
-        return self.observe_delay(src, dst, one_way_delay(t_send_s, t_recv_s, offset_s), now)
+        delay = one_way_delay(t_send_s, t_recv_s, offset_s)
+        # The send stamp is on src's clock; in the receiver's base it is t_send + offset.
+        return self.observe_delay(src, dst, delay, now, sent_at=t_send_s + offset_s)
 
     def observe_probe(self, result: ProbeResult, now: float, offset_s: float = 0.0) -> None:
         """Record both legs of an answered probe (the return leg if it was stamped).
@@ -264,10 +350,15 @@ class DelayMatrix:
         Args:
             offset_s: the peer's clock minus the prober's clock [s], if known.
         """
-        self.observe_delay(result.src, result.dst, result.forward_s(offset_s), now)
+        self.observe_delay(
+            result.src, result.dst, result.forward_s(offset_s), now, sent_at=result.t_send_s
+        )
         back = result.backward_s(offset_s)
         if back is not None:
-            self.observe_delay(result.dst, result.src, back, now)
+            # The reply was stamped on the peer's clock; the prober's time base is
+            # the one its estimates are kept in.
+            sent = None if result.t_remote_reply_s is None else result.t_remote_reply_s - offset_s
+            self.observe_delay(result.dst, result.src, back, now, sent_at=sent)
 
     def _estimate(self, src: str, dst: str, now: float | None) -> tuple[_Pair, float] | None:
         """The pair ``src -> dst`` and its estimate at ``now``; ``None`` before a sample."""

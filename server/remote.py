@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -38,11 +40,29 @@ from mmteleop.messages import (
     RejectReason,
     StateSample,
 )
-from robot_model.executor import ExecKind, Executor
+from robot_model.executor import ExecKind, Executor, Setpoint
 from robot_model.executor import Rejection as ExecRejection
 from robot_model.plant import Plant, PlantConfig
 
 Outgoing = tuple[str, BaseMessage]
+
+
+class Refusal(NamedTuple):
+    """A setpoint the arm did not run (audit): when, which, from whom and why."""
+
+    t: float  # [s] when it was refused or dropped
+    t_e: float  # [s] its desired execution time
+    origin: str
+    reason: RejectReason
+
+
+@dataclass
+class ArmAudit:
+    """What an arm ran and refused, kept for the consistency oracle of a virtual run."""
+
+    applied: list[tuple[int, Setpoint]] = field(default_factory=list)
+    """Every setpoint applied, with the plant tick (several at one tick: the last wins)."""
+    refused: list[Refusal] = field(default_factory=list)
 
 
 class RemoteSite:
@@ -58,6 +78,7 @@ class RemoteSite:
         node_id: str = "S",
         q0: npt.ArrayLike | None = None,
         t0: float = 0.0,
+        audit: bool = False,
     ) -> None:
         self.id = object_id
         self.plant = Plant(plant_config, q0, tick0=round(t0 / plant_config.dt))
@@ -72,6 +93,9 @@ class RemoteSite:
         self.rejections: list[Rejection] = []
         self.accepted = 0
         self.accepted_from: dict[str, list[float]] = {}  # origin -> [first t_r, last t_r, count]
+        self.audit: ArmAudit | None = ArmAudit() if audit else None
+        if self.audit is not None:
+            self.executor.applied = self.audit.applied
 
     def next_timer(self) -> float:
         return self._next_sample
@@ -153,6 +177,13 @@ class RemoteSite:
             t_s=now,
         )
         self.rejections.append(rej)
+        if self.audit is not None:
+            t_es = [c.t_e for c in seq.commands] if seq.commands else []
+            if index is None:
+                picked = t_es
+            else:
+                picked = [c.t_e for c in seq.commands if c.index == index] if seq.commands else []
+            self.audit.refused += [Refusal(now, t, src, reason) for t in picked]
         return (src, rej)
 
     def _on_commands(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
@@ -199,9 +230,15 @@ class RemoteSite:
         self.permitted = set(perm.consoles)
         out: list[Outgoing] = []
         for r in self.executor.drop(lambda sp: sp.origin in gone, RejectReason.NO_PERMISSION, now):
-            dummy = CommandSequence.model_construct(seq_id=r.seq_id)
-            out.append(self._reject(r.origin, dummy, r.index, r.reason, r.detail, now))
+            out.append(self._dropped(r, now))
         return out
+
+    def _dropped(self, r: ExecRejection, now: float) -> Outgoing:
+        """A queued setpoint dropped (permission ended, e-stop): tell its origin."""
+        dummy = CommandSequence.model_construct(seq_id=r.seq_id, commands=[])
+        if self.audit is not None and r.t_e is not None:
+            self.audit.refused.append(Refusal(now, r.t_e, r.origin, r.reason))
+        return self._reject(r.origin, dummy, r.index, r.reason, r.detail, now)
 
     # -- safety -----------------------------------------------------------------
     def estop(self, by: str, now: float) -> list[Outgoing]:
@@ -209,8 +246,7 @@ class RemoteSite:
         out = self._run_to(now)
         self.estop_by = by
         for r in self.executor.hold(now):
-            dummy = CommandSequence.model_construct(seq_id=r.seq_id)
-            out.append(self._reject(r.origin, dummy, r.index, r.reason, r.detail, now))
+            out.append(self._dropped(r, now))
         return out
 
     def reset(self) -> None:

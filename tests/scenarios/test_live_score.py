@@ -168,7 +168,8 @@ def test_mm_ss_metrics(scored: RunMetrics) -> None:
         assert cm.sent > 0 and cm.r is not None and 0 < cm.r < 1
         assert len(cm.e_ma_abs_mdeg) == 2
     c1 = scored.console("c1")  # the primary of the first period fused the others' commands
-    assert c1.fused > 0 and c1.rejected > 0  # (its last fused ticks refused at the switch)
+    # It plans nothing past its window, so the switch drops none of its ticks.
+    assert c1.fused > 0 and c1.rejected == 0
 
 
 def test_a_console_never_told_the_fused_commands_is_worse(
