@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
-import math
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
@@ -27,46 +27,14 @@ from mmteleop.clock import Clock, WallClock, is_realtime
 from mmteleop.errors import ConfigError, MessageError
 from scenarios.config import load_scenario, resolve_scenario
 from server.live.auth import AuthError, TokenStore, token_hash
+from server.live.driver import drive, on_driver_done
 from server.live.engine import LiveEngine
+from server.live.faults import EngineFailed
 from server.live.guard import IngressError
 from server.live.routes import auth, control, health, overview, session, timesync, ws
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 from server.live.state import LiveState
-
-
-async def drive(state: LiveState) -> None:
-    """Pump the engine whenever its earliest item is due (one task for everything)."""
-    loop = asyncio.get_running_loop()
-    eng = state.engine
-
-    def on_schedule(t: float) -> None:
-        if t < state.wake_at and state.wake is not None and not state.wake.done():
-            state.wake.set_result(None)
-
-    eng.on_schedule = on_schedule
-    try:
-        while True:
-            eng.pump(state.now())
-            delay = eng.next_due() - state.now()
-            if delay <= 0:
-                await asyncio.sleep(0)
-                continue
-            fut: asyncio.Future[None] = loop.create_future()
-            state.wake, state.wake_at = fut, eng.next_due()
-            handle = loop.call_later(min(delay, 1.0), _resolve, fut)
-            try:
-                await fut
-            finally:
-                handle.cancel()
-                state.wake, state.wake_at = None, math.inf
-    finally:
-        eng.on_schedule = None
-
-
-def _resolve(fut: asyncio.Future[None]) -> None:
-    if not fut.done():
-        fut.set_result(None)
 
 
 def build_state(settings: Settings, clock: Clock) -> LiveState:
@@ -184,17 +152,22 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         if on_ready is not None:
             on_ready(state.tokens.by_name(), state.log.resumed, state.engine.t0)
         if is_realtime(clock):
+            state.engine.lag.reset()  # lags count from serving on
             state.driver = asyncio.create_task(drive(state), name="mmteleop-engine")
+            state.driver.add_done_callback(functools.partial(on_driver_done, state))
         try:
             yield
         finally:
+            state.stopping = True
             for conn in list(state.closers.values()):
                 conn.close(1001)
             if state.driver is not None:
                 state.driver.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
                     await state.driver
-            state.log.append(state.now(), "event", kind="stop", body={"run": state.log.run})
+            failure = state.engine.failure
+            body = {"run": state.log.run, "failed": None if failure is None else failure.as_dict()}
+            state.log.append(state.now(), "event", kind="stop", body=body)
             state.log.close()
 
     app = FastAPI(
@@ -229,6 +202,10 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
     async def _auth(_: Request, err: AuthError) -> JSONResponse:
         headers = {"WWW-Authenticate": "Bearer"} if err.status == 401 else None
         return JSONResponse({"code": err.code, "detail": err.detail}, err.status, headers=headers)
+
+    @app.exception_handler(EngineFailed)
+    async def _failed(_: Request, err: EngineFailed) -> JSONResponse:
+        return JSONResponse({"code": err.code, "detail": err.detail}, err.status)
 
     @app.exception_handler(IngressError)
     async def _ingress(_: Request, err: IngressError) -> JSONResponse:

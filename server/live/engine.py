@@ -41,13 +41,12 @@ from __future__ import annotations
 import heapq
 import json
 import math
+import traceback
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Any
-
-import numpy as np
 
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import (
@@ -64,9 +63,13 @@ from scenarios.config import Scenario
 from server.delays import make_estimator
 from server.links import LinkTable
 from server.live import frames
+from server.live.faults import EngineFailed, Estop, Failure, LagStats
 from server.live.sessionlog import SessionLog
 from server.node import NODE_ID, MediationNode, NodeConfig
 from server.remote import RemoteSite
+
+SERVER_ID = "server"
+"""Who the server itself is in the log and in notices (e-stop on failure)."""
 
 Sink = Callable[[str], None]
 """Writes one text frame to a console's socket (non-blocking)."""
@@ -87,46 +90,6 @@ class _Delivery:
     msg: BaseMessage
     text: str  # the message's JSON, encoded once
     t_sent: float
-
-
-@dataclass(frozen=True)
-class Estop:
-    """A latched emergency stop."""
-
-    by: str
-    t: float
-    reason: str = ""
-
-
-@dataclass
-class LagStats:
-    """How late the engine ran items (processing time minus due time) [s]."""
-
-    items: int = 0
-    late: int = 0  # items later than ``warn_s``
-    max_s: float = 0.0
-    last_s: float = 0.0
-    recent: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
-
-    def add(self, lag_s: float, warn_s: float) -> None:
-        self.items += 1
-        self.last_s = lag_s
-        self.recent.append(lag_s)
-        self.max_s = max(self.max_s, lag_s)
-        if lag_s > warn_s:
-            self.late += 1
-
-    def summary(self) -> dict[str, float | int]:
-        """Counts and p50/p99/max of the recent lags [s]."""
-        arr = np.asarray(self.recent) if self.recent else np.zeros(1)
-        return {
-            "items": self.items,
-            "late": self.late,
-            "max_s": self.max_s,
-            "p50_s": float(np.percentile(arr, 50)),
-            "p99_s": float(np.percentile(arr, 99)),
-            "last_s": self.last_s,
-        }
 
 
 class LiveEngine:
@@ -195,6 +158,7 @@ class LiveEngine:
         self.viewers: dict[int, Sink] = {}
         self.roles: dict[str, GroupRoles] = {}
         self.estop: Estop | None = None
+        self.failure: Failure | None = None
         self.released_at: dict[str, float] = {}
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
         self.on_schedule: Callable[[float], None] | None = None  # the driver's wake-up
@@ -242,32 +206,81 @@ class LiveEngine:
 
     # -- the pump ---------------------------------------------------------------------------
     def pump(self, now: float) -> int:
-        """Process everything due at or before ``now`` [s]; returns how many items ran."""
+        """Process everything due at or before ``now`` [s]; returns how many items ran.
+
+        An error that cannot be confined to one console's message stops the
+        scheduler for good (:meth:`fail`): every arm holds, nothing runs any more.
+        """
+        if self.failure is not None:
+            return 0
         n = 0
-        while self._heap and self._heap[0][0] <= now:
-            t_due, _, kind, item = heapq.heappop(self._heap)
-            t = max(t_due, self.t)
-            self.t = t
-            lag = now - t_due
-            self.lag.add(lag, self.lag_warn_s)
-            if lag > self.lag_warn_s and now - self._lag_logged > 1.0:
-                self._lag_logged = now
-                self.log.append(now, "event", kind="lag", body={"lag_s": lag, "due": t_due})
-            if kind is _Kind.DELIVER:
-                self._deliver(item, t)
-            elif kind is _Kind.TIMER:
-                if abs(self._timer_at.get(item, math.inf) - t_due) <= _EPS:
-                    del self._timer_at[item]
-                    self._route(item, self.parties[item].on_timer(t), t)
-                    self._arm_timer(item)
-            else:
-                for g, r in self.remotes.items():
-                    self._route(g, r._run_to(t), t)
-                self._push(t_due + self.plant_step_s, _Kind.STEP, None)
-            n += 1
-        self.t = max(self.t, now)
+        where = "pump"
+        try:
+            while self._heap and self._heap[0][0] <= now:
+                t_due, _, kind, item = heapq.heappop(self._heap)
+                t = max(t_due, self.t)
+                self.t = t
+                lag = now - t_due
+                self.lag.add(t_due, lag, self.lag_warn_s)
+                if lag > self.lag_warn_s and now - self._lag_logged > 1.0:
+                    self._lag_logged = now
+                    self.log.append(now, "event", kind="lag", body={"lag_s": lag, "due": t_due})
+                if kind is _Kind.DELIVER:
+                    where = f"delivery {item.src}->{item.dst} ({frames.kind_of(item.msg)})"
+                    self._deliver(item, t)
+                elif kind is _Kind.TIMER:
+                    where = f"timer of {item}"
+                    if abs(self._timer_at.get(item, math.inf) - t_due) <= _EPS:
+                        del self._timer_at[item]
+                        self._route(item, self.parties[item].on_timer(t), t)
+                        self._arm_timer(item)
+                else:
+                    where = "plant step"
+                    for g, r in self.remotes.items():
+                        self._route(g, r._run_to(t), t)
+                    self._push(t_due + self.plant_step_s, _Kind.STEP, None)
+                n += 1
+            self.t = max(self.t, now)
+        except Exception as err:  # the scheduler must never die silently
+            self.fail(err, where)
         self.log.flush()
         return n
+
+    def fail(self, err: BaseException, where: str) -> Failure:
+        """Stop scheduling for good: log why, hold every arm, tell every socket."""
+        if self.failure is not None:
+            return self.failure
+        t = self.t
+        tb = "".join(traceback.format_exception(err))
+        self.failure = f = Failure(t, f"{type(err).__name__}: {err}", where, tb)
+        held = []
+        for g, r in self.remotes.items():
+            try:
+                r.estop(SERVER_ID, t)  # drops the queue; the arm holds where it is
+            except Exception as e2:  # a broken arm model: latch and drop without stepping it
+                r.estop_by = SERVER_ID
+                tb += f"\nstepping {g} to hold it failed: {type(e2).__name__}: {e2}"
+                try:
+                    r.executor.hold(min(t, r.plant.tick * r.plant.config.dt))
+                except Exception as e3:
+                    tb += f"\ndropping the queue of {g} failed: {type(e3).__name__}: {e3}"
+                    continue
+            held.append(g)
+        self.log.append(t, "event", src=SERVER_ID, kind="failure",
+                        body={**f.as_dict(), "held": held, "traceback": tb})  # fmt: skip
+        self.log.flush()
+        self._broadcast(self._failure_notice())
+        return f
+
+    def _failure_notice(self) -> dict[str, Any]:
+        f = self.failure
+        assert f is not None
+        detail = EngineFailed(f).detail
+        return {"type": "notice", "event": "failure", "by": SERVER_ID, "t": f.t, "detail": detail}
+
+    def _check_alive(self) -> None:
+        if self.failure is not None:
+            raise EngineFailed(self.failure)
 
     def _deliver(self, d: _Delivery, t: float) -> None:
         if d.dst in self.parties:
@@ -282,7 +295,18 @@ class LiveEngine:
                 )
                 self._route(NODE_ID, [(d.src, deny)], t)
                 return
-            self._route(d.dst, party.handle(d.msg, d.src, t), t)
+            try:
+                outs = party.handle(d.msg, d.src, t)
+            except MMTeleopError as err:
+                if d.src not in self.console_ids:
+                    raise
+                # A console's message the party refuses on arrival: logged, nothing else.
+                body = {"kind": frames.kind_of(d.msg), "detail": str(err)}
+                self.log.append(
+                    t, "event", src=d.src, dst=d.dst, kind="refused_on_arrival", body=body
+                )
+                return
+            self._route(d.dst, outs, t)
             self._arm_timer(d.dst)
             return
         sink = self.sinks.get(d.dst)
@@ -346,9 +370,11 @@ class LiveEngine:
         """A checked message from ``console`` for ``dst`` at ``now``; returns the first due time.
 
         The caller has run :func:`server.live.guard.check`. The message is logged
-        (committed) before this returns.
+        (committed) before this returns. Raises :class:`EngineFailed` once the
+        scheduler has failed.
         """
         self.pump(now)
+        self._check_alive()
         text = encode(msg)
         self.counts["in"] += 1
         self.log.append(now, "in", src=console, dst=dst, kind=frames.kind_of(msg), body=text)
@@ -370,6 +396,10 @@ class LiveEngine:
         replaced = console in self.sinks
         self.sinks[console] = sink
         self.log.append(now, "event", src=console, kind="connect", body={"replaced": replaced})
+        if self.failure is not None:
+            sink(json.dumps(self._failure_notice()))
+            self.log.flush()
+            return replaced
         if self.node.table is not None:
             self._route(NODE_ID, [(console, self.node.table)], now)
         if self.estop is not None:
@@ -449,8 +479,9 @@ class LiveEngine:
         self.pump(now)
         if self.estop is None:
             self.estop = Estop(by, now, reason)
-        for g, r in self.remotes.items():
-            self._route(g, r.estop(by, now), now)
+        if self.failure is None:  # after a failure the arms already hold and are not stepped
+            for g, r in self.remotes.items():
+                self._route(g, r.estop(by, now), now)
         self.log.append(
             now, "event", src=by, kind="estop", body={"reason": reason, "latched_by": self.estop.by}
         )
@@ -460,9 +491,11 @@ class LiveEngine:
 
     def reset(self, by: str, now: float) -> None:
         """Clear a latched e-stop on every arm."""
+        self._check_alive()
         if self.estop is None:
             raise MMTeleopError("no e-stop is latched; nothing to reset")
         self.pump(now)
+        self._check_alive()
         was = self.estop
         for r in self.remotes.values():
             r.reset()
@@ -481,7 +514,11 @@ class LiveEngine:
 
     # -- state for the API ------------------------------------------------------------
     def snapshot(self, now: float) -> dict[str, Any]:
-        """Session state: parties, groups, ζ, queues, delays, schedule, arms, faults."""
+        """Session state: parties, groups, ζ, queues, delays, schedule, arms, faults.
+
+        A read: it runs nothing and moves no clock. Everything is as of the last
+        processed item (``t_engine``); ``now`` is only reported.
+        """
         node = self.node
         arms = {}
         for g, r in self.remotes.items():
@@ -496,6 +533,7 @@ class LiveEngine:
             }
         return {
             "t": now,
+            "t_engine": self.t,
             "consoles": self.console_ids,
             "objects": list(self.remotes),
             "node": NODE_ID,
@@ -505,10 +543,11 @@ class LiveEngine:
             "roles": {k: v.model_dump(mode="json") for k, v in self.roles.items()},
             "zeta": node.zeta(),
             "queues": node.queues(),
-            "delays": node.delays.to_dict(now),
+            "delays": node.delays.to_dict(),
             "schedule": node.schedule.model_dump(mode="json"),
             "arms": arms,
             "estop": None if self.estop is None else self.estop.__dict__,
+            "failure": None if self.failure is None else self.failure.as_dict(),
             "emulate_delays": self.emulate,
             "counts": dict(self.counts),
             "lag": self.lag.summary(),

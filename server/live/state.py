@@ -31,6 +31,7 @@ class LiveState:
     driver: asyncio.Task[None] | None = None
     wake: asyncio.Future[None] | None = None
     wake_at: float = math.inf
+    stopping: bool = False  # the lifespan is shutting down
 
     def now(self) -> float:
         """Session time [s]."""

@@ -18,6 +18,7 @@ from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
 from server.live import frames, guard
 from server.live.deps import OperatorDep, StateDep
+from server.live.faults import EngineFailed
 from server.live.guard import IngressError
 from server.live.state import LiveState
 from server.node import NODE_ID
@@ -115,6 +116,8 @@ async def estop(state: StateDep, who: OperatorDep, body: EstopBody | None = None
 async def reset(state: StateDep, who: OperatorDep) -> dict[str, Any]:
     try:
         state.engine.reset(who.name, state.now())
+    except EngineFailed:
+        raise
     except MMTeleopError as err:
         raise IngressError(409, "not_estopped", str(err)) from None
     return {"latched": False, "by": who.name, "t": state.now()}

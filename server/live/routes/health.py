@@ -1,25 +1,49 @@
-"""``GET /health``: liveness, no token needed."""
+"""``GET /health``: liveness, no token needed.
+
+``status`` is ``ok``; ``ended`` once the session is past its ``duration_s`` (reads
+still answer, commands get 409 ``session_ended``); ``error`` (HTTP 503) when the
+scheduler has failed (``failure`` says where and why; every arm holds).
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 from fastapi import APIRouter
+from fastapi.responses import JSONResponse
 
 from server.live.deps import StateDep
 
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", summary="Liveness (no token)")
-async def health(state: StateDep) -> dict[str, Any]:
+@router.get(
+    "/health",
+    summary="Liveness (no token)",
+    responses={503: {"description": "The scheduler failed; every arm holds."}},
+)
+async def health(state: StateDep) -> Any:
     """Whether the server runs, its session time and how far behind the clock it is."""
     eng = state.engine
-    return {
-        "status": "ok",
-        "t": state.now(),
+    now = state.now()
+    failure = eng.failure
+    if failure is not None:
+        status = "error"
+    elif now >= state.scenario.duration_s:
+        status = "ended"
+    else:
+        status = "ok"
+    body: dict[str, Any] = {
+        "status": status,
+        "t": now,
+        "t_engine": eng.t,
+        "duration_s": state.scenario.duration_s,
         "scenario": state.scenario.name,
         "estop": eng.estop is not None,
         "lag": eng.lag.summary(),
         "connected": sorted(eng.sinks),
+        "failure": None if failure is None else failure.as_dict(),
     }
+    if failure is not None:
+        return JSONResponse(body, status_code=503)
+    return body

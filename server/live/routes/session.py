@@ -12,9 +12,8 @@ router = APIRouter(prefix="/session", tags=["session"])
 
 
 def _snap(state: StateDep) -> dict[str, Any]:
-    now = state.now()
-    state.engine.pump(now)
-    return state.engine.snapshot(now)
+    # A read runs nothing and moves no clock (the driver does both).
+    return state.engine.snapshot(state.now())
 
 
 @router.get("", summary="Everything about the session now")
@@ -54,7 +53,6 @@ async def queues(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
 
 @router.get("/delays", summary="The node's delay matrices (T_c, T_u, T_d, T'_u, T'_d) [s]")
 async def delays(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
-    now = state.now()
     links = state.engine.links
     emulated = {
         f"{s}->{d}": links.spec(s, d).to_dict()
@@ -63,7 +61,7 @@ async def delays(state: StateDep, who: PrincipalDep) -> dict[str, Any]:
         if s != d
     }
     return {
-        "estimated": state.engine.node.delays.to_dict(now),
+        "estimated": state.engine.node.delays.to_dict(),
         "emulated": emulated,
         "emulation_on": state.engine.emulate,
     }

@@ -22,6 +22,7 @@ from mmteleop.errors import MessageError, MMTeleopError
 from mmteleop.messages import decode
 from server.live import frames, guard
 from server.live.auth import AuthError, Principal, RateLimiter, Role
+from server.live.faults import EngineFailed
 from server.live.frames import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
 from server.live.guard import IngressError
 from server.live.state import LiveState
@@ -139,15 +140,21 @@ class Connection:
             )
             return
         console = self.who.name
-        if isinstance(frame, EstopFrame):
-            s.engine.press_estop(console, now, frame.reason)
-        elif isinstance(frame, ResetFrame):
-            try:
-                s.engine.reset(console, now)
-            except MMTeleopError as err:
-                self.refuse(IngressError(409, "not_estopped", str(err)), None)
-        elif isinstance(frame, SendFrame):
-            self.on_send(frame, raw, now)
+        try:
+            if isinstance(frame, EstopFrame):
+                s.engine.press_estop(console, now, frame.reason)
+            elif isinstance(frame, ResetFrame):
+                try:
+                    s.engine.reset(console, now)
+                except EngineFailed:
+                    raise
+                except MMTeleopError as err:
+                    self.refuse(IngressError(409, "not_estopped", str(err)), None)
+            elif isinstance(frame, SendFrame):
+                self.on_send(frame, raw, now)
+        except EngineFailed as err:
+            self.send(frames.error(err.code, err.detail, status=err.status,
+                                   id=getattr(frame, "id", None)))  # fmt: skip
 
     def on_send(self, frame: SendFrame, raw: str, now: float) -> None:
         try:

@@ -1,0 +1,108 @@
+"""What the live engine keeps about its own health: lags, the e-stop latch, a failure.
+
+* :class:`LagStats`: how late the scheduler ran its items (processing time minus due
+  time). The summary reports the recent window (p50/p99/max over the last
+  ``window_s`` seconds of items) beside the maximum since serving started, so a
+  start-up stall never hides a steady-state peak, nor the other way round.
+* :class:`Estop`: a latched emergency stop (who, when, why).
+* :class:`Failure`: the scheduler hit an error it cannot confine to one message;
+  the engine stops scheduling, every arm holds, and :class:`EngineFailed` (503)
+  answers every call that would need the engine to move.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mmteleop.errors import MMTeleopError
+
+
+class EngineFailed(MMTeleopError):
+    """The engine's scheduler failed; nothing that needs it can be served (503)."""
+
+    status = 503
+    code = "engine_failed"
+
+    def __init__(self, failure: Failure) -> None:
+        self.failure = failure
+        self.detail = (
+            f"the server's scheduler failed at t = {failure.t:.3f} s ({failure.error}); "
+            "every arm holds; restart the server to resume the session"
+        )
+        super().__init__(self.detail)
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why and when the scheduler stopped."""
+
+    t: float
+    error: str
+    where: str
+    traceback: str = field(repr=False, default="")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"t": self.t, "error": self.error, "where": self.where}
+
+
+@dataclass(frozen=True)
+class Estop:
+    """A latched emergency stop."""
+
+    by: str
+    t: float
+    reason: str = ""
+
+
+@dataclass
+class LagStats:
+    """How late the engine ran items (processing time minus due time) [s].
+
+    Args:
+        window_s: the span of the recent figures [s] (by due time).
+    """
+
+    window_s: float = 10.0
+    items: int = 0
+    late: int = 0  # items later than ``warn_s``
+    max_s: float = 0.0  # since counting started
+    last_s: float = 0.0
+    recent: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=8192))
+
+    def add(self, t_due: float, lag_s: float, warn_s: float) -> None:
+        self.items += 1
+        self.last_s = lag_s
+        self.recent.append((t_due, lag_s))
+        if lag_s > self.max_s:
+            self.max_s = lag_s
+        if lag_s > warn_s:
+            self.late += 1
+
+    def reset(self) -> None:
+        """Start counting afresh (when serving starts: warm-up is not a lag)."""
+        self.items = self.late = 0
+        self.max_s = self.last_s = 0.0
+        self.recent.clear()
+
+    def summary(self) -> dict[str, float | int]:
+        """Counts; p50/p99/max of the items due in the last ``window_s``; max since start."""
+        if self.recent:
+            t_end = self.recent[-1][0]
+            lags = [lag for t, lag in self.recent if t >= t_end - self.window_s]
+        else:
+            lags = [0.0]
+        arr = np.asarray(lags)
+        return {
+            "items": self.items,
+            "late": self.late,
+            "window_s": self.window_s,
+            "max_s": float(arr.max()),
+            "p50_s": float(np.percentile(arr, 50)),
+            "p99_s": float(np.percentile(arr, 99)),
+            "last_s": self.last_s,
+            "max_since_start_s": self.max_s,
+        }
