@@ -21,6 +21,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from mmteleop.clock import Clock, WallClock, is_realtime
@@ -222,6 +223,14 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         detail = "; ".join(f"{'.'.join(e['loc'])}: {e['msg']}" for e in errors[:5])
         return JSONResponse({"code": "malformed", "detail": detail, "field": field,
                              "errors": errors}, 422)  # fmt: skip
+
+    @app.exception_handler(ValidationError)
+    async def _model(_: Request, err: ValidationError) -> JSONResponse:
+        # A message built inside a handler from checked parts: still the client's input.
+        e = err.errors(include_url=False)[0] if err.errors() else {"loc": (), "msg": str(err)}
+        field = ".".join(str(p) for p in e["loc"]) or None
+        detail = f"{field}: {e['msg']}" if field else str(e["msg"])
+        return JSONResponse({"code": "malformed", "detail": detail, "field": field}, 422)
 
     @app.exception_handler(MessageError)
     async def _message(_: Request, err: MessageError) -> JSONResponse:

@@ -12,10 +12,11 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
+from mmteleop.messages._base import PartyId, check_unique
 from server.live import frames, guard
 from server.live.deps import OperatorDep, StateDep
 from server.live.faults import EngineFailed
@@ -60,9 +61,23 @@ def _group(state: LiveState, console: str) -> Any:
 
 
 class RequestBody(BaseModel):
-    """Optional: which objects (default: all of the console's group)."""
+    """Optional: which objects (default, or an empty list: all of the console's group)."""
 
-    object_ids: list[str] | None = None
+    model_config = ConfigDict(extra="forbid")
+
+    object_ids: list[PartyId] | None = Field(
+        default=None,
+        max_length=64,
+        json_schema_extra={"uniqueItems": True},
+        description="Objects to operate, each at most once.",
+    )
+
+    @field_validator("object_ids")
+    @classmethod
+    def _unique(cls, ids: list[str] | None) -> list[str] | None:
+        if ids is not None:
+            check_unique("object_ids", ids)
+        return ids
 
 
 @router.post("/request", status_code=status.HTTP_202_ACCEPTED, summary="Ask to operate")
