@@ -97,7 +97,16 @@ class ConsoleAgent(Planner, Primary):
         if isinstance(msg, GroupTable):
             return self._on_table(msg, now)
         if isinstance(msg, GroupRoles):
-            if self.group is not None and msg.group_id == self.group.group_id:
+            g = self.group
+            # Only the current primary's announcement counts: group ids repeat across
+            # sub-tasks, and the old primary's last ones may arrive after the switch.
+            if (
+                g is not None
+                and msg.group_id == g.group_id
+                and msg.primary == g.primary
+                and msg.primary != self.id
+                and src == msg.primary
+            ):
                 self.roles = msg
             return []
         if isinstance(msg, Grant | Queued | Deny | Released):
@@ -335,9 +344,9 @@ class ConsoleAgent(Planner, Primary):
                         times.append(ps.next_tick * period - self._lead(tau_T))
                     # else: the window is planned to its end; the next table wakes us
             pending = [min(d) for d in (self._own, *self._aux.values()) if d]
-            tau_T = self.tau_T()
-            if self._fuses() and pending and tau_T is not None:
-                times.append(min(pending) * period - tau_T)  # the tick's deadline
+            reach = self._fusion_reach() if self._fuses() else None
+            if pending and reach is not None:
+                times.append(min(pending) * period - reach)  # the tick's deadline
         t = min(times)
         return max(t, now + 1e-6) if t <= now else t
 

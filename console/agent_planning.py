@@ -78,7 +78,7 @@ class Planner(AgentState):
         lead = self._lead(tau_T)
         # Tick k is planned to be sent at t_plan(k) = k * period - lead (Eqs. 12, 23).
         first_due = math.ceil((now + lead) / period - 1e-9)
-        if ps.next_tick is None or ps.next_tick * period - lead < now - period - 1e-9:
+        if ps.next_tick is None or ps.next_tick * period - now < self._reach(obj, lead) - 1e-9:
             ps.next_tick = first_due
             ps.last_q = None
         k0 = ps.next_tick

@@ -6,10 +6,11 @@
   (observers are refused) and relays the answer.
 * Fusion (Eq. 24): the primary keeps its own and the auxiliaries' setpoints per tick;
   a tick is sent as soon as the primary's own setpoint and every recently active
-  auxiliary's are in, and at the latest at its deadline ``t_e - tau_T``, the
-  primary's planned send time (Eq. 23). Auxiliaries plan early enough to be there
-  by then, and every auxiliary (``tau_p^q < tau_T``, Eq. 20) then holds the fused
-  tick before it runs. The fused chunk, passed through the same speed/acceleration
+  auxiliary's are in, and at the latest when it must leave to reach the arm and
+  every auxiliary (Eq. 20) before it runs (a bound of the slowest of those links).
+  The primary plans its own ticks at ``t_e - tau_T`` (Eq. 23) and auxiliaries plan
+  theirs to be at the primary by then, so a tick is normally complete, and fused
+  and forwarded, at once. The fused chunk, passed through the same speed/acceleration
   bounds as any plan, goes to the object and, as shared intent, to the other group
   consoles. Auxiliary setpoints for a tick already sent are late.
 * System mode (§7, ``arbiter = "primary"``): the primary arbitrates its group itself
@@ -148,8 +149,8 @@ class Primary(AgentState):
             return []
         cfg = self.config
         period = cfg.command_period_s
-        tau_T = self.tau_T()
-        if tau_T is None:
+        reach = self._fusion_reach()
+        if reach is None:
             return []
         active = [
             c for c, t in self._aux_seen.items() if now - t <= cfg.active_aux_s and c in g.consoles
@@ -163,7 +164,7 @@ class Primary(AgentState):
             wanted.update(self._aux[c])
         for k in sorted(wanted):
             complete = k in self._own and all(k in self._aux[c] for c in active)
-            if complete or now >= k * period - tau_T - 1e-9:
+            if complete or now >= k * period - reach - 1e-9:
                 ready.append(k)
             else:
                 break

@@ -246,19 +246,53 @@ class AgentState:
         g = self.group
         if not (self.role is Role.AUXILIARY and self.config.uses_method and g and g.primary):
             return tau_T
-        link = self.delays.get(self.id, g.primary)
-        if link is None:
-            return tau_T + self.config.primary_processing_s
-        if self.config.threshold is ThresholdRule.MARGIN:
-            d = self.delays
-            link = delay_bound(link, d.freshest(self.id, g.primary), d.drift(self.id, g.primary))
-        return tau_T + self.config.primary_processing_s + link
+        link = self._bound(g.primary)
+        return tau_T + self.config.primary_processing_s + (link or 0.0)
+
+    def _bound(self, dst: str) -> float | None:
+        """An upper bound of this console's delay to ``dst`` [s] (``None``: unmeasured):
+        the estimate under the paper's rule, :func:`~console.threshold.delay_bound`
+        under the margin rule."""
+        d = self.delays
+        est = d.get(self.id, dst)
+        if est is None or self.config.threshold is ThresholdRule.PAPER:
+            return est
+        return delay_bound(est, d.recent(self.id, dst), d.drift(self.id, dst))
+
+    def _fusion_reach(self, *, bound: bool = True) -> float | None:
+        """How long before its ``t_e`` the primary must send a fused tick at the latest
+        [s]: it must reach the arm and every auxiliary (Eq. 20) before it runs (by the
+        delay bounds; with ``bound=False`` by the estimates)."""
+        obj, roles = self.object_id, self.roles
+        if obj is None or roles is None:
+            return None
+        auxiliaries = [c for c, r in roles.roles.items() if r == Role.AUXILIARY.value]
+        delay = self._bound if bound else (lambda c: self.delays.get(self.id, c))
+        reach = [b for c in [obj, *auxiliaries] if (b := delay(c)) is not None]
+        return max(reach) if reach else None
+
+    def _reach(self, obj: str, lead: float) -> float:
+        """How long before its ``t_e`` a planned tick must at least be on its way [s].
+
+        An own stream whose next tick is closer to its ``t_e`` than this restarts from
+        the next tick it can still send in time. One that is only behind its planned
+        send times (``tau_T`` rose) goes on without a gap: the gap would leave the arm
+        holding while the other consoles still expect the commands they were sent for
+        it. So this is the *estimate* of the slowest link the tick must cross, not its
+        bound: a tick sent between the two very likely still arrives in time.
+        """
+        g = self.group
+        if g is not None and g.group_kind is GroupKind.MM_SS and self.config.uses_method:
+            if g.primary == self.id:
+                return self._fusion_reach(bound=False) or lead
+            return lead  # an auxiliary: at the primary before its planned send time
+        return self.delays.get(self.id, obj) or lead
 
     def _floor(self, obj: str, tau_u: float) -> float:
         """The threshold rule's lowest ``tau_T`` for the uplink to ``obj`` [s]."""
         d = self.delays
         return threshold_floor(
-            self.config.threshold, tau_u, d.freshest(self.id, obj), d.drift(self.id, obj)
+            self.config.threshold, tau_u, d.recent(self.id, obj), d.drift(self.id, obj)
         )
 
     def _note_sent(self, seq_id: str, first_index: int, now: float) -> None:

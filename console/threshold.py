@@ -16,8 +16,9 @@ default) takes
 
     tau_T = max(k_p * tau_u, B_u),   B_u = max(tau_u, d_u + DRIFT_FACTOR * r_u)
 
-with ``tau_u`` the estimate (Eq. 13), ``d_u`` the delay of the most recently sent
-message whose delay is known, and ``r_u`` the root-mean-square change of the delay
+with ``tau_u`` the estimate (Eq. 13), ``d_u`` the largest delay of the messages
+sent in the last half minute before the most recent one whose delay is known
+(``DelayMatrix.recent``), and ``r_u`` the root-mean-square change of the delay
 over one information age seen lately (``DelayMatrix.drift``: the fluctuation
 actually observed). :data:`ThresholdRule.PAPER` is Eq. 21 alone. The same bound
 (:func:`delay_bound`) is used wherever a console must be sure a message arrives in
@@ -48,8 +49,8 @@ __all__ = [
 ]
 
 DRIFT_FACTOR = 5.0
-"""How many typical changes (root mean square) a delay bound adds to the freshest
-sample. The RMS is estimated from a few minutes of a link whose changes over one
+"""How many typical changes (root mean square) a delay bound adds to the recent
+delays. The RMS is estimated from a few minutes of a link whose changes over one
 information age overlap: from about ``DRIFT_WINDOW_S / age`` independent ones (a
 dozen or two), so it can be some 20 % low; five estimated sigmas cover four true
 ones, a bound that roughly Gaussian changes exceed for fewer than one message in
@@ -66,23 +67,23 @@ class ThresholdRule(enum.StrEnum):
     uplink (module docstring)."""
 
 
-def delay_bound(estimate_s: float, freshest_s: float | None, drift_s: float) -> float:
+def delay_bound(estimate_s: float, recent_s: float | None, drift_s: float) -> float:
     """An upper bound of a link's delay [s] (module docstring): the estimate, or the
-    freshest sample plus ``DRIFT_FACTOR`` typical changes, whichever is larger."""
+    recent delays plus ``DRIFT_FACTOR`` typical changes, whichever is larger."""
     est = _check_delay("estimate_s", estimate_s)
     drift = _check_delay("drift_s", drift_s)
-    if freshest_s is None:
+    if recent_s is None:
         return est
-    return max(est, _check_delay("freshest_s", freshest_s) + DRIFT_FACTOR * drift)
+    return max(est, _check_delay("recent_s", recent_s) + DRIFT_FACTOR * drift)
 
 
 def threshold_floor(
-    rule: ThresholdRule, tau_u_s: float, freshest_s: float | None, drift_s: float
+    rule: ThresholdRule, tau_u_s: float, recent_s: float | None, drift_s: float
 ) -> float:
     """The lowest ``tau_T`` [s] the rule allows (0 for :data:`ThresholdRule.PAPER`)."""
     if rule is ThresholdRule.PAPER:
         return 0.0
-    return delay_bound(tau_u_s, freshest_s, drift_s)
+    return delay_bound(tau_u_s, recent_s, drift_s)
 
 
 # --------------------------------------------------------------------------- checks

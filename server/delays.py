@@ -121,6 +121,8 @@ class ConsoleRow:
 
 DRIFT_WINDOW_S = 300.0
 """How long a change of a link's delay counts towards :meth:`DelayMatrix.drift` [s]."""
+RECENT_S = 30.0
+"""How far back from the freshest sample :meth:`DelayMatrix.recent` looks [s]."""
 
 
 class _Pair:
@@ -130,32 +132,36 @@ class _Pair:
         self.recent: deque[float] = deque(maxlen=mean_samples)
         self.samples = 0
         self.clamped = 0
-        # Samples by send time (t_sent, delay); squared changes of the delay over one
-        # information age (t_known, change^2) with their running sum.
-        self.by_sent: list[tuple[float, float]] = []
+        # Samples in the order they were learned: when (t_known), and the freshest one
+        # known by then (the largest send time so far, and its delay); squared changes
+        # of the delay over one information age (t_known, change^2) with their sum.
+        self._known_t: list[float] = []
+        self._fresh: list[tuple[float, float]] = []  # (t_sent, delay) of the freshest
         self.changes: deque[tuple[float, float]] = deque()
         self._sum_sq = 0.0
+        self._by_sent: list[tuple[float, float]] = []  # (t_sent, delay), sorted
 
     def record(self, delay_s: float, now: float, sent_at: float) -> None:
-        by_sent = self.by_sent
-        i = bisect.bisect_left(by_sent, (sent_at, -math.inf))
-        # A sender relying on its freshest sample is short by the change of the delay
-        # over one information age: this sample's age when learned, plus the gap to
-        # the sample sent before it (the freshest a sender could have had then).
-        if i:
-            lag = (now - sent_at) + (sent_at - by_sent[i - 1][0])
-            j = bisect.bisect_left(by_sent, (sent_at - lag, -math.inf), 0, i)
-            if j < i:
-                change = delay_s - by_sent[j][1]
-                self.changes.append((now, change * change))
-                self._sum_sq += change * change
-        by_sent.insert(i, (sent_at, delay_s))
+        # A sender at ``sent_at`` relied on the freshest sample it knew then; this one
+        # shows what that sample was short by.
+        i = bisect.bisect_right(self._known_t, sent_at) - 1
+        if i >= 0:
+            change = delay_s - self._fresh[i][1]
+            self.changes.append((now, change * change))
+            self._sum_sq += change * change
+        last = self._fresh[-1] if self._fresh else None
+        by_sent = self._by_sent
+        bisect.insort(by_sent, (sent_at, delay_s))
+        if len(by_sent) > 256:
+            del by_sent[: bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))]
+        self._known_t.append(now)
+        self._fresh.append((sent_at, delay_s) if last is None or sent_at >= last[0] else last)
         self._evict(now)
-        if len(by_sent) > 64 and self.changes:
-            # Samples older than the oldest kept change's partner are no longer needed.
-            keep = bisect.bisect_left(by_sent, (now - 2 * DRIFT_WINDOW_S, -math.inf))
-            if keep:
-                del by_sent[:keep]
+        if len(self._known_t) > 1024:
+            cut = bisect.bisect_left(self._known_t, now - 2 * DRIFT_WINDOW_S)
+            if cut:
+                del self._known_t[:cut]
+                del self._fresh[:cut]
 
     def _evict(self, now: float) -> None:
         horizon = now - DRIFT_WINDOW_S
@@ -169,7 +175,14 @@ class _Pair:
         return math.sqrt(max(0.0, self._sum_sq) / n) if n else 0.0
 
     def freshest(self) -> float | None:
-        return self.by_sent[-1][1] if self.by_sent else None
+        return self._fresh[-1][1] if self._fresh else None
+
+    def recent_max(self) -> float | None:
+        by_sent = self._by_sent
+        if not by_sent:
+            return None
+        start = bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))
+        return max(d for _, d in by_sent[start:])
 
 
 _STATISTICS = ("estimate", "mean", "last")
@@ -304,10 +317,9 @@ class DelayMatrix:
         A sample is learned some time after its message was sent (a probe's forward
         leg, one round trip later): a sender relying on its freshest sample is short
         by the change of the delay since. For each sample with a known send time the
-        change is its delay minus that of the sample sent one information age (its
-        age when learned, plus the gap to the sample sent before it) earlier. A
-        drifting link (a random walk) changes by its drift over that age; a link whose
-        delays are drawn independently by about its spread.
+        change is its delay minus that of the freshest sample known when it was sent.
+        A drifting link (a random walk) changes by its drift over that age; a link
+        whose delays are drawn independently by about its spread.
         """
         pair = self._pair(src, dst)
         if pair is None:
@@ -321,6 +333,13 @@ class DelayMatrix:
         known [s] (``None``: none with a known send time)."""
         pair = self._pair(src, dst)
         return None if pair is None else pair.freshest()
+
+    def recent(self, src: str, dst: str) -> float | None:
+        """The largest delay of ``src -> dst`` among the messages sent within
+        :data:`RECENT_S` before the freshest known one [s] (``None``: no sample with a
+        known send time). Steadier than the freshest sample alone, and as fresh."""
+        pair = self._pair(src, dst)
+        return None if pair is None else pair.recent_max()
 
     def _pair(self, src: str, dst: str) -> _Pair | None:
         self.kind(src, dst)

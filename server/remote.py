@@ -100,6 +100,11 @@ class RemoteSite:
     def next_timer(self) -> float:
         return self._next_sample
 
+    @property
+    def queued(self) -> int:
+        """Setpoints queued at the arm (not yet applied), without sorting the queue."""
+        return len(self.executor._heap)
+
     # -- time -----------------------------------------------------------------
     def _run_to(self, now: float) -> list[Outgoing]:
         out: list[Outgoing] = []

@@ -26,8 +26,11 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 """A finite float >= 0 (delays, durations)."""
 
-JointVector = Annotated[list[Finite], Field(min_length=1)]
-"""One value per joint, finite, at least one joint."""
+JointValue = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+"""One joint's value: a finite number (an integer is one; ``true`` or ``"1"`` is not)."""
+
+JointVector = Annotated[list[JointValue], Field(min_length=1)]
+"""One value per joint, finite numbers, at least one joint."""
 
 
 class BaseMessage(BaseModel):

@@ -31,6 +31,7 @@ from server.live.auth import AuthError, TokenStore, token_hash
 from server.live.driver import drive, on_driver_done
 from server.live.engine import LiveEngine
 from server.live.faults import EngineFailed
+from server.live.gate import Gate
 from server.live.guard import IngressError
 from server.live.routes import auth, control, health, overview, session, timesync, ws
 from server.live.sessionlog import SessionLog
@@ -64,6 +65,9 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
         resume=resume,
         plant_step_s=settings.plant_step_s,
         lag_warn_s=settings.lag_warn_s,
+        max_commands=settings.max_commands,
+        max_horizon_s=settings.max_horizon_s,
+        max_queued=settings.max_queued,
     )
     token_file = settings.resolved_token_file()
     reuse = None
@@ -93,29 +97,6 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
     return LiveState(settings, scenario, clock, offset, log, engine, tokens)
 
 
-class BodyLimit:
-    """Refuse request bodies larger than ``limit`` bytes with 413 (by Content-Length)."""
-
-    def __init__(self, app: ASGIApp, limit: int) -> None:
-        self.app = app
-        self.limit = limit
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http":
-            length = dict(scope["headers"]).get(b"content-length")
-            if length is not None and length.isdigit() and int(length) > self.limit:
-                resp = JSONResponse(
-                    {
-                        "code": "too_large",
-                        "detail": f"body of {int(length)} bytes; the limit is {self.limit}",
-                    },
-                    status_code=413,
-                )
-                await resp(scope, receive, send)
-                return
-        await self.app(scope, receive, send)
-
-
 class OriginCheck:
     """Refuse HTTP requests whose ``Origin`` is not on the allowlist (403)."""
 
@@ -134,6 +115,14 @@ class OriginCheck:
                 await resp(scope, receive, send)
                 return
         await self.app(scope, receive, send)
+
+
+def allowed_origins(settings: Settings) -> list[str]:
+    """The allowlist: the settings' origins plus the server's own (its page calls it)."""
+    own = [f"http://{settings.host}:{settings.port}"]
+    if settings.host in ("127.0.0.1", "localhost", "0.0.0.0", "::"):
+        own += [f"http://{h}:{settings.port}" for h in ("127.0.0.1", "localhost")]
+    return list(dict.fromkeys([*settings.allowed_origins, *own]))
 
 
 ReadyHook = Callable[[dict[str, str], bool, float], None]
@@ -190,14 +179,17 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         overview.router,
     ):
         app.include_router(r)
+    # Outermost first: CORS headers on every answer, then the Origin allowlist, then
+    # the gate (who, how often, how big: before any body is read), then the routes.
+    origins = allowed_origins(settings)
+    app.add_middleware(Gate, limit=settings.body_max_bytes)
+    app.add_middleware(OriginCheck, allowed=origins)
     app.add_middleware(
         CORSMiddleware,
-        allow_origins=list(settings.allowed_origins),
+        allow_origins=origins,
         allow_methods=["GET", "POST"],
         allow_headers=["Authorization", "Content-Type"],
     )
-    app.add_middleware(OriginCheck, allowed=list(settings.allowed_origins))
-    app.add_middleware(BodyLimit, limit=settings.body_max_bytes)
 
     @app.exception_handler(AuthError)
     async def _auth(_: Request, err: AuthError) -> JSONResponse:

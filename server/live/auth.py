@@ -20,6 +20,7 @@ import hmac
 import json
 import os
 import secrets
+from collections import OrderedDict
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -173,20 +174,53 @@ class RateLimiter:
     Time is passed in (``now`` [s]); nothing here reads a clock.
     """
 
-    def __init__(self, rate_per_s: float, burst: int) -> None:
+    def __init__(self, rate_per_s: float, burst: float) -> None:
         self.rate_per_s = rate_per_s
         self.burst = float(burst)
         self._level = float(burst)
         self._t: float | None = None
         self.refused = 0
 
-    def allow(self, now: float) -> bool:
-        """Take one unit if available."""
-        if self._t is not None:
+    def _refill(self, now: float) -> None:
+        if self._t is not None and now > self._t:
             self._level = min(self.burst, self._level + (now - self._t) * self.rate_per_s)
-        self._t = now
-        if self._level >= 1.0:
-            self._level -= 1.0
+        self._t = now if self._t is None else max(self._t, now)
+
+    def allow(self, now: float, cost: float = 1.0) -> bool:
+        """Take ``cost`` units if available (a cost above the burst is never allowed)."""
+        self._refill(now)
+        if self._level >= cost:
+            self._level -= cost
             return True
         self.refused += 1
         return False
+
+    def empty(self, now: float) -> bool:
+        """Whether not even one unit is left (nothing is taken)."""
+        self._refill(now)
+        return self._level < 1.0
+
+    def charge(self, now: float, cost: float) -> None:
+        """Take ``cost`` units whatever is left (the level may go below zero: a debt)."""
+        self._refill(now)
+        self._level -= cost
+
+
+class LimiterTable:
+    """One :class:`RateLimiter` per key (token, client address), the oldest keys forgotten."""
+
+    def __init__(self, rate_per_s: float, burst: float, max_keys: int = 4096) -> None:
+        self.rate_per_s = rate_per_s
+        self.burst = burst
+        self.max_keys = max_keys
+        self._by_key: OrderedDict[str, RateLimiter] = OrderedDict()
+
+    def __getitem__(self, key: str) -> RateLimiter:
+        lim = self._by_key.get(key)
+        if lim is None:
+            lim = self._by_key[key] = RateLimiter(self.rate_per_s, self.burst)
+            while len(self._by_key) > self.max_keys:
+                self._by_key.popitem(last=False)
+        else:
+            self._by_key.move_to_end(key)
+        return lim

@@ -12,6 +12,7 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 
 from server.live.auth import AuthError, Principal
+from server.live.gate import bearer
 from server.live.state import LiveState
 
 
@@ -25,22 +26,24 @@ StateDep = Annotated[LiveState, Depends(get_state)]
 
 
 async def get_principal(
+    request: Request,
     state: StateDep,
     authorization: Annotated[str | None, Header(description="Bearer <operator token>")] = None,
 ) -> Principal:
-    """The caller from ``Authorization: Bearer <token>``; 401 missing/unknown, 429 flooding."""
-    token = None
-    if authorization:
-        scheme, _, value = authorization.partition(" ")
-        if scheme.lower() != "bearer" or not value.strip():
-            raise AuthError(401, "bad_scheme", "use 'Authorization: Bearer <token>'")
-        token = value.strip()
-    p = state.tokens.check(token)
+    """The caller from ``Authorization: Bearer <token>``; 401 missing/unknown, 429 flooding.
+
+    The :class:`~server.live.gate.Gate` has checked it (and taken its rate limit)
+    before the body was read; this only picks it up.
+    """
+    checked = request.scope.get("state", {}).get("principal")
+    if isinstance(checked, Principal):
+        return checked
+    p = state.tokens.check(bearer(authorization))
     if not state.limiter(p).allow(state.now()):
         raise AuthError(
             429,
             "rate_limited",
-            f"{p.name} is over {state.settings.rate_limit_per_s:g} requests per second",
+            f"{p.name} is over {state.settings.rest_rate_per_s:g} requests per second",
         )
     return p
 

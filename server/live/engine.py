@@ -105,6 +105,9 @@ class LiveEngine:
         resume: latest logged state sample per object; the arms start there.
         plant_step_s: plant stepping period [s].
         lag_warn_s: lags above this are counted and logged [s].
+        max_commands: most setpoints in one command sequence (the guard's limit).
+        max_horizon_s: how far ahead of now a setpoint's ``t_e`` may be [s].
+        max_queued: most setpoints queued at one arm.
     """
 
     def __init__(
@@ -119,6 +122,9 @@ class LiveEngine:
         resume: dict[str, dict[str, Any]] | None = None,
         plant_step_s: float = 0.01,
         lag_warn_s: float = 0.02,
+        max_commands: int = 500,
+        max_horizon_s: float = 120.0,
+        max_queued: int = 20_000,
     ) -> None:
         self.scenario = sc = scenario
         m = sc.method
@@ -152,6 +158,9 @@ class LiveEngine:
         self.t = t0
         self.t0 = t0
         self.plant_step_s = plant_step_s
+        self.max_commands = max_commands
+        self.max_horizon_s = max_horizon_s
+        self.max_queued = max_queued
         self.lag_warn_s = lag_warn_s
         self.lag = LagStats()
         self.sinks: dict[str, Sink] = {}
@@ -384,11 +393,16 @@ class LiveEngine:
         self.pump(now)
         return min(times) if times else None
 
-    def reject(self, who: str, now: float, code: str, detail: str, raw: str | None = None) -> None:
-        """Log refused input (committed at once)."""
-        body = {"code": code, "detail": detail, "raw": None if raw is None else raw[:300_000]}
-        self.log.append(now, "reject", src=who, kind=code, body=body)
-        self.log.flush()
+    def reject(self, who: str, now: float, code: str, detail: str,
+               raw: dict[str, Any] | None = None) -> None:  # fmt: skip
+        """Log refused input (committed with the next flush: a refusal acknowledges nothing).
+
+        ``raw`` describes the refused input (an excerpt, its size and hash; see
+        :func:`server.live.guard.log_reject`), or None.
+        """
+        self.counts["rejected"] = self.counts.get("rejected", 0) + 1
+        self.log.append(now, "reject", src=who, kind=code,
+                        body={"code": code, "detail": detail, **(raw or {})})  # fmt: skip
 
     def connect(self, console: str, sink: Sink, now: float) -> bool:
         """Register ``console``'s socket; returns True if it replaced an older one."""

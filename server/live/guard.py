@@ -14,6 +14,9 @@ relaying answers when not the primary   403     ``not_primary``
 an observer commanding (Eq. 20)         403     ``observer``
 commanding without a grant              403     ``no_permission``
 wrong joint count                       422     ``wrong_length``
+more commands than ``max_commands``     422     ``too_many_commands``
+a ``t_e`` past ``max_horizon_s``         422     ``too_far_ahead``
+the arm's queue full (``max_queued``)   429     ``queue_full``
 target outside the joint limits         422     ``out_of_limits``
 ``t_e`` not in the future               422     ``late``
 over the rate limit                     429     ``rate_limited``
@@ -26,8 +29,9 @@ after the emulated delay and come back as :class:`~mmteleop.messages.Rejection`.
 
 from __future__ import annotations
 
+import hashlib
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -52,6 +56,7 @@ from server.live import frames
 
 if TYPE_CHECKING:
     from server.live.engine import LiveEngine
+    from server.live.state import LiveState
 
 RELAYED_ANSWERS = (Grant, Queued, Deny, Released)
 
@@ -164,6 +169,32 @@ def _check_commands(
         raise IngressError(
             422, "unknown_party", f"sequence for {seq.object_id} sent to {dst}", "object_id"
         )
+    n = len(seq.commands)
+    if n > engine.max_commands:
+        raise IngressError(
+            422,
+            "too_many_commands",
+            f"{n} commands in one sequence; the limit is {engine.max_commands} "
+            "(send longer plans in chunks)",
+            "commands",
+        )
+    t_last = seq.commands[-1].t_e  # t_e strictly increases (checked by the model)
+    if t_last > now + engine.max_horizon_s:
+        raise IngressError(
+            422,
+            "too_far_ahead",
+            f"commands[{n - 1}].t_e = {t_last:.6g} s is more than {engine.max_horizon_s:g} s "
+            f"after the server's time {now:.3f} s",
+            f"commands[{n - 1}].t_e",
+        )
+    queued = remote.queued
+    if queued + n > engine.max_queued:
+        raise IngressError(
+            429,
+            "queue_full",
+            f"{seq.object_id} has {queued} setpoints queued; {n} more would pass the "
+            f"limit of {engine.max_queued}",
+        )
     arm = remote.plant.arm
     lo, hi = arm.limits.lower, arm.limits.upper
     for i, c in enumerate(seq.commands):
@@ -219,6 +250,33 @@ def _check_commands(
             f"{seq.object_id}; holding now: "
             f"{sorted(c for c, b in holders.items() if b)}",
         )
+
+
+def log_reject(state: LiveState, who: str, err: IngressError, raw: str | None) -> None:
+    """Log a refusal with at most ``reject_raw_bytes`` of the input, within the token's budget.
+
+    The row keeps the reason, the input's size and SHA-256 and an excerpt of its
+    start (``raw``, ``truncated`` if cut). Once a token has had
+    ``reject_log_bytes`` of excerpts stored this run, its refusals keep their
+    reason but no excerpt (``raw_dropped``), so refused input cannot fill the disk.
+    """
+    s = state.settings
+    info: dict[str, Any] | None = None
+    if raw is not None:
+        data = raw.encode("utf-8", "replace")
+        used = state.limits.reject_bytes.get(who, 0)
+        room = max(0, min(s.reject_raw_bytes, s.reject_log_bytes - used))
+        excerpt = data[:room].decode("utf-8", "ignore")
+        state.limits.reject_bytes[who] = used + len(excerpt)
+        info = {
+            "raw": excerpt if room else None,
+            "raw_bytes": len(data),
+            "raw_sha256": hashlib.sha256(data).hexdigest(),
+            "truncated": len(excerpt.encode()) < len(data),
+        }
+        if not room:
+            info["raw_dropped"] = "this token's budget of logged refused bytes is used up"
+    state.engine.reject(who, state.now(), err.code, err.detail, info)
 
 
 def finite_or_none(x: float | None) -> float | None:

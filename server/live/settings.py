@@ -50,8 +50,32 @@ class Settings(BaseSettings):
         default_factory=lambda: list(DEFAULT_ORIGINS),
         description="Browser origins allowed for REST (CORS) and WebSockets.",
     )
-    rate_limit_per_s: float = Field(default=400.0, gt=0, description="Messages per second.")
-    rate_burst: int = Field(default=800, ge=1, description="Burst size of the rate limit.")
+    rest_rate_per_s: float = Field(
+        default=20.0, gt=0, le=1e4, description="REST requests per second of one token."
+    )
+    rest_burst: int = Field(default=40, ge=1, le=10**5, description="REST burst of one token.")
+    ws_rate_per_s: float = Field(
+        default=100.0, gt=0, le=1e4, description="WebSocket frames per second of one token."
+    )
+    ws_burst: int = Field(default=200, ge=1, le=10**5, description="WebSocket burst of one token.")
+    ingress_bytes_per_s: float = Field(
+        default=64 * 1024,
+        gt=0,
+        description="Bytes per second one token may send (frames and bodies together).",
+    )
+    ingress_bytes_burst: int = Field(
+        default=1 << 20, ge=1024, description="Byte burst of one token (at least one frame)."
+    )
+    auth_fail_per_s: float = Field(
+        default=1.0, gt=0, description="Failed authentications per second of one client address."
+    )
+    auth_fail_burst: int = Field(
+        default=20, ge=1, description="Failed authentications one address may make at once."
+    )
+    anon_rate_per_s: float = Field(
+        default=20.0, gt=0, description="Requests per second to public paths per client address."
+    )
+    anon_burst: int = Field(default=40, ge=1, description="Burst of public-path requests.")
     ws_max_size: int = Field(
         default=1 << 20, ge=1024, description="Hard WebSocket frame limit [bytes] (closes)."
     )
@@ -59,6 +83,27 @@ class Settings(BaseSettings):
         default=256 * 1024, ge=256, description="Largest message accepted [bytes] (error frame)."
     )
     body_max_bytes: int = Field(default=256 * 1024, ge=256, description="Largest REST body.")
+    max_commands: int = Field(
+        default=500, ge=1, le=100_000, description="Most setpoints in one command sequence."
+    )
+    max_horizon_s: float = Field(
+        default=120.0,
+        gt=0,
+        le=86400,
+        description="How far ahead of the server's time a setpoint's t_e may be [s].",
+    )
+    max_queued: int = Field(
+        default=20_000, ge=1, description="Most setpoints queued at one arm (all consoles)."
+    )
+    reject_raw_bytes: int = Field(
+        default=8192, ge=0, description="Bytes of a refused input kept in the log (an excerpt)."
+    )
+    reject_log_bytes: int = Field(
+        default=1 << 20,
+        ge=0,
+        description="Bytes of refused input one token may fill the log with in a run; "
+        "past it refusals are counted, not stored.",
+    )
     ticket_ttl_s: float = Field(default=30.0, gt=0, description="WebSocket ticket lifetime [s].")
     auth_timeout_s: float = Field(default=5.0, gt=0, description="Time to send the auth frame.")
     lag_warn_s: float = Field(default=0.02, gt=0, description="Report lags above this [s].")

@@ -9,10 +9,26 @@ from typing import Any
 
 from mmteleop.clock import Clock
 from scenarios.config import Scenario
-from server.live.auth import Principal, RateLimiter, TokenStore
+from server.live.auth import LimiterTable, Principal, RateLimiter, TokenStore
 from server.live.engine import LiveEngine
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
+
+
+class Limits:
+    """Every rate limit of a server, keyed by token name or client address."""
+
+    def __init__(self, s: Settings) -> None:
+        self.rest = LimiterTable(s.rest_rate_per_s, s.rest_burst)  # by token
+        self.ws = LimiterTable(s.ws_rate_per_s, s.ws_burst)  # by token, all its sockets
+        self.bytes = LimiterTable(s.ingress_bytes_per_s, s.ingress_bytes_burst)  # by token
+        self.auth_fail = LimiterTable(s.auth_fail_per_s, s.auth_fail_burst)  # by address
+        self.anon = LimiterTable(s.anon_rate_per_s, s.anon_burst)  # by address
+        self.reject_bytes: dict[str, int] = {}  # by token: refused bytes stored this run
+        self.refused: dict[str, int] = {}  # by code: refusals at the door (not logged each)
+
+    def count(self, code: str) -> None:
+        self.refused[code] = self.refused.get(code, 0) + 1
 
 
 @dataclass
@@ -27,7 +43,7 @@ class LiveState:
     engine: LiveEngine
     tokens: TokenStore
     closers: dict[str, Any] = field(default_factory=dict)  # console -> its live Connection
-    limiters: dict[str, RateLimiter] = field(default_factory=dict)
+    limits: Limits = field(init=False)
     driver: asyncio.Task[None] | None = None
     wake: asyncio.Future[None] | None = None
     wake_at: float = math.inf
@@ -37,13 +53,12 @@ class LiveState:
         """Session time [s]."""
         return self.clock.now + self.offset_s
 
+    def __post_init__(self) -> None:
+        self.limits = Limits(self.settings)
+
     def limiter(self, p: Principal) -> RateLimiter:
         """The REST rate limiter of principal ``p``."""
-        lim = self.limiters.get(p.name)
-        if lim is None:
-            s = self.settings
-            lim = self.limiters[p.name] = RateLimiter(s.rate_limit_per_s, s.rate_burst)
-        return lim
+        return self.limits.rest[p.name]
 
     def time_base(self) -> dict[str, Any]:
         """The common time base: session time now, Unix time of t = 0, run, resumed."""

@@ -302,3 +302,36 @@ def test_execution_time_single_console_below_uplink() -> None:
     """Eq. 12 refuses tau_T below the uplink estimate, naming both."""
     with pytest.raises(ConfigError, match=r"tau_T_s = 2\.0 .* tau_u_estimate_s = 2\.75 s"):
         execution_time_single_console(10.0, 2.0, 2.75)
+
+
+# ------------------------------------------------------------ the margin rule
+
+
+def test_floor_raises_tau_T_and_the_classification_follows() -> None:
+    """A threshold floor (the margin rule) lifts tau_T; Eq. 20 classifies with it."""
+    a = assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 2.0, floor_s=7.0)
+    assert a.tau_T_s == pytest.approx(7.0) and a.k_p == 2.0
+    assert a.auxiliaries == ("c2", "c3")  # c3 (6 s) is within the lifted threshold
+    low = assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 2.0, floor_s=1.0)
+    assert low.tau_T_s == pytest.approx(5.5)  # below k_p * tau_u the floor does nothing
+
+
+def test_floor_does_not_lift_k_p_past_eq_22() -> None:
+    """k_p itself is still checked against Eq. 22."""
+    with pytest.raises(ConfigError, match="Eq. 22"):
+        assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 9.0, floor_s=7.0)
+
+
+def test_paper_rule_has_no_floor_and_the_margin_rule_bounds_the_uplink() -> None:
+    """The paper's rule is Eq. 21 alone; the margin rule never lets tau_T below the
+    recent uplink delays plus DRIFT_FACTOR typical changes."""
+    from console.threshold import DRIFT_FACTOR, ThresholdRule, delay_bound, threshold_floor
+
+    assert threshold_floor(ThresholdRule.PAPER, 3.0, 2.0, 0.5) == 0.0
+    assert threshold_floor(ThresholdRule.MARGIN, 3.0, 2.8, 0.5) == pytest.approx(
+        2.8 + DRIFT_FACTOR * 0.5
+    )
+    assert delay_bound(3.0, 2.0, 0.0) == 3.0  # a steady link: the estimate itself
+    assert delay_bound(3.0, None, 1.0) == 3.0  # no sample with a send time yet
+    with pytest.raises(ConfigError, match="drift_s"):
+        delay_bound(3.0, 2.0, -1.0)

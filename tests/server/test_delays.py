@@ -402,3 +402,62 @@ def test_probe_result_with_offset() -> None:
     assert result.forward_s(3.7) == pytest.approx(2.75)
     assert result.backward_s(3.7) == pytest.approx(6.0)
     assert abs(offset - 3.7) <= est.estimate().error_bound_s
+
+
+# ------------------------------------------------------------ drift over the information age
+
+
+def test_a_steady_link_does_not_drift() -> None:
+    """A constant delay learned a round trip late changes by nothing."""
+    m = _matrix()
+    for t in range(1, 40):
+        m.observe_delay("c1", "g1", 2.0, t + 4.0, sent_at=float(t))
+    assert m.drift("c1", "g1") == 0.0
+    assert m.freshest("c1", "g1") == 2.0
+
+
+def test_a_ramping_link_drifts_by_its_slope_over_the_information_age() -> None:
+    """Delay rising 0.1 s per second, a sample sent every second and learned 5.5 s
+    later: at each send the freshest known sample is 6 s old, 0.6 s short."""
+    m = _matrix()
+    for t in range(1, 60):
+        m.observe_delay("c1", "g1", 2.0 + 0.1 * t, t + 5.5, sent_at=float(t))
+    assert m.drift("c1", "g1") == pytest.approx(0.6)
+    assert m.freshest("c1", "g1") == pytest.approx(2.0 + 0.1 * 59)
+    assert m.recent("c1", "g1") == pytest.approx(2.0 + 0.1 * 59)  # the largest lately
+
+
+def test_recent_is_the_largest_delay_of_the_last_half_minute() -> None:
+    """The bound starts from the largest delay sent within RECENT_S of the freshest."""
+    from server.delays import RECENT_S
+
+    m = _matrix()
+    m.observe_delay("c1", "g1", 9.0, 2.0, sent_at=1.0)
+    m.observe_delay("c1", "g1", 3.0, 12.0, sent_at=11.0)
+    assert m.recent("c1", "g1") == 9.0 and m.freshest("c1", "g1") == 3.0
+    m.observe_delay("c1", "g1", 2.0, 13.0 + RECENT_S, sent_at=12.0 + RECENT_S)
+    assert m.recent("c1", "g1") == 2.0
+
+
+def test_samples_without_a_send_time_do_not_count_for_drift() -> None:
+    """A delay reported without its send time (another party's row) tells nothing
+    about what a sender was short by."""
+    m = _matrix()
+    for t in range(1, 20):
+        m.observe_delay("c1", "g1", 2.0 + t, float(t))
+    assert m.drift("c1", "g1") == 0.0 and m.freshest("c1", "g1") is None
+    assert m.get("c1", "g1") == 21.0
+
+
+def test_drift_forgets_changes_older_than_its_window() -> None:
+    """A burst of change long ago no longer widens the bound."""
+    from server.delays import DRIFT_WINDOW_S
+
+    m = _matrix()
+    for t in range(1, 11):  # jumping by 3 s per sample
+        m.observe_delay("c1", "g1", 1.0 + 3 * (t % 2), t + 0.5, sent_at=float(t))
+    assert m.drift("c1", "g1") == pytest.approx(3.0)
+    t_late = 12.0 + DRIFT_WINDOW_S
+    for t in (t_late, t_late + 1.0):  # then steady
+        m.observe_delay("c1", "g1", 1.0, t + 0.5, sent_at=t)
+    assert m.drift("c1", "g1", t_late + 1.5) == 0.0

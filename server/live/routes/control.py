@@ -42,7 +42,7 @@ def _send(state: LiveState, console: str, dst: str, msg: BaseMessage) -> Accepte
     try:
         guard.check(state.engine, console, dst, msg, now)
     except IngressError as err:
-        state.engine.reject(console, now, err.code, err.detail, msg.model_dump_json())
+        guard.log_reject(state, console, err, msg.model_dump_json())
         raise
     due = state.engine.ingress(console, dst, msg, now)
     return Accepted(kind=frames.kind_of(msg), dst=dst, t_sent=now, t_due=due)

@@ -24,7 +24,7 @@ from server.live import frames, guard
 from server.live.auth import AuthError, Principal, RateLimiter, Role
 from server.live.faults import EngineFailed
 from server.live.frames import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
-from server.live.guard import IngressError
+from server.live.guard import IngressError, log_reject
 from server.live.state import LiveState
 
 router = APIRouter(tags=["websocket"])
@@ -55,7 +55,8 @@ class Connection:
         self.ws = ws
         self.who = who
         self.outbox: asyncio.Queue[str | None] = asyncio.Queue()
-        self.limiter = RateLimiter(state.settings.rate_limit_per_s, state.settings.rate_burst)
+        self.limiter: RateLimiter = state.limits.ws[who.name]  # shared by the token's sockets
+        self.bytes: RateLimiter = state.limits.bytes[who.name]
         self.closed = False
         self.close_code = 1000
 
@@ -88,20 +89,18 @@ class Connection:
         self.outbox.put_nowait(None)
 
     def refuse(self, err: IngressError, raw: str | None, id: int | None = None) -> None:
-        self.state.engine.reject(self.who.name, self.state.now(), err.code, err.detail, raw)
+        log_reject(self.state, self.who.name, err, raw)
         self.send(frames.error(err.code, err.detail, status=err.status, field=err.field, id=id))
 
     # -- frames ----------------------------------------------------------------------
     def on_text(self, raw: str) -> None:
         s = self.state
         now = s.now()
-        if len(raw.encode()) > s.settings.frame_max_bytes:
-            detail = (
-                f"frame of {len(raw.encode())} bytes; the limit is {s.settings.frame_max_bytes}"
-            )
-            self.refuse(IngressError(413, "too_large", detail), raw[:200])
-            return
-        if not self.limiter.allow(now):
+        size = len(raw) if raw.isascii() else len(raw.encode())
+        # The rate limits come first: a flood of any kind (oversized frames too) costs
+        # one bucket operation per frame, nothing logged but one row per 100 refused.
+        if not self.limiter.allow(now) or not self.bytes.allow(now, min(size, self.bytes.burst)):
+            self.limiter.refused += 1
             if self.limiter.refused % 100 == 1:  # log a flood, not every frame of it
                 s.engine.reject(
                     self.who.name,
@@ -110,13 +109,19 @@ class Connection:
                     f"{self.limiter.refused} frames refused so far",
                     None,
                 )
+            s.limits.count("rate_limited")
             self.send(
                 frames.error(
                     "rate_limited",
-                    f"over {s.settings.rate_limit_per_s:g} frames per second; frame dropped",
+                    f"over {s.settings.ws_rate_per_s:g} frames or "
+                    f"{s.settings.ingress_bytes_per_s:g} bytes per second; frame dropped",
                     status=429,
                 )
             )
+            return
+        if size > s.settings.frame_max_bytes:
+            detail = f"frame of {size} bytes; the limit is {s.settings.frame_max_bytes}"
+            self.refuse(IngressError(413, "too_large", detail), raw)
             return
         try:
             frame = CLIENT_FRAME.validate_json(raw)
@@ -176,6 +181,8 @@ class Connection:
 
 
 async def _authenticate(state: LiveState, ws: WebSocket) -> Principal | None:
+    addr = ws.client.host if ws.client else "unknown"
+    fails = state.limits.auth_fail[addr]
     try:
         raw = await asyncio.wait_for(ws.receive_text(), state.settings.auth_timeout_s)
     except TimeoutError:
@@ -186,14 +193,15 @@ async def _authenticate(state: LiveState, ws: WebSocket) -> Principal | None:
     try:
         frame = CLIENT_FRAME.validate_json(raw)
     except ValidationError:
-        await _deny(
-            ws,
-            AuthError(
-                401,
-                "auth_required",
-                'first frame must be {"type": "auth", "token": ...} or {"ticket": ...}',
-            ),
-        )
+        if not await _deny_failed(state, fails, ws):
+            await _deny(
+                ws,
+                AuthError(
+                    401,
+                    "auth_required",
+                    'first frame must be {"type": "auth", "token": ...} or {"ticket": ...}',
+                ),
+            )
         return None
     try:
         if not isinstance(frame, AuthFrame):
@@ -202,14 +210,28 @@ async def _authenticate(state: LiveState, ws: WebSocket) -> Principal | None:
             return state.tokens.redeem(frame.ticket, state.now())
         return state.tokens.check(frame.token)
     except AuthError as err:
-        await _deny(ws, err)
+        if not await _deny_failed(state, fails, ws):
+            state.limits.count(err.code)
+            await _deny(ws, err)
         return None
+
+
+async def _deny_failed(state: LiveState, fails: RateLimiter, ws: WebSocket) -> bool:
+    """Charge a failed authentication; past the address's budget close with 4429 (True)."""
+    now = state.now()
+    if fails.empty(now):
+        state.limits.count("auth_rate_limited")
+        await _deny(ws, AuthError(429, "auth_rate_limited",
+                                  "too many failed authentications from this address"))  # fmt: skip
+        return True
+    fails.charge(now, 1.0)
+    return False
 
 
 async def _deny(ws: WebSocket, err: AuthError) -> None:
     with contextlib.suppress(Exception):
         await ws.send_text(json.dumps(frames.error(err.code, err.detail, status=err.status)))
-        await ws.close(4401 if err.status == 401 else 4403, err.code)
+        await ws.close({401: 4401, 429: 4429}.get(err.status, 4403), err.code)
 
 
 @router.websocket("/ws")

@@ -58,7 +58,7 @@ async def test_three_scripted_consoles_share_the_arm(server: ServerProcess) -> N
             )
         ]
         # Every sequence sent is in the log: accepted ('in') or refused with a reason.
-        assert len(rows) + len(refused) == st.sent["command_sequence"] > 0, c
+        assert len(rows) + len(refused) == st.sent["command_sequence"] > 0, (c, st)
         n_logged = sum(len(r["commands"]) for r in rows + refused)
         assert n_logged == st.setpoints_sent, c
         assert len(refused) <= 3, [e["detail"] for e in st.errors]

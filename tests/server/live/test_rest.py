@@ -200,7 +200,7 @@ async def test_oversized_body_is_413(live: Live) -> None:
 
 async def test_flood_is_429_and_others_are_unaffected(tmp_path: Path) -> None:
     """Past the rate limit one token gets 429; another token still gets through."""
-    async with open_live(tmp_path, rate_limit_per_s=1.0, rate_burst=5) as lv:
+    async with open_live(tmp_path, rest_rate_per_s=1.0, rest_burst=5) as lv:
         codes = [
             (await lv.http.get("/session/zeta", headers=auth("c1"))).status_code for _ in range(8)
         ]

@@ -29,7 +29,7 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
     """The app without emulated delays (deliveries happen at once), virtual clock at 0.5 s."""
     clock = VirtualClock()
     app = create_app(
-        settings_for(tmp_path, emulate_delays=False, rate_burst=50, rate_limit_per_s=10.0), clock
+        settings_for(tmp_path, emulate_delays=False, ws_burst=50, ws_rate_per_s=10.0), clock
     )
     with TestClient(app) as c:
         clock.advance_to(0.5)
@@ -290,6 +290,7 @@ def test_bad_frames_get_an_error_frame_and_change_nothing(
     if field is not None:
         assert err["field"] == field, err
     assert state.log.count("dir = 'in'") == n_in
+    state.log.flush()  # a refusal is committed with the next flush (the driver's, live)
     assert state.log.count("dir = 'reject'") >= 1
     ws.send_text(json.dumps({"type": "sync", "t1": 1.0}))  # still open and answering
     assert until(ws, lambda f: f["type"] == "sync_reply")["t1"] == 1.0
