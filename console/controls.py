@@ -134,6 +134,15 @@ class ConsolePanel:
                 title="delays [s]",
                 aspect=2.0,
             )
+            self.basis_plot = gui.add_uplot(
+                (np.zeros(0),) * 2,
+                (
+                    viser.uplot.Series(label="t [s]"),
+                    _series("known ahead", "#1971c2"),
+                ),
+                title="ghost: commands known ahead [s] (below 0: unsure for that long)",
+                aspect=2.0,
+            )
         self.gizmo = server.scene.add_transform_controls(
             "/target_gizmo", scale=0.2, depth_test=False, disable_sliders=True
         )
@@ -307,12 +316,18 @@ class ConsolePanel:
             _set(s, "disabled", not v.may_edit)
         _set(self.gizmo, "visible", v.may_edit)
 
-    def plot(self, errors: np.ndarray, delays: np.ndarray) -> None:
-        """Errors ``(n, 3)``: t_m, signed, abs [mdeg]; delays ``(m, 5)``: t, u, d, node, tau_T."""
+    def plot(
+        self, errors: np.ndarray, delays: np.ndarray, basis: np.ndarray | None = None
+    ) -> None:
+        """Errors ``(n, 3)``: t_m, signed, abs [mdeg]; delays ``(m, 5)``: t, u, d, node,
+        tau_T; basis ``(k, 2)``: t, how far ahead of t the commands are known [s]
+        (negative: for how long the ghost has rested on stand-ins)."""
         if len(errors):
             self.err_plot.data = tuple(np.ascontiguousarray(errors[:, i]) for i in range(3))
         if len(delays):
             self.delay_plot.data = tuple(np.ascontiguousarray(delays[:, i]) for i in range(5))
+        if basis is not None and len(basis):
+            self.basis_plot.data = tuple(np.ascontiguousarray(basis[:, i]) for i in range(2))
 
 
 def _set(handle: object, attr: str, value: object) -> None:

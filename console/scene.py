@@ -15,6 +15,12 @@ Colours (RGB) are fixed here so every console looks the same:
 measured = light grey (solid), predicted now = blue (translucent),
 target / plan = orange (translucent), shared intent = green (translucent),
 other groups' arms (monitoring) = dark grey.
+
+The predicted-now ghost says what it rests on (:data:`GHOST_STYLE`): blue while
+every command from the measurement to now is known, amber and fainter while it
+follows the console's own plan as a stand-in for shared commands it has not
+received, grey and faintest while no command is known and the arm is assumed to
+hold.
 """
 
 from __future__ import annotations
@@ -36,6 +42,15 @@ PREDICTED = (40, 120, 255)
 TARGET = (255, 140, 0)
 SHARED = (20, 170, 80)
 MONITOR = (110, 110, 115)
+UNSURE = (245, 170, 20)  # the ghost follows the console's own plan as a stand-in
+HOLDING = (150, 150, 175)  # the ghost assumes the arm holds (no command known)
+GHOST_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
+    "known": (PREDICTED, 0.35),
+    "own_plan": (UNSURE, 0.28),
+    "hold": (HOLDING, 0.2),
+    "none": (HOLDING, 0.2),
+}
+"""Colour and opacity of the ghost per :class:`~console.book.GhostBasis` value."""
 ARM_SPACING_M = 1.2  # [m] objects are drawn side by side along y
 MOVE_TOL_RAD = 1e-5  # [rad] a drawing is re-posed only when some joint moved more
 
@@ -133,6 +148,16 @@ class ArmDrawing:
         self._fid = self.arm.model.getFrameId(self.arm.spec.ee_frame)
         self._q: FloatArray | None = None
         self.updates = 0  # re-posings sent (diagnostics)
+        self.style = (color, opacity)
+
+    def set_style(self, color: tuple[int, int, int], opacity: float | None) -> None:
+        """Recolour every mesh (sent only when the style changes)."""
+        if (color, opacity) == self.style:
+            return
+        self.style = (color, opacity)
+        for m in self.meshes:
+            m.color = color
+            m.opacity = opacity
 
     @property
     def visible(self) -> bool:

@@ -36,11 +36,13 @@ from typing import Any
 import numpy as np
 import viser
 
+from console.book import Basis, GhostBasis
 from console.client_ui import OperatorClient
 from console.controls import ConsolePanel, PanelView
 from console.operator import HumanAgent, HumanBehaviour, Plan
 from console.roles import Role
 from console.scene import (
+    GHOST_STYLE,
     MEASURED,
     MONITOR,
     PREDICTED,
@@ -88,6 +90,14 @@ class _ObjectView:
     shared_trail: Trail
     label: Any
     monitor: bool = False
+
+
+def known_ahead(b: Basis, now: float) -> float:
+    """How far ahead of ``now`` the ghost's commands are known [s]; negative: for how
+    long it has rested on stand-ins (own plan, or hold assumed)."""
+    if b.kind is GhostBasis.KNOWN:
+        return max(0.0, (b.known_until_s or now) - now)
+    return -(now - (b.since_s if b.since_s is not None else now))
 
 
 def describe_answer(msg: object | None) -> str:
@@ -144,6 +154,7 @@ class ConsoleApp:
         self.selected: str | None = None  # the object the panel commands (None: group's first)
         self._estop: str | None = None
         self._delays: deque[tuple[float, float, float, float, float]] = deque(maxlen=1200)
+        self._basis: deque[tuple[float, float]] = deque(maxlen=1200)
         self._next_panel = self._next_slow = self._next_health = 0.0
         self._health_task: asyncio.Task[None] | None = None
         self._stop = asyncio.Event()
@@ -361,6 +372,7 @@ class ConsoleApp:
         if obj is not None and obj != panel.object_id and obj in self._views:
             self._panel_object(agent, obj)  # the group changed: back to its first object
         group_objs = set(agent.group.objects) if agent.group else set()
+        basis = agent.basis(now)
         for o, v in self._views.items():
             s = agent.latest.get(o)
             if s is None:
@@ -379,6 +391,10 @@ class ConsoleApp:
             v.predicted.visible = q_pred is not None
             if q_pred is not None:
                 v.predicted.set_q(q_pred)
+                # The group's object: the ghost says what it rests on; another one
+                # (an SM/MS group's second arm, a monitored one) by its own book.
+                b = basis if o == agent.object_id else agent.book.basis(o, now, sole=True)
+                v.predicted.set_style(*GHOST_STYLE[b.kind.value])
             shared = agent.shared.get(o)
             show_shared = shared is not None and shared.t_e[0] - 1.0 <= now <= shared.t_e[-1] + 2.0
             v.shared.visible = show_shared
@@ -386,7 +402,9 @@ class ConsoleApp:
                 k = int(np.clip(np.searchsorted(shared.t_e, now), 0, len(shared.t_e) - 1))
                 v.shared.set_q(shared.q[k])
             monitor_txt = " (monitoring)" if monitor else ""
-            text = f"{o}{monitor_txt}: measured {now - s.t_m:.2f} s ago"
+            text = f"{o}{monitor_txt}: measured {now - s.t_m:.1f} s ago"
+            if o == agent.object_id and basis.kind is not GhostBasis.NONE:
+                text += f" · ghost: {basis.describe(now)}"
             if v.label.text != text:
                 v.label.text = text
             if o == obj:
@@ -428,11 +446,11 @@ class ConsoleApp:
             may_send=agent.may_send and self._estop is None,
             may_edit=commanding or g is None,
             answer=describe_answer(agent.last_answer),
-            status_md=self._status(agent, now),
+            status_md=self._status(agent, now, agent.basis(now)),
             estop=self._estop,
         )
 
-    def _status(self, agent: HumanAgent, now: float) -> str:
+    def _status(self, agent: HumanAgent, now: float, basis: Basis) -> str:
         st = self.client.stats
         obj = agent.object_id
         row = agent.delays.console_row(agent.id, now)
@@ -453,6 +471,7 @@ class ConsoleApp:
         err = "" if st.sync_error_s is None else f" (±{st.sync_error_s * 1e3:.1f} ms)"
         sub = agent.table.subtask_index if agent.table else "-"
         return (
+            f"**ghost**: {basis.describe(now)}\n\n"
             f"session t = {now:.2f} s · sub-task {sub}\n\n"
             f"clock offset {off}{err}\n\n"
             f"T_i: consoles [{cons}] · objects [{objs}] · node {fmt(row.node_s)} s\n\n"
@@ -492,8 +511,15 @@ class ConsoleApp:
             tau_T = agent.tau_T()
             nan = float("nan")
             self._delays.append((now, tau_u or nan, tau_d or nan, node or nan, tau_T or nan))
+            b = agent.basis(now)
+            if b.kind is not GhostBasis.NONE:
+                self._basis.append((now, known_ahead(b, now)))
         errs = np.array(agent.errors, dtype=np.float64).reshape(-1, 3)[-600:]
-        panel.plot(errs, np.array(self._delays, dtype=np.float64).reshape(-1, 5)[-600:])
+        panel.plot(
+            errs,
+            np.array(self._delays, dtype=np.float64).reshape(-1, 5)[-600:],
+            np.array(self._basis, dtype=np.float64).reshape(-1, 2)[-600:],
+        )
 
 
 def run_console_blocking(app: ConsoleApp) -> None:

@@ -77,7 +77,11 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
         if old and hashes and {n: token_hash(t) for n, t in old.items()} == json.loads(hashes):
             reuse = old
     tokens = TokenStore.create(
-        scenario.console_ids, list(settings.observers), dict(settings.tokens), reuse
+        scenario.console_ids,
+        list(settings.observers),
+        dict(settings.tokens),
+        reuse,
+        supervisors=list(settings.supervisors),
     )
     tokens.write(token_file)
     log.set("token_hashes", json.dumps(tokens.hashes()))

@@ -50,6 +50,8 @@ class Role(StrEnum):
     """Acts for one console of the scenario."""
     OBSERVER = "observer"
     """Reads state only; may not command, request, stop or reset."""
+    SUPERVISOR = "supervisor"
+    """Reads state, may press and reset any e-stop; may not command or request."""
 
 
 @dataclass(frozen=True)
@@ -67,10 +69,20 @@ class Principal:
     def require_console(self, console_id: str | None = None) -> str:
         """The caller's console; 403 for observers or when acting for another console."""
         if self.role is not Role.OPERATOR:
-            raise AuthError(403, "observer", f"{self.name} is an observer token and may not act")
+            raise AuthError(
+                403, "observer", f"{self.name} is an {self.role.value} token and may not act"
+            )
         if console_id is not None and console_id != self.name:
             raise AuthError(
                 403, "other_console", f"{self.name} may not act for console {console_id}"
+            )
+        return self.name
+
+    def require_safety(self) -> str:
+        """The caller's name if it may press or reset an e-stop (operators, supervisors)."""
+        if self.role is Role.OBSERVER:
+            raise AuthError(
+                403, "observer", f"{self.name} is an observer token and may not stop or reset"
             )
         return self.name
 
@@ -95,9 +107,14 @@ class TokenStore:
         observers: list[str],
         fixed: dict[str, str],
         reuse: dict[str, str] | None = None,
+        supervisors: list[str] | None = None,
     ) -> TokenStore:
-        """Tokens for ``consoles`` and ``observers``: fixed, else reused, else generated."""
-        unknown = sorted(set(fixed) - set(consoles) - set(observers))
+        """Tokens for ``consoles``, ``observers`` and ``supervisors``: fixed, reused or new."""
+        supervisors = list(supervisors or [])
+        clash = sorted(set(supervisors) & (set(consoles) | set(observers)))
+        if clash:
+            raise AuthError(500, "config", f"supervisor names {clash} are also consoles/observers")
+        unknown = sorted(set(fixed) - set(consoles) - set(observers) - set(supervisors))
         if unknown:
             raise AuthError(
                 500,
@@ -107,9 +124,12 @@ class TokenStore:
             )
         reuse = reuse or {}
         tokens: dict[str, Principal] = {}
-        for name in [*consoles, *observers]:
+        for name in [*consoles, *observers, *supervisors]:
             tok = fixed.get(name) or reuse.get(name) or secrets.token_urlsafe(24)
-            role = Role.OPERATOR if name in consoles else Role.OBSERVER
+            if name in consoles:
+                role = Role.OPERATOR
+            else:
+                role = Role.SUPERVISOR if name in supervisors else Role.OBSERVER
             tokens[tok] = Principal(name, role)
         return cls(tokens)
 

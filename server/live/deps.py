@@ -58,3 +58,12 @@ async def get_operator(p: PrincipalDep) -> Principal:
 
 
 OperatorDep = Annotated[Principal, Depends(get_operator)]
+
+
+async def get_safety(p: PrincipalDep) -> Principal:
+    """The caller, who may press or reset an e-stop (operators, supervisors; 403 observers)."""
+    p.require_safety()
+    return p
+
+
+SafetyDep = Annotated[Principal, Depends(get_safety)]

@@ -77,6 +77,13 @@ Sink = Callable[[str], None]
 _EPS = 1e-9
 
 
+class ResetRefused(MMTeleopError):
+    """Someone who neither pressed the latched e-stop nor supervises tried to reset it."""
+
+    status = 403
+    code = "not_presser"
+
+
 class _Kind(Enum):
     DELIVER = 0
     TIMER = 1
@@ -168,6 +175,7 @@ class LiveEngine:
         self.roles: dict[str, GroupRoles] = {}
         self.estop: Estop | None = None
         self.failure: Failure | None = None
+        self._pressers: set[str] = set()  # who pressed the latched e-stop
         self.released_at: dict[str, float] = {}
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
         self.on_schedule: Callable[[float], None] | None = None  # the driver's wake-up
@@ -493,6 +501,8 @@ class LiveEngine:
         self.pump(now)
         if self.estop is None:
             self.estop = Estop(by, now, reason)
+            self._pressers = set()
+        self._pressers.add(by)
         if self.failure is None:  # after a failure the arms already hold and are not stepped
             for g, r in self.remotes.items():
                 self._route(g, r.estop(by, now), now)
@@ -503,11 +513,21 @@ class LiveEngine:
         self._broadcast(self._estop_notice())
         return self.estop
 
-    def reset(self, by: str, now: float) -> None:
-        """Clear a latched e-stop on every arm."""
+    def reset(self, by: str, now: float, *, supervisor: bool = False) -> None:
+        """Clear a latched e-stop on every arm (a deliberate act: nothing moves by itself).
+
+        Only a console that pressed this e-stop, or a supervisor, may reset it
+        (:class:`ResetRefused`, 403). The arms stay holding; motion restarts only
+        with new commands under a new grant.
+        """
         self._check_alive()
         if self.estop is None:
             raise MMTeleopError("no e-stop is latched; nothing to reset")
+        if not supervisor and by not in self._pressers:
+            raise ResetRefused(
+                f"{by} may not reset the e-stop pressed by {', '.join(sorted(self._pressers))}: "
+                "only who pressed it, or a supervisor, resets it"
+            )
         self.pump(now)
         self._check_alive()
         was = self.estop

@@ -42,9 +42,17 @@ class Settings(BaseSettings):
     observers: list[str] = Field(
         default_factory=list, description="Names of read-only observer tokens to generate."
     )
+    supervisors: list[str] = Field(
+        default_factory=list,
+        description="Names of supervisor tokens (read, press and reset any e-stop; no commanding).",
+    )
     emulate_delays: bool = Field(default=True, description="Apply the scenario's link delays.")
     lease_s: float | None = Field(
-        default=None, gt=0, description="Permission lease [s]; default: the scenario's."
+        default=None,
+        ge=0.1,
+        le=3600.0,
+        allow_inf_nan=False,
+        description="Permission lease [s], 0.1 to 3600; default: the scenario's.",
     )
     allowed_origins: list[str] = Field(
         default_factory=lambda: list(DEFAULT_ORIGINS),

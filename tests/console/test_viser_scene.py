@@ -43,6 +43,31 @@ def test_drawing_skips_unchanged_configurations(server: viser.ViserServer, panda
     assert trail.handle is not None and not trail.handle.visible
 
 
+def test_ghost_style_changes_only_when_its_basis_does(
+    server: viser.ViserServer, panda: ArmModel
+) -> None:
+    """The ghost's colour follows what it rests on; an unchanged style sends nothing."""
+    from console.scene import GHOST_STYLE
+
+    d = ArmDrawing(server, "t3/ghost", "panda", opacity=0.35, low_poly=True)
+    d.set_style(*GHOST_STYLE["own_plan"])
+    assert all(m.color == GHOST_STYLE["own_plan"][0] for m in d.meshes)
+    assert d.meshes[0].opacity == GHOST_STYLE["own_plan"][1]
+    d.meshes[0].color = (1, 2, 3)  # if set_style sent again, this would be overwritten
+    d.set_style(*GHOST_STYLE["own_plan"])
+    assert d.meshes[0].color == (1, 2, 3)
+
+
+def test_known_ahead_is_negative_while_the_ghost_is_unsure() -> None:
+    """The basis plot: seconds of known commands ahead, or minus the time on stand-ins."""
+    from console.book import Basis, GhostBasis
+    from console.viser_app import known_ahead
+
+    assert known_ahead(Basis(GhostBasis.KNOWN, 12.5), 10.0) == pytest.approx(2.5)
+    assert known_ahead(Basis(GhostBasis.OWN_PLAN, 8.0, 8.05), 10.0) == pytest.approx(-1.95)
+    assert known_ahead(Basis(GhostBasis.KNOWN, None), 10.0) == 0.0
+
+
 def test_ee_path_follows_forward_kinematics(server: viser.ViserServer, panda: ArmModel) -> None:
     """The end-effector path matches ``ee_pose`` plus the drawing's base offset."""
     d = ArmDrawing(server, "t2/x", "panda", base=(0.0, 1.2, 0.0), low_poly=True)

@@ -119,6 +119,21 @@ def test_slider_and_send_produce_a_logged_command(
     assert agent.counts["gui_sends"] >= 1 and agent.counts["sent"] > 0
 
 
+def test_the_ghost_says_what_it_rests_on(
+    pages: dict[str, Any], live_system: LiveSystem
+) -> None:
+    """c1 alone operates g1: its ghost rests on known commands (blue, a status line and
+    the label say so, the basis plot is there); c2 monitors g1 without a ghost."""
+    from console.scene import GHOST_STYLE
+
+    page = pages["c1"]
+    page.get_by_text("ghost: all commands known").first.wait_for(timeout=10_000)
+    page.get_by_text("ghost: commands known ahead").first.wait_for(timeout=5_000)
+    view = live_system.apps["c1"]._views["g1"]
+    assert view.predicted.visible and view.predicted.style == GHOST_STYLE["known"]
+    pages["c2"].get_by_text("no measured state yet").first.wait_for(timeout=10_000)
+
+
 def test_plan_previews_without_sending(pages: dict[str, Any], live_system: LiveSystem) -> None:
     """A new target and "Plan": the console previews the setpoints "Send" would make
     (ending at the target) and their predicted path, and sends nothing."""

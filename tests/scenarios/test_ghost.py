@@ -20,7 +20,7 @@ from scenarios.config import load_scenario, resolve_scenario
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.runner import VirtualRun
 
-SHORT_S = 150.0  # each of the three sub-task windows lasts 50 s
+SHORT_S = 240.0  # each of the three sub-task windows lasts 80 s
 PAPER = [f"paper/group{i}" for i in range(1, 8)]
 ALL_SHARING = PAPER[:5]  # groups 1-5: every console uses the method (Table 1)
 FLAT_MDEG = 10.0  # the paper's "1e-3 deg level" (every E_ma of Table 1 at R <= 1 is below)

@@ -119,13 +119,15 @@ def metrics_periods(metrics: RunMetrics) -> list:  # type: ignore[type-arg]
     return list(metrics.periods)
 
 
-def test_group4_errors_stay_bounded_and_beat_the_naive_baseline() -> None:
-    """With every console sharing, prediction errors stay far below the naive baseline."""
+def test_group4_errors_stay_at_the_papers_level_far_below_the_baselines() -> None:
+    """With every console sharing, each console's mean error stays at the paper's level
+    (< 10 mdeg, its peak < 2.5 deg) and far below the naive and no-sharing baselines."""
     _, metrics = finished("paper/group4", 240.0)
     for c in metrics.consoles:
         assert c.e_abs_mdeg is not None and c.naive_e_abs_mdeg is not None
-        assert c.e_abs_mdeg < c.naive_e_abs_mdeg / 5
-        assert c.e_p_mdeg is not None and c.e_p_mdeg < 20_000.0  # bounded: < 20 deg peak
+        assert c.noshare_e_abs_mdeg is not None
+        assert c.e_abs_mdeg < 10.0 and c.e_p_mdeg is not None and c.e_p_mdeg < 2500.0
+        assert c.e_abs_mdeg < c.naive_e_abs_mdeg / 20 and c.e_abs_mdeg < c.noshare_e_abs_mdeg / 20
         assert c.fused + c.sent > 0
 
 

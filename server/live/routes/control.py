@@ -18,7 +18,9 @@ from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
 from mmteleop.messages._base import PartyId, check_unique
 from server.live import frames, guard
-from server.live.deps import OperatorDep, StateDep
+from server.live.auth import Role
+from server.live.deps import OperatorDep, SafetyDep, StateDep
+from server.live.engine import ResetRefused
 from server.live.faults import EngineFailed
 from server.live.guard import IngressError
 from server.live.state import LiveState
@@ -120,19 +122,33 @@ class EstopBody(BaseModel):
     reason: str = Field(default="", max_length=500)
 
 
-@safety.post("/estop", summary="Emergency stop: latch on every arm")
-async def estop(state: StateDep, who: OperatorDep, body: EstopBody | None = None) -> dict[str, Any]:
+@safety.post(
+    "/estop",
+    summary="Emergency stop: latch on every arm",
+    responses={403: {"description": "Observer tokens may not stop."}},
+)
+async def estop(state: StateDep, who: SafetyDep, body: EstopBody | None = None) -> dict[str, Any]:
     """Every arm holds and refuses commands; every console is told who pressed it."""
     e = state.engine.press_estop(who.name, state.now(), body.reason if body else "")
     return {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name}
 
 
-@safety.post("/reset", summary="Clear a latched e-stop")
-async def reset(state: StateDep, who: OperatorDep) -> dict[str, Any]:
+@safety.post(
+    "/reset",
+    summary="Clear a latched e-stop (who pressed it, or a supervisor)",
+    responses={
+        403: {"description": "Not the presser nor a supervisor."},
+        409: {"description": "No e-stop is latched."},
+    },
+)
+async def reset(state: StateDep, who: SafetyDep) -> dict[str, Any]:
+    """A deliberate reset: the arms keep holding; motion restarts only with new commands."""
     try:
-        state.engine.reset(who.name, state.now())
+        state.engine.reset(who.name, state.now(), supervisor=who.role is Role.SUPERVISOR)
     except EngineFailed:
         raise
+    except ResetRefused as err:
+        raise IngressError(403, err.code, str(err)) from None
     except MMTeleopError as err:
         raise IngressError(409, "not_estopped", str(err)) from None
     return {"latched": False, "by": who.name, "t": state.now()}

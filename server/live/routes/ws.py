@@ -22,6 +22,7 @@ from mmteleop.errors import MessageError, MMTeleopError
 from mmteleop.messages import decode
 from server.live import frames, guard
 from server.live.auth import AuthError, Principal, RateLimiter, Role
+from server.live.engine import ResetRefused
 from server.live.faults import EngineFailed
 from server.live.frames import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
 from server.live.guard import IngressError, log_reject
@@ -136,10 +137,13 @@ class Connection:
         if isinstance(frame, AuthFrame):
             self.refuse(IngressError(409, "already_authenticated", "already authenticated"), None)
             return
-        if self.who.role is not Role.OPERATOR:
+        role = self.who.role
+        may_stop = role is not Role.OBSERVER
+        if not (role is Role.OPERATOR or (may_stop and isinstance(frame, EstopFrame | ResetFrame))):
+            what = "stop or reset" if isinstance(frame, EstopFrame | ResetFrame) else "send"
             self.refuse(
                 IngressError(
-                    403, "observer", f"{self.who.name} is an observer token and may not send"
+                    403, "observer", f"{self.who.name} is an {role.value} token and may not {what}"
                 ),
                 raw,
             )
@@ -150,9 +154,11 @@ class Connection:
                 s.engine.press_estop(console, now, frame.reason)
             elif isinstance(frame, ResetFrame):
                 try:
-                    s.engine.reset(console, now)
+                    s.engine.reset(console, now, supervisor=role is Role.SUPERVISOR)
                 except EngineFailed:
                     raise
+                except ResetRefused as err:
+                    self.refuse(IngressError(403, err.code, str(err)), None)
                 except MMTeleopError as err:
                     self.refuse(IngressError(409, "not_estopped", str(err)), None)
             elif isinstance(frame, SendFrame):

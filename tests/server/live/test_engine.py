@@ -11,6 +11,7 @@ from mmteleop.errors import MMTeleopError
 from mmteleop.messages import CommandSequence, DelayProbe, OperationRequest, decode
 from mmteleop.vtime import VirtualClock
 from server.live.app import build_state
+from server.live.engine import ResetRefused
 from tests.server.live.conftest import Live, settings_for
 
 
@@ -106,11 +107,14 @@ async def test_estop_latches_every_arm_and_tells_everyone_who(live: Live) -> Non
         assert notice["type"] == "notice" and notice["event"] == "estop" and notice["by"] == "c3"
     live.advance(3.0)
     assert eng.remotes["g1"].estop_by == "c3"  # latched: time alone does not clear it
-    eng.reset("c1", live.state.now())
+    with pytest.raises(ResetRefused, match="c1 may not reset the e-stop pressed by c3"):
+        eng.reset("c1", live.state.now())  # only who pressed it, or a supervisor
+    assert eng.remotes["g1"].estop_by == "c3"
+    eng.reset("c3", live.state.now())
     assert eng.remotes["g1"].estop_by is None and eng.estop is None
     assert json.loads(box3[-1])["event"] == "reset"
     with pytest.raises(MMTeleopError, match="no e-stop is latched"):
-        eng.reset("c1", live.state.now())
+        eng.reset("c3", live.state.now())
 
 
 async def test_requests_while_estopped_are_denied(live: Live) -> None:

@@ -226,8 +226,10 @@ async def test_estop_and_reset_over_rest(live: Live) -> None:
     r = await live.http.post("/consoles/c1/commands", json=seq("c1", 1.5), headers=auth("c1"))
     assert r.status_code == 409 and "latched by c2" in r.json()["detail"]
     assert (await live.http.get("/session", headers=auth("c3"))).json()["estop"]["by"] == "c2"
-    assert (await live.http.post("/safety/reset", headers=auth("c1"))).status_code == 200
-    r = await live.http.post("/safety/reset", headers=auth("c1"))
+    r = await live.http.post("/safety/reset", headers=auth("c1"))  # c2 pressed it
+    assert r.status_code == 403 and r.json()["code"] == "not_presser"
+    assert (await live.http.post("/safety/reset", headers=auth("c2"))).status_code == 200
+    r = await live.http.post("/safety/reset", headers=auth("c2"))
     assert r.status_code == 409 and r.json()["code"] == "not_estopped"
 
 

@@ -349,8 +349,11 @@ def test_estop_frame_reaches_every_console(client: TestClient) -> None:
     for ws in (ws1, ws2):
         n = until(ws, lambda f: f["type"] == "notice")
         assert n["event"] == "estop" and n["by"] == "c2" and n["reason"] == "hand in cell"
-    ws1.send_text(json.dumps({"type": "reset"}))
-    assert until(ws2, lambda f: f["type"] == "notice")["event"] == "reset"
+    ws1.send_text(json.dumps({"type": "reset"}))  # c1 did not press it
+    err = until(ws1, lambda f: f["type"] == "error")
+    assert err["code"] == "not_presser" and err["status"] == 403
+    ws2.send_text(json.dumps({"type": "reset"}))
+    assert until(ws1, lambda f: f["type"] == "notice")["event"] == "reset"
 
 
 def test_second_connection_replaces_the_first(client: TestClient) -> None:
