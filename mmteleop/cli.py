@@ -213,9 +213,14 @@ def server(
     lease: Annotated[float | None, typer.Option(help="Permission lease (s).")] = None,
 ) -> None:
     """Live mediation server + simulated arm(s); GET /health answers without a token."""
+    from mmteleop.errors import MMTeleopError
     from server.live.cli import run_server
 
-    run_server(scenario, host, port, log, emulate=emulate, lease_s=lease)
+    try:
+        run_server(scenario, host, port, log, emulate=emulate, lease_s=lease)
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
 
 
 @app.command()

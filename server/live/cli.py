@@ -9,8 +9,9 @@ import sys
 from pathlib import Path
 
 import uvicorn
+from pydantic import ValidationError
 
-from mmteleop.errors import MMTeleopError
+from mmteleop.errors import ConfigError, MMTeleopError
 from server.live.app import create_app
 from server.live.client import ScriptedClient
 from server.live.settings import Settings
@@ -19,8 +20,11 @@ from server.live.settings import Settings
 def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool = True,
                lease_s: float | None = None) -> None:  # fmt: skip
     """Serve ``scenario`` until interrupted."""
-    settings = Settings(scenario=scenario, host=host, port=port, log_path=log,
-                        emulate_delays=emulate, lease_s=lease_s)  # fmt: skip
+    try:
+        settings = Settings(scenario=scenario, host=host, port=port, log_path=log,
+                            emulate_delays=emulate, lease_s=lease_s)  # fmt: skip
+    except ValidationError as err:
+        raise ConfigError(settings_error(err)) from None
 
     def ready(tokens: dict[str, str], resumed: bool, t0: float) -> None:
         what = f"resumed at t = {t0:.3f} s" if resumed else "new session"
@@ -36,6 +40,16 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
     config = uvicorn.Config(app, host=host, port=port, ws_max_size=settings.ws_max_size,
                             log_level="warning", lifespan="on")  # fmt: skip
     uvicorn.Server(config).run()
+
+
+def settings_error(err: ValidationError) -> str:
+    """A one-line message naming each bad setting (the CLI's options) and why."""
+    names = {"lease_s": "--lease", "port": "--port", "host": "--host", "log_path": "--log"}
+    parts = []
+    for e in err.errors(include_url=False):
+        key = str(e["loc"][0]) if e["loc"] else "settings"
+        parts.append(f"{names.get(key, key)} = {e.get('input')!r}: {e['msg']}")
+    return "bad server settings: " + "; ".join(parts)
 
 
 def resolve_token(operator: str, token: str | None, token_file: Path | None) -> str:

@@ -186,6 +186,7 @@ class LiveEngine:
         self._last_sample: dict[str, int] = {}
         self._lag_logged = -math.inf
         self._tables: deque[Any] = deque([None], maxlen=2)  # the last two group tables
+        self._table_since = -math.inf  # when the newest of them became current
         for pid in self.parties:
             self._arm_timer(pid)
         self._push(t0 + plant_step_s, _Kind.STEP, None)
@@ -371,16 +372,17 @@ class LiveEngine:
                 self.log.append(t, "emit", src=src, dst=dst, kind=frames.kind_of(msg), body=text)
             self._transmit(src, dst, msg, text, t)
         if src == NODE_ID:
-            self._tail_node_log()
+            self._tail_node_log(t)
 
-    def _tail_node_log(self) -> None:
+    def _tail_node_log(self, t: float) -> None:
         for t, event, detail in self.node.log[self._node_log_seen :]:
             self.log.append(t, "event", src=NODE_ID, kind=event, body={"detail": detail})
             if event == "released":
                 self.released_at[detail.split()[0]] = t
         self._node_log_seen = len(self.node.log)
-        if self.node.table is not None and self.node.table is not self._tables[-1]:
+        if self.node.table is not self._tables[-1]:
             self._tables.append(self.node.table)
+            self._table_since = t
 
     # -- consoles -----------------------------------------------------------------------------
     def ingress(self, console: str, dst: str, msg: BaseMessage, now: float) -> float | None:
@@ -444,10 +446,18 @@ class LiveEngine:
             self.viewers[key] = sink
 
     # -- queries used by the guard ----------------------------------------------------------------
-    def is_primary_of(self, console: str, other: str | None, group_id: str | None = None) -> bool:
-        """Whether ``console`` is the primary of the MM/SS group of ``other`` (or ``group_id``)."""
-        # The last table counts too: a primary relays the switch's answers after it.
-        for table in {id(t): t for t in [self.node.table, *self._tables] if t is not None}.values():
+    def is_primary_of(self, console: str, other: str | None, group_id: str | None = None,
+                      now: float | None = None) -> bool:  # fmt: skip
+        """Whether ``console`` is the primary of the MM/SS group of ``other`` (or ``group_id``).
+
+        The previous sub-task's table counts only for :meth:`grace_s` after the
+        switch (a primary relays the switch's answers after it), never longer.
+        """
+        now = self.t if now is None else now
+        tables = [self.node.table]
+        if self._tables[0] is not None and now - self._table_since <= self.grace_s(console):
+            tables.append(self._tables[0])
+        for table in {id(t): t for t in tables if t is not None}.values():
             grp = table.group_of_console(console)
             if grp is None or grp.group_kind is not GroupKind.MM_SS or grp.primary != console:
                 continue
@@ -456,6 +466,12 @@ class LiveEngine:
             if other is None or other in grp.consoles:
                 return True
         return False
+
+    def grace_s(self, console: str) -> float:
+        """How long after losing a right ``console`` may still act on it [s]: the node ->
+        console delay bound (capped at 5 s) plus 0.5 s, the time its notice may take."""
+        hi = self.links.spec(NODE_ID, console).bounds_s[1] if self.emulate else 0.0
+        return min(hi, 5.0) + 0.5
 
     def may_command(self, console: str, object_id: str, now: float) -> bool:
         """Whether ``console`` holds (or just held) a grant covering ``object_id``.
@@ -475,8 +491,7 @@ class LiveEngine:
         t_rel = self.released_at.get(console)
         if t_rel is None:
             return False
-        hi = self.links.spec(NODE_ID, console).bounds_s[1] if self.emulate else 0.0
-        return now - t_rel <= min(hi, 5.0) + 0.5
+        return now - t_rel <= self.grace_s(console)
 
     # -- safety -----------------------------------------------------------------------------------
     def _estop_notice(self) -> dict[str, Any]:

@@ -94,9 +94,9 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
     if isinstance(msg, CommandSequence):
         _check_commands(engine, console, dst, msg, now)
     elif isinstance(msg, OperationRequest):
-        _check_request(engine, console, msg)
+        _check_request(engine, console, msg, now)
     elif isinstance(msg, Release):
-        if msg.console_id != console and not engine.is_primary_of(console, msg.console_id):
+        if msg.console_id != console and not engine.is_primary_of(console, msg.console_id, now=now):
             raise IngressError(
                 403,
                 "other_console",
@@ -111,14 +111,14 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
         _same(console, msg.console_id, "console_id")
     elif isinstance(msg, GroupRoles):
         _same(console, msg.primary, "primary")
-        if not engine.is_primary_of(console, None, group_id=msg.group_id):
+        if not engine.is_primary_of(console, None, group_id=msg.group_id, now=now):
             raise IngressError(
                 403,
                 "not_primary",
                 f"{console} is not the primary of group {msg.group_id}; only it announces roles",
             )
     elif isinstance(msg, RELAYED_ANSWERS):
-        if dst != msg.console_id or not engine.is_primary_of(console, msg.console_id):
+        if dst != msg.console_id or not engine.is_primary_of(console, msg.console_id, now=now):
             raise IngressError(
                 403,
                 "not_primary",
@@ -138,8 +138,8 @@ def _same(console: str, claimed: str, field: str) -> None:
         )
 
 
-def _check_request(engine: LiveEngine, console: str, req: OperationRequest) -> None:
-    if req.console_id != console and not engine.is_primary_of(console, req.console_id):
+def _check_request(engine: LiveEngine, console: str, req: OperationRequest, now: float) -> None:
+    if req.console_id != console and not engine.is_primary_of(console, req.console_id, now=now):
         raise IngressError(
             403, "other_console", f"{console} may not request for {req.console_id}", "console_id"
         )

@@ -35,6 +35,7 @@ Table ``session``: key/value facts (scenario, token hashes, runs).
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 from collections.abc import Iterator
@@ -100,6 +101,13 @@ class SessionLog:
         if synchronous not in ("NORMAL", "FULL"):
             raise SessionLogError(f"synchronous must be 'NORMAL' or 'FULL', got {synchronous!r}")
         self.path = Path(path)
+        try:
+            # Owner-only, like the token file: the log holds every command and state.
+            # SQLite gives its -wal and -shm files the database file's permissions.
+            os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o600))
+            os.chmod(self.path, 0o600)
+        except OSError as err:
+            raise SessionLogError(f"{self.path}: cannot create the session log: {err}") from None
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
