@@ -15,11 +15,12 @@ Criteria (the paper states its findings in words; these make them testable):
    ratio sweep (set ``R``, running-max estimator, mean ``t_p`` over consoles).
 3. *A non-sharing primary disturbs the others* (groups 6, 7): in the period where
    the non-sharing console is primary, and the period after it, some other
-   console's mean ``|e|`` is at least :data:`DISTURB_FACTOR` times its value in
-   group 4 (same delays, everyone sharing) in the same period.
+   console's mean ``|e|`` is at least :data:`DISTURB_FACTOR` times its value in the
+   *reference* run in the same period: the same scenario (seed, delays, operators)
+   with every console sharing, so only the non-sharing console differs.
 4. *Sharing consoles do not disturb a non-sharing one*: in the periods where a
    sharing console is primary, the non-sharing console's mean ``|e|`` stays below
-   :data:`DISTURB_FACTOR` times its group-4 value.
+   :data:`DISTURB_FACTOR` times its value in the reference run.
 
 Verdicts: ``holds``, ``partly holds``, ``does not hold``, or ``not enough data``
 (e.g. a run too short to score a period).
@@ -223,18 +224,20 @@ def _nonsharing(run: RunMetrics, nonsharing: Mapping[int, str], g: int) -> str |
 
 
 def check_nonsharing_disturbs(
-    runs: Mapping[int, RunMetrics], nonsharing: Mapping[int, str], reference: int = 4
+    runs: Mapping[int, RunMetrics],
+    nonsharing: Mapping[int, str],
+    references: Mapping[int, RunMetrics],
 ) -> Finding:
-    """Finding 3 (module docstring); ``nonsharing``: group -> its non-sharing console."""
+    """Finding 3 (module docstring); ``nonsharing``: group -> its non-sharing console;
+    ``references``: group -> the same scenario run with every console sharing."""
     claim = (
         "A console that does not share, when primary, disturbs the auxiliaries' shared state "
         "(and can spill into the next period)."
     )
-    ref = runs.get(reference)
     results: list[bool] = []
     parts: list[str] = []
     for g in sorted(nonsharing):
-        run = runs.get(g)
+        run, ref = runs.get(g), references.get(g)
         n = _nonsharing(run, nonsharing, g) if run is not None else None
         if run is None or ref is None or n is None:
             continue
@@ -251,25 +254,26 @@ def check_nonsharing_disturbs(
         results.append(r >= DISTURB_FACTOR)
         parts.append(
             f"Group {g} ({n} not sharing): the largest growth of another console's error over "
-            f"group {reference} is {c} in period {p}, x{r:.2f}."
+            f"the all-sharing run is {c} in period {p}, x{r:.2f}."
         )
     if not results:
-        return Finding(claim, NO_DATA, "Groups 6/7 or the reference group lack scored periods.")
+        return Finding(claim, NO_DATA, "Groups 6/7 or their reference runs lack scored periods.")
     verdict = HOLDS if all(results) else PARTLY if any(results) else FAILS
     parts.append(f"(A disturbance is a growth of x{DISTURB_FACTOR:g} or more.)")
     return Finding(claim, verdict, " ".join(parts))
 
 
 def check_sharing_spares(
-    runs: Mapping[int, RunMetrics], nonsharing: Mapping[int, str], reference: int = 4
+    runs: Mapping[int, RunMetrics],
+    nonsharing: Mapping[int, str],
+    references: Mapping[int, RunMetrics],
 ) -> Finding:
-    """Finding 4 (module docstring); ``nonsharing``: group -> its non-sharing console."""
+    """Finding 4 (module docstring); arguments as :func:`check_nonsharing_disturbs`."""
     claim = "Consoles that share do not disturb a console that does not."
-    ref = runs.get(reference)
     results: list[bool] = []
     parts: list[str] = []
     for g in sorted(nonsharing):
-        run = runs.get(g)
+        run, ref = runs.get(g), references.get(g)
         n = _nonsharing(run, nonsharing, g) if run is not None else None
         if run is None or ref is None or n is None:
             continue
@@ -281,10 +285,10 @@ def check_sharing_spares(
         results.append(r < DISTURB_FACTOR)
         parts.append(
             f"Group {g}: {n}'s error in the sharing primaries' periods grows at most x{r:.2f} "
-            f"over group {reference} (period {p})."
+            f"over the all-sharing run (period {p})."
         )
     if not results:
-        return Finding(claim, NO_DATA, "Groups 6/7 or the reference group lack scored periods.")
+        return Finding(claim, NO_DATA, "Groups 6/7 or their reference runs lack scored periods.")
     verdict = HOLDS if all(results) else PARTLY if any(results) else FAILS
     parts.append(f"(Undisturbed means a growth below x{DISTURB_FACTOR:g}.)")
     return Finding(claim, verdict, " ".join(parts))

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from scenarios.budget import RunAudit, audit_run
 from scenarios.config import Scenario
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.runner import VirtualRun
@@ -38,6 +39,7 @@ class RunJob:
         seed: Seed override (``None``: the scenario's).
         figures: Keep the time series of :class:`FigureData`.
         params: Sweep parameters carried through to the outcome.
+        audit: Check the run with the consistency oracle and make its error budget.
     """
 
     label: str
@@ -45,6 +47,7 @@ class RunJob:
     seed: int | None = None
     figures: bool = False
     params: Mapping[str, float | int | str] = field(default_factory=dict)
+    audit: bool = False
 
 
 @dataclass(frozen=True)
@@ -104,6 +107,7 @@ class RunOutcome:
         events: Events processed.
         messages: Messages sent.
         figures: Time series, if the job asked for them.
+        audit: The oracle's tick counts and the error budget, if the job asked for them.
     """
 
     label: str
@@ -115,6 +119,7 @@ class RunOutcome:
     events: int
     messages: int
     figures: FigureData | None = None
+    audit: RunAudit | None = None
 
 
 def arrival_metrics(samples: Sequence[tuple[float, float, float]]) -> ArrivalMetrics:
@@ -165,9 +170,10 @@ def _figure_data(run: VirtualRun, frozen: FrozenTrace) -> FigureData:
 
 def run_job(job: RunJob) -> RunOutcome:
     """Run one scenario and score it (module docstring)."""
-    run = VirtualRun(job.scenario, seed=job.seed)
+    run = VirtualRun(job.scenario, seed=job.seed, audit=job.audit)
     frozen = run.run().freeze()
     metrics = compute_metrics(frozen)
+    checked = audit_run(run, frozen) if job.audit else None
     return RunOutcome(
         label=job.label,
         params=dict(job.params),
@@ -178,4 +184,5 @@ def run_job(job: RunJob) -> RunOutcome:
         events=run.stats.events,
         messages=run.stats.messages,
         figures=_figure_data(run, frozen) if job.figures else None,
+        audit=checked,
     )

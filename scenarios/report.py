@@ -11,8 +11,12 @@ output folder:
 
 - ``report.md``: tables, findings (:mod:`scenarios.findings`) and figures;
 - ``table1.csv``, ``table2.csv``: per console, the paper's value beside ours;
+- ``table_budget.csv``: per console of the paper runs, the consistency oracle's tick
+  counts and the error budget (:mod:`scenarios.budget`);
+- ``table_rule.csv``: groups 1-5 under the paper's threshold rule (Eq. 21 alone)
+  beside ours (the margin rule, :mod:`console.threshold`);
 - ``sweep_ratio.csv``, ``sweep_team.csv``, ``sweep_route.csv``;
-- ``runs/<label>/metrics.json|csv``: every run's ``compute_metrics`` document;
+- ``runs/<label>/metrics.json|csv`` (and ``audit.json`` for audited runs);
 - ``fig5_delays.png`` ... ``fig9_group7_errors.png`` and the sweep figures.
 
 Every number of ours is read from the run's :class:`~scenarios.metrics.RunMetrics`
@@ -31,7 +35,9 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.errors import ConfigError
-from scenarios.config import load_scenario, resolve_scenario
+from scenarios.audit_io import write_audit
+from scenarios.budget import Cause
+from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
 from scenarios.executors import Executor, SerialExecutor
 from scenarios.jobs import RunJob, RunOutcome, run_job
 from scenarios.metrics_io import write_metrics
@@ -43,13 +49,26 @@ __all__ = [
     "TABLE_FILES",
     "ReportConfig",
     "ReportResult",
+    "all_sharing_label",
+    "budget_rows",
     "build_jobs",
     "paper_table_rows",
+    "rule_label",
+    "rule_rows",
     "run_report",
     "sweep_rows",
+    "variant",
 ]
 
-TABLE_FILES = ("table1.csv", "table2.csv", "sweep_ratio.csv", "sweep_team.csv", "sweep_route.csv")
+TABLE_FILES = (
+    "table1.csv",
+    "table2.csv",
+    "table_budget.csv",
+    "table_rule.csv",
+    "sweep_ratio.csv",
+    "sweep_team.csv",
+    "sweep_route.csv",
+)
 FIGURE_FILES = (
     "fig5_delays.png",
     "fig6_joints.png",
@@ -62,6 +81,11 @@ FIGURE_FILES = (
 )
 FIGURE_GROUPS = (5, 6, 7)
 """Groups whose time series are kept for figures."""
+RULE_GROUPS = (1, 2, 3, 4, 5)
+"""Groups also run under the paper's threshold rule (Eq. 21 alone)."""
+TYPE2_GROUPS = (6, 7)
+"""Groups with a non-sharing console; each also runs with every console sharing (same
+seed, delays and operators): the reference of findings 3 and 4."""
 
 Row = dict[str, Any]
 
@@ -143,6 +167,28 @@ def _paper_label(group: int) -> str:
     return f"paper/group{group}"
 
 
+def variant(sc: Scenario, *, threshold: str | None = None, all_sharing: bool = False) -> Scenario:
+    """The same scenario (seed, delays, operators) with another threshold rule, or with
+    every console using the method."""
+    data = sc.model_dump(mode="json")
+    if threshold is not None:
+        data["method"]["threshold"] = threshold
+    if all_sharing:
+        for c in data["consoles"]:
+            c["uses_method"] = True
+    return parse_scenario(data, f"{sc.name} (variant)")
+
+
+def rule_label(group: int) -> str:
+    """Label of group ``group`` run under the paper's threshold rule."""
+    return f"paper-rule/group{group}"
+
+
+def all_sharing_label(group: int) -> str:
+    """Label of group ``group`` run with every console sharing."""
+    return f"all-sharing/group{group}"
+
+
 def build_jobs(config: ReportConfig) -> tuple[list[RunJob], list[SweepPoint]]:
     """The paper runs and the sweep points of ``config`` (jobs in report order)."""
     jobs = []
@@ -150,7 +196,15 @@ def build_jobs(config: ReportConfig) -> tuple[list[RunJob], list[SweepPoint]]:
         sc = load_scenario(resolve_scenario(_paper_label(g)))
         if config.paper_duration_s is not None:
             sc = sc.with_duration(config.paper_duration_s)
-        jobs.append(RunJob(_paper_label(g), sc, figures=g in FIGURE_GROUPS, params={"group": g}))
+        jobs.append(
+            RunJob(_paper_label(g), sc, figures=g in FIGURE_GROUPS, params={"group": g}, audit=True)
+        )
+        if g in RULE_GROUPS:
+            rule: dict[str, float | int | str] = {"variant_of": g, "variant": "paper-rule"}
+            jobs.append(RunJob(rule_label(g), variant(sc, threshold="paper"), params=rule))
+        if g in TYPE2_GROUPS:
+            ref: dict[str, float | int | str] = {"variant_of": g, "variant": "all-sharing"}
+            jobs.append(RunJob(all_sharing_label(g), variant(sc, all_sharing=True), params=ref))
     d = config.sweep_duration_s
     points = [
         *ratio_sweep(config.ratios, duration_s=d),
@@ -257,6 +311,57 @@ def paper_table_rows(outcomes: Mapping[str, RunOutcome], groups: Sequence[int]) 
     return rows
 
 
+def budget_rows(outcomes: Mapping[str, RunOutcome], groups: Sequence[int]) -> list[Row]:
+    """Per console of the audited paper runs: the oracle's counts and the error budget."""
+    rows: list[Row] = []
+    for g in groups:
+        out = outcomes.get(_paper_label(g))
+        if out is None or out.audit is None:
+            continue
+        for c in out.audit.consoles:
+            row: Row = {"group": g, "console": c.console, "E_abs_mdeg": c.e_abs_mdeg}
+            for r in c.budget:
+                key = r.cause.name.lower()
+                row[f"{key}_mdeg"] = r.contribution_mdeg
+                row[f"{key}_share"] = r.share
+            row["model_peak_mdeg"] = c.budget[list(Cause).index(Cause.MODEL)].peak_mdeg
+            for fate in ("match", "mismatch", "stale", "refused", "lost", "unknown", "guessed"):
+                row[f"ticks_{fate}"] = int(c.fates.get(fate, 0))
+            row["ghost_known_share"] = c.basis.get("known", 0.0)
+            rows.append(row)
+    return rows
+
+
+def rule_rows(outcomes: Mapping[str, RunOutcome], groups: Sequence[int]) -> list[Row]:
+    """Per console of ``groups``: the paper's threshold rule beside ours (the margin rule)."""
+    rows: list[Row] = []
+    for g in groups:
+        ours, paper = outcomes.get(_paper_label(g)), outcomes.get(rule_label(g))
+        if ours is None or paper is None:
+            continue
+        for cm in ours.metrics.consoles:
+            pm = paper.metrics.console(cm.console)
+            rows.append(
+                {
+                    "group": g,
+                    "console": cm.console,
+                    "late_paper_rule": pm.late,
+                    "late_margin_rule": cm.late,
+                    "rejected_paper_rule": pm.rejected,
+                    "rejected_margin_rule": cm.rejected,
+                    "sent_paper_rule": pm.sent,
+                    "sent_margin_rule": cm.sent,
+                    "E_abs_paper_rule_mdeg": pm.e_abs_mdeg,
+                    "E_abs_margin_rule_mdeg": cm.e_abs_mdeg,
+                    "E_ma_max_paper_rule_mdeg": _max(list(pm.e_ma_abs_mdeg)),
+                    "E_ma_max_margin_rule_mdeg": _max(list(cm.e_ma_abs_mdeg)),
+                    "E_p_paper_rule_mdeg": pm.e_p_mdeg,
+                    "E_p_margin_rule_mdeg": cm.e_p_mdeg,
+                }
+            )
+    return rows
+
+
 def _mean(vals: Sequence[float | None]) -> float | None:
     xs = [v for v in vals if v is not None]
     return sum(xs) / len(xs) if xs else None
@@ -329,10 +434,15 @@ def run_report(
     outcomes = _run_all(jobs, ex)
     files: list[Path] = []
     for label, o in outcomes.items():
-        files += write_metrics(o.metrics, out / "runs" / label.replace("/", "_"))
+        folder = out / "runs" / label.replace("/", "_")
+        files += write_metrics(o.metrics, folder)
+        if o.audit is not None:
+            files.append(write_audit(o.audit, folder))
     tables = {
         "table1.csv": paper_table_rows(outcomes, (1, 2, 3, 4, 5)),
         "table2.csv": paper_table_rows(outcomes, (6, 7)),
+        "table_budget.csv": budget_rows(outcomes, PAPER_GROUPS),
+        "table_rule.csv": rule_rows(outcomes, RULE_GROUPS),
         "sweep_ratio.csv": sweep_rows(outcomes, points, "ratio"),
         "sweep_team.csv": sweep_rows(outcomes, points, "team"),
         "sweep_route.csv": sweep_rows(outcomes, points, "route"),

@@ -124,6 +124,79 @@ def paper_markdown(rows: Sequence[Row]) -> str:
     )
 
 
+def budget_markdown(rows: Sequence[Row]) -> str:
+    """The error budget of every console of the paper runs, and the oracle's counts."""
+    head = [
+        "group",
+        "console",
+        "|E|",
+        "model + noise",
+        "unknown tick",
+        "late/refused",
+        "stale intent",
+        "switch",
+        "oracle mismatch",
+        "model peak",
+        "ticks checked",
+        "mismatched",
+        "ghost on known",
+    ]
+    body = []
+    for r in rows:
+        checked = sum(int(r[k]) for k in r if k.startswith("ticks_"))
+        body.append(
+            [
+                str(r["group"]),
+                r["console"],
+                _f(r["E_abs_mdeg"]),
+                _f(r["model_mdeg"], 3),
+                _f(r["unknown_mdeg"], 3),
+                _f(r["refused_mdeg"], 3),
+                _f(r["stale_mdeg"], 3),
+                _f(r["switch_mdeg"], 3),
+                _f(r["bug_mdeg"], 3),
+                _f(r["model_peak_mdeg"], 1),
+                str(checked),
+                str(r["ticks_mismatch"]),
+                f"{100 * float(r['ghost_known_share']):.0f} %",
+            ]
+        )
+    return (
+        "Each console's mean |E| split by cause (mdeg; the causes add up to |E|): for every "
+        "scored sample, the commands that ran between the measurement the ghost rests on and "
+        "now are compared with what the console held (`scenarios/oracle.py`, "
+        "`scenarios/budget.py`). *Mismatched* ticks (held as known, and something else ran) "
+        "would be a bug. *Ghost on known*: share of the time every command from the "
+        "measurement to now was known.\n\n" + _table(head, body)
+    )
+
+
+def rule_markdown(rows: Sequence[Row]) -> str:
+    """Groups 1-5 under the paper's threshold rule beside the margin rule."""
+    head = ["group", "console", "late", "rejected", "|E|", "worst |E_ma|", "E_p"]
+    body = [
+        [
+            str(r["group"]),
+            r["console"],
+            _pair(r["late_paper_rule"], r["late_margin_rule"]),
+            _pair(r["rejected_paper_rule"], r["rejected_margin_rule"]),
+            _pair(r["E_abs_paper_rule_mdeg"], r["E_abs_margin_rule_mdeg"]),
+            _pair(r["E_ma_max_paper_rule_mdeg"], r["E_ma_max_margin_rule_mdeg"]),
+            _pair(r["E_p_paper_rule_mdeg"], r["E_p_margin_rule_mdeg"], 1),
+        ]
+        for r in rows
+    ]
+    return (
+        "Each cell is *paper's rule / margin rule*, same scenario and seed. The paper's rule "
+        "sets `tau_T = k_p tau_u` (Eq. 21, `k_p` inside Eq. 22); the margin rule never lets "
+        "`tau_T` below a bound of the uplink delay: the largest recent delay plus five "
+        "root-mean-square changes of the delay over the age of the console's information "
+        "(`console/threshold.py`, docs/method.md). Late: commands the arm refused as late "
+        "plus auxiliary commands that reached the primary after it had sent their tick.\n\n"
+        + _table(head, body)
+    )
+
+
 def _sweep_markdown(rows: Sequence[Row], cols: Sequence[tuple[str, str, int]]) -> str:
     return _table([c[1] for c in cols], [[_f(r.get(k), d) for k, _, d in cols] for r in rows])
 
@@ -133,6 +206,11 @@ def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> 
         int(str(o.params["group"])): o.metrics for o in outcomes.values() if "group" in o.params
     }
     nonsharing = {r.group: r.console for r in PAPER_ROWS if not r.uses_method}
+    references = {
+        int(str(o.params["variant_of"])): o.metrics
+        for o in outcomes.values()
+        if o.params.get("variant") == "all-sharing"
+    }
     arrival = {
         int(str(o.params["group"])): {c: a.e_abs_mdeg for c, a in o.arrival.items()}
         for o in outcomes.values()
@@ -141,8 +219,8 @@ def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> 
     return [
         check_flat(runs, arrival_abs_mdeg=arrival),
         check_buildups(runs.get(5), ratio_rows),
-        check_nonsharing_disturbs(runs, nonsharing),
-        check_sharing_spares(runs, nonsharing),
+        check_nonsharing_disturbs(runs, nonsharing, references),
+        check_sharing_spares(runs, nonsharing, references),
     ]
 
 
@@ -288,11 +366,22 @@ def write_report(
         "",
         f"Criteria: flat = every period's mean |e| below {FLAT_LEVEL_MDEG:g} mdeg; a "
         f"disturbance = a period's mean |e| at least x{DISTURB_FACTOR:g} the same console's in "
-        "group 4 (same delays, everyone sharing). See `scenarios/findings.py`.",
+        "the same scenario run with every console sharing (same seed, delays and operators). "
+        "See `scenarios/findings.py`.",
         "",
     ]
     for k, fnd in enumerate(finds, 1):
         md += [f"{k}. **{fnd.claim}** — *{fnd.verdict}*. {fnd.evidence}", ""]
+    md += [
+        "## Error budget (consistency oracle)",
+        "",
+        budget_markdown(tables["table_budget.csv"]),
+        "",
+        "## Threshold rule: the paper's (Eq. 21 alone) beside ours (margin rule)",
+        "",
+        rule_markdown(tables["table_rule.csv"]),
+        "",
+    ]
     md += ["## Figures", ""]
     md += [f"![{p.stem}]({p.name})" for p in figs if p.name.startswith("fig")]
     md += [

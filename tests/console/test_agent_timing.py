@@ -68,7 +68,9 @@ def sm_table(t0: float, t1: float, index: int = 0) -> GroupTable:
     return GroupTable(subtask_index=index, t_start=t0, t_end=t1, groups=[g])
 
 
-def shared(origin: str, t_es: list[float], offset: float = 0.02, sid: str = "F1") -> CommandSequence:
+def shared(
+    origin: str, t_es: list[float], offset: float = 0.02, sid: str = "F1"
+) -> CommandSequence:
     q = (home() + offset).tolist()
     cmds = [Command(index=i, q=q, t_e=t) for i, t in enumerate(t_es)]
     return CommandSequence(seq_id=f"{origin}-{sid}", origin=origin, object_id="g1",

@@ -119,9 +119,7 @@ def test_slider_and_send_produce_a_logged_command(
     assert agent.counts["gui_sends"] >= 1 and agent.counts["sent"] > 0
 
 
-def test_the_ghost_says_what_it_rests_on(
-    pages: dict[str, Any], live_system: LiveSystem
-) -> None:
+def test_the_ghost_says_what_it_rests_on(pages: dict[str, Any], live_system: LiveSystem) -> None:
     """c1 alone operates g1: its ghost rests on known commands (blue, a status line and
     the label say so, the basis plot is there); c2 monitors g1 without a ghost."""
     from console.scene import GHOST_STYLE

@@ -67,6 +67,7 @@ def test_report_writes_every_table_and_figure(report_dir: Path) -> None:
         assert f"]({name})" in md, name
     assert len(_rows(report_dir / "table1.csv")) == 15
     assert len(_rows(report_dir / "table2.csv")) == 6
+    assert len(_rows(report_dir / "table_rule.csv")) == 15
     for heading in ("## Table 1", "## Table 2", "## Findings", "## Beyond the paper"):
         assert heading in md
 
@@ -216,3 +217,64 @@ def test_report_config_rejects_bad_durations() -> None:
     """Durations must be finite and positive."""
     with pytest.raises(ConfigError, match="sweep_duration_s must be a finite number > 0"):
         ReportConfig(sweep_duration_s=math.inf)
+
+
+def test_budget_table_is_the_runs_audit(report_dir: Path) -> None:
+    """Every console of the paper runs has a budget row, equal to its run's audit.json;
+    the causes add up to its mean |E|."""
+    from scenarios.audit_io import load_audit
+
+    rows = _rows(report_dir / "table_budget.csv")
+    assert len(rows) == 21
+    audit = load_audit(report_dir / "runs" / "paper_group7")
+    for c in audit.consoles:
+        (row,) = [r for r in rows if r["group"] == "7" and r["console"] == c.console]
+        assert _num(row["E_abs_mdeg"]) == c.e_abs_mdeg
+        parts = [_num(row[f"{k}_mdeg"]) or 0.0 for k in ("model", "unknown", "refused",
+                                                         "stale", "switch", "bug")]  # fmt: skip
+        assert sum(parts) == pytest.approx(c.e_abs_mdeg or 0.0, rel=1e-9)
+        assert int(row["ticks_mismatch"]) == c.mismatches == 0
+    md = (report_dir / "report.md").read_text(encoding="utf-8")
+    assert "## Error budget" in md and "## Threshold rule" in md
+
+
+def test_rule_table_compares_both_rules_on_the_same_scenario(report_dir: Path) -> None:
+    """Groups 1-5 run under the paper's rule too; the table holds both, per console."""
+    rows = _rows(report_dir / "table_rule.csv")
+    assert sorted({r["group"] for r in rows}) == ["1", "2", "3", "4", "5"]
+    paper = read_metrics(report_dir / "runs" / "paper-rule_group2")
+    for r in [r for r in rows if r["group"] == "2"]:
+        assert int(r["late_paper_rule"]) == paper.console(r["console"]).late
+
+
+def test_variants_change_only_what_they_say() -> None:
+    """The reference runs of findings 3-4 and the paper-rule runs keep seed and delays."""
+    from scenarios.report import variant
+
+    sc = load_scenario(resolve_scenario("paper/group6"))
+    shared = variant(sc, all_sharing=True)
+    assert all(c.uses_method for c in shared.consoles) and not sc.consoles[2].uses_method
+    assert shared.seed == sc.seed and shared.link_config() == sc.link_config()
+    assert variant(sc, threshold="paper").method.threshold == "paper"
+
+
+def test_disturbance_is_judged_against_the_all_sharing_run(
+    serial_outcomes: list[RunOutcome],
+) -> None:
+    """A Type-2 run equal to its all-sharing reference disturbs nobody (finding 3 does
+    not hold, finding 4 holds); ten times its error everywhere disturbs everyone."""
+    from scenarios.findings import check_nonsharing_disturbs, check_sharing_spares
+    from scenarios.trace import Period
+
+    base = serial_outcomes[0].metrics
+    periods = (Period(0.0, 1.0, "c1"), Period(1.0, 2.0, "c2"), Period(2.0, 3.0, "c3"))
+
+    def scaled(v: float) -> RunMetrics:
+        cms = tuple(dataclasses.replace(c, e_ma_abs_mdeg=(v, v, v)) for c in base.consoles)
+        return dataclasses.replace(base, consoles=cms, periods=periods)
+
+    ref, same, worse = scaled(5.0), scaled(5.0), scaled(50.0)
+    assert check_nonsharing_disturbs({6: same}, {6: "c3"}, {6: ref}).verdict == "does not hold"
+    assert check_sharing_spares({6: same}, {6: "c3"}, {6: ref}).verdict == "holds"
+    assert check_nonsharing_disturbs({6: worse}, {6: "c3"}, {6: ref}).verdict == "holds"
+    assert check_sharing_spares({6: worse}, {6: "c3"}, {6: ref}).verdict == "does not hold"
