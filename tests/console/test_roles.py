@@ -318,7 +318,7 @@ def test_floor_raises_tau_T_and_the_classification_follows() -> None:
 
 def test_floor_does_not_lift_k_p_past_eq_22() -> None:
     """k_p itself is still checked against Eq. 22."""
-    with pytest.raises(ConfigError, match="Eq. 22"):
+    with pytest.raises(ConfigError, match=r"Eq\. 22"):
         assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 9.0, floor_s=7.0)
 
 
