@@ -222,7 +222,10 @@ class RemoteSite:
         return [self._from_exec(src, seq, r, now) for r in res.rejected]
 
     def _from_exec(self, src: str, seq: CommandSequence, r: ExecRejection, now: float) -> Outgoing:
-        return self._reject(src, seq, r.index, r.reason, r.detail, now, r.late_by_s)
+        # Only LATE refuses one setpoint; every other reason refuses the whole sequence
+        # (the detail names the setpoint at fault): the message says so with no index.
+        index = r.index if r.reason is RejectReason.LATE else None
+        return self._reject(src, seq, index, r.reason, r.detail, now, r.late_by_s)
 
     def _on_permission(self, perm: Permission, now: float) -> list[Outgoing]:
         # The node, or in MM/SS system mode the group's primary, issues permissions;
@@ -237,6 +240,19 @@ class RemoteSite:
         for r in self.executor.drop(lambda sp: sp.origin in gone, RejectReason.NO_PERMISSION, now):
             out.append(self._dropped(r, now))
         return out
+
+    def revoke(self, console: str, now: float) -> list[Outgoing]:
+        """``console`` may no longer command (it vanished): drop its queued setpoints now.
+
+        The permission stamp is kept, so the node's next :class:`Permission` still
+        applies; the arm holds whatever it was last commanded by the others.
+        """
+        out = self._run_to(now)
+        if console not in self.permitted:
+            return out
+        self.permitted.discard(console)
+        drop = self.executor.drop(lambda sp: sp.origin == console, RejectReason.NO_PERMISSION, now)
+        return out + [self._dropped(r, now) for r in drop]
 
     def _dropped(self, r: ExecRejection, now: float) -> Outgoing:
         """A queued setpoint dropped (permission ended, e-stop): tell its origin."""

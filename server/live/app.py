@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import functools
 import json
+import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
@@ -37,6 +38,7 @@ from server.live.routes import auth, control, health, overview, session, timesyn
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 from server.live.state import LiveState
+from server.live.warmup import warm_up
 
 
 def build_state(settings: Settings, clock: Clock) -> LiveState:
@@ -50,8 +52,11 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
                 f"{settings.log_path} is a log of scenario {log.get('scenario')!r}, "
                 f"not {scenario.name!r}; use another --log"
             )
+        # Session time goes on through the downtime (a client's clock never sees it
+        # jump back), and never restarts before the last logged time.
         last = log.last_time() or 0.0
-        offset = max(0.0, last + 1e-3 - clock.now)
+        down = max(0.0, time.time() - (log.last_wall() or time.time()))
+        offset = max(0.0, last + max(down, 1e-3) - clock.now)
         resume = log.last_samples()
     log.set("scenario", scenario.name)
     t0 = clock.now + offset
@@ -135,12 +140,16 @@ ReadyHook = Callable[[dict[str, str], bool, float], None]
 
 def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
                on_ready: ReadyHook | None = None) -> FastAPI:  # fmt: skip
-    """The live server app. ``clock`` defaults to a :class:`WallClock` (real time)."""
+    """The live server app. ``clock`` defaults to a :class:`WallClock` (real time), started
+    after the warm-up (:mod:`server.live.warmup`), which runs before anything is served."""
     settings = settings or Settings()
-    clock = clock or WallClock()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        nonlocal clock
+        if clock is None:  # serving for real: compile and load first, then start the clock
+            warm_up(load_scenario(resolve_scenario(settings.scenario)))
+            clock = WallClock()
         state = build_state(settings, clock)
         app.state.live = state
         if on_ready is not None:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
+import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import uvicorn
@@ -13,7 +16,7 @@ from pydantic import ValidationError
 
 from mmteleop.errors import ConfigError, MMTeleopError
 from server.live.app import create_app
-from server.live.client import ScriptedClient
+from server.live.client import ClientStats, ScriptedClient
 from server.live.settings import Settings
 
 
@@ -69,15 +72,40 @@ def resolve_token(operator: str, token: str | None, token_file: Path | None) -> 
 
 def run_scripted(url: str, operator: str, token: str, behaviour: str | None,
                  duration_s: float | None) -> int:  # fmt: skip
-    """Play one scripted console; prints what it did; returns an exit code."""
+    """Play one scripted console; prints what it did; returns an exit code.
+
+    SIGINT and SIGTERM stop the client cleanly (the summary is still printed); a
+    second SIGINT interrupts at once.
+    """
     client = ScriptedClient(url, operator, token, behaviour=behaviour, duration_s=duration_s)
+
+    async def main() -> ClientStats:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, _stopper(loop, client, sig))
+        return await client.run()
+
     try:
-        stats = asyncio.run(client.run())
+        stats = asyncio.run(main())
     except KeyboardInterrupt:
         stats = client.stats
     print(json.dumps({"console": operator, "sent": dict(stats.sent),
                       "setpoints_sent": stats.setpoints_sent, "acked": stats.acked,
                       "received": dict(stats.received), "errors": len(stats.errors),
                       "notices": stats.notices, "connects": stats.connects,
+                      "reconnect_waits_s": [round(d, 3) for d in stats.reconnect_waits],
+                      "warm_up_s": stats.warm_up_s,
                       "offset_s": stats.offset_s}))  # fmt: skip
     return 0
+
+
+def _stopper(loop: asyncio.AbstractEventLoop, client: ScriptedClient,
+             sig: signal.Signals) -> Callable[[], None]:  # fmt: skip
+    def handler() -> None:
+        if client.stopping:  # the second one: do not wait for a clean stop
+            loop.remove_signal_handler(sig)
+            raise KeyboardInterrupt
+        client.stop()
+
+    return handler

@@ -12,8 +12,19 @@ its ``now`` is the common time base. Then it only moves messages: every
 at ``agent.next_timer()``, and whatever the agent returns is sent as ``send``
 frames (with ids, so the server acknowledges each after logging it).
 
-If the connection drops the client reconnects with the same token; the server
-then sends the current group table again and the agent re-requests permission.
+If the connection drops (or the server restarts) the client reconnects with the
+same token, with exponential backoff and jitter (0.2 s doubling to 5 s, reset
+after a session that lasted); it synchronises its clock afresh on every
+connection (a restarted server has a new clock), the server sends the current
+group table again and the agent re-requests permission. Deliveries that arrive
+before the clock is known are kept and handled once it is. A refused token ends
+the client (:class:`ClientError`). SIGINT/SIGTERM stop it cleanly
+(:func:`server.live.cli.run_scripted`).
+
+Before the first connection the client warms up (:func:`warm_up`): it runs the
+scenario for a few seconds of virtual time in a worker thread, so every kernel
+is compiled and every model loaded before a message arrives; a stall there would
+otherwise be measured as link delay and kept by the running-max estimates.
 """
 
 from __future__ import annotations
@@ -21,6 +32,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
+import random
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -28,7 +41,7 @@ from typing import Any
 
 import httpx
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 
 from console.agent import ConsoleAgent, ConsoleConfig
 from console.behaviours import make_behaviour
@@ -39,10 +52,41 @@ from robot_model.model import load_arm
 from scenarios.config import Scenario, parse_scenario
 from server.delays import make_estimator
 from server.live.frames import kind_of
+from server.live.warmup import warm_up
+
+logger = logging.getLogger("mmteleop.client")
 
 
 class ClientError(MMTeleopError):
     """The server refused the client (bad token, unknown console) or cannot be reached."""
+
+
+class Backoff:
+    """Reconnect delays: ``initial_s`` doubling to ``max_s``, each with +-``jitter`` [0..1].
+
+    ``rng`` makes it deterministic in tests; nothing here reads a clock.
+    """
+
+    def __init__(self, initial_s: float = 0.2, max_s: float = 5.0, jitter: float = 0.25,
+                 rng: random.Random | None = None) -> None:  # fmt: skip
+        self.initial_s = initial_s
+        self.max_s = max_s
+        self.jitter = jitter
+        self._rng = rng or random.Random()
+        self._next = initial_s
+
+    def next(self) -> float:
+        """The next delay [s]; the one after is twice as long (up to ``max_s``)."""
+        d = self._next
+        self._next = min(self.max_s, self._next * 2.0)
+        return d * (1.0 + self.jitter * (2.0 * self._rng.random() - 1.0))
+
+    def reset(self) -> None:
+        self._next = self.initial_s
+
+
+RETRYABLE = (OSError, ConnectionClosed, TimeoutError, InvalidHandshake, httpx.TransportError)
+"""Connection failures worth retrying (not a refused token)."""
 
 
 @dataclass
@@ -58,6 +102,8 @@ class ClientStats:
     connects: int = 0
     offset_s: float | None = None
     sync_error_s: float | None = None
+    reconnect_waits: list[float] = field(default_factory=list)  # backoff delays used [s]
+    warm_up_s: float | None = None  # time spent compiling and loading before connecting
 
 
 def build_agent(sc: Scenario, console_id: str, behaviour: str | None = None) -> ConsoleAgent:
@@ -69,16 +115,17 @@ def build_agent(sc: Scenario, console_id: str, behaviour: str | None = None) -> 
     plant_cfgs = {o.id: sc.plant_config(o.id) for o in sc.objects}
     policy = str(m.estimator)
     estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
-    arm = load_arm(plant_cfgs[sc.object_ids[0]].arm)
     name = behaviour or str(c.behaviour)
     params = c.behaviour_params if behaviour in (None, str(c.behaviour)) else {}
-    beh = make_behaviour(name, arm, seed=sc.behaviour_seed(c.id), params=params,
-                         horizon_s=sc.duration_s + 60)  # fmt: skip
+    beh = {g: make_behaviour(name, load_arm(pc.arm), seed=sc.behaviour_seed(c.id),
+                             params=params, horizon_s=sc.duration_s + 60)
+           for g, pc in plant_cfgs.items()}  # fmt: skip
     cfg = ConsoleConfig(
         uses_method=c.uses_method, k_p=None if m.k_p == "auto" else float(m.k_p),
         command_period_s=m.command_period_s, chunk_s=m.chunk_s,
         primary_processing_s=m.primary_processing_s, probe_period_s=m.probe_period_s,
         share_route="node" if str(m.share_route) == "node" else "direct",
+        arbiter=str(m.arbiter), lease_s=m.lease_s, threshold=m.threshold,
     )  # fmt: skip
     starts = sorted(t for st in sc.subtasks for t in st.starts)
     return ConsoleAgent(c.id, sc.console_ids, plant_cfgs, beh, config=cfg,
@@ -123,6 +170,9 @@ class ScriptedClient:
         self._ws: ClientConnection | None = None
         self._pending_sync: asyncio.Future[tuple[float, float, float, float]] | None = None
         self._stop = asyncio.Event()
+        self._early: list[dict[str, Any]] = []  # deliveries before the clock is known
+        self._wake = asyncio.Event()  # stop() or the connection's end
+        self._warmed = False
 
     # -- time ---------------------------------------------------------------------------
     def now(self) -> float:
@@ -169,7 +219,7 @@ class ScriptedClient:
             try:
                 who = await http.get("/auth/whoami")
             except httpx.HTTPError as err:
-                raise ClientError(f"cannot reach {self.url}: {err}") from None
+                raise ClientError(f"cannot reach {self.url}: {err}") from err
             if who.status_code != 200:
                 raise ClientError(f"{self.url} refused the token: {who.status_code} {who.text}")
             if who.json().get("console_id") != self.console_id:
@@ -180,39 +230,99 @@ class ScriptedClient:
 
     async def run(self) -> ClientStats:
         """Play the console until ``duration_s`` (or the scenario's end) or :meth:`stop`."""
-        self.scenario = sc = await self.fetch_scenario()
+        backoff = Backoff()
+        while True:  # the server may not be up yet, or restarting
+            try:
+                self.scenario = sc = await self.fetch_scenario()
+                break
+            except ClientError as err:
+                if not isinstance(err.__cause__, RETRYABLE) or self._stop.is_set():
+                    raise
+                if await self._pause(backoff.next()):
+                    return self.stats
         self.agent = build_agent(sc, self.console_id, self.behaviour)
         end = self.duration_s if self.duration_s is not None else sc.duration_s
+        await self.warm_up()
         while not self._stop.is_set():
-            with contextlib.suppress(OSError, ConnectionClosed, TimeoutError):
+            t_start = time.monotonic()
+            try:
                 await self._session(end)
+            except RETRYABLE as err:
+                logger.info("%s: connection lost (%s: %s)", self.console_id,
+                            type(err).__name__, err)  # fmt: skip
             if self._stop.is_set() or (self._offset.ready and self.now() >= end):
                 break
-            await asyncio.sleep(0.5)  # reconnect with the same token
+            if time.monotonic() - t_start > 10.0:
+                backoff.reset()  # a session that lasted: start the backoff afresh
+            self.stats.reconnect_waits.append(delay := backoff.next())
+            if await self._pause(delay):
+                break
         return self.stats
+
+    async def warm_up(self) -> None:
+        """Compile and load everything before the first message (see the module doc)."""
+        if self._warmed or self.scenario is None:
+            return
+        t0 = time.perf_counter()
+        await asyncio.to_thread(warm_up, self.scenario)
+        self._warmed = True
+        self.stats.warm_up_s = time.perf_counter() - t0
+
+    async def _pause(self, delay_s: float) -> bool:
+        """Wait ``delay_s`` [s] or until :meth:`stop`; True if stopped."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._stop.wait(), delay_s)
+        return self._stop.is_set()
 
     def stop(self) -> None:
         """Ask :meth:`run` to end (the socket is closed cleanly)."""
         self._stop.set()
+        self._wake.set()
+
+    @property
+    def stopping(self) -> bool:
+        """Whether :meth:`stop` was called."""
+        return self._stop.is_set()
 
     async def _session(self, end: float) -> None:
-        async with connect(ws_url(self.url), max_size=1 << 22) as ws:
+        try:
+            ws_cm = connect(ws_url(self.url), max_size=1 << 22, open_timeout=10.0)
+            ws = await ws_cm.__aenter__()
+        except InvalidHandshake as err:  # a server starting or restarting
+            raise ConnectionError(f"{self.url}: websocket handshake failed: {err}") from err
+        except InvalidURI as err:
+            raise ClientError(f"bad server URL {self.url!r}: {err}") from None
+        try:
             await ws.send(json.dumps({"type": "auth", "token": self.token}))
             hello = json.loads(await asyncio.wait_for(ws.recv(), 10.0))
             if hello.get("type") != "welcome":
                 self._stop.set()
                 raise ClientError(f"server refused the connection: {hello}")
             self.stats.connects += 1
+            # A new connection may be to a restarted server with a new clock: sync afresh.
+            self._offset = OffsetEstimator(window=16)
+            self._early.clear()
             self._ws = ws
             reader = asyncio.create_task(self._reader(ws))
             try:
                 await self._sync(ws)
+                early, self._early = self._early, []
+                for frame in early:  # kept while the clock was unknown (the group table)
+                    await self._on_deliver(frame)
                 await self._timer_loop(end)
             finally:
                 self._ws = None
                 reader.cancel()
-                with contextlib.suppress(asyncio.CancelledError, ConnectionClosed):
+                try:
                     await reader
+                except asyncio.CancelledError:
+                    task = asyncio.current_task()
+                    if task is not None and task.cancelling():
+                        raise  # our own cancellation (Ctrl-C): never swallow it
+                except ConnectionClosed:
+                    pass
+        finally:
+            await ws_cm.__aexit__(None, None, None)
 
     async def _timer_loop(self, end: float) -> None:
         agent = self.agent
@@ -226,23 +336,45 @@ class ScriptedClient:
             if due <= now:
                 await self._send_all(agent.on_timer(now))
                 continue
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._stop.wait(), min(due - now, end - now))
+            self._wake.clear()
             if self._ws is None:
                 return
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), min(due - now, end - now))
+            if self._ws is None:
+                return  # the reader saw the connection end (closed, reset, server gone)
 
-    async def _reader(self, ws: ClientConnection) -> None:
+    async def _on_deliver(self, frame: dict[str, Any]) -> None:
         agent = self.agent
         assert agent is not None
+        msg = decode(json.dumps(frame["msg"]))
+        try:
+            outs = agent.handle(msg, frame["src"], self.now())
+        except MMTeleopError as err:  # one bad message (e.g. stamps across a restart)
+            logger.warning("%s: %s from %s refused: %s", self.console_id, kind_of(msg),
+                           frame["src"], err)  # fmt: skip
+            self.stats.errors.append({"type": "agent", "kind": kind_of(msg), "detail": str(err)})
+            return
+        await self._send_all(outs)
+
+    async def _reader(self, ws: ClientConnection) -> None:
+        try:
+            await self._read(ws)
+        finally:  # however it ended (closed, reset, cancelled): the session is over
+            self._ws = None
+            self._wake.set()
+
+    async def _read(self, ws: ClientConnection) -> None:
         async for raw in ws:
             frame = json.loads(raw)
             kind = frame.get("type")
             if kind == "deliver":
-                msg = decode(json.dumps(frame["msg"]))
-                self.stats.received[kind_of(msg)] += 1
+                self.stats.received[str(frame["msg"].get("kind"))] += 1
                 if not self._offset.ready:
+                    if len(self._early) < 1000:
+                        self._early.append(frame)
                     continue
-                await self._send_all(agent.handle(msg, frame["src"], self.now()))
+                await self._on_deliver(frame)
             elif kind == "ack":
                 self.stats.acked += 1
             elif kind == "sync_reply":
@@ -254,4 +386,3 @@ class ScriptedClient:
                 self.stats.errors.append(frame)
             elif kind == "notice":
                 self.stats.notices.append(frame)
-        self._ws = None

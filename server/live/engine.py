@@ -51,11 +51,13 @@ from typing import Any
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import (
     BaseMessage,
+    DelayEcho,
     Deny,
     DenyReason,
     GroupKind,
     GroupRoles,
     OperationRequest,
+    Release,
     StateSample,
     encode,
 )
@@ -115,6 +117,8 @@ class LiveEngine:
         max_commands: most setpoints in one command sequence (the guard's limit).
         max_horizon_s: how far ahead of now a setpoint's ``t_e`` may be [s].
         max_queued: most setpoints queued at one arm.
+        warmup_s: echoes of node probes sent this soon after a console connected are
+            discarded (:meth:`connect`) [s].
     """
 
     def __init__(
@@ -132,6 +136,7 @@ class LiveEngine:
         max_commands: int = 500,
         max_horizon_s: float = 120.0,
         max_queued: int = 20_000,
+        warmup_s: float = 2.0,
     ) -> None:
         self.scenario = sc = scenario
         m = sc.method
@@ -176,6 +181,8 @@ class LiveEngine:
         self.estop: Estop | None = None
         self.failure: Failure | None = None
         self._pressers: set[str] = set()  # who pressed the latched e-stop
+        self._connected_at: dict[str, float] = {}
+        self.warmup_s = warmup_s
         self.released_at: dict[str, float] = {}
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
         self.on_schedule: Callable[[float], None] | None = None  # the driver's wake-up
@@ -301,6 +308,10 @@ class LiveEngine:
             raise EngineFailed(self.failure)
 
     def _deliver(self, d: _Delivery, t: float) -> None:
+        if d.dst == NODE_ID and isinstance(d.msg, DelayEcho) and self._warming(d.msg):
+            self.log.append(t, "event", src=d.src, dst=d.dst, kind="warmup_echo_discarded",
+                            body={"probe_id": d.msg.probe_id, "t_send": d.msg.t_send})  # fmt: skip
+            return
         if d.dst in self.parties:
             party = self.parties[d.dst]
             if d.dst == NODE_ID and self.estop is not None and isinstance(d.msg, OperationRequest):
@@ -352,6 +363,10 @@ class LiveEngine:
             t_due=t,
         )
         sink(frames.deliver(d.src, d.text, d.t_sent, t))
+
+    def _warming(self, echo: DelayEcho) -> bool:
+        t_conn = self._connected_at.get(echo.receiver)
+        return t_conn is not None and echo.t_send < t_conn + self.warmup_s
 
     def _route(self, src: str, outs: list[tuple[str, BaseMessage]], t: float) -> None:
         """Send what a hosted party returned, over the emulated links."""
@@ -415,16 +430,25 @@ class LiveEngine:
                         body={"code": code, "detail": detail, **(raw or {})})  # fmt: skip
 
     def connect(self, console: str, sink: Sink, now: float) -> bool:
-        """Register ``console``'s socket; returns True if it replaced an older one."""
-        self.pump(now)
+        """Register ``console``'s socket; returns True if it replaced an older one.
+
+        The console is sent the current group table, unless the node is switching
+        at this very moment (then the node's own table reaches it). Echoes of the
+        node's probes sent in the first ``warmup_s`` after a connect are discarded:
+        a console that just (re)connected may still be busy, and a running-max
+        estimate would keep that stall as link delay for the whole session.
+        """
         replaced = console in self.sinks
         self.sinks[console] = sink
+        self._connected_at[console] = now
         self.log.append(now, "event", src=console, kind="connect", body={"replaced": replaced})
         if self.failure is not None:
             sink(json.dumps(self._failure_notice()))
             self.log.flush()
             return replaced
-        if self.node.table is not None:
+        table = self.node.table
+        self.pump(now)
+        if self.node.table is not None and self.node.table is table:
             self._route(NODE_ID, [(console, self.node.table)], now)
         if self.estop is not None:
             sink(json.dumps(self._estop_notice()))
@@ -432,11 +456,41 @@ class LiveEngine:
         return replaced
 
     def disconnect(self, console: str, sink: Sink, now: float) -> None:
-        """Forget ``console``'s socket (if it is still this one); the lease runs on."""
-        if self.sinks.get(console) == sink:  # bound methods compare equal, never identical
-            del self.sinks[console]
-            self.log.append(now, "event", src=console, kind="disconnect")
-            self.log.flush()
+        """Forget ``console``'s socket (if it is still this one).
+
+        A console that vanishes while it may command loses that permission at
+        once: every arm drops its queued setpoints and holds (a local action: the
+        server hosts the arms), and the node releases its grant (node-arbitrated
+        groups). Reconnecting gets the group table again; the agent re-requests.
+        """
+        if self.sinks.get(console) != sink:  # bound methods compare equal, never identical
+            return
+        del self.sinks[console]
+        self.log.append(now, "event", src=console, kind="disconnect")
+        if self.failure is None:
+            self.pump(now)
+            self._revoke(console, now)
+        self.log.flush()
+
+    def _revoke(self, console: str, now: float) -> None:
+        dropped: dict[str, int] = {}
+        for g, r in self.remotes.items():
+            before = r.queued
+            if console in r.permitted:
+                self._route(g, r.revoke(console, now), now)
+                dropped[g] = before - r.queued
+        released = None
+        table = self.node.table
+        grp = table.group_of_console(console) if table is not None else None
+        arb = self.node.arbiters.get(grp.group_id) if grp is not None else None
+        if grp is not None and arb is not None and console in arb.holders:
+            rel = Release(console_id=console, group_id=grp.group_id, t_s=now)
+            self._route(NODE_ID, self.node.handle(rel, console, now), now)
+            self._arm_timer(NODE_ID)
+            released = grp.group_id
+        if dropped or released:
+            self.log.append(now, "event", src=console, kind="vanished",
+                            body={"dropped": dropped, "released": released})  # fmt: skip
 
     def add_viewer(self, key: int, sink: Sink | None) -> None:
         """Register (or with None, remove) an observer's socket for notices."""
@@ -472,6 +526,16 @@ class LiveEngine:
         console delay bound (capped at 5 s) plus 0.5 s, the time its notice may take."""
         hi = self.links.spec(NODE_ID, console).bounds_s[1] if self.emulate else 0.0
         return min(hi, 5.0) + 0.5
+
+    def ended(self, now: float) -> bool:
+        """Whether the session is past its scenario's ``duration_s``."""
+        return now >= self.scenario.duration_s
+
+    def ended_detail(self, now: float) -> str:
+        return (
+            f"the session ended at t = {self.scenario.duration_s:g} s (the scenario's "
+            f"duration_s); it is {now:.3f} s: nothing can be commanded any more"
+        )
 
     def may_command(self, console: str, object_id: str, now: float) -> bool:
         """Whether ``console`` holds (or just held) a grant covering ``object_id``.

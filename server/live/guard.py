@@ -21,6 +21,7 @@ target outside the joint limits         422     ``out_of_limits``
 ``t_e`` not in the future               422     ``late``
 over the rate limit                     429     ``rate_limited``
 e-stop latched, commanding              409     ``estopped``
+commanding after the session's end      409     ``session_ended``
 =====================================  ======  =====================================
 
 The arm's own checks (speed, late on arrival, permission on arrival) still apply
@@ -91,6 +92,8 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
         raise IngressError(
             404, "unknown_party", f"unknown destination {dst!r}; parties: {known}", "dst"
         )
+    if isinstance(msg, CommandSequence | OperationRequest) and engine.ended(now):
+        raise IngressError(409, "session_ended", engine.ended_detail(now))
     if isinstance(msg, CommandSequence):
         _check_commands(engine, console, dst, msg, now)
     elif isinstance(msg, OperationRequest):

@@ -179,6 +179,11 @@ class SessionLog:
         row = self._db.execute("SELECT MAX(t) FROM events").fetchone()
         return None if row is None or row[0] is None else float(row[0])
 
+    def last_wall(self) -> float | None:
+        """Unix time [s] of the latest row, or None if empty."""
+        row = self._db.execute("SELECT MAX(wall) FROM events").fetchone()
+        return None if row is None or row[0] is None else float(row[0])
+
     def last_samples(self) -> dict[str, dict[str, Any]]:
         """The latest state sample of every object (decoded JSON)."""
         out: dict[str, dict[str, Any]] = {}

@@ -51,7 +51,10 @@ def _send(state: LiveState, console: str, dst: str, msg: BaseMessage) -> Accepte
 
 
 def _group(state: LiveState, console: str) -> Any:
-    state.engine.pump(state.now())
+    now = state.now()
+    state.engine.pump(now)
+    if state.engine.ended(now):
+        raise IngressError(409, "session_ended", state.engine.ended_detail(now))
     table = state.engine.node.table
     grp = table.group_of_console(console) if table else None
     if grp is None:

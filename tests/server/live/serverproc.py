@@ -24,8 +24,9 @@ def free_port() -> int:
 class ServerProcess:
     """``python -m mmteleop.cli server SCENARIO --port P --log LOG`` until stopped."""
 
-    def __init__(self, scenario: Path, log: Path, *extra: str) -> None:
-        self.port = free_port()
+    def __init__(self, scenario: Path, log: Path, *extra: str, port: int | None = None,
+                 env: dict[str, str] | None = None) -> None:  # fmt: skip
+        self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = log
         cmd = [
@@ -48,7 +49,7 @@ class ServerProcess:
             cmd,
             stdout=subprocess.DEVNULL,
             stderr=self._err,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
         )
         self._wait_up()
         self.tokens = {k: v["token"] for k, v in json.loads(self.token_file.read_text()).items()}

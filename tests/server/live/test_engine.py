@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from mmteleop.errors import MMTeleopError
-from mmteleop.messages import CommandSequence, DelayProbe, OperationRequest, decode
+from mmteleop.messages import Command, CommandSequence, DelayProbe, OperationRequest, decode
 from mmteleop.vtime import VirtualClock
 from server.live.app import build_state
 from server.live.engine import ResetRefused
@@ -67,18 +67,44 @@ async def test_grant_reaches_the_console_and_the_arm(live: Live) -> None:
     assert live.state.engine.remotes["g1"].permitted == {"c1"}
 
 
-async def test_disconnect_while_holding_expires_the_lease_and_the_arm_holds(live: Live) -> None:
-    """A silent holder loses the grant after the lease; the arm keeps its pose."""
+async def test_a_holder_that_vanishes_loses_its_queue_at_once(live: Live) -> None:
+    """The holder's socket goes: its queued setpoints are dropped now (not at the lease's
+    end), its grant is released, and the arm holds where it is."""
     box = grant_c1(live)
     eng = live.state.engine
-    eng.disconnect("c1", box.append, live.state.now())
-    q_before = eng.remotes["g1"].plant.q.copy()
-    live.advance(1.0 + 3.0 + 0.5)  # lease_s = 3 in the test scenario
+    arm = eng.remotes["g1"]
+    q0 = arm.plant.q.copy()
+    target = [float(x) for x in q0]
+    cmds = []
+    for i in range(60):  # joint 1 moves 0.3 rad over 3 s
+        q = list(target)
+        q[1] += 0.3 * min(1.0, (i + 1) / 40)
+        cmds.append(Command(index=i, q=q, t_e=1.3 + 0.05 * i))
+    seq = CommandSequence(seq_id="c1-v", origin="c1", object_id="g1", commands=cmds, shared=False)
+    eng.ingress("c1", "g1", seq, 1.0)
+    live.advance(1.4)
+    assert arm.queued > 40
+    eng.disconnect("c1", box.append, 1.4)
+    assert arm.queued == 0 and "c1" not in arm.permitted
     assert eng.node.zeta()["o"]["c1"] == 0
-    assert eng.remotes["g1"].permitted == set()
-    assert abs(eng.remotes["g1"].plant.q - q_before).max() < 1e-2
-    kinds = [r.json()["detail"] for r in eng.log.rows("dir = 'event' AND kind = 'released'")]
-    assert kinds == ["c1 G1 lease_expired"]
+    q_held = arm.plant.q.copy()
+    live.advance(4.5)
+    assert abs(arm.plant.q - q_held).max() < 0.02  # the arm holds (no 0.3 rad move)
+    assert abs(arm.plant.q[1] - q0[1]) < 0.05
+    (row,) = [r.json() for r in eng.log.rows("dir = 'event' AND kind = 'vanished'")]
+    assert row["dropped"]["g1"] > 40 and row["released"] == "G1"
+    details = [r.json()["detail"] for r in eng.log.rows("dir = 'event' AND kind = 'released'")]
+    assert details == ["c1 G1 released"]
+
+
+async def test_a_replaced_socket_does_not_count_as_vanishing(live: Live) -> None:
+    """A newer socket of the same console replaces the old one; the grant stays."""
+    box = grant_c1(live)
+    eng = live.state.engine
+    box2: list[str] = []
+    eng.connect("c1", box2.append, 1.0)
+    eng.disconnect("c1", box.append, 1.0)  # the old socket closing after the new one
+    assert eng.node.zeta()["o"]["c1"] == 1 and "c1" in eng.remotes["g1"].permitted
 
 
 async def test_reconnect_with_the_same_console_resumes(live: Live) -> None:

@@ -73,12 +73,15 @@ async def test_a_consoles_bad_message_is_confined_to_itself(live: Live) -> None:
     """An echo whose stamps make a negative delay is refused on arrival; the engine runs on."""
     from mmteleop.messages import DelayEcho
 
-    live.attach("c1")
-    live.advance(1.2)  # S has probed c1 (probe 0 at t = 0 s)
+    box = live.attach("c1")
+    live.advance(3.2)  # S has probed c1 past the warm-up after its connect
     eng = live.state.engine
-    echo = DelayEcho(sender="S", receiver="c1", probe_id=0, t_send=0.0, t_recv=-5.0, t_reply=-5.0)
-    eng.ingress("c1", "S", echo, 1.2)
-    live.advance(2.0)
+    probe = [json.loads(f)["msg"] for f in box if '"delay_probe"' in f][-1]
+    assert probe["t_send"] >= eng.warmup_s
+    echo = DelayEcho(sender="S", receiver="c1", probe_id=probe["probe_id"],
+                     t_send=probe["t_send"], t_recv=-5.0, t_reply=-5.0)  # fmt: skip
+    eng.ingress("c1", "S", echo, 3.2)
+    live.advance(4.0)
     assert eng.failure is None
     assert eng.log.count("dir = 'event' AND kind = 'refused_on_arrival'") == 1
 
