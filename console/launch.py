@@ -22,7 +22,7 @@ from typing import Any
 
 import httpx
 
-from console.viser_app import ConsoleApp
+from console.viser_app import ConsoleApp, check_bind
 from mmteleop.errors import MMTeleopError
 from scenarios.config import load_scenario, resolve_scenario
 
@@ -67,10 +67,19 @@ async def run_consoles(
     first_port: int,
     low_poly: bool,
     supervisor: str | None,
+    allow_remote: bool = False,
 ) -> None:
     """Run one console per id until cancelled; prints the URLs once all are up."""
     apps = [
-        ConsoleApp(url, c, tokens[c], host=host, port=first_port + i, low_poly=low_poly)
+        ConsoleApp(
+            url,
+            c,
+            tokens[c],
+            host=host,
+            port=first_port + i,
+            low_poly=low_poly,
+            allow_remote=allow_remote,
+        )
         for i, c in enumerate(consoles)
     ]
     tasks = [asyncio.create_task(a.run(), name=f"console-{a.console_id}") for a in apps]
@@ -112,9 +121,17 @@ def run_up(
     log: Path | None,
     resume: bool = False,
     emulate: bool = True,
+    allow_remote_consoles: bool = False,
 ) -> int:
-    """Server + simulated arm(s) + one console per operator, until Ctrl-C."""
+    """Server + simulated arm(s) + one console per operator, until Ctrl-C.
+
+    The server binds ``host``; the consoles bind loopback unless
+    ``allow_remote_consoles`` (then ``host`` too, with a warning): a console page
+    holds its operator's authority and has no login of its own.
+    """
     sc = load_scenario(resolve_scenario(scenario))
+    console_host = host if allow_remote_consoles else "127.0.0.1"
+    check_bind(console_host, allow_remote_consoles)
     log = log or Path("out/up") / f"{sc.name}.sqlite"
     log.parent.mkdir(parents=True, exist_ok=True)
     token_file = log.with_name(log.name + ".tokens.json")
@@ -146,10 +163,11 @@ def run_up(
                 url,
                 tokens,
                 list(sc.console_ids),
-                host=host,
+                host=console_host,
                 first_port=CONSOLE_PORT,
                 low_poly=low_poly,
                 supervisor=tokens.get(SUPERVISOR),
+                allow_remote=allow_remote_consoles,
             )
         )
     except KeyboardInterrupt:
@@ -165,10 +183,16 @@ def run_up(
 
 
 def run_one_console(
-    url: str, operator: str, token: str, *, host: str, port: int, low_poly: bool
-) -> int:
-    """``mmteleop console``: one console joining a server elsewhere, until Ctrl-C."""
-    app = ConsoleApp(url, operator, token, host=host, port=port, low_poly=low_poly)
+    url: str, operator: str, token: str, *, host: str, port: int, low_poly: bool,
+    allow_remote: bool = False,
+) -> int:  # fmt: skip
+    """``mmteleop console``: one console joining a server elsewhere, until Ctrl-C.
+
+    On the operator's own machine (loopback, the default) this is the normal
+    multi-site set-up; a non-loopback ``host`` needs ``allow_remote``.
+    """
+    app = ConsoleApp(url, operator, token, host=host, port=port, low_poly=low_poly,
+                     allow_remote=allow_remote)  # fmt: skip
 
     async def main() -> None:
         task = asyncio.create_task(app.run())

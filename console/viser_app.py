@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -53,6 +55,7 @@ from console.scene import (
     base_of,
     setup_stage,
 )
+from mmteleop.errors import ConfigError
 from mmteleop.messages import Deny, Grant, GroupKind, Queued, Released
 from robot_model.model import FloatArray, load_arm
 
@@ -115,6 +118,40 @@ def describe_answer(msg: object | None) -> str:
     return f"node: {type(msg).__name__}"
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address (or ``localhost``)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to anything
+
+
+def check_bind(host: str, allow_remote: bool) -> None:
+    """Refuse to serve a console page beyond loopback unless explicitly allowed.
+
+    The page holds the operator's authority (its token) and has no login of its
+    own: whoever reaches it commands the arm. The normal multi-site set-up runs
+    ``mmteleop console`` on each operator's own machine, on loopback, joining the
+    server over the network. ``allow_remote`` binds anyway, with a warning.
+    """
+    if is_loopback(host):
+        return
+    if not allow_remote:
+        raise ConfigError(
+            f"the console would serve on {host!r}, beyond this machine: its page holds the "
+            "operator's authority and has no login of its own. Run `mmteleop console` on the "
+            "operator's own machine (loopback), or pass --allow-remote to bind anyway"
+        )
+    print(
+        f"WARNING: console bound to {host}: anyone who reaches this page operates with its "
+        "token; keep it on a trusted network",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 class ConsoleApp:
     """One operator's browser console (see module doc).
 
@@ -123,6 +160,7 @@ class ConsoleApp:
         console_id: the operator's console id.
         token: its operator token.
         host, port: where the console serves (``port=0``: any free port).
+        allow_remote: allow a non-loopback ``host`` (see :func:`check_bind`).
         low_poly: collision meshes, no shadows (headless browsers, slow machines).
         rate_hz: update loop rate [Hz].
     """
@@ -137,7 +175,9 @@ class ConsoleApp:
         port: int = 8081,
         low_poly: bool = False,
         rate_hz: float = 32.0,
+        allow_remote: bool = False,
     ) -> None:
+        check_bind(host, allow_remote)
         self.client = OperatorClient(server_url, console_id, token)
         self.console_id = console_id
         self.host = host

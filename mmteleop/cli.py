@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -15,6 +16,21 @@ app = typer.Typer(
     add_completion=False,
 )
 out = Console()
+err = Console(stderr=True)
+
+
+class OutputFormat(StrEnum):
+    """How a command prints its metrics."""
+
+    table = "table"
+    json = "json"
+    csv = "csv"
+
+
+FormatOption = Annotated[
+    OutputFormat,
+    typer.Option("--format", help="table (80 columns), or json / csv on stdout for scripts."),
+]
 
 
 @app.callback()
@@ -43,7 +59,9 @@ def arms() -> None:
 @app.command()
 def up(
     scenario: Annotated[str, typer.Argument(help="Scenario file or shipped name.")] = "default",
-    host: Annotated[str, typer.Option(help="Bind address of server and consoles.")] = "127.0.0.1",
+    host: Annotated[
+        str, typer.Option(help="Bind address of the server (consoles: loopback).")
+    ] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Server port (consoles: 8081, 8082, ...).")] = 8000,
     low_poly: Annotated[bool, typer.Option("--low-poly", help="Collision meshes, no shadows.")] = (
         False
@@ -52,6 +70,14 @@ def up(
         None
     ),
     resume: Annotated[bool, typer.Option(help="Resume the session in --log.")] = False,
+    allow_remote_consoles: Annotated[
+        bool,
+        typer.Option(
+            "--allow-remote-consoles",
+            help="Bind the consoles on --host too (else loopback): their pages hold the "
+            "operators' authority and have no login.",
+        ),
+    ] = False,
 ) -> None:
     """Live: server + simulated arm(s) + one browser console per operator; prints the URLs."""
     from console.launch import run_up
@@ -59,7 +85,8 @@ def up(
 
     try:
         raise typer.Exit(run_up(scenario, host=host, port=port, low_poly=low_poly, log=log,
-                                resume=resume))  # fmt: skip
+                                resume=resume,
+                                allow_remote_consoles=allow_remote_consoles))  # fmt: skip
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")
         raise typer.Exit(2) from None
@@ -78,6 +105,13 @@ def console(
     low_poly: Annotated[bool, typer.Option("--low-poly", help="Collision meshes, no shadows.")] = (
         False
     ),
+    allow_remote: Annotated[
+        bool,
+        typer.Option(
+            "--allow-remote",
+            help="Allow a non-loopback --host (the page has no login; a warning is printed).",
+        ),
+    ] = False,
 ) -> None:
     """One operator's browser console (viser) joining a server elsewhere."""
     from console.launch import run_one_console
@@ -87,7 +121,8 @@ def console(
     try:
         tok = resolve_token(operator, token, token_file)
         raise typer.Exit(run_one_console(server_url, operator, tok, host=host, port=port,
-                                         low_poly=low_poly))  # fmt: skip
+                                         low_poly=low_poly,
+                                         allow_remote=allow_remote))  # fmt: skip
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")
         raise typer.Exit(2) from None
@@ -147,28 +182,35 @@ def simulate(
     seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
     out_dir: Annotated[
         Path,
-        typer.Option("--out", help="Where metrics.json, metrics.csv, errors.csv, trace.npz go."),
+        typer.Option(
+            "--out", help="Where metrics.json/.csv, errors.csv, trace.npz, audit.json go."
+        ),
     ] = Path("out/simulate"),
+    fmt: FormatOption = OutputFormat.table,
 ) -> None:
     """Run a scenario in virtual time; print and write its metrics (DESIGN's metrics.json)."""
     from rich.progress import Progress
 
     from mmteleop.errors import MMTeleopError
     from scenarios.config import load_scenario, resolve_scenario
-    from scenarios.metrics_io import metrics_table
+    from scenarios.metrics_io import metrics_tables, metrics_text
     from scenarios.simulate import simulate as run_simulation
 
     try:
         sc = load_scenario(resolve_scenario(scenario))
     except MMTeleopError as exc:
-        out.print(f"[red]error:[/] {exc}")
+        err.print(f"[red]error:[/] {exc}")
         raise typer.Exit(2) from None
     total = duration if duration is not None else sc.duration_s
-    with Progress(console=out, transient=True) as bar:
+    with Progress(console=err, transient=True) as bar:
         task = bar.add_task(f"{sc.name} (virtual s)", total=total)
         result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir,
                                 progress=lambda t: bar.update(task, completed=t))  # fmt: skip
-    out.print(metrics_table(result.metrics))
+    if fmt is not OutputFormat.table:
+        print(metrics_text(result.metrics, fmt.value))
+        return
+    for table in metrics_tables(result.metrics):
+        out.print(table)
     arrival = ", ".join(
         f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
         if v["E_arrival_abs_mdeg"] is not None
@@ -273,19 +315,30 @@ def score(
     ] = None,
     period: Annotated[float, typer.Option(help="Scoring grid (s).")] = 0.25,
     warmup: Annotated[float, typer.Option(help="Leave out the first seconds.")] = 0.0,
+    fmt: FormatOption = OutputFormat.table,
 ) -> None:
     """Score a live session from its log: each console's prediction replayed from what it
     received, against the measured states (sensor noise included); prints the metrics."""
     from mmteleop.errors import MMTeleopError
     from scenarios.live_score import replay_log, write_score
-    from scenarios.metrics_io import metrics_table
+    from scenarios.metrics_io import metrics_tables, metrics_text
 
     try:
         result = replay_log(log, scenario, record_period_s=period, warmup_s=warmup)
     except MMTeleopError as exc:
-        out.print(f"[red]error:[/] {exc}")
+        err.print(f"[red]error:[/] {exc}")
         raise typer.Exit(2) from None
-    out.print(metrics_table(result.metrics))
+    folder = (
+        out_dir
+        if out_dir is not None
+        else log.with_name(log.name.removesuffix(".sqlite") + ".score")
+    )
+    if fmt is not OutputFormat.table:
+        write_score(result, folder)
+        print(metrics_text(result.metrics, fmt.value))
+        return
+    for table in metrics_tables(result.metrics):
+        out.print(table)
     arrival = ", ".join(
         f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
         if v["E_arrival_abs_mdeg"] is not None
@@ -293,11 +346,6 @@ def score(
     out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
     for note in result.notes:
         out.print(f"note: {note}")
-    folder = (
-        out_dir
-        if out_dir is not None
-        else log.with_name(log.name.removesuffix(".sqlite") + ".score")
-    )
     files = write_score(result, folder)
     out.print("wrote " + ", ".join(str(f) for f in files))
 
