@@ -338,10 +338,11 @@ class ConsoleAgent(Planner, Primary):
             elif self.role in (Role.PRIMARY, Role.AUXILIARY):
                 for obj in self._commanded():
                     tau_T, ps = self.tau_T(obj), self._plans.get(obj)
-                    if tau_T is None or ps is None or ps.next_tick is None:
+                    lead = None if tau_T is None else self._lead(tau_T)
+                    if lead is None or ps is None or ps.next_tick is None:
                         times.append(now + period)
                     elif self.table is None or ps.next_tick * period < self.table.t_end:
-                        times.append(ps.next_tick * period - self._lead(tau_T))
+                        times.append(ps.next_tick * period - lead)
                     # else: the window is planned to its end; the next table wakes us
             pending = [min(d) for d in (self._own, *self._aux.values()) if d]
             reach = self._fusion_reach() if self._fuses() else None

@@ -76,6 +76,8 @@ class Planner(AgentState):
             return []
         period = cfg.command_period_s
         lead = self._lead(tau_T)
+        if lead is None:
+            return []  # the link to the primary cannot be bounded yet
         # Tick k is planned to be sent at t_plan(k) = k * period - lead (Eqs. 12, 23).
         first_due = math.ceil((now + lead) / period - 1e-9)
         if ps.next_tick is None or ps.next_tick * period - now < self._reach(obj, lead) - 1e-9:

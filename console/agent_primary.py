@@ -102,6 +102,8 @@ class Primary(AgentState):
         tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
         k_p = self.config.k_p or 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
         floor = self._floor(obj, tau_pu)
+        if floor is None:
+            return []  # no bound of the uplink yet: no threshold, nothing planned
         assign = assign_roles_system if self.arbiter is not None else assign_roles  # Eq. 27
         try:
             ra = assign(self.id, g.consoles, tau_p, tau_pu, k_p, floor_s=floor)

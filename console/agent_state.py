@@ -19,7 +19,7 @@ from console.behaviours import Behaviour
 from console.book import Basis, CommandBook
 from console.planning import PlanState
 from console.roles import Role
-from console.threshold import ThresholdRule, delay_bound, threshold_floor
+from console.threshold import MIN_CHANGES, ThresholdRule, delay_bound, threshold_floor
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     BaseMessage,
@@ -213,9 +213,10 @@ class AgentState:
             return self.roles.tau_T_s if self.roles else None  # the primary's (Eqs. 21, 23)
         # Single-console group, or a Type 2 console using its own uplink (Eq. 12).
         tau_u = self.delays.get(self.id, obj)
-        if tau_u is None:
+        floor = None if tau_u is None else self._floor(obj, tau_u)
+        if tau_u is None or floor is None:
             return None
-        return max((self.config.k_p or SM_K_P) * tau_u, self._floor(obj, tau_u))
+        return max((self.config.k_p or SM_K_P) * tau_u, floor)
 
     def next_timer(self) -> float:
         return self._next_wake
@@ -234,7 +235,7 @@ class AgentState:
             return ()
         return tuple(g.objects) if g.group_kind is not GroupKind.MM_SS else tuple(g.objects[:1])
 
-    def _lead(self, tau_T: float) -> float:
+    def _lead(self, tau_T: float) -> float | None:
         """How long before its ``t_e`` a tick is sent (Eqs. 12, 23).
 
         The primary sends tick ``k`` at ``t_e - tau_T``. An auxiliary's tick must be at
@@ -247,16 +248,18 @@ class AgentState:
         if not (self.role is Role.AUXILIARY and self.config.uses_method and g and g.primary):
             return tau_T
         link = self._bound(g.primary)
-        return tau_T + self.config.primary_processing_s + (link or 0.0)
+        return None if link is None else tau_T + self.config.primary_processing_s + link
 
     def _bound(self, dst: str) -> float | None:
-        """An upper bound of this console's delay to ``dst`` [s] (``None``: unmeasured):
-        the estimate under the paper's rule, :func:`~console.threshold.delay_bound`
-        under the margin rule."""
+        """An upper bound of this console's delay to ``dst`` [s]: the estimate under the
+        paper's rule, :func:`~console.threshold.delay_bound` under the margin rule
+        (``None``: not measured, or too few changes seen to bound it yet)."""
         d = self.delays
         est = d.get(self.id, dst)
         if est is None or self.config.threshold is ThresholdRule.PAPER:
             return est
+        if d.drift_samples(self.id, dst) < MIN_CHANGES:
+            return None
         return delay_bound(est, d.recent(self.id, dst), d.drift(self.id, dst))
 
     def _fusion_reach(self, *, bound: bool = True) -> float | None:
@@ -288,9 +291,14 @@ class AgentState:
             return lead  # an auxiliary: at the primary before its planned send time
         return self.delays.get(self.id, obj) or lead
 
-    def _floor(self, obj: str, tau_u: float) -> float:
-        """The threshold rule's lowest ``tau_T`` for the uplink to ``obj`` [s]."""
+    def _floor(self, obj: str, tau_u: float) -> float | None:
+        """The threshold rule's lowest ``tau_T`` for the uplink to ``obj`` [s] (``None``:
+        the margin rule has too few changes of that link to bound it yet)."""
         d = self.delays
+        if self.config.threshold is ThresholdRule.MARGIN and (
+            d.drift_samples(self.id, obj) < MIN_CHANGES
+        ):
+            return None
         return threshold_floor(
             self.config.threshold, tau_u, d.recent(self.id, obj), d.drift(self.id, obj)
         )

@@ -125,6 +125,7 @@ class _Object:
             self.pred.update(m)
             self.shadow.update(m)
         self.held: dict[int, Held] = {}
+        self.shared_by: dict[int, str] = {}  # tick -> sender of its shared command
         self.pruned_below = -math.inf
 
 
@@ -189,6 +190,7 @@ class CommandBook:
         cut = math.floor(s.t_m / self.period) - 1
         if cut - b.pruned_below > 200:
             b.held = {k: h for k, h in b.held.items() if k >= cut}
+            b.shared_by = {k: c for k, c in b.shared_by.items() if k >= cut}
             b.pruned_below = cut
 
     def plan(
@@ -236,19 +238,24 @@ class CommandBook:
         b.pred.replace_setpoints(rows)
         for k, _ in taken:
             held[k] = Held.SHARED
+            b.shared_by[k] = sender
         if self.journal is not None:
             self.journal.extend(JournalEntry(now, obj, k, Held.SHARED, q, sender) for k, q in taken)
 
     def forget(self, obj: str, ticks: Iterable[int], now: float) -> None:
-        """Setpoints the arm refused: they will not run (removed everywhere)."""
+        """This console's setpoints the arm refused at ``ticks``: they will not run.
+
+        A shared command another console sent for one of those ticks stays: it is a
+        different command, and the arm may well run it.
+        """
         b = self._objects.get(obj)
         if b is None:
             return
-        ticks = list(ticks)
-        keys = [key for k in ticks for key in (_own(k), _fused(k))]
-        b.pred.remove_setpoints(keys)
-        b.shadow.remove_setpoints(keys)
-        for k in ticks:
+        mine = [k for k in ticks if b.shared_by.get(k, self.id) == self.id]
+        b.pred.remove_setpoints([key for k in mine for key in (_own(k), _fused(k))])
+        b.shadow.remove_setpoints([_own(k) for k in mine])
+        for k in mine:
+            b.shared_by.pop(k, None)
             if b.held.pop(k, None) is not None and self.journal is not None:
                 self.journal.append(JournalEntry(now, obj, k, None, None, self.id))
 
@@ -269,6 +276,7 @@ class CommandBook:
             b.shadow.clear_after(t_cut)
             for k in gone:
                 del b.held[k]
+                b.shared_by.pop(k, None)
             if self.journal is not None:
                 self.journal.extend(JournalEntry(now, obj, k, None, None, self.id) for k in gone)
 

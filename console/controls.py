@@ -316,9 +316,7 @@ class ConsolePanel:
             _set(s, "disabled", not v.may_edit)
         _set(self.gizmo, "visible", v.may_edit)
 
-    def plot(
-        self, errors: np.ndarray, delays: np.ndarray, basis: np.ndarray | None = None
-    ) -> None:
+    def plot(self, errors: np.ndarray, delays: np.ndarray, basis: np.ndarray | None = None) -> None:
         """Errors ``(n, 3)``: t_m, signed, abs [mdeg]; delays ``(m, 5)``: t, u, d, node,
         tau_T; basis ``(k, 2)``: t, how far ahead of t the commands are known [s]
         (negative: for how long the ghost has rested on stand-ins)."""

@@ -243,7 +243,8 @@ class HumanAgent(ConsoleAgent):
         assert isinstance(b, HumanBehaviour)
         target = b.clip(q)
         period = self.config.command_period_s
-        lead = self._lead(self.tau_T(obj) or 0.0)
+        tau_T = self.tau_T(obj) or 0.0
+        lead = self._lead(tau_T) or tau_T
         last = p.last_setpoint_time()
         t0 = max(now + lead, (last + period) if last is not None else -math.inf)
         t0 = math.ceil(t0 / period - 1e-9) * period

@@ -37,6 +37,7 @@ from mmteleop.errors import ConfigError
 
 __all__ = [
     "DRIFT_FACTOR",
+    "MIN_CHANGES",
     "ThresholdRule",
     "admissible_k_p",
     "delay_bound",
@@ -55,6 +56,12 @@ information age overlap: from about ``DRIFT_WINDOW_S / age`` independent ones (a
 dozen or two), so it can be some 20 % low; five estimated sigmas cover four true
 ones, a bound that roughly Gaussian changes exceed for fewer than one message in
 10^4."""
+
+
+MIN_CHANGES = 5
+"""Changes of a link's delay the margin rule needs before it trusts its bound: until
+then a console plans nothing over that link (the first probes come back one round
+trip late, and the drift of the delay is still unknown)."""
 
 
 class ThresholdRule(enum.StrEnum):

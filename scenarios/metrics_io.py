@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 from typing import Any
 
+from rich import box
 from rich.table import Table
 
+from mmteleop.errors import ConfigError
 from scenarios.metrics import _JSON_KEYS, RunMetrics
 
-__all__ = ["metrics_table", "read_metrics", "write_metrics"]
+__all__ = ["CONSOLES_PER_TABLE", "metrics_tables", "metrics_text", "read_metrics", "write_metrics"]
 
 
 def _csv_cell(value: Any) -> str:
@@ -84,34 +87,58 @@ def _fmt(value: float | None, digits: int = 2) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-def metrics_table(metrics: RunMetrics) -> Table:
-    """A rich table of the run's metrics for the CLI (one row per console)."""
-    table = Table(
-        title=f"{metrics.scenario}  (seed {metrics.seed}, {metrics.duration_s:g} s)",
-        caption="errors in mdeg (1e-3 deg); E signed, |E| absolute; E_ma per period (|e|)",
-    )
-    table.add_column("console")
-    table.add_column("R", justify="right")
-    table.add_column("E", justify="right")
-    table.add_column("|E|", justify="right")
-    for i, p in enumerate(metrics.periods):
-        label = f" [{p.primary}]" if p.primary else ""
-        table.add_column(f"E_ma{i + 1}{label}", justify="right")
-    for name in ("E_p", "t_p [s]", "late", "rej.", "fused", "naive |E|", "noshare |E|"):
-        table.add_column(name, justify="right")
-    for cm in metrics.consoles:
-        table.add_row(
-            cm.console,
-            _fmt(cm.r, 3),
-            _fmt(cm.e_signed_mdeg),
-            _fmt(cm.e_abs_mdeg),
-            *(_fmt(v) for v in cm.e_ma_abs_mdeg),
-            _fmt(cm.e_p_mdeg, 1),
-            _fmt(cm.t_p_s),
-            str(cm.late),
-            str(cm.rejected),
-            str(cm.fused),
-            _fmt(cm.naive_e_abs_mdeg),
-            _fmt(cm.noshare_e_abs_mdeg),
+CONSOLES_PER_TABLE = 4
+"""Console columns per table, so a table fits an 80-column terminal."""
+
+
+def metrics_tables(metrics: RunMetrics) -> list[Table]:
+    """The run's metrics for the CLI: one row per metric, one column per console, at
+    most :data:`CONSOLES_PER_TABLE` consoles a table (fits 80 columns)."""
+    cms = list(metrics.consoles)
+    chunks = [cms[i : i + CONSOLES_PER_TABLE] for i in range(0, len(cms), CONSOLES_PER_TABLE)]
+    tables = []
+    for n, chunk in enumerate(chunks or [[]]):
+        part = f", part {n + 1}/{len(chunks)}" if len(chunks) > 1 else ""
+        t = Table(
+            title=f"{metrics.scenario} (seed {metrics.seed}, {metrics.duration_s:g} s{part})",
+            caption="errors in mdeg (1e-3 deg), ghost now vs arm now",
+            box=box.SIMPLE_HEAD,
         )
-    return table
+        t.add_column("metric")
+        for cm in chunk:
+            t.add_column(cm.console, justify="right")
+        rows: list[tuple[str, list[str]]] = [
+            ("R (delay ratio)", [_fmt(c.r, 3) for c in chunk]),
+            ("E signed", [_fmt(c.e_signed_mdeg) for c in chunk]),
+            ("|E| mean", [_fmt(c.e_abs_mdeg) for c in chunk]),
+        ]
+        for i, p in enumerate(metrics.periods):
+            who = f" ({p.primary} primary)" if p.primary else ""
+            rows.append((f"|E| period {i + 1}{who}", [_fmt(c.e_ma_abs_mdeg[i]) for c in chunk]))
+        rows += [
+            ("E_p peak", [_fmt(c.e_p_mdeg, 1) for c in chunk]),
+            ("t_p settle (s)", [_fmt(c.t_p_s) for c in chunk]),
+            ("late / sent", [f"{c.late} / {c.sent}" for c in chunk]),
+            ("rejected", [str(c.rejected) for c in chunk]),
+            ("fused", [str(c.fused) for c in chunk]),
+            ("naive |E|", [_fmt(c.naive_e_abs_mdeg) for c in chunk]),
+            ("no-sharing |E|", [_fmt(c.noshare_e_abs_mdeg) for c in chunk]),
+        ]
+        for label, cells in rows:
+            t.add_row(label, *cells)
+        tables.append(t)
+    return tables
+
+
+def metrics_text(metrics: RunMetrics, fmt: str) -> str:
+    """The metrics as ``json`` (the metrics.json document) or ``csv`` (metrics.csv)."""
+    if fmt == "json":
+        return json.dumps(metrics.to_json_dict(), indent=2, allow_nan=False)
+    if fmt == "csv":
+        header, rows = _csv_rows(metrics)
+        buf = io.StringIO()
+        writer = csv.writer(buf)
+        writer.writerow(header)
+        writer.writerows(rows)
+        return buf.getvalue().rstrip("\n")
+    raise ConfigError(f"unknown format {fmt!r}; formats: table, json, csv")

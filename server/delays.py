@@ -328,6 +328,11 @@ class DelayMatrix:
             now = self._tick(now)
         return pair.drift(now)
 
+    def drift_samples(self, src: str, dst: str) -> int:
+        """How many changes :meth:`drift` rests on (those of its window)."""
+        pair = self._pair(src, dst)
+        return 0 if pair is None else len(pair.changes)
+
     def freshest(self, src: str, dst: str) -> float | None:
         """The delay of the most recently *sent* message of ``src -> dst`` whose delay is
         known [s] (``None``: none with a known send time)."""

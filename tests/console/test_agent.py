@@ -89,11 +89,13 @@ def test_roles_follow_the_primarys_announcement() -> None:
 
 
 def test_auxiliary_execution_time_includes_the_primarys_processing() -> None:
-    """Eq. 23: an auxiliary's lead is tau_T + dt_p; the primary's is tau_T."""
-    a = agent("c2", primary_processing_s=0.02)
+    """Eq. 23: an auxiliary's lead is tau_T + dt_p plus its link to the primary; the
+    primary's is tau_T."""
+    a = agent("c2", primary_processing_s=0.02, threshold="paper")
     a.handle(mm_table(), "S", 0.1)
     a.handle(roles(tau_T=7.5), "c1", 1.0)
-    assert a._lead(7.5) == pytest.approx(7.52)
+    a.delays.observe_delay("c2", "c1", 0.3, 1.0)
+    assert a._lead(7.5) == pytest.approx(7.82)
     p = agent("c1", primary_processing_s=0.02)
     p.handle(mm_table(), "S", 0.1)
     assert p._lead(7.5) == pytest.approx(7.5)

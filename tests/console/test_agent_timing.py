@@ -9,6 +9,7 @@ import pytest
 
 from console.agent import ConsoleAgent, ConsoleConfig
 from console.behaviours import make_behaviour
+from console.threshold import MIN_CHANGES
 from mmteleop.messages import (
     Command,
     CommandSequence,
@@ -85,6 +86,14 @@ def sent_to(out: list, dst: str) -> list[CommandSequence]:
     return [m for d, m in out if d == dst and isinstance(m, CommandSequence)]
 
 
+def steady(a: ConsoleAgent, dst: str, delay: float, now: float = 0.1) -> None:
+    """Enough samples of a constant link ``a -> dst`` for the margin rule to bound it."""
+    n, gap = MIN_CHANGES + 2, delay + 0.01  # each one sent after the one before was known
+    for i in range(n):
+        known = now - gap * (n - 1 - i)
+        a.delays.observe_delay(a.id, dst, delay, known, sent_at=known - delay)
+
+
 def run_timers(a: ConsoleAgent, t0: float, t1: float) -> list:
     out, t = [], t0
     while t < t1:
@@ -133,9 +142,9 @@ def test_planning_stops_at_the_window_end() -> None:
     """No own setpoint is planned to run after the sub-task window: the switch resets
     every permission, and the arm would drop it unseen by the others."""
     a = agent("c1")
+    steady(a, "g1", 0.4, now=0.0)
     a.handle(sm_table(0.0, 3.0), "S", 0.05)
     a.handle(sample(0.05), "g1", 0.1)
-    a.delays.observe_delay("c1", "g1", 0.4, 0.1)
     a.handle(grant("c1", 0.1), "S", 0.2)
     out = run_timers(a, 0.2, 3.0)
     t_es = [c.t_e for s in sent_to(out, "g1") for c in s.commands]
@@ -147,9 +156,9 @@ def test_sequence_ids_never_repeat_across_subtasks() -> None:
     """The arm ignores a (seq_id, index) it has seen: a new sub-task's sequence must not
     reuse an earlier one's id."""
     a = agent("c1")
+    steady(a, "g1", 0.4, now=0.0)
     a.handle(sm_table(0.0, 3.0), "S", 0.05)
     a.handle(sample(0.05), "g1", 0.1)
-    a.delays.observe_delay("c1", "g1", 0.4, 0.1)
     a.handle(grant("c1", 0.1), "S", 0.2)
     first = {s.seq_id for s in sent_to(run_timers(a, 0.2, 3.0), "g1")}
     a.handle(sm_table(3.0, 6.0, index=1), "S", 3.05)
@@ -162,12 +171,12 @@ def test_an_auxiliary_plans_early_enough_to_reach_the_primary() -> None:
     """Eq. 23's planned send time is the arrival at the primary: the auxiliary's lead
     covers its own link to the primary, so the primary can fuse at t_e - tau_T."""
     a = agent("c2")
+    steady(a, "c1", 2.0, now=0.0)
     a.handle(mm_table(), "S", 0.1)
     a.handle(sample(0.1), "g1", 0.2)
     a.handle(GroupRoles(group_id="G1", primary="c1", k_p=2.0, tau_T_s=5.0, t_s=0.5,
                         roles={"c1": "primary", "c2": "auxiliary", "c3": "auxiliary"}),
              "c1", 1.0)  # fmt: skip
-    a.delays.observe_delay("c2", "c1", 2.0, 1.0)
     a.handle(grant("c2", 1.0), "c1", 1.1)
     to_primary = sent_to(run_timers(a, 1.1, 4.0), "c1")
     assert to_primary
@@ -179,11 +188,11 @@ def test_an_auxiliary_plans_early_enough_to_reach_the_primary() -> None:
 
 def primary_with_roles(tau_pu: float, tau_pq: float) -> ConsoleAgent:
     p = agent("c1")
+    steady(p, "c2", tau_pq, now=-40.0)  # (the matrix's clock only goes forward)
+    steady(p, "c3", tau_pq, now=-20.0)
+    steady(p, "g1", tau_pu, now=0.0)
     p.handle(mm_table(), "S", 0.05)
     p.handle(sample(0.05), "g1", 0.1)
-    for c in ("c2", "c3"):
-        p.delays.observe_delay("c1", c, tau_pq, 0.1)
-    p.delays.observe_delay("c1", "g1", tau_pu, 0.1)
     p.handle(grant("c1", 0.1), "S", 0.2)
     return p
 
@@ -209,9 +218,9 @@ def test_a_late_answer_measures_the_true_uplink_delay() -> None:
     """A LATE rejection is one delay sample, arrival minus send time; the rejections of
     one chunk's setpoints do not pile up on each other."""
     a = agent("c1")
+    steady(a, "g1", 0.4, now=0.0)
     a.handle(sm_table(0.0, 100.0), "S", 0.05)
     a.handle(sample(0.05), "g1", 0.1)
-    a.delays.observe_delay("c1", "g1", 0.4, 0.1)
     a.handle(grant("c1", 0.1), "S", 0.2)
     out = a.on_timer(0.2)
     (seq,) = sent_to(out, "g1")

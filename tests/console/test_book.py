@@ -129,3 +129,15 @@ def test_basis_without_a_measurement_is_none() -> None:
     b.track("g1", PlantConfig(gravity=False), None)
     assert b.basis("g1", 1.0, sole=True).kind is GhostBasis.NONE
     assert b.basis(None, 1.0, sole=True).kind is GhostBasis.NONE
+
+
+def test_a_refused_own_setpoint_leaves_the_primarys_command_at_its_tick() -> None:
+    """The arm refusing this console's own setpoint says nothing about the shared one
+    another console sent for the same tick: it stays (and may well run)."""
+    b = book()
+    ticks, qs = plan(4, 100, 0.01)
+    b.plan("g1", ticks, qs, 1.0, sent=True)
+    b.share("g1", ticks[:2], qs[:2] + 0.01, 1.5, "c1")
+    b.forget("g1", ticks, 2.0)
+    assert [b.held("g1", k) for k in ticks] == [Held.SHARED] * 2 + [None] * 2
+    np.testing.assert_allclose(goal_at(b, 100), home() + 0.02)

@@ -95,11 +95,11 @@ def test_the_budget_adds_up_to_the_mean_error() -> None:
 
 def test_a_non_sharing_primarys_commands_are_unknown_ticks_for_the_others() -> None:
     """Group 7: while c2 (not sharing) is primary, the others do not know what runs:
-    the budget puts their error on unknown ticks, c2's own on the model."""
+    the budget puts their error on unknown ticks; c2 itself stays at the paper's level."""
     _, _, audit = audited("paper/group7")
     for cid in ("c1", "c3"):
         c = audit.console(cid)
         unknown = c.budget[list(Cause).index(Cause.UNKNOWN)]
         assert unknown.contribution_mdeg > 0.9 * (c.e_abs_mdeg or 0.0)
     c2 = audit.console("c2")
-    assert c2.budget[list(Cause).index(Cause.MODEL)].share == pytest.approx(1.0)
+    assert c2.e_abs_mdeg is not None and c2.e_abs_mdeg <= FLAT_MDEG

@@ -49,8 +49,11 @@ class LiveRun:
 
 def _short_scenario(folder: Path) -> Path:
     text = SCENARIO.read_text()
+    # Probes five times a second, so the margin rule has its few changes of each link
+    # (console.threshold.MIN_CHANGES) early in the shortened 5 s windows.
     edits = [("duration_s = 20.0", "duration_s = 10.0"), ("t_end = 10.0", "t_end = 5.0"),
-             ("t_start = 10.0", "t_start = 5.0"), ("t_end = 20.0", "t_end = 10.0")]  # fmt: skip
+             ("t_start = 10.0", "t_start = 5.0"), ("t_end = 20.0", "t_end = 10.0"),
+             ("[method]", "[method]\nprobe_period_s = 0.2")]  # fmt: skip
     for old, new in edits:
         text = text.replace(old, new)
     path = folder / "live_short.toml"

@@ -16,7 +16,7 @@ from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
 from scenarios.metrics import ConsoleMetrics, RunMetrics, compute_metrics, find_peaks
-from scenarios.metrics_io import metrics_table, read_metrics, write_metrics
+from scenarios.metrics_io import metrics_tables, metrics_text, read_metrics, write_metrics
 from scenarios.trace import RAD_TO_MDEG, ConsoleSample, FrozenTrace, Period, Trace, load_npz
 
 DT_S = 0.05
@@ -457,12 +457,28 @@ def test_csv_round_trip(tmp_path: Path) -> None:
     assert c2["E_abs_mdeg"] == "" and c2["E_ma_1"] == ""
 
 
-def test_metrics_table_has_a_row_per_console() -> None:
-    """The CLI table lists every console and a column per period."""
-    table = metrics_table(_run_metrics())
-    assert table.row_count == 3
-    headers = [str(c.header) for c in table.columns]
-    assert "E_ma2 [c2]" in headers
+def test_metrics_tables_fit_an_80_column_terminal() -> None:
+    """The CLI table has a column per console, a row per metric and period, and renders
+    in 80 columns without cutting a cell."""
+    from rich.console import Console
+
+    (table,) = metrics_tables(_run_metrics())
+    assert [str(c.header) for c in table.columns][1:] == ["c1", "c2", "c3"]
+    labels = [str(c) for c in table.columns[0]._cells]
+    assert "|E| period 2 (c2 primary)" in labels
+    con = Console(width=80, record=True, color_system=None)
+    con.print(table)
+    text = con.export_text()
+    assert "…" not in text and max(len(line) for line in text.splitlines()) <= 80
+
+
+def test_metrics_text_gives_the_json_and_csv_documents() -> None:
+    """--format json prints metrics.json; csv prints metrics.csv; others are refused."""
+    m = _run_metrics()
+    assert json.loads(metrics_text(m, "json"))["consoles"][0]["console"] == "c1"
+    assert metrics_text(m, "csv").splitlines()[0].startswith("scenario,seed,duration_s")
+    with pytest.raises(ConfigError, match="formats: table, json, csv"):
+        metrics_text(m, "yaml")
 
 
 # --- Properties ------------------------------------------------------------------
