@@ -48,7 +48,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from mmteleop.errors import MMTeleopError
+from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.messages import (
     BaseMessage,
     DelayEcho,
@@ -57,6 +57,7 @@ from mmteleop.messages import (
     GroupKind,
     GroupRoles,
     OperationRequest,
+    Permission,
     Release,
     StateSample,
     encode,
@@ -145,8 +146,19 @@ class LiveEngine:
         self.console_ids = sc.console_ids
         policy = str(m.estimator)
         estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
+        self.arbiter = arbiter = str(m.arbiter)
+        if arbiter == "primary" and (
+            len(sc.objects) != 1
+            or any(sum(1 for objs in st.needs.values() if objs) < 2 for st in sc.subtasks)
+        ):
+            raise ConfigError(
+                f"scenario {sc.name!r}: method.arbiter = 'primary' is the MM/SS system mode "
+                "(METHOD §7): one object shared by several consoles in every sub-task"
+            )
         cfg = NodeConfig(
-            lease_s=lease_s or m.lease_s, probe_period_s=m.probe_period_s, arbitrate_mm_ss=True
+            lease_s=lease_s or m.lease_s,
+            probe_period_s=m.probe_period_s,
+            arbitrate_mm_ss=arbiter == "node",  # "primary": the MM/SS system mode (§7)
         )
         self.node = MediationNode(
             sc.console_ids, sc.object_ids, sc.schedule(), cfg, estimator=estimator
@@ -182,6 +194,7 @@ class LiveEngine:
         self.failure: Failure | None = None
         self._pressers: set[str] = set()  # who pressed the latched e-stop
         self._connected_at: dict[str, float] = {}
+        self.issued: dict[str, Permission] = {}  # system mode: the primary's latest, by object
         self.warmup_s = warmup_s
         self.released_at: dict[str, float] = {}
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
@@ -414,6 +427,10 @@ class LiveEngine:
         self.log.append(now, "in", src=console, dst=dst, kind=frames.kind_of(msg), body=text)
         if isinstance(msg, GroupRoles):
             self.roles[msg.group_id] = msg
+        elif isinstance(msg, Permission):  # checked: the system mode's primary issued it
+            old = self.issued.get(msg.object_id)
+            if old is None or (msg.t_s, msg.serial) > (old.t_s, old.serial):
+                self.issued[msg.object_id] = msg
         times = self._transmit(console, dst, msg, text, now)
         self.pump(now)
         return min(times) if times else None
@@ -527,6 +544,10 @@ class LiveEngine:
         hi = self.links.spec(NODE_ID, console).bounds_s[1] if self.emulate else 0.0
         return min(hi, 5.0) + 0.5
 
+    def system_mode(self, grp: Any) -> bool:
+        """Whether group ``grp`` is arbitrated by its primary (MM/SS system mode, §7)."""
+        return self.arbiter == "primary" and grp.group_kind is GroupKind.MM_SS
+
     def ended(self, now: float) -> bool:
         """Whether the session is past its scenario's ``duration_s``."""
         return now >= self.scenario.duration_s
@@ -552,6 +573,12 @@ class LiveEngine:
             return False
         if self.node.zeta()["o"].get(console):
             return True
+        if self.system_mode(grp):  # the primary grants: its latest word, or the arm's
+            perm = self.issued.get(object_id)
+            if (perm is not None and perm.t_s >= table.t_start and console in perm.consoles) or (
+                console in self.remotes[object_id].permitted
+            ):
+                return True
         t_rel = self.released_at.get(console)
         if t_rel is None:
             return False

@@ -11,6 +11,8 @@ unknown destination or object           404     ``unknown_party``
 a kind consoles do not send             403     ``forbidden_kind``
 acting for another console              403     ``other_console``
 relaying answers when not the primary   403     ``not_primary``
+a permission, but not the system mode's
+primary of the object's MM/SS group     403     ``forbidden_kind``/``not_primary``
 an observer commanding (Eq. 20)         403     ``observer``
 commanding without a grant              403     ``no_permission``
 wrong joint count                       422     ``wrong_length``
@@ -48,6 +50,7 @@ from mmteleop.messages import (
     GroupKind,
     GroupRoles,
     OperationRequest,
+    Permission,
     PredictedTrajectory,
     Queued,
     Release,
@@ -120,6 +123,8 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
                 "not_primary",
                 f"{console} is not the primary of group {msg.group_id}; only it announces roles",
             )
+    elif isinstance(msg, Permission):
+        _check_permission(engine, console, dst, msg)
     elif isinstance(msg, RELAYED_ANSWERS):
         if dst != msg.console_id or not engine.is_primary_of(console, msg.console_id, now=now):
             raise IngressError(
@@ -138,6 +143,39 @@ def _same(console: str, claimed: str, field: str) -> None:
     if claimed != console:
         raise IngressError(
             403, "other_console", f"{console} may not send as {claimed} ({field})", field
+        )
+
+
+def _check_permission(engine: LiveEngine, console: str, dst: str, perm: Permission) -> None:
+    """Only in the MM/SS system mode, only the group's primary, for its own object."""
+    table = engine.node.table
+    grp = table.group_of_console(console) if table is not None else None
+    if grp is None or not engine.system_mode(grp):
+        raise IngressError(
+            403,
+            "forbidden_kind",
+            f"{console} may not issue permissions: only the primary of an MM/SS group "
+            "in the system mode (method.arbiter = 'primary') does",
+        )
+    if grp.primary != console:
+        raise IngressError(
+            403, "not_primary", f"{console} is not the primary of group {grp.group_id}"
+        )
+    if perm.object_id not in grp.objects or dst != perm.object_id:
+        raise IngressError(
+            403,
+            "other_object",
+            f"permission for {perm.object_id} sent to {dst}; group {grp.group_id} "
+            f"has {list(grp.objects)}",
+            "object_id",
+        )
+    strangers = sorted(set(perm.consoles) - set(grp.consoles))
+    if strangers:
+        raise IngressError(
+            403,
+            "not_in_group",
+            f"{strangers} are not in group {grp.group_id} ({list(grp.consoles)})",
+            "consoles",
         )
 
 
