@@ -34,6 +34,7 @@ from server.live.engine import LiveEngine
 from server.live.faults import EngineFailed
 from server.live.gate import Gate
 from server.live.guard import IngressError
+from server.live.responses import AUTHENTICATED, COMMANDING, PUBLIC
 from server.live.routes import auth, control, health, overview, session, timesync, ws
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
@@ -181,17 +182,12 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         "simulated arms on the wall clock. Authenticate with 'Authorization: Bearer <token>'; "
         "WebSocket /ws: first frame {'type': 'auth', 'token' | 'ticket': ...}.",
     )
-    for r in (
-        health.router,
-        session.router,
-        auth.router,
-        timesync.router,
-        control.router,
-        control.safety,
-        ws.router,
-        overview.router,
-    ):
-        app.include_router(r)
+    app.include_router(health.router, responses=PUBLIC)
+    for r in (session.router, auth.router, timesync.router, overview.router):
+        app.include_router(r, responses=AUTHENTICATED)
+    for r in (control.router, control.safety):
+        app.include_router(r, responses={**AUTHENTICATED, **COMMANDING})
+    app.include_router(ws.router)
     # Outermost first: CORS headers on every answer, then the Origin allowlist, then
     # the gate (who, how often, how big: before any body is read), then the routes.
     origins = allowed_origins(settings)
