@@ -118,7 +118,11 @@ class AgentState:
         self.node_id = node_id
         self.delays = DelayMatrix(self.consoles, list(self.objects), node_id, estimator=estimator)
         peers = [c for c in self.consoles if c != console_id] + list(self.objects)
-        self.prober = DelayProber(console_id, peers, cfg.probe_period_s)
+        # Probes come five times faster until every link has answered enough for the
+        # margin rule to bound it (console.threshold.MIN_CHANGES).
+        self.prober = DelayProber(
+            console_id, peers, cfg.probe_period_s, warmup_answers=MIN_CHANGES + 1
+        )
         self._seq_starts = sorted(sequence_starts)
         self.table: GroupTable | None = None
         self.group: Group | None = None
@@ -288,7 +292,9 @@ class AgentState:
         if g is not None and g.group_kind is GroupKind.MM_SS and self.config.uses_method:
             if g.primary == self.id:
                 return self._fusion_reach(bound=False) or lead
-            return lead  # an auxiliary: at the primary before its planned send time
+            # An auxiliary: its tick must be at the primary by the primary's planned
+            # send time; a period of slack absorbs a timer that fires a little late.
+            return lead - self.config.command_period_s
         return self.delays.get(self.id, obj) or lead
 
     def _floor(self, obj: str, tau_u: float) -> float | None:

@@ -75,6 +75,11 @@ class DelayProber:
         start_s: time of the first round [s].
         timeout_s: unanswered probes older than this [s] are dropped as lost
             (``None``: kept until answered).
+        warmup_answers: until every peer has answered this many probes, rounds come
+            every ``warmup_period_s`` instead (a console needs a few samples of each
+            link before it can bound its delay).
+        warmup_period_s: time between rounds while warming up [s] (default: a fifth
+            of ``period_s``).
     """
 
     def __init__(
@@ -84,6 +89,9 @@ class DelayProber:
         period_s: float,
         start_s: float = 0.0,
         timeout_s: float | None = None,
+        *,
+        warmup_answers: int = 0,
+        warmup_period_s: float | None = None,
     ) -> None:
         if not peers or len(set(peers)) != len(peers) or party in peers:
             raise ConfigError(
@@ -103,6 +111,22 @@ class DelayProber:
         self.answered = 0
         self.expired = 0
         self.stale_echoes = 0
+        if warmup_answers < 0:
+            raise ConfigError(f"warmup_answers must be >= 0, got {warmup_answers!r}")
+        warm = self.period_s / 5 if warmup_period_s is None else float(warmup_period_s)
+        if not (math.isfinite(warm) and 0 < warm <= self.period_s):
+            raise ConfigError(
+                f"warmup_period_s must be in (0, period_s = {self.period_s!r}], "
+                f"got {warmup_period_s!r}"
+            )
+        self.warmup_period_s = warm
+        self._warm = warmup_answers
+        self._answered_by: dict[str, int] = dict.fromkeys(self.peers, 0)
+
+    @property
+    def warming_up(self) -> bool:
+        """Whether some peer has answered fewer than ``warmup_answers`` probes."""
+        return self._warm > 0 and min(self._answered_by.values()) < self._warm
 
     @property
     def next_due_s(self) -> float:
@@ -135,8 +159,9 @@ class DelayProber:
             self._next_id += 1
             self._outstanding[probe.probe_id] = probe
             probes.append(probe)
-        missed = math.floor((now - self._next_due) / self.period_s)
-        self._next_due += (missed + 1) * self.period_s
+        period = self.warmup_period_s if self.warming_up else self.period_s
+        missed = math.floor((now - self._next_due) / period)
+        self._next_due += (missed + 1) * period
         return probes
 
     def on_echo(
@@ -185,6 +210,7 @@ class DelayProber:
             )
         del self._outstanding[probe_id]
         self.answered += 1
+        self._answered_by[dst] += 1
         return ProbeResult(
             src=self.party,
             dst=dst,

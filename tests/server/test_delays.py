@@ -461,3 +461,16 @@ def test_drift_forgets_changes_older_than_its_window() -> None:
     for t in (t_late, t_late + 1.0):  # then steady
         m.observe_delay("c1", "g1", 1.0, t + 0.5, sent_at=t)
     assert m.drift("c1", "g1", t_late + 1.5) == 0.0
+
+
+def test_prober_warms_up_faster_until_every_peer_answered() -> None:
+    """Rounds come every period / 5 until each peer has answered warmup_answers probes."""
+    pr = DelayProber("c1", ["c2", "g1"], 1.0, warmup_answers=2)
+    assert pr.warming_up and len(pr.poll(0.0)) == 2 and pr.next_due_s == pytest.approx(0.2)
+    for probe in pr.poll(0.2) + pr.poll(0.4):
+        pr.on_echo(probe.dst, probe.probe_id, probe.t_send_s + 0.01, probe.t_send_s + 0.02)
+    assert not pr.warming_up
+    assert len(pr.poll(0.61)) == 2
+    assert pr.next_due_s == pytest.approx(1.6)  # back to the normal period
+    with pytest.raises(ConfigError, match="warmup_period_s"):
+        DelayProber("c1", ["c2"], 1.0, warmup_answers=1, warmup_period_s=2.0)
