@@ -156,7 +156,9 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         if on_ready is not None:
             on_ready(state.tokens.by_name(), state.log.resumed, state.engine.t0)
         if is_realtime(clock):
+            state.log.start_writer(asyncio.get_running_loop())  # commits off the loop
             state.engine.lag.reset()  # lags count from serving on
+            state.delivery.reset()
             state.driver = asyncio.create_task(drive(state), name="mmteleop-engine")
             state.driver.add_done_callback(functools.partial(on_driver_done, state))
         try:

@@ -41,6 +41,7 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
 
     app = create_app(settings, on_ready=ready)
     config = uvicorn.Config(app, host=host, port=port, ws_max_size=settings.ws_max_size,
+                            ws_per_message_deflate=settings.ws_compression,
                             log_level="warning", lifespan="on")  # fmt: skip
     uvicorn.Server(config).run()
 

@@ -38,6 +38,7 @@ What the engine adds around the protocol objects (without changing them):
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import json
 import math
@@ -194,6 +195,7 @@ class LiveEngine:
         self.failure: Failure | None = None
         self._pressers: set[str] = set()  # who pressed the latched e-stop
         self._connected_at: dict[str, float] = {}
+        self.delivering: float | None = None  # t_due of the frame being handed to a sink
         self.issued: dict[str, Permission] = {}  # system mode: the primary's latest, by object
         self.warmup_s = warmup_s
         self.released_at: dict[str, float] = {}
@@ -279,9 +281,10 @@ class LiveEngine:
                     self._push(t_due + self.plant_step_s, _Kind.STEP, None)
                 n += 1
             self.t = max(self.t, now)
+            where = "session log"
+            self.log.flush()
         except Exception as err:  # the scheduler must never die silently
             self.fail(err, where)
-        self.log.flush()
         return n
 
     def fail(self, err: BaseException, where: str) -> Failure:
@@ -306,7 +309,8 @@ class LiveEngine:
             held.append(g)
         self.log.append(t, "event", src=SERVER_ID, kind="failure",
                         body={**f.as_dict(), "held": held, "traceback": tb})  # fmt: skip
-        self.log.flush()
+        with contextlib.suppress(Exception):  # the log itself may be what failed
+            self.log.flush()
         self._broadcast(self._failure_notice())
         return f
 
@@ -375,7 +379,11 @@ class LiveEngine:
             body=None if sample else d.text,
             t_due=t,
         )
-        sink(frames.deliver(d.src, d.text, d.t_sent, t))
+        self.delivering = t  # the socket's writer times the frame against it
+        try:
+            sink(frames.deliver(d.src, d.text, d.t_sent, t))
+        finally:
+            self.delivering = None
 
     def _warming(self, echo: DelayEcho) -> bool:
         t_conn = self._connected_at.get(echo.receiver)

@@ -3,11 +3,14 @@
 Theory of operation
 -------------------
 One SQLite database in WAL mode. Rows are appended to an in-memory batch as they
-happen and :meth:`SessionLog.flush` commits the batch; the live server flushes
-before anything leaves it (a REST answer, an ``ack`` or a delivered frame), so
-whatever a client has seen acknowledged is on disk. With ``synchronous=NORMAL`` a
-committed row survives a crash of the server process (``kill -9``); ``FULL`` also
-survives power loss, at an fsync per commit.
+happen and :meth:`SessionLog.flush` commits the batch. Serving for real, the
+commits run in a writer thread (:meth:`SessionLog.start_writer`), off the event
+loop that stamps and delivers messages: ``flush`` hands the batch over, and what
+acknowledges input (a REST answer, an ``ack``) waits for its rows' commit
+(:meth:`SessionLog.committed`), so whatever a client has seen acknowledged is on
+disk. Delivered frames do not wait: their ``out`` rows follow within a commit.
+With ``synchronous=NORMAL`` a committed row survives a crash of the server process
+(``kill -9``); ``FULL`` also survives power loss, at an fsync per commit.
 
 Table ``events`` (one row per thing that happened):
 
@@ -34,9 +37,13 @@ Table ``session``: key/value facts (scenario, token hashes, runs).
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import json
 import os
+import queue
 import sqlite3
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -119,6 +126,9 @@ class SessionLog:
         self.run = int(self.get("runs") or 0) + 1
         self.set("runs", str(self.run))
         self._batch: list[tuple[Any, ...]] = []
+        self._synchronous = synchronous
+        self._writer: _Writer | None = None
+        self.flushed_seq = 0  # batches handed to the writer thread
         self.rows_written = 0
 
     # -- key/value ----------------------------------------------------------------
@@ -150,42 +160,71 @@ class SessionLog:
 
     @property
     def pending(self) -> int:
-        """Rows queued but not yet committed."""
+        """Rows queued but not yet handed to the database (or to the writer thread)."""
         return len(self._batch)
 
     def flush(self) -> int:
-        """Commit the queued rows; returns how many."""
+        """Commit the queued rows (threaded: hand them to the writer); returns how many.
+
+        Raises:
+            SessionLogError: the writer thread could not commit an earlier batch.
+        """
+        if self._writer is not None:
+            self._writer.check()
         if not self._batch:
             return 0
         batch, self._batch = self._batch, []
-        with self._db:
-            self._db.execute("BEGIN")
-            self._db.executemany(
-                "INSERT INTO events (t, wall, run, dir, src, dst, kind, t_due, body) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                batch,
-            )
+        if self._writer is not None:
+            self.flushed_seq += 1
+            self._writer.put(self.flushed_seq, batch)
+        else:
+            _insert(self._db, batch)
         self.rows_written += len(batch)
         return len(batch)
 
-    def close(self) -> None:
-        """Flush and close."""
+    def start_writer(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Commit in a thread from now on: :meth:`flush` returns at once, and a caller
+        that must not answer before its rows are on disk awaits :meth:`committed`."""
+        if self._writer is None:
+            self.flush()
+            self._writer = _Writer(self.path, self._synchronous, loop)
+            self._writer.start()
+
+    async def committed(self, seq: int | None = None) -> None:
+        """Wait until the batch ``seq`` (default: the last flushed) is committed."""
+        if self._writer is not None:
+            await self._writer.wait(self.flushed_seq if seq is None else seq)
+
+    def sync(self) -> None:
+        """Block until everything flushed so far is committed (reads call it)."""
         self.flush()
+        if self._writer is not None:
+            self._writer.wait_blocking(self.flushed_seq)
+
+    def close(self) -> None:
+        """Flush, stop the writer thread (if any) and close."""
+        self.flush()
+        if self._writer is not None:
+            self._writer.stop()
+            self._writer = None
         self._db.close()
 
     # -- reading ----------------------------------------------------------------------
     def last_time(self) -> float | None:
         """The latest session time in the log [s], or None if empty."""
+        self.sync()
         row = self._db.execute("SELECT MAX(t) FROM events").fetchone()
         return None if row is None or row[0] is None else float(row[0])
 
     def last_wall(self) -> float | None:
         """Unix time [s] of the latest row, or None if empty."""
+        self.sync()
         row = self._db.execute("SELECT MAX(wall) FROM events").fetchone()
         return None if row is None or row[0] is None else float(row[0])
 
     def last_samples(self) -> dict[str, dict[str, Any]]:
         """The latest state sample of every object (decoded JSON)."""
+        self.sync()
         out: dict[str, dict[str, Any]] = {}
         rows = self._db.execute(
             "SELECT src, body FROM events WHERE id IN "
@@ -197,6 +236,7 @@ class SessionLog:
 
     def rows(self, where: str = "", params: tuple[Any, ...] = ()) -> Iterator[LogRow]:
         """Rows in id order; ``where`` is an SQL condition with ``?`` parameters."""
+        self.sync()
         sql = "SELECT " + ", ".join(COLUMNS) + " FROM events"
         if where:
             sql += " WHERE " + where
@@ -205,8 +245,104 @@ class SessionLog:
 
     def count(self, where: str = "", params: tuple[Any, ...] = ()) -> int:
         """Number of rows matching ``where``."""
+        self.sync()
         sql = "SELECT COUNT(*) FROM events" + (" WHERE " + where if where else "")
         return int(self._db.execute(sql, params).fetchone()[0])
+
+
+_INSERT = (
+    "INSERT INTO events (t, wall, run, dir, src, dst, kind, t_due, body) "
+    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)"
+)
+
+
+def _insert(db: sqlite3.Connection, batch: list[tuple[Any, ...]]) -> None:
+    with db:
+        db.execute("BEGIN")
+        db.executemany(_INSERT, batch)
+
+
+class _Writer(threading.Thread):
+    """Commits batches on its own connection, off the event loop; tells waiters."""
+
+    def __init__(self, path: Path, synchronous: str, loop: asyncio.AbstractEventLoop) -> None:
+        super().__init__(name="mmteleop-log-writer", daemon=True)
+        self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+        self._db.execute(f"PRAGMA synchronous={synchronous}")
+        self._loop = loop
+        self._queue: queue.SimpleQueue[tuple[int, list[tuple[Any, ...]]] | None] = (
+            queue.SimpleQueue()
+        )
+        self._cond = threading.Condition()
+        self.done = 0  # the last committed batch
+        self.error: BaseException | None = None
+        self._waiters: list[tuple[int, asyncio.Future[None]]] = []
+
+    def put(self, seq: int, batch: list[tuple[Any, ...]]) -> None:
+        self._queue.put((seq, batch))
+
+    def check(self) -> None:
+        if self.error is not None:
+            raise SessionLogError(f"the session log writer failed: {self.error}")
+
+    def run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                break
+            seq, rows = item
+            while True:  # one transaction for everything waiting (a burst)
+                try:
+                    nxt = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._queue.put(None)
+                    break
+                seq, more = nxt
+                rows = rows + more
+            try:
+                _insert(self._db, rows)
+            except sqlite3.Error as err:
+                self.error = err
+            with self._cond:
+                self.done = seq
+                self._cond.notify_all()
+            with contextlib.suppress(RuntimeError):  # the loop is closed: nobody waits
+                self._loop.call_soon_threadsafe(self._wake)
+        self._db.close()
+
+    def _wake(self) -> None:
+        keep = []
+        for seq, fut in self._waiters:
+            if fut.done():
+                continue
+            if self.error is not None:
+                fut.set_exception(SessionLogError(f"the session log writer failed: {self.error}"))
+            elif seq <= self.done:
+                fut.set_result(None)
+            else:
+                keep.append((seq, fut))
+        self._waiters = keep
+
+    async def wait(self, seq: int) -> None:
+        self.check()
+        if seq <= self.done:
+            return
+        fut = self._loop.create_future()
+        self._waiters.append((seq, fut))
+        self._wake()  # the commit may have happened meanwhile
+        await fut
+
+    def wait_blocking(self, seq: int) -> None:
+        with self._cond:
+            self._cond.wait_for(lambda: self.done >= seq or self.error is not None, 30.0)
+        self.check()
+
+    def stop(self) -> None:
+        self._queue.put(None)
+        self.join(30.0)
+        self.check()
 
 
 def open_readonly(path: str | Path) -> sqlite3.Connection:

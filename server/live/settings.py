@@ -87,6 +87,11 @@ class Settings(BaseSettings):
     ws_max_size: int = Field(
         default=1 << 20, ge=1024, description="Hard WebSocket frame limit [bytes] (closes)."
     )
+    ws_compression: bool = Field(
+        default=False,
+        description="permessage-deflate on the sockets: less bandwidth, about 60 us more "
+        "per frame (off: latency first).",
+    )
     frame_max_bytes: int = Field(
         default=256 * 1024, ge=256, description="Largest message accepted [bytes] (error frame)."
     )

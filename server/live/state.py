@@ -11,6 +11,7 @@ from mmteleop.clock import Clock
 from scenarios.config import Scenario
 from server.live.auth import LimiterTable, Principal, RateLimiter, TokenStore
 from server.live.engine import LiveEngine
+from server.live.faults import LagStats
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 
@@ -44,6 +45,7 @@ class LiveState:
     tokens: TokenStore
     closers: dict[str, Any] = field(default_factory=dict)  # console -> its live Connection
     limits: Limits = field(init=False)
+    delivery: LagStats = field(default_factory=LagStats)  # written to a socket - t_due
     driver: asyncio.Task[None] | None = None
     wake: asyncio.Future[None] | None = None
     wake_at: float = math.inf

@@ -9,7 +9,7 @@ is due there.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 from fastapi import APIRouter, status
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -26,6 +26,7 @@ from server.live.guard import IngressError
 from server.live.state import LiveState
 from server.node import NODE_ID
 
+T = TypeVar("T")
 router = APIRouter(prefix="/consoles/{console_id}", tags=["control"])
 safety = APIRouter(prefix="/safety", tags=["safety"])
 
@@ -48,6 +49,12 @@ def _send(state: LiveState, console: str, dst: str, msg: BaseMessage) -> Accepte
         raise
     due = state.engine.ingress(console, dst, msg, now)
     return Accepted(kind=frames.kind_of(msg), dst=dst, t_sent=now, t_due=due)
+
+
+async def _answer(state: LiveState, answer: T) -> T:
+    """``answer``, once the rows it acknowledges are committed (the writer thread's)."""
+    await state.log.committed()
+    return answer
 
 
 def _group(state: LiveState, console: str) -> Any:
@@ -98,7 +105,7 @@ async def request(
     )
     mm_aux = grp.group_kind is GroupKind.MM_SS and grp.primary not in (None, console_id)
     dst = grp.primary if mm_aux and grp.primary in state.engine.sinks else NODE_ID
-    return _send(state, console_id, dst, req)
+    return await _answer(state, _send(state, console_id, dst, req))
 
 
 @router.post("/release", status_code=status.HTTP_202_ACCEPTED, summary="Give the permission back")
@@ -106,7 +113,7 @@ async def release(console_id: str, state: StateDep, who: OperatorDep) -> Accepte
     who.require_console(console_id)
     grp = _group(state, console_id)
     rel = Release(console_id=console_id, group_id=grp.group_id, t_s=state.now())
-    return _send(state, console_id, NODE_ID, rel)
+    return await _answer(state, _send(state, console_id, NODE_ID, rel))
 
 
 @router.post("/commands", status_code=status.HTTP_202_ACCEPTED, summary="Submit a command sequence")
@@ -118,7 +125,7 @@ async def commands(
     grp = _group(state, console_id)
     aux = grp.group_kind is GroupKind.MM_SS and grp.primary not in (None, console_id)
     dst = grp.primary if aux else seq.object_id
-    return _send(state, console_id, dst, seq)
+    return await _answer(state, _send(state, console_id, dst, seq))
 
 
 class EstopBody(BaseModel):
@@ -133,7 +140,7 @@ class EstopBody(BaseModel):
 async def estop(state: StateDep, who: SafetyDep, body: EstopBody | None = None) -> dict[str, Any]:
     """Every arm holds and refuses commands; every console is told who pressed it."""
     e = state.engine.press_estop(who.name, state.now(), body.reason if body else "")
-    return {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name}
+    return await _answer(state, {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name})
 
 
 @safety.post(
@@ -154,4 +161,4 @@ async def reset(state: StateDep, who: SafetyDep) -> dict[str, Any]:
         raise IngressError(403, err.code, str(err)) from None
     except MMTeleopError as err:
         raise IngressError(409, "not_estopped", str(err)) from None
-    return {"latched": False, "by": who.name, "t": state.now()}
+    return await _answer(state, {"latched": False, "by": who.name, "t": state.now()})

@@ -41,6 +41,7 @@ async def health(state: StateDep) -> Any:
         "scenario": state.scenario.name,
         "estop": eng.estop is not None,
         "lag": eng.lag.summary(),
+        "delivery": state.delivery.summary(),
         "connected": sorted(eng.sinks),
         "failure": None if failure is None else failure.as_dict(),
     }

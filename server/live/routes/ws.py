@@ -55,7 +55,9 @@ class Connection:
         self.state = state
         self.ws = ws
         self.who = who
-        self.outbox: asyncio.Queue[str | None] = asyncio.Queue()
+        # (frame, the t_due it delivers or None, the log batch it must wait for or 0):
+        # the writer times each delivery and sends an ack only after its commit.
+        self.outbox: asyncio.Queue[tuple[str, float | None, int] | None] = asyncio.Queue()
         self.limiter: RateLimiter = state.limits.ws[who.name]  # shared by the token's sockets
         self.bytes: RateLimiter = state.limits.bytes[who.name]
         self.closed = False
@@ -69,19 +71,25 @@ class Connection:
             self.closed = True
             self.outbox.put_nowait(None)
             return
-        self.outbox.put_nowait(text)
+        self.outbox.put_nowait((text, self.state.engine.delivering, 0))
 
     def send(self, frame: dict[str, Any]) -> None:
         self.sink(json.dumps(frame))
 
     async def writer(self) -> None:
+        stats = self.state.delivery
         while True:
-            text = await self.outbox.get()
-            if text is None:
+            item = await self.outbox.get()
+            if item is None:
                 with contextlib.suppress(Exception):
                     await self.ws.close(self.close_code)
                 return
+            text, t_due, commit = item
+            if commit:  # an ack: only once the message's rows are on disk
+                await self.state.log.committed(commit)
             await self.ws.send_text(text)
+            if t_due is not None:  # written to the socket: how long after its due time
+                stats.add(t_due, self.state.now() - t_due, self.state.settings.lag_warn_s)
 
     def close(self, code: int) -> None:
         """Close from the server side (the writer sends the close frame)."""
@@ -183,7 +191,9 @@ class Connection:
             return
         due = self.state.engine.ingress(self.who.name, frame.dst, msg, now)
         if frame.id is not None:
-            self.send({"type": "ack", "id": frame.id, "t": now, "t_due": due})
+            text = json.dumps({"type": "ack", "id": frame.id, "t": now, "t_due": due})
+            # Sent by the writer once the log has committed the message (its batch).
+            self.outbox.put_nowait((text, None, self.state.log.flushed_seq))
 
 
 async def _authenticate(state: LiveState, ws: WebSocket) -> Principal | None:

@@ -13,7 +13,6 @@ import json
 import os
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import pytest
@@ -56,11 +55,11 @@ def test_a_flood_of_reads_never_kills_the_scheduler(srv: ServerProcess) -> None:
     h = {"Authorization": f"Bearer {srv.tokens['o1']}"}
     paths = ["/session/delays", "/session/groups", "/session/parties", "/session/queues"] * 50
 
-    def get(p: str) -> int:
-        return httpx.get(srv.url + p, headers=h, timeout=10).status_code
-
-    with concurrent.futures.ThreadPoolExecutor(4) as pool:
-        codes = list(pool.map(get, paths))
+    with (
+        httpx.Client(base_url=srv.url, headers=h, timeout=10) as http,
+        concurrent.futures.ThreadPoolExecutor(4) as pool,
+    ):
+        codes = list(pool.map(lambda p: http.get(p).status_code, paths))
     assert set(codes) <= {200, 429} and codes.count(200) >= 40, codes
     assert 429 in codes  # the per-token limit bites
     _alive(srv)
@@ -108,7 +107,6 @@ def test_big_bodies_are_refused_before_they_are_read(srv: ServerProcess) -> None
 def test_refused_frames_cannot_fill_the_disk(srv: ServerProcess) -> None:
     """An observer sends 200 malformed 300 KB frames: refused, rate-limited, the log
     grows by at most the per-token budget (item 4)."""
-    size0 = srv.log.stat().st_size + _wal(srv.log)
     junk = "{" + "x" * 300_000
     with connect(srv.url.replace("http", "ws") + "/ws", max_size=1 << 22) as ws:
         ws.send(json.dumps({"type": "auth", "token": srv.tokens["o1"]}))
@@ -123,13 +121,13 @@ def test_refused_frames_cannot_fill_the_disk(srv: ServerProcess) -> None:
                 codes.add(f["code"])
     assert "rate_limited" in codes  # oversized frames count against the limits too
     time.sleep(0.5)
-    grown = srv.log.stat().st_size + _wal(srv.log) - size0
-    assert grown < 3 << 20, grown  # the 1 MiB budget of excerpts plus rows, not 60 MB
-
-
-def _wal(log: Path) -> int:
-    wal = log.with_name(log.name + "-wal")
-    return wal.stat().st_size if wal.exists() else 0
+    db = open_readonly(srv.log)
+    n, stored = db.execute(
+        "SELECT COUNT(*), SUM(LENGTH(body)) FROM events WHERE dir = 'reject' AND src = 'o1'"
+    ).fetchone()
+    db.close()
+    # 200 x 300 KB = 60 MB sent; stored: the 1 MiB budget of excerpts plus short rows.
+    assert n >= 1 and stored < (1 << 20) + n * 400, (n, stored)
 
 
 def test_bad_token_floods_are_limited(srv: ServerProcess) -> None:
