@@ -187,6 +187,9 @@ def simulate(
         ),
     ] = Path("out/simulate"),
     fmt: FormatOption = OutputFormat.table,
+    mcap: Annotated[
+        Path | None, typer.Option(help="Also write the run as a Foxglove recording (.mcap).")
+    ] = None,
 ) -> None:
     """Run a scenario in virtual time; print and write its metrics (DESIGN's metrics.json)."""
     from rich.progress import Progress
@@ -204,7 +207,7 @@ def simulate(
     total = duration if duration is not None else sc.duration_s
     with Progress(console=err, transient=True) as bar:
         task = bar.add_task(f"{sc.name} (virtual s)", total=total)
-        result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir,
+        result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir, mcap=mcap,
                                 progress=lambda t: bar.update(task, completed=t))  # fmt: skip
     if fmt is not OutputFormat.table:
         print(metrics_text(result.metrics, fmt.value))

@@ -91,6 +91,7 @@ class VirtualRun:
         event_log: bool = False,
         record_period_s: float = 0.25,
         audit: bool = False,
+        record_messages: bool = False,
     ) -> None:
         self.scenario = sc = scenario if duration_s is None else scenario.with_duration(duration_s)
         self.seed = sc.seed if seed is None else seed
@@ -171,6 +172,10 @@ class VirtualRun:
         )
         self.stats = RunStats()
         self.log: list[tuple[float, str, str, str]] | None = [] if event_log else None
+        # Every message sent, when asked for (a recording of the run): (t, src, dst, msg).
+        self.sent: list[tuple[float, str, str, BaseMessage]] | None = (
+            [] if record_messages else None
+        )
         # Recording grid: a multiple of the downlink period (truth is kept per sample).
         self._sample_dt = m.sample_period_s * max(1, round(record_period_s / m.sample_period_s))
         self._next_delay_sample = 0.0
@@ -193,6 +198,8 @@ class VirtualRun:
             stats.messages += 1
             kind = getattr(msg, "kind", type(msg).__name__)
             stats.by_kind[kind] = stats.by_kind.get(kind, 0) + 1
+            if self.sent is not None:
+                self.sent.append((now, src, dst, msg))
             if not times:
                 stats.lost += 1
             for t in times:

@@ -10,7 +10,8 @@ Writes into ``out``:
 * ``errors.csv`` -- per-console error traces for plotting;
 * ``trace.npz`` -- the whole recorded run (reload with ``scenarios.trace.load_npz``);
 * ``audit.json`` -- the consistency oracle's tick counts and each console's error
-  budget (:mod:`scenarios.budget`; ``mmteleop explain`` prints it).
+  budget (:mod:`scenarios.budget`; ``mmteleop explain`` prints it);
+* with ``mcap``, a Foxglove recording of the run (:mod:`scenarios.run_recording`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from scenarios.budget import RunAudit, audit_run
 from scenarios.config import Scenario
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.metrics_io import write_metrics
+from scenarios.run_recording import write_run_mcap
 from scenarios.runner import RunStats, VirtualRun
 from scenarios.trace import RAD_TO_MDEG, FrozenTrace
 
@@ -65,13 +67,16 @@ def simulate(
     out: Path | None = None,
     progress: Callable[[float], None] | None = None,
     audit: bool = True,
+    mcap: Path | None = None,
 ) -> SimulationResult:
     """Run ``scenario`` in virtual time; score it; write files when ``out`` is given.
 
     With ``audit`` (the default) the run keeps what the consistency oracle needs and
     the result carries its audit (tick fates, error budget).
     """
-    run = VirtualRun(scenario, duration_s=duration_s, seed=seed, audit=audit)
+    run = VirtualRun(
+        scenario, duration_s=duration_s, seed=seed, audit=audit, record_messages=mcap is not None
+    )
     trace = run.run(progress=progress).freeze()
     metrics = compute_metrics(trace)
     arrival = arrival_metrics(run)
@@ -94,4 +99,6 @@ def simulate(
         ]
         if checked is not None:
             files.append(write_audit(checked, out))
+    if mcap is not None:
+        files.append(write_run_mcap(run, trace, mcap).path)
     return SimulationResult(metrics, trace, arrival, run.stats, tuple(files), checked)
