@@ -82,7 +82,7 @@ def write_run_mcap(run: VirtualRun, trace: FrozenTrace, path: str | Path) -> Rec
                 q = np.asarray(trace.q_true_rad[g][i])[: arm.nq]
                 if not np.isfinite(q).all():
                     continue
-                rec.joint_states(t, f"/{g}/joint_states", arm.joint_names, q)
+                rec.joint_states(t, f"/{g}/joint_states", arm.joint_names, q.tolist())
                 rec.arm(t, f"{g}/arm", _links(arm, q, base_y[g]), MEASURED_RGBA)
             for c in trace.consoles:
                 ct = trace.console(c)
@@ -94,7 +94,7 @@ def write_run_mcap(run: VirtualRun, trace: FrozenTrace, path: str | Path) -> Rec
                 q_hat = np.asarray(ct.q_hat_rad[i])[: arm.nq]
                 if not np.isfinite(q_hat).all():
                     continue
-                rec.joint_states(t, f"/{c}/ghost/joint_states", arm.joint_names, q_hat)
+                rec.joint_states(t, f"/{c}/ghost/joint_states", arm.joint_names, q_hat.tolist())
                 rec.arm(t, f"{c}/ghost", _links(arm, q_hat, base_y[g]), GHOST_RGBA)
                 err = {"object": g, "e_signed_mdeg": float(ct.err_rad[i] * RAD_TO_MDEG),
                        "e_abs_mdeg": float(ct.err_abs_rad[i] * RAD_TO_MDEG)}  # fmt: skip
@@ -107,9 +107,12 @@ def write_run_mcap(run: VirtualRun, trace: FrozenTrace, path: str | Path) -> Rec
         for c in trace.consoles:
             ct = trace.console(c)
             for j, t in enumerate(np.asarray(ct.delay_t_s).tolist()):
-                d = {"tau_u_s": float(ct.tau_u_s[j]), "tau_d_s": float(ct.tau_d_s[j])}
                 tc = float(ct.tau_c_mean_s[j])
-                d["tau_c_mean_s"] = tc if math.isfinite(tc) else None
+                d: dict[str, float | None] = {
+                    "tau_u_s": float(ct.tau_u_s[j]),
+                    "tau_d_s": float(ct.tau_d_s[j]),
+                    "tau_c_mean_s": tc if math.isfinite(tc) else None,
+                }
                 rec.event(t, f"/{c}/delays", d)
         _messages(rec, run)
         _executions(rec, run)
