@@ -285,6 +285,7 @@ class ScriptedClient:
         return self._stop.is_set()
 
     async def _session(self, end: float) -> None:
+        await self.warm_up()  # once, before the first connection (subclasses' run() too)
         try:
             ws_cm = connect(ws_url(self.url), max_size=1 << 22, open_timeout=10.0)
             ws = await ws_cm.__aenter__()
