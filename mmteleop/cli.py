@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -15,6 +15,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
 )
+if TYPE_CHECKING:
+    from rich.progress import Progress
+
 out = Console()
 err = Console(stderr=True)
 
@@ -131,6 +134,28 @@ def console(
 _REPORT_DIR = Path("report")
 
 
+def _run_progress() -> Progress:
+    """A progress bar of runs: done of total, elapsed, and the time left."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("left"),
+        TimeRemainingColumn(),
+        console=err,
+    )
+
+
 @app.command()
 def report(
     out_dir: Annotated[
@@ -148,6 +173,7 @@ def report(
     executor: str = typer.Option("local", help="Where runs execute: local, serial or ray."),
     ray_address: str | None = typer.Option(None, help="Ray cluster address (default: local Ray)."),
     quick: bool = typer.Option(False, "--quick", help="Short runs, small sweeps (~2 min)."),
+    fmt: FormatOption = OutputFormat.table,
 ) -> None:
     """Reproduce the paper's Tables 1-2 side by side with it, plus figures and sweeps."""
     from mmteleop.errors import MMTeleopError
@@ -160,14 +186,55 @@ def report(
         )
         ex = make_executor(executor, workers, ray_address=ray_address)
         out.print(f"running the report ({config.mode}) on the {ex.name} executor ...")
-        result = run_report(config, out_dir, ex)
+        with _run_progress() as bar:
+            task = bar.add_task("runs", total=None)
+
+            def tick(done: int, total: int, label: str) -> None:
+                bar.update(task, completed=done, total=total, description=f"runs ({label})")
+
+            result = run_report(config, out_dir, ex, progress=tick)
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")
         raise typer.Exit(2) from None
+    rows = result.summary_rows()
+    if fmt is not OutputFormat.table:
+        print(_rows_text(rows, fmt))
+        return
+    out.print(_summary_table(rows))
     out.print(
         f"wrote {result.report_path} ({len(result.files)} files, {len(result.outcomes)} runs) "
         f"in {result.wall_s:.1f} s"
     )
+
+
+def _rows_text(rows: list[dict[str, object]], fmt: OutputFormat) -> str:
+    import csv
+    import io
+    import json
+
+    if fmt is OutputFormat.json:
+        return json.dumps(rows, indent=2, allow_nan=False)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]) if rows else [])
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue().rstrip("\n")
+
+
+def _summary_table(rows: list[dict[str, object]]) -> Table:
+    from rich import box
+
+    def f(v: object, d: int = 2) -> str:
+        return "-" if v is None else f"{v:.{d}f}" if isinstance(v, float) else str(v)
+
+    t = Table(title="the paper's groups: our errors [mdeg]", box=box.SIMPLE_HEAD)
+    for name in ("group", "console", "R", "|E|", "worst period", "E_p", "late", "paper E"):
+        t.add_column(name, justify="left" if name in ("group", "console") else "right")
+    for r in rows:
+        who = str(r["console"]) + ("" if r["shares"] else " (no sharing)")
+        t.add_row(str(r["group"]), who, f(r["R"], 3), f(r["E_abs_mdeg"]), f(r["E_ma_max_mdeg"]),
+                  f(r["E_p_mdeg"], 1), f(r["late"]), f(r["E_paper_mdeg"]))  # fmt: skip
+    return t
 
 
 @app.command()

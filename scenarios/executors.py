@@ -1,9 +1,10 @@
 """Pluggable executors: run a batch of independent jobs serially, on a local process
 pool, or on Ray.
 
-An :class:`Executor` has one method, ``map(fn, items) -> list``: results come back
-in the order of ``items`` whatever order the workers finish in, so a report built
-from them does not depend on the executor. ``fn`` must be a module-level function
+An :class:`Executor` has one method, ``map(fn, items, on_done=None) -> list``:
+results come back in the order of ``items`` whatever order the workers finish in, so
+a report built from them does not depend on the executor; ``on_done(i)`` is called
+as item ``i`` finishes (for a progress bar). ``fn`` must be a module-level function
 and the items and results picklable (the pool uses the ``spawn`` start method:
 no state is inherited from the parent, so a worker computes exactly what a serial
 run computes).
@@ -20,7 +21,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Protocol, TypeVar
 
 from mmteleop.errors import ConfigError
@@ -42,12 +43,16 @@ EXECUTORS = ("local", "serial", "ray")
 """Executor names accepted by :func:`make_executor`."""
 
 
+OnDone = Callable[[int], None] | None
+"""Called with an item's index as it finishes."""
+
+
 class Executor(Protocol):
     """Runs ``fn`` on every item; results in item order."""
 
     name: str
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]: ...
+    def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: OnDone = None) -> list[R]: ...
 
 
 class SerialExecutor:
@@ -55,9 +60,14 @@ class SerialExecutor:
 
     name = "serial"
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: OnDone = None) -> list[R]:
         """``[fn(x) for x in items]``."""
-        return [fn(x) for x in items]
+        out = []
+        for i, x in enumerate(items):
+            out.append(fn(x))
+            if on_done is not None:
+                on_done(i)
+        return out
 
 
 class LocalPoolExecutor:
@@ -77,16 +87,23 @@ class LocalPoolExecutor:
             raise ConfigError(f"workers must be >= 1, got {workers!r}")
         self.workers = workers if workers is not None else (os.cpu_count() or 1)
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: OnDone = None) -> list[R]:
         """Run ``fn`` over ``items`` on at most ``workers`` processes."""
         if not items:
             return []
         n = min(self.workers, len(items))
         if n == 1:
-            return SerialExecutor().map(fn, items)
+            return SerialExecutor().map(fn, items, on_done)
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-            return list(pool.map(fn, items, chunksize=1))
+            futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+            results: dict[int, R] = {}
+            for fut in as_completed(futures):
+                i = futures[fut]
+                results[i] = fut.result()
+                if on_done is not None:
+                    on_done(i)
+            return [results[i] for i in range(len(items))]
 
 
 def ray_available() -> bool:
@@ -121,7 +138,7 @@ class RayExecutor:
         self.address = address
         self.num_cpus = num_cpus
 
-    def map(self, fn: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    def map(self, fn: Callable[[T], R], items: Sequence[T], on_done: OnDone = None) -> list[R]:
         """Submit every item as a task and gather the results in item order."""
         import ray
 
@@ -138,7 +155,17 @@ class RayExecutor:
             started = True
         try:
             task = ray.remote(fn)
-            return list(ray.get([task.remote(x) for x in items]))
+            refs = [task.remote(x) for x in items]
+            index = {r: i for i, r in enumerate(refs)}
+            results: dict[int, R] = {}
+            pending = list(refs)
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for r in done:
+                    results[index[r]] = ray.get(r)
+                    if on_done is not None:
+                        on_done(index[r])
+            return [results[i] for i in range(len(items))]
         finally:
             if started:
                 ray.shutdown()

@@ -13,6 +13,10 @@ Criteria (the paper states its findings in words; these make them testable):
    (``n_peaks_unsettled == 0``); growing if the rank correlation of ``t_p`` with
    ``R`` is positive, across group 5's consoles (measured ``R``) and across the
    ratio sweep (set ``R``, running-max estimator, mean ``t_p`` over consoles).
+   When nothing builds up at all (no excursion above the peak threshold at any
+   ``R > 1``), there is nothing to settle or to grow: the finding's claim that
+   operation stays continuous holds, in a stronger form than the paper's, and the
+   evidence says so first.
 3. *A non-sharing primary disturbs the others* (groups 6, 7): in the period where
    the non-sharing console is primary, and the period after it, some other
    console's mean ``|e|`` is at least :data:`DISTURB_FACTOR` times its value in the
@@ -186,6 +190,18 @@ def check_buildups(
             checks.append(rho2 > 0)
     if group5 is None and not sweep:
         return Finding(claim, NO_DATA, "Neither group 5 nor the ratio sweep was run.")
+    n_peaks = sum(cm.n_peaks for cm in group5.consoles) if group5 is not None else 0
+    n_peaks += sum(int(str(r.get("n_peaks") or 0)) for r in high)
+    if n_peaks == 0 and unsettled == 0:
+        ran = (("group 5", group5 is not None), ("the R > 1 sweep points", bool(high)))
+        where = " and ".join(w for w, did in ran if did)
+        return Finding(
+            claim,
+            HOLDS,
+            f"No error build-up at all in {where}: no excursion above the peak threshold, so "
+            "operation stays continuous and there is no t_p to grow with R (every auxiliary "
+            "holds each fused tick before it runs, whatever R; docs/method.md). " + " ".join(parts),
+        )
     bounded = unsettled == 0
     parts.insert(
         0,

@@ -29,7 +29,7 @@ from __future__ import annotations
 import csv
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -88,6 +88,8 @@ TYPE2_GROUPS = (6, 7)
 seed, delays and operators): the reference of findings 3 and 4."""
 
 Row = dict[str, Any]
+Progress = Callable[[int, int, str], None]
+"""Told (runs done, runs in all, label of the one that finished) after every run."""
 
 
 @dataclass(frozen=True)
@@ -161,6 +163,29 @@ class ReportResult:
     outcomes: Mapping[str, RunOutcome]
     wall_s: float
     files: tuple[Path, ...] = field(default=())
+    tables: Mapping[str, Sequence[Row]] = field(default_factory=dict)
+
+    def summary_rows(self) -> list[Row]:
+        """Per console of the paper runs: its mean and worst period error, peak and late
+        commands beside the paper's mean (the CLI's summary)."""
+        rows = []
+        for name in ("table1.csv", "table2.csv"):
+            for r in self.tables.get(name, ()):
+                ema = [r.get(f"E_ma{i}_abs_mdeg") for i in (1, 2, 3)]
+                rows.append(
+                    {
+                        "group": r["group"],
+                        "console": r["console"],
+                        "shares": r["uses_method"],
+                        "R": r["R"],
+                        "E_abs_mdeg": r["E_abs_mdeg"],
+                        "E_ma_max_mdeg": _max(ema),
+                        "E_p_mdeg": r["E_p_mdeg"],
+                        "late": r["late"],
+                        "E_paper_mdeg": r["E_paper"],
+                    }
+                )
+        return rows
 
 
 def _paper_label(group: int) -> str:
@@ -220,10 +245,19 @@ def _cost(job: RunJob) -> float:
     return len(sc.consoles) * sc.duration_s
 
 
-def _run_all(jobs: Sequence[RunJob], executor: Executor) -> dict[str, RunOutcome]:
+def _run_all(
+    jobs: Sequence[RunJob], executor: Executor, progress: Progress | None = None
+) -> dict[str, RunOutcome]:
     # Longest first, so the pool is not left waiting on one big run at the end.
     order = sorted(jobs, key=_cost, reverse=True)
-    return {o.label: o for o in executor.map(run_job, order)}
+    done = [0]
+
+    def on_done(i: int) -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], len(order), order[i].label)
+
+    return {o.label: o for o in executor.map(run_job, order, on_done)}
 
 
 def _cell(v: Any) -> str:
@@ -421,9 +455,13 @@ def sweep_rows(
 
 
 def run_report(
-    config: ReportConfig, out_dir: str | Path, executor: Executor | None = None
+    config: ReportConfig,
+    out_dir: str | Path,
+    executor: Executor | None = None,
+    progress: Progress | None = None,
 ) -> ReportResult:
-    """Run everything in ``config`` on ``executor`` (default: serial) and write the report."""
+    """Run everything in ``config`` on ``executor`` (default: serial) and write the report;
+    ``progress`` hears of every finished run."""
     from scenarios.report_md import write_report  # figures import matplotlib: only when used
 
     t0 = time.perf_counter()
@@ -431,7 +469,7 @@ def run_report(
     out.mkdir(parents=True, exist_ok=True)
     ex = executor if executor is not None else SerialExecutor()
     jobs, points = build_jobs(config)
-    outcomes = _run_all(jobs, ex)
+    outcomes = _run_all(jobs, ex, progress)
     files: list[Path] = []
     for label, o in outcomes.items():
         folder = out / "runs" / label.replace("/", "_")
@@ -453,4 +491,4 @@ def run_report(
         out, config, outcomes, tables, executor=ex.name, wall_s=run_wall
     )
     files += [*figs, report_path]
-    return ReportResult(out, report_path, outcomes, time.perf_counter() - t0, tuple(files))
+    return ReportResult(out, report_path, outcomes, time.perf_counter() - t0, tuple(files), tables)

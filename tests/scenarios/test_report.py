@@ -45,6 +45,7 @@ def report_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
          "--sweep-duration", str(SWEEP_S), "--workers", "2"],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
+    (out / "cli_output.txt").write_text(result.output)
     return out
 
 
@@ -278,3 +279,47 @@ def test_disturbance_is_judged_against_the_all_sharing_run(
     assert check_sharing_spares({6: same}, {6: "c3"}, {6: ref}).verdict == "holds"
     assert check_nonsharing_disturbs({6: worse}, {6: "c3"}, {6: ref}).verdict == "holds"
     assert check_sharing_spares({6: worse}, {6: "c3"}, {6: ref}).verdict == "does not hold"
+
+
+def test_report_prints_a_summary_that_fits_80_columns(report_dir: Path) -> None:
+    """The CLI ends with one row per console of the paper runs, in 80 columns."""
+    text = (report_dir / "cli_output.txt").read_text()
+    assert "the paper's groups: our errors" in text
+    lines = text.splitlines()
+    rows = [ln for ln in lines if re.match(r"\s+[1-7]\s+c[123]", ln)]
+    assert len(rows) == 21
+    assert max(len(ln) for ln in lines) <= 80
+
+
+def test_summary_rows_as_json_and_csv() -> None:
+    """--format json|csv prints the same summary rows for scripts."""
+    import json
+
+    from mmteleop.cli import OutputFormat, _rows_text
+
+    rows = [{"group": 1, "console": "c1", "E_abs_mdeg": 0.5}]
+    assert json.loads(_rows_text(rows, OutputFormat.json)) == rows
+    assert _rows_text(rows, OutputFormat.csv).splitlines() == [
+        "group,console,E_abs_mdeg",
+        "1,c1,0.5",
+    ]
+
+
+def test_no_build_up_at_all_counts_as_bounded(serial_outcomes: list[RunOutcome]) -> None:
+    """Finding 2 with no excursion anywhere at R > 1: it holds, and says nothing built up;
+    with an unsettled peak it does not."""
+    from scenarios.findings import check_buildups
+
+    base = serial_outcomes[0].metrics
+    calm = dataclasses.replace(
+        base,
+        consoles=tuple(
+            dataclasses.replace(c, n_peaks=0, n_peaks_unsettled=0, t_p_s=None)
+            for c in base.consoles
+        ),
+    )
+    quiet = [{"estimator": "running_max", "R_set": 1.5, "n_peaks": 0, "n_peaks_unsettled": 0}]
+    f = check_buildups(calm, quiet)
+    assert f.verdict == "holds" and f.evidence.startswith("No error build-up at all")
+    loud = [{"estimator": "running_max", "R_set": 1.5, "n_peaks": 2, "n_peaks_unsettled": 1}]
+    assert check_buildups(calm, loud).verdict != "holds"
