@@ -27,8 +27,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from console.client import ScriptedClient  # noqa: E402
 from console.viser_app import ConsoleApp  # noqa: E402
-from server.live.client import ScriptedClient  # noqa: E402
 from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 from tests.server.live.serverproc import ServerProcess  # noqa: E402
 

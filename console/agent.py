@@ -37,16 +37,14 @@ import numpy as np
 from console.agent_planning import Planner
 from console.agent_primary import Primary
 from console.agent_state import (
-    NODE_ID,
     REQUEST_POLL_S,
     REQUEST_RETRY_S,
     ROLES_PERIOD_S,
-    SM_K_P,
-    ConsoleConfig,
     Outgoing,
 )
-from console.planning import rejected_ticks, track_many
+from console.planning import rejected_ticks
 from console.roles import Role
+from mmteleop.arbiter import ArbiterEvent, GroupArbiter
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import (
     BaseMessage,
@@ -69,9 +67,8 @@ from mmteleop.messages import (
     ReleaseReason,
     StateSample,
 )
-from server.arbiter import ArbiterEvent, GroupArbiter
 
-__all__ = ["NODE_ID", "SM_K_P", "ConsoleAgent", "ConsoleConfig", "Outgoing", "track_many"]
+__all__ = ["ConsoleAgent"]
 
 
 class ConsoleAgent(Planner, Primary):

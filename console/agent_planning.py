@@ -16,9 +16,10 @@ import math
 
 import numpy as np
 
-from console.agent_state import REST_LOOKAHEAD_S, REST_TOL_RAD, AgentState, Outgoing
+from console.agent_state import REST_LOOKAHEAD_S, REST_TOL_RAD, AgentState
 from console.planning import PlanState, _command, track_many
 from mmteleop.messages import CommandSequence, GroupKind, PredictedTrajectory, Release
+from mmteleop.parties import Outgoing
 
 
 class Planner(AgentState):

@@ -14,7 +14,7 @@
   bounds as any plan, goes to the object and, as shared intent, to the other group
   consoles. Auxiliary setpoints for a tick already sent are late.
 * System mode (§7, ``arbiter = "primary"``): the primary arbitrates its group itself
-  (a local :class:`~server.arbiter.GroupArbiter`) and tells the object who may command.
+  (a local :class:`~mmteleop.arbiter.GroupArbiter`) and tells the object who may command.
 """
 
 from __future__ import annotations
@@ -23,10 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from console.agent_state import AgentState, Outgoing
+from console.agent_state import AgentState
 from console.fusion import fuse
 from console.planning import _command, track_many
 from console.roles import assign_roles, assign_roles_system
+from mmteleop.arbiter import ArbiterEvent, DecisionKind
+from mmteleop.checks import FloatArray
 from mmteleop.errors import MMTeleopError, ProtocolError
 from mmteleop.messages import (
     BaseMessage,
@@ -41,8 +43,7 @@ from mmteleop.messages import (
     Queued,
     Released,
 )
-from robot_model.model import FloatArray
-from server.arbiter import ArbiterEvent, DecisionKind
+from mmteleop.parties import Outgoing
 
 
 class Primary(AgentState):

@@ -20,7 +20,11 @@ from console.book import Basis, CommandBook
 from console.planning import PlanState
 from console.roles import Role
 from console.threshold import MIN_CHANGES, ThresholdRule, delay_bound, threshold_floor
+from mmteleop.arbiter import GroupArbiter
+from mmteleop.checks import FloatArray
+from mmteleop.delays import DelayMatrix
 from mmteleop.errors import ConfigError
+from mmteleop.estimators import DelayEstimator, RunningMax
 from mmteleop.messages import (
     BaseMessage,
     Deny,
@@ -33,13 +37,9 @@ from mmteleop.messages import (
     Released,
     StateSample,
 )
-from robot_model.model import FloatArray
+from mmteleop.parties import NODE_ID, Outgoing
+from mmteleop.probes import DelayProber
 from robot_model.plant import PlantConfig
-from server.arbiter import GroupArbiter
-from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
-
-Outgoing = tuple[str, BaseMessage]
-NODE_ID = "S"
 
 
 @dataclass(frozen=True)

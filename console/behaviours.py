@@ -26,8 +26,9 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
-from robot_model.model import ArmModel, FloatArray
+from robot_model.model import ArmModel
 
 BEHAVIOURS = ("waypoints", "sinusoid", "random", "idle")
 _MARGIN = 0.05  # [rad] distance kept from the joint limits

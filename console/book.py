@@ -33,8 +33,8 @@ from typing import NamedTuple
 import numpy as np
 
 from console.planning import measurement_of
+from mmteleop.checks import FloatArray
 from mmteleop.messages import StateSample
-from robot_model.model import FloatArray
 from robot_model.plant import PlantConfig
 from robot_model.predictor import FastPredictor
 

@@ -1,9 +1,9 @@
 """The network side of an operator console: the scripted client with a human agent.
 
-:class:`OperatorClient` *is* :class:`server.live.client.ScriptedClient` (same
+:class:`OperatorClient` *is* :class:`console.client.ScriptedClient` (same
 WebSocket session, authentication, NTP-style time sync, reconnects, acks); only
 the agent differs: a :class:`~console.operator.HumanAgent` configured exactly as
-the scripted one (it is built by :func:`server.live.client.build_agent` and takes
+the scripted one (it is built by :func:`console.client.build_agent` and takes
 its settings). GUI actions arrive from viser's worker threads and run on the
 client's event loop through :meth:`OperatorClient.act`, so the agent is only ever
 touched by one thread.
@@ -24,13 +24,12 @@ from typing import Any
 import httpx
 from websockets.exceptions import ConnectionClosed
 
-from console.agent import Outgoing
+from console.client import ClientError, ScriptedClient, build_agent
 from console.operator import HumanAgent, HumanBehaviour
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import decode
+from mmteleop.parties import NODE_ID, Outgoing
 from robot_model.model import load_arm
-from server.live.client import ClientError, ScriptedClient, build_agent
-from server.node import NODE_ID
 
 Action = Callable[[HumanAgent, float], list[Outgoing] | None]
 

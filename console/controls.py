@@ -27,7 +27,8 @@ import viser
 import viser.uplot
 
 from console.ik import solve_ik
-from robot_model.model import ArmModel, FloatArray
+from mmteleop.checks import FloatArray
+from robot_model.model import ArmModel
 
 ACTIONS = ("request", "release", "plan", "send", "reset_target", "estop", "reset_estop")
 ROLE_COLOURS = {

@@ -40,6 +40,7 @@ from types import MappingProxyType
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray, IntArray
 from mmteleop.errors import ConfigError, ProtocolError
 
 __all__ = [
@@ -57,8 +58,6 @@ COMMAND_PERIOD_S = 0.05
 TICK_TOLERANCE_S = 1e-6
 """How far off the grid a ``t_e`` may be and still map to a tick [s]."""
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 
 def _check_period(period_s: float) -> float:

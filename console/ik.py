@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from robot_model.model import ArmModel, FloatArray
+from mmteleop.checks import FloatArray
+from robot_model.model import ArmModel
 
 
 @dataclass(frozen=True)

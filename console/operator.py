@@ -31,11 +31,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from console.agent import ConsoleAgent, Outgoing, track_many
+from console.agent import ConsoleAgent
+from console.planning import track_many
 from console.roles import Role
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
 from mmteleop.messages import BaseMessage, CommandSequence, OperationRequest, Release, StateSample
-from robot_model.model import ArmModel, FloatArray
+from mmteleop.parties import Outgoing
+from robot_model.model import ArmModel
 from robot_model.predictor import FastPredictor
 
 _MARGIN = 0.05  # [rad] the GUI keeps targets this far inside the joint limits

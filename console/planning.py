@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.messages import Command, StateSample
-from robot_model.model import FloatArray, _frozen
 from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor import FastPredictor
 
@@ -36,7 +36,7 @@ def measurement_of(s: StateSample) -> Measurement:
     if hit is not None and hit[0] is s:
         return hit[1]
     w = s.w if s.w is not None else [0.0] * len(s.q)
-    rows = _frozen([s.q, s.dq, s.q_ref, s.dq_ref, s.q_goal, w])  # one conversion, row views
+    rows = readonly([s.q, s.dq, s.q_ref, s.dq_ref, s.q_goal, w])  # one conversion, row views
     m = Measurement(
         t_m=s.t_m,
         q=rows[0],

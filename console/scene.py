@@ -34,8 +34,9 @@ import pinocchio as pin
 import trimesh
 import viser
 
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
-from robot_model.model import FloatArray, GeometryKind, load_arm
+from robot_model.model import GeometryKind, load_arm
 
 MEASURED = (200, 200, 205)
 PREDICTED = (40, 120, 255)

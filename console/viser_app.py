@@ -55,9 +55,10 @@ from console.scene import (
     base_of,
     setup_stage,
 )
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
 from mmteleop.messages import Deny, Grant, GroupKind, Queued, Released
-from robot_model.model import FloatArray, load_arm
+from robot_model.model import load_arm
 
 PANEL_PERIOD_S = 0.25
 SLOW_PERIOD_S = 0.5

@@ -22,21 +22,15 @@ estimator with no exchanges refuses to give an estimate.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 
+from mmteleop.checks import finite
 from mmteleop.errors import ConfigError, ProtocolError
 
 _ROUND_OFF_S = 1e-9
 """Negative round trips up to this size [s] are float round-off, read as 0."""
 
-
-def _finite(value: float, name: str, error: type[Exception] = ConfigError) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise error(f"{name} must be finite, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)
@@ -52,8 +46,8 @@ class PartyClock:
     drift_ppm: float = 0.0
 
     def __post_init__(self) -> None:
-        _finite(self.offset_s, "offset_s")
-        _finite(self.drift_ppm, "drift_ppm")
+        finite(self.offset_s, "offset_s")
+        finite(self.drift_ppm, "drift_ppm")
         if self.drift_ppm <= -1e6:
             raise ConfigError(
                 f"drift_ppm must be > -1e6 (a clock that runs), got {self.drift_ppm!r}"
@@ -95,7 +89,7 @@ class SyncExchange:
 
     def __post_init__(self) -> None:
         for name in ("t1_s", "t2_s", "t3_s", "t4_s"):
-            _finite(getattr(self, name), name, ProtocolError)
+            finite(getattr(self, name), name, ProtocolError)
         if self.t4_s < self.t1_s:
             raise ProtocolError(
                 f"reply received (t4_s={self.t4_s!r}) before the request was sent "

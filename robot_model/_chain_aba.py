@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from numba import njit
 
+from mmteleop.checks import FloatArray
 from robot_model._chain_ops import (
     W_C,
     W_DINV,
@@ -25,7 +26,6 @@ from robot_model._chain_ops import (
     _rotations,
 )
 from robot_model.chain import T_ARM, T_E, T_H, T_IO, T_M, T_P
-from robot_model.model import FloatArray
 
 
 @njit(cache=True)

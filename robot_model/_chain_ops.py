@@ -10,8 +10,8 @@ import math
 
 from numba import njit
 
+from mmteleop.checks import FloatArray
 from robot_model.chain import T_K0, T_K1, T_K2
-from robot_model.model import FloatArray
 
 # Columns of a kernel's scratch array (shape (nq, N_WORK)).
 W_R = 0  # (9) child-to-parent rotation R(q)

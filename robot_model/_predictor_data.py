@@ -8,8 +8,8 @@ from functools import cache
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray
 from robot_model import controller as ctl
-from robot_model.model import FloatArray
 
 POW_TABLE = 4096  # ticks of A^n kept in the direct table
 

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from robot_model.model import FloatArray, _frozen
+from mmteleop.checks import FloatArray, readonly
 
 # Columns of a chain table (shape (nq, N_T)); 3x3 matrices are row-major.
 T_K0 = 0  # (9) (R_p e) e^T
@@ -160,14 +160,14 @@ def chain_arrays(model: pin.Model) -> Chain:
         table[k, T_IO : T_IO + 9] = i_o.ravel()
         table[k, T_ARM] = armature[k]
     return Chain(
-        _frozen(rot),
-        _frozen(trans),
-        _frozen(axes),
-        _frozen(mass),
-        _frozen(lever),
-        _frozen(inertia_c),
-        _frozen(spatial),
-        _frozen(armature),
-        _frozen(model.gravity.linear),
-        _frozen(table),
+        readonly(rot),
+        readonly(trans),
+        readonly(axes),
+        readonly(mass),
+        readonly(lever),
+        readonly(inertia_c),
+        readonly(spatial),
+        readonly(armature),
+        readonly(model.gravity.linear),
+        readonly(table),
     )

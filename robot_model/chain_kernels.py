@@ -29,11 +29,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mmteleop.checks import FloatArray
 from robot_model._chain_aba import _aba_core
 from robot_model._chain_ops import N_WORK, W_CS, W_F, _cos_sin, _cross, _rot, _rot_t, _rotations
 from robot_model.chain import T_ARM, T_E, T_H, T_IO, T_M, T_P
 from robot_model.controller import XA, XQ, XTAU, XV, integrate_kernel, torque_kernel
-from robot_model.model import FloatArray
 
 
 @njit(cache=True)

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model.model import FloatArray, _frozen
 
 COULOMB_EPS = 0.05  # [rad/s] velocity scale of the smoothed Coulomb friction (see module doc)
 
@@ -94,7 +94,7 @@ def error_transition(gains: Gains, dt: float) -> FloatArray:
             [-dt, 0.0, 1.0],
         ]
     )
-    return _frozen(a)
+    return readonly(a)
 
 
 def ramp_ticks(

@@ -23,8 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model.model import ArmModel, FloatArray, _frozen
+from robot_model.model import ArmModel
 
 
 @dataclass(frozen=True)
@@ -89,4 +90,4 @@ def true_dynamics(
     model.armature[:] = model.armature * factor(mismatch.armature, model.nv)
     viscous = arm.viscous * factor(mismatch.friction, model.nv)
     coulomb = arm.coulomb * factor(mismatch.friction, model.nv)
-    return Dynamics(model, _frozen(viscous), _frozen(coulomb))
+    return Dynamics(model, readonly(viscous), readonly(coulomb))

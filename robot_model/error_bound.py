@@ -39,9 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from mmteleop.checks import FloatArray
 from robot_model import controller as ctl
 from robot_model.dynamics import Dynamics, nominal_dynamics, true_dynamics
-from robot_model.model import FloatArray, load_arm
+from robot_model.model import load_arm
 from robot_model.plant import PlantConfig
 
 __all__ = ["ErrorBound", "a_des_bound", "error_gain", "mismatch_error_bound"]

@@ -36,8 +36,8 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.messages import RejectReason
-from robot_model.model import FloatArray, _frozen
 from robot_model.plant import Plant
 
 
@@ -206,7 +206,7 @@ class Executor:
         events = []
         dt = self.plant.dt
         for k in fresh:
-            sp = Setpoint(seq_id, first_index + k, origin, t_es[k], _frozen(qs[k]), now, priority)
+            sp = Setpoint(seq_id, first_index + k, origin, t_es[k], readonly(qs[k]), now, priority)
             tick = int(np.ceil(sp.t_e / dt - 1e-9))
             heapq.heappush(self._heap, (tick, priority, now, next(self._order), sp))
             self._seen.add((seq_id, sp.index))
@@ -217,7 +217,7 @@ class Executor:
 
     def submit_trusted(self, seq_id: str, origin: str, t_e: float, q: npt.ArrayLike) -> None:
         """Queue one setpoint without checks (a predictor replaying what it expects to run)."""
-        sp = Setpoint(seq_id, 0, origin, float(t_e), _frozen(np.asarray(q, dtype=np.float64)), t_e)
+        sp = Setpoint(seq_id, 0, origin, float(t_e), readonly(np.asarray(q, dtype=np.float64)), t_e)
         tick = int(np.ceil(sp.t_e / self.plant.dt - 1e-9))
         heapq.heappush(self._heap, (tick, 0, sp.t_r, next(self._order), sp))
 

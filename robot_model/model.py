@@ -16,17 +16,11 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
 from robot_model.arms import ArmSpec, get_spec, package_dir, robots_dir
 
 GeometryKind = Literal["visual", "collision"]
-FloatArray = npt.NDArray[np.float64]
-
-
-def _frozen(a: npt.ArrayLike) -> FloatArray:
-    out = np.array(a, dtype=np.float64)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True)
@@ -69,15 +63,15 @@ class ArmModel:
 
     @property
     def home(self) -> FloatArray:
-        return _frozen(self.spec.home)
+        return readonly(self.spec.home)
 
     @property
     def viscous(self) -> FloatArray:
-        return _frozen(self.spec.viscous)
+        return readonly(self.spec.viscous)
 
     @property
     def coulomb(self) -> FloatArray:
-        return _frozen(self.spec.coulomb)
+        return readonly(self.spec.coulomb)
 
     def copy_model(self) -> pin.Model:
         """A private, mutable copy of the Pinocchio model."""
@@ -102,7 +96,7 @@ class ArmModel:
             m = data.oMf[self.model.getFrameId(name)]
             quat = pin.Quaternion(m.rotation)  # x, y, z, w storage
             out.append(
-                LinkPose(name, _frozen(m.translation), _frozen([quat.w, quat.x, quat.y, quat.z]))
+                LinkPose(name, readonly(m.translation), readonly([quat.w, quat.x, quat.y, quat.z]))
             )
         return out
 
@@ -159,10 +153,10 @@ def load_arm(name: str = "panda") -> ArmModel:
         )
     model.armature[:] = np.asarray(spec.armature)
     limits = JointLimits(
-        lower=_frozen(model.lowerPositionLimit),
-        upper=_frozen(model.upperPositionLimit),
-        velocity=_frozen(model.velocityLimit),
-        effort=_frozen(model.effortLimit),
+        lower=readonly(model.lowerPositionLimit),
+        upper=readonly(model.upperPositionLimit),
+        velocity=readonly(model.velocityLimit),
+        effort=readonly(model.effortLimit),
     )
     joint_names = tuple(model.names[i] for i in range(1, model.njoints))
     link_frames = tuple(f.name for f in model.frames if f.type == pin.FrameType.BODY)

@@ -24,12 +24,13 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
 from robot_model.chain import Chain, chain_arrays
 from robot_model.chain_kernels import run_ticks_kernel
 from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
-from robot_model.model import ArmModel, FloatArray, _frozen, load_arm
+from robot_model.model import ArmModel, load_arm
 
 # Rows of the controller state a measurement reports, in Measurement's order.
 _MEASURED_ROWS = np.array([ctl.XQ, ctl.XV, ctl.XR, ctl.XS, ctl.XGOAL, ctl.XW])
@@ -182,26 +183,26 @@ class Plant:
 
     @property
     def q(self) -> FloatArray:
-        return _frozen(self._x[ctl.XQ])
+        return readonly(self._x[ctl.XQ])
 
     @property
     def dq(self) -> FloatArray:
-        return _frozen(self._x[ctl.XV])
+        return readonly(self._x[ctl.XV])
 
     @property
     def tau(self) -> FloatArray:
         """[N m] last commanded (saturated) joint torque."""
-        return _frozen(self._x[ctl.XCMD])
+        return readonly(self._x[ctl.XCMD])
 
     def controller_state(self) -> ControllerState:
         x = self._x
         return ControllerState(
             self.tick,
-            _frozen(x[ctl.XR]),
-            _frozen(x[ctl.XS]),
-            _frozen(x[ctl.XGOAL]),
+            readonly(x[ctl.XR]),
+            readonly(x[ctl.XS]),
+            readonly(x[ctl.XGOAL]),
             self.ramp_end_tick,
-            _frozen(x[ctl.XW]),
+            readonly(x[ctl.XW]),
         )
 
     def reset_state(

@@ -44,13 +44,14 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
 from robot_model._predictor_data import Schedule, Segments, powers_for
 from robot_model.chain import Chain, chain_arrays
 from robot_model.chain_kernels import rnea_many_kernel
 from robot_model.dynamics import nominal_dynamics
-from robot_model.model import FloatArray, _frozen, load_arm
+from robot_model.model import load_arm
 from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor_kernels import _anchor_kernel, _eval_kernel, _extend_kernel
 from robot_model.reference import Prediction, ReferencePredictor
@@ -114,7 +115,7 @@ class FastPredictor:
         self._flush()
         qa = self.arm.check_q(q, "setpoint")
         tick = int(np.ceil(t_e / self.dt - 1e-9))
-        if self.schedule.add(key, tick, _frozen(qa)) is not None:
+        if self.schedule.add(key, tick, readonly(qa)) is not None:
             self._invalidate(tick)
 
     def add_setpoints(self, items: Iterable[tuple[Hashable, float, npt.ArrayLike]]) -> None:

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray
 from robot_model.executor import Executor
-from robot_model.model import FloatArray
 from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
 
 

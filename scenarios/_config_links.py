@@ -38,9 +38,9 @@ from pydantic import (
     field_validator,
 )
 
+from mmteleop.parties import NODE_ID
 from server.links import LinkSpec
 
-NODE_ID = "S"
 """Party id of the mediation node."""
 
 PARTY_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"

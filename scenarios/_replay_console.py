@@ -14,6 +14,7 @@ import numpy as np
 
 from console.book import CommandBook
 from console.planning import rejected_ticks
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     CommandSequence,
@@ -28,7 +29,6 @@ from mmteleop.messages import (
     ReleaseReason,
     StateSample,
 )
-from robot_model.model import FloatArray
 from robot_model.plant import PlantConfig
 from scenarios.trace import ConsoleSample
 

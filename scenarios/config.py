@@ -11,7 +11,7 @@ into one :class:`~mmteleop.errors.ConfigError` whose lines each give the source,
 the dotted key path (``consoles[2].weight``), what is wrong and the bad value;
 unknown keys list the valid keys and enum values the valid choices. Cross-key
 rules (unique ids, known parties, ordered sub-task windows, sub-tasks that
-``server.grouping`` can partition, plant settings) are checked at load time.
+``mmteleop.grouping`` can partition, plant settings) are checked at load time.
 """
 
 from __future__ import annotations
@@ -35,13 +35,15 @@ from pydantic import (
 
 from console.threshold import ThresholdRule
 from mmteleop.errors import ConfigError
+from mmteleop.estimators import EstimatorPolicy
+from mmteleop.grouping import group
 from mmteleop.messages import Assignment, SubtaskSchedule
+from mmteleop.parties import NODE_ID
 from robot_model.arms import available_arms
 from robot_model.controller import Gains
 from robot_model.dynamics import Mismatch
 from robot_model.plant import PlantConfig
 from scenarios._config_links import (
-    NODE_ID,
     NUMBER_TABLE,
     ConfigModel,
     Float,
@@ -54,8 +56,6 @@ from scenarios._config_links import (
     format_errors,
     strict_table,
 )
-from server.delays import EstimatorPolicy
-from server.grouping import group
 from server.links import LinkTable
 
 SCENARIO_DIR = Path(__file__).resolve().parent

@@ -14,8 +14,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
+from mmteleop.checks import FloatArray
 from scenarios.budget import RunAudit, audit_run
 from scenarios.config import Scenario
 from scenarios.metrics import RunMetrics, compute_metrics
@@ -24,7 +24,6 @@ from scenarios.trace import RAD_TO_MDEG, FrozenTrace, Period
 
 __all__ = ["ArrivalMetrics", "FigureData", "RunJob", "RunOutcome", "arrival_metrics", "run_job"]
 
-FloatArray = npt.NDArray[np.float64]
 DELAY_TRACE_STEP_S = 1.0
 """Sampling step of the delay traces kept for Fig. 5 [s]."""
 

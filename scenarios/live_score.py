@@ -72,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.messages import (
     CommandSequence,
@@ -83,7 +84,6 @@ from mmteleop.messages import (
     StateSample,
     decode,
 )
-from robot_model.model import FloatArray
 from scenarios._replay_console import ConsoleReplay
 from scenarios.config import Scenario, load_scenario, resolve_scenario
 from scenarios.metrics import RunMetrics, compute_metrics

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
 from scenarios.peaks import (
     DEFAULT_PEAK_THRESHOLD_MDEG,
@@ -74,7 +75,6 @@ __all__ = [
     "find_peaks",
 ]
 
-FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 

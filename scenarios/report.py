@@ -282,7 +282,7 @@ def _tau_c_text(row: PaperRow) -> str:
     return "/".join("-" if t is None else f"{t:g}" for t in row.tau_c_s)
 
 
-def _finite(v: float) -> float | None:
+def _or_none(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
@@ -310,9 +310,9 @@ def paper_table_rows(outcomes: Mapping[str, RunOutcome], groups: Sequence[int]) 
                 "loop_fluct_paper_s": p.loop_fluct_s,
                 "tau_c_paper_s": _tau_c_text(p),
                 "tau_c_fluct_paper_s": p.tau_c_fluct_s,
-                "tau_u_s": _finite(up),
-                "tau_d_s": _finite(down),
-                "tau_c_mean_s": _finite(tau_c),
+                "tau_u_s": _or_none(up),
+                "tau_d_s": _or_none(down),
+                "tau_c_mean_s": _or_none(tau_c),
                 "E_paper": p.e_mdeg,
                 "E_signed_mdeg": cm.e_signed_mdeg,
                 "E_abs_mdeg": cm.e_abs_mdeg,

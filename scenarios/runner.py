@@ -25,16 +25,17 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from console.agent import ConsoleAgent, ConsoleConfig
+from console.agent import ConsoleAgent
+from console.agent_state import ConsoleConfig
 from console.behaviours import make_behaviour
 from console.book import GhostBasis
 from mmteleop.errors import ConfigError
+from mmteleop.estimators import make_estimator
 from mmteleop.messages import BaseMessage
 from mmteleop.vtime import Scheduler
 from robot_model.model import load_arm
 from scenarios.config import Scenario
 from scenarios.trace import ConsoleSample, Trace
-from server.delays import make_estimator
 from server.links import LinkTable
 from server.node import MediationNode, NodeConfig
 from server.remote import RemoteSite

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from mmteleop.checks import FloatArray, finite
 from mmteleop.errors import ConfigError
 from scenarios.trace_frozen import (
     _SIGNALS,
@@ -43,7 +44,6 @@ from scenarios.trace_frozen import (
     FrozenTrace,
     Period,
     _build,
-    _finite,
     _readonly,
     load_npz,
 )
@@ -62,11 +62,10 @@ __all__ = [
     "load_npz",
 ]
 
-FloatArray = npt.NDArray[np.float64]
 
 
 def _delay(value: object, name: str) -> float:
-    out = _finite(value, name)
+    out = finite(value, name)
     if out < 0.0:
         raise ConfigError(f"{name} must be a delay >= 0 s, got {value!r}")
     return out
@@ -160,7 +159,7 @@ class Trace:
             raise ConfigError(f"scenario must be a non-empty name, got {scenario!r}")
         if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
             raise ConfigError(f"seed must be an integer, got {seed!r}")
-        duration = _finite(duration_s, "duration_s")
+        duration = finite(duration_s, "duration_s")
         if duration <= 0.0:
             raise ConfigError(f"duration_s must be > 0 s, got {duration_s!r}")
         self.scenario: str = scenario
@@ -229,7 +228,7 @@ class Trace:
                 objects or consoles; wrong joint counts; non-finite values. The
                 trace is unchanged.
         """
-        t_s = _finite(t, "t")
+        t_s = finite(t, "t")
         new_dt = self._check_time(t_s)
         missing = [o for o in self.objects if o not in q_true]
         unknown = [o for o in q_true if o not in self._nq]
@@ -303,7 +302,7 @@ class Trace:
         """
         self._check_console(console)
         row = (
-            _finite(t, "t"),
+            finite(t, "t"),
             math.nan if tau_c_mean_s is None else _delay(tau_c_mean_s, "tau_c_mean_s"),
             _delay(tau_u_s, "tau_u_s"),
             _delay(tau_d_s, "tau_d_s"),
@@ -348,7 +347,7 @@ class Trace:
         for p in parsed:
             if p.primary is not None:
                 self._check_console(p.primary)
-        starts = tuple(_finite(s, "sequence start") for s in sequence_starts_s)
+        starts = tuple(finite(s, "sequence start") for s in sequence_starts_s)
         if list(starts) != sorted(starts):
             raise ConfigError(f"sequence start times must be sorted, got {list(starts)!r}")
         self._periods = parsed

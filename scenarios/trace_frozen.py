@@ -17,7 +17,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,12 +24,9 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from mmteleop.checks import FloatArray, IntArray, finite
 from mmteleop.errors import ConfigError
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 COUNTER_NAMES = ("late", "rejected", "fused", "sent")
 """The per-console counters a trace keeps (commands late, rejected, fused, sent)."""
@@ -59,14 +55,6 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _finite(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ConfigError(f"{name} must be a real number, got {value!r}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    return out
-
 
 @dataclass(frozen=True)
 class Period:
@@ -83,8 +71,8 @@ class Period:
     primary: str | None = None
 
     def __post_init__(self) -> None:
-        start = _finite(self.t_start_s, "t_start_s")
-        end = _finite(self.t_end_s, "t_end_s")
+        start = finite(self.t_start_s, "t_start_s")
+        end = finite(self.t_end_s, "t_end_s")
         if end <= start:
             raise ConfigError(f"a period must end after it starts, got [{start}, {end})")
         object.__setattr__(self, "t_start_s", start)

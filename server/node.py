@@ -31,7 +31,11 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from mmteleop.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
+from mmteleop.delays import DelayMatrix
 from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.estimators import DelayEstimator, RunningMax
+from mmteleop.grouping import group
 from mmteleop.messages import (
     BaseMessage,
     CommandSequence,
@@ -52,13 +56,9 @@ from mmteleop.messages import (
     StateSample,
     SubtaskSchedule,
 )
-from server.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
-from server.delays import DelayEstimator, DelayMatrix, DelayProber, RunningMax
-from server.grouping import group
+from mmteleop.parties import NODE_ID, Outgoing
+from mmteleop.probes import DelayProber
 from server.stateset import StateSet
-
-NODE_ID = "S"
-Outgoing = tuple[str, BaseMessage]
 
 
 @dataclass(frozen=True)

@@ -40,11 +40,10 @@ from mmteleop.messages import (
     RejectReason,
     StateSample,
 )
+from mmteleop.parties import NODE_ID, Outgoing
 from robot_model.executor import ExecKind, Executor, Setpoint
 from robot_model.executor import Rejection as ExecRejection
 from robot_model.plant import Plant, PlantConfig
-
-Outgoing = tuple[str, BaseMessage]
 
 
 class Refusal(NamedTuple):
@@ -75,7 +74,7 @@ class RemoteSite:
         consoles: Sequence[str],
         *,
         sample_period_s: float = 0.05,
-        node_id: str = "S",
+        node_id: str = NODE_ID,
         q0: npt.ArrayLike | None = None,
         t0: float = 0.0,
         audit: bool = False,

@@ -1,9 +1,9 @@
 """Sub-task assignments and the time-sharing tree grouping (METHOD §2, Eqs. 1-3).
 
 :class:`Assignment` and :class:`SubtaskSchedule` describe what the mission needs;
-:class:`GroupTable` is what ``server.grouping.group`` makes of one assignment.
+:class:`GroupTable` is what ``mmteleop.grouping.group`` makes of one assignment.
 The models check structure (times, cardinalities, disjointness); whether an
-assignment can be partitioned is decided by ``server.grouping``.
+assignment can be partitioned is decided by ``mmteleop.grouping``.
 """
 
 from __future__ import annotations

@@ -3,5 +3,5 @@
 ``create_app(settings, clock)`` (:mod:`server.live.app`) builds the FastAPI app;
 :mod:`server.live.engine` drives the node and the remote sites and emulates the
 links; :mod:`server.live.sessionlog` is the crash-safe session log;
-:mod:`server.live.client` runs a scripted console over the network.
+the network client of a console is :mod:`console.client`.
 """

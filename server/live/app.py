@@ -28,6 +28,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from mmteleop.clock import Clock, WallClock, is_realtime
 from mmteleop.errors import ConfigError, MessageError
 from scenarios.config import load_scenario, resolve_scenario
+from scenarios.warmup import warm_up
 from server.live.auth import AuthError, TokenStore, token_hash
 from server.live.driver import drive, on_driver_done
 from server.live.engine import LiveEngine
@@ -39,7 +40,6 @@ from server.live.routes import auth, control, health, overview, session, timesyn
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 from server.live.state import LiveState
-from server.live.warmup import warm_up
 
 
 def build_state(settings: Settings, clock: Clock) -> LiveState:
@@ -142,7 +142,7 @@ ReadyHook = Callable[[dict[str, str], bool, float], None]
 def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
                on_ready: ReadyHook | None = None) -> FastAPI:  # fmt: skip
     """The live server app. ``clock`` defaults to a :class:`WallClock` (real time), started
-    after the warm-up (:mod:`server.live.warmup`), which runs before anything is served."""
+    after the warm-up (:mod:`scenarios.warmup`), which runs before anything is served."""
     settings = settings or Settings()
 
     @asynccontextmanager

@@ -14,9 +14,9 @@ from pathlib import Path
 import uvicorn
 from pydantic import ValidationError
 
+from console.client import ClientStats, ScriptedClient
 from mmteleop.errors import ConfigError, MMTeleopError
 from server.live.app import create_app
-from server.live.client import ClientStats, ScriptedClient
 from server.live.settings import Settings
 
 

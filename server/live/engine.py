@@ -49,7 +49,9 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
+from mmteleop import wire
 from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.estimators import make_estimator
 from mmteleop.messages import (
     BaseMessage,
     DelayEcho,
@@ -63,13 +65,12 @@ from mmteleop.messages import (
     StateSample,
     encode,
 )
+from mmteleop.parties import NODE_ID
 from scenarios.config import Scenario
-from server.delays import make_estimator
 from server.links import LinkTable
-from server.live import frames
 from server.live.faults import EngineFailed, Estop, Failure, LagStats
 from server.live.sessionlog import SessionLog
-from server.node import NODE_ID, MediationNode, NodeConfig
+from server.node import MediationNode, NodeConfig
 from server.remote import RemoteSite
 
 SERVER_ID = "server"
@@ -238,7 +239,7 @@ class LiveEngine:
         if not times:
             self.counts["lost"] += 1
             self.log.append(
-                t, "event", src=src, dst=dst, kind="lost", body={"kind": frames.kind_of(msg)}
+                t, "event", src=src, dst=dst, kind="lost", body={"kind": wire.kind_of(msg)}
             )
         for td in times:
             self._push(td, _Kind.DELIVER, _Delivery(src, dst, msg, text, t))
@@ -266,7 +267,7 @@ class LiveEngine:
                     self._lag_logged = now
                     self.log.append(now, "event", kind="lag", body={"lag_s": lag, "due": t_due})
                 if kind is _Kind.DELIVER:
-                    where = f"delivery {item.src}->{item.dst} ({frames.kind_of(item.msg)})"
+                    where = f"delivery {item.src}->{item.dst} ({wire.kind_of(item.msg)})"
                     self._deliver(item, t)
                 elif kind is _Kind.TIMER:
                     where = f"timer of {item}"
@@ -347,7 +348,7 @@ class LiveEngine:
                 if d.src not in self.console_ids:
                     raise
                 # A console's message the party refuses on arrival: logged, nothing else.
-                body = {"kind": frames.kind_of(d.msg), "detail": str(err)}
+                body = {"kind": wire.kind_of(d.msg), "detail": str(err)}
                 self.log.append(
                     t, "event", src=d.src, dst=d.dst, kind="refused_on_arrival", body=body
                 )
@@ -364,7 +365,7 @@ class LiveEngine:
                 "drop",
                 src=d.src,
                 dst=d.dst,
-                kind=frames.kind_of(d.msg),
+                kind=wire.kind_of(d.msg),
                 body=None if sample else d.text,
                 t_due=t,
             )
@@ -375,13 +376,13 @@ class LiveEngine:
             "out",
             src=d.src,
             dst=d.dst,
-            kind=frames.kind_of(d.msg),
+            kind=wire.kind_of(d.msg),
             body=None if sample else d.text,
             t_due=t,
         )
         self.delivering = t  # the socket's writer times the frame against it
         try:
-            sink(frames.deliver(d.src, d.text, d.t_sent, t))
+            sink(wire.deliver(d.src, d.text, d.t_sent, t))
         finally:
             self.delivering = None
 
@@ -403,9 +404,9 @@ class LiveEngine:
             if isinstance(msg, StateSample):
                 if self._last_sample.get(src) != key:
                     self._last_sample[src] = key
-                    self.log.append(t, "sample", src=src, kind=frames.kind_of(msg), body=text)
+                    self.log.append(t, "sample", src=src, kind=wire.kind_of(msg), body=text)
             else:
-                self.log.append(t, "emit", src=src, dst=dst, kind=frames.kind_of(msg), body=text)
+                self.log.append(t, "emit", src=src, dst=dst, kind=wire.kind_of(msg), body=text)
             self._transmit(src, dst, msg, text, t)
         if src == NODE_ID:
             self._tail_node_log(t)
@@ -432,7 +433,7 @@ class LiveEngine:
         self._check_alive()
         text = encode(msg)
         self.counts["in"] += 1
-        self.log.append(now, "in", src=console, dst=dst, kind=frames.kind_of(msg), body=text)
+        self.log.append(now, "in", src=console, dst=dst, kind=wire.kind_of(msg), body=text)
         if isinstance(msg, GroupRoles):
             self.roles[msg.group_id] = msg
         elif isinstance(msg, Permission):  # checked: the system mode's primary issued it

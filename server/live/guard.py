@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from mmteleop import wire
 from mmteleop.errors import MessageError, MMTeleopError
 from mmteleop.messages import (
     BaseMessage,
@@ -56,7 +57,6 @@ from mmteleop.messages import (
     Release,
     Released,
 )
-from server.live import frames
 
 if TYPE_CHECKING:
     from server.live.engine import LiveEngine
@@ -130,12 +130,12 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
             raise IngressError(
                 403,
                 "not_primary",
-                f"{console} may relay a {frames.kind_of(msg)} only to an "
+                f"{console} may relay a {wire.kind_of(msg)} only to an "
                 "auxiliary of its own MM/SS group as its primary",
             )
     else:
         raise IngressError(
-            403, "forbidden_kind", f"consoles may not send {frames.kind_of(msg)!r} messages"
+            403, "forbidden_kind", f"consoles may not send {wire.kind_of(msg)!r} messages"
         )
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from console.agent import ConsoleAgent, ConsoleConfig
+from console.agent import ConsoleAgent
+from console.agent_state import ConsoleConfig
 from console.behaviours import make_behaviour
 from console.planning import ACCEL_MAX, SPEED_FRAC, track_many
 from mmteleop.errors import ConfigError

@@ -7,7 +7,8 @@ from functools import cache
 import numpy as np
 import pytest
 
-from console.agent import ConsoleAgent, ConsoleConfig
+from console.agent import ConsoleAgent
+from console.agent_state import ConsoleConfig
 from console.behaviours import make_behaviour
 from console.threshold import MIN_CHANGES
 from mmteleop.messages import (

@@ -10,10 +10,10 @@ from console.client_ui import human_agent
 from console.ik import solve_ik
 from console.operator import HumanBehaviour
 from mmteleop.errors import ConfigError
+from mmteleop.grouping import group
 from mmteleop.messages import GroupTable, OperationRequest
 from robot_model.model import ArmModel
 from scenarios.config import load_scenario
-from server.grouping import group
 
 SCENARIO = "tests/e2e/handover.toml"
 

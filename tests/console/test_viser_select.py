@@ -11,8 +11,8 @@ import pytest
 from console.client_ui import human_agent
 from console.operator import HumanAgent, HumanBehaviour
 from console.viser_app import ConsoleApp
+from mmteleop.grouping import group
 from scenarios.config import load_scenario
-from server.grouping import group
 
 SCENARIO = "scenarios/fig2_mmms.toml"
 

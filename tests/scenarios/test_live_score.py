@@ -20,14 +20,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from console.client import build_agent
+from mmteleop.checks import FloatArray
 from mmteleop.cli import app
 from mmteleop.errors import ConfigError
 from mmteleop.messages import decode
-from robot_model.model import FloatArray
 from scenarios.config import load_scenario
 from scenarios.live_score import replay_log, score_log
 from scenarios.metrics import RunMetrics
-from server.live.client import build_agent
 from server.live.engine import LiveEngine
 from server.live.sessionlog import SessionLog, SessionLogError
 from tests.server.live.conftest import SCENARIO

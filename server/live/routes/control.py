@@ -14,17 +14,18 @@ from typing import Any, TypeVar
 from fastapi import APIRouter, status
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from mmteleop import wire
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
 from mmteleop.messages._base import PartyId, check_unique
-from server.live import frames, guard
+from mmteleop.parties import NODE_ID
+from server.live import guard
 from server.live.auth import Role
 from server.live.deps import OperatorDep, SafetyDep, StateDep
 from server.live.engine import ResetRefused
 from server.live.faults import EngineFailed
 from server.live.guard import IngressError
 from server.live.state import LiveState
-from server.node import NODE_ID
 
 T = TypeVar("T")
 router = APIRouter(prefix="/consoles/{console_id}", tags=["control"])
@@ -48,7 +49,7 @@ def _send(state: LiveState, console: str, dst: str, msg: BaseMessage) -> Accepte
         guard.log_reject(state, console, err, msg.model_dump_json())
         raise
     due = state.engine.ingress(console, dst, msg, now)
-    return Accepted(kind=frames.kind_of(msg), dst=dst, t_sent=now, t_due=due)
+    return Accepted(kind=wire.kind_of(msg), dst=dst, t_sent=now, t_due=due)
 
 
 async def _answer(state: LiveState, answer: T) -> T:

@@ -1,6 +1,6 @@
 """``/ws``: one WebSocket per console (or observer).
 
-Protocol: see :mod:`server.live.frames`. The first frame authenticates (token or
+Protocol: see :mod:`mmteleop.wire`. The first frame authenticates (token or
 ticket, never the URL); an ``Origin`` header must be on the allowlist. Every frame
 after that is size-checked, rate-limited, validated by the shared message models
 and the ingress guard; a refused frame gets an ``error`` frame naming the problem
@@ -18,13 +18,14 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
+from mmteleop import wire
 from mmteleop.errors import MessageError, MMTeleopError
 from mmteleop.messages import decode
-from server.live import frames, guard
+from mmteleop.wire import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
+from server.live import guard
 from server.live.auth import AuthError, Principal, RateLimiter, Role
 from server.live.engine import ResetRefused
 from server.live.faults import EngineFailed
-from server.live.frames import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
 from server.live.guard import IngressError, log_reject
 from server.live.state import LiveState
 
@@ -99,7 +100,7 @@ class Connection:
 
     def refuse(self, err: IngressError, raw: str | None, id: int | None = None) -> None:
         log_reject(self.state, self.who.name, err, raw)
-        self.send(frames.error(err.code, err.detail, status=err.status, field=err.field, id=id))
+        self.send(wire.error(err.code, err.detail, status=err.status, field=err.field, id=id))
 
     # -- frames ----------------------------------------------------------------------
     def on_text(self, raw: str) -> None:
@@ -120,7 +121,7 @@ class Connection:
                 )
             s.limits.count("rate_limited")
             self.send(
-                frames.error(
+                wire.error(
                     "rate_limited",
                     f"over {s.settings.ws_rate_per_s:g} frames or "
                     f"{s.settings.ingress_bytes_per_s:g} bytes per second; frame dropped",
@@ -172,7 +173,7 @@ class Connection:
             elif isinstance(frame, SendFrame):
                 self.on_send(frame, raw, now)
         except EngineFailed as err:
-            self.send(frames.error(err.code, err.detail, status=err.status,
+            self.send(wire.error(err.code, err.detail, status=err.status,
                                    id=getattr(frame, "id", None)))  # fmt: skip
 
     def on_send(self, frame: SendFrame, raw: str, now: float) -> None:
@@ -246,7 +247,7 @@ async def _deny_failed(state: LiveState, fails: RateLimiter, ws: WebSocket) -> b
 
 async def _deny(ws: WebSocket, err: AuthError) -> None:
     with contextlib.suppress(Exception):
-        await ws.send_text(json.dumps(frames.error(err.code, err.detail, status=err.status)))
+        await ws.send_text(json.dumps(wire.error(err.code, err.detail, status=err.status)))
         await ws.close({401: 4401, 429: 4429}.get(err.status, 4403), err.code)
 
 
@@ -270,7 +271,7 @@ async def websocket(ws: WebSocket) -> None:
         "scenario": state.scenario.name,
         "estop": None if state.engine.estop is None else state.engine.estop.__dict__,
     }
-    conn.send(frames.welcome(who.name, who.role.value, now, info))  # first in the outbox
+    conn.send(wire.welcome(who.name, who.role.value, now, info))  # first in the outbox
     if who.role is Role.OPERATOR:
         old = state.closers.get(who.name)
         state.closers[who.name] = conn

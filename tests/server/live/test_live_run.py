@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from server.live.client import ScriptedClient
+from console.client import ScriptedClient
 from server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 from tests.server.live.serverproc import ServerProcess

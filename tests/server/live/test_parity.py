@@ -30,13 +30,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from console.client import build_agent
 from mmteleop.messages import decode
 from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
 from scenarios.metrics import compute_metrics
 from scenarios.runner import VirtualRun
 from scenarios.trace import ConsoleSample, Trace
 from server.live import guard
-from server.live.client import build_agent
 from server.live.engine import LiveEngine
 from server.live.sessionlog import SessionLog
 

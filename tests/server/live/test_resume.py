@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from console.client import Backoff
 from mmteleop.messages import DelayEcho
-from server.live.client import Backoff
 from tests.server.live.conftest import SCENARIO, Live, auth
 from tests.server.live.serverproc import ServerProcess
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from mmteleop.arbiter import ArbiterEvent, DecisionKind, GroupArbiter, GroupState
 from mmteleop.errors import ProtocolError
 from mmteleop.messages import Group, GroupKind, OperationRequest, ReleaseReason
-from server.arbiter import ArbiterEvent, DecisionKind, GroupArbiter, GroupState
 
 
 def mm_group() -> Group:

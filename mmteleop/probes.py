@@ -12,9 +12,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from mmteleop.checks import finite
 from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.estimators import one_way_delay
 from mmteleop.timesync import SyncExchange
-from server.estimators import _finite, one_way_delay
 
 
 class Probe(NamedTuple):
@@ -105,7 +106,7 @@ class DelayProber:
         self.peers = tuple(peers)
         self.period_s = float(period_s)
         self.timeout_s = timeout_s
-        self._next_due = _finite(start_s, "start_s", ConfigError)
+        self._next_due = finite(start_s, "start_s", ConfigError)
         self._next_id = 0
         self._outstanding: dict[int, Probe] = {}
         self.answered = 0
@@ -145,7 +146,7 @@ class DelayProber:
 
     def poll(self, now: float) -> list[Probe]:
         """The probes to send at ``now`` [s] (empty if no round is due)."""
-        now = _finite(now, "now")
+        now = finite(now, "now", ProtocolError)
         if self.timeout_s is not None:
             for pid, probe in list(self._outstanding.items()):
                 if now - probe.t_send_s > self.timeout_s:
@@ -196,8 +197,8 @@ class DelayProber:
                 f"{self.party}: echo for probe {probe_id} came from {dst!r}, "
                 f"but it was sent to {probe.dst!r}"
             )
-        now = _finite(now, "now")
-        _finite(t_remote_recv_s, "t_remote_recv_s")
+        now = finite(now, "now", ProtocolError)
+        finite(t_remote_recv_s, "t_remote_recv_s", ProtocolError)
         if now < probe.t_send_s:
             raise ProtocolError(
                 f"{self.party}: echo of probe {probe_id} at {now!r} s precedes its send "

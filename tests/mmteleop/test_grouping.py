@@ -1,4 +1,4 @@
-"""Tests for server.grouping: the time-sharing tree grouping (METHOD §2, Eqs. 1-3)."""
+"""Tests for mmteleop.grouping: the time-sharing tree grouping (METHOD §2, Eqs. 1-3)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from mmteleop.errors import ConfigError
+from mmteleop.grouping import group, id_sort_key
 from mmteleop.messages import Assignment, Group, GroupKind, GroupTable
-from server.grouping import group, id_sort_key
 
 FIG2_CONSOLES = ["c1", "c2", "c3", "ci", "cm"]
 FIG2_OBJECTS = ["g1", "g2", "g3", "gj", "gn"]

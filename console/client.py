@@ -43,16 +43,17 @@ import httpx
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 
-from console.agent import ConsoleAgent, ConsoleConfig
+from console.agent import ConsoleAgent
+from console.agent_state import ConsoleConfig
 from console.behaviours import make_behaviour
 from mmteleop.errors import MMTeleopError
+from mmteleop.estimators import make_estimator
 from mmteleop.messages import BaseMessage, CommandSequence, decode, encode
 from mmteleop.timesync import OffsetEstimator
+from mmteleop.wire import kind_of
 from robot_model.model import load_arm
 from scenarios.config import Scenario, parse_scenario
-from server.delays import make_estimator
-from server.live.frames import kind_of
-from server.live.warmup import warm_up
+from scenarios.warmup import warm_up
 
 logger = logging.getLogger("mmteleop.client")
 

@@ -20,14 +20,8 @@ from collections.abc import Callable
 from enum import StrEnum
 from typing import Protocol
 
+from mmteleop.checks import finite
 from mmteleop.errors import ConfigError, ProtocolError
-
-
-def _finite(value: float, name: str, error: type[Exception] = ProtocolError) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise error(f"{name} must be finite, got {value!r}")
-    return value
 
 
 def one_way_delay(t_send_s: float, t_recv_s: float, offset_s: float = 0.0) -> float:
@@ -42,9 +36,9 @@ def one_way_delay(t_send_s: float, t_recv_s: float, offset_s: float = 0.0) -> fl
         ``t_recv_s - t_send_s - offset_s``; may be negative if ``offset_s`` is wrong.
     """
     return (
-        _finite(t_recv_s, "t_recv_s")
-        - _finite(t_send_s, "t_send_s")
-        - _finite(offset_s, "offset_s")
+        finite(t_recv_s, "t_recv_s", ProtocolError)
+        - finite(t_send_s, "t_send_s", ProtocolError)
+        - finite(offset_s, "offset_s", ProtocolError)
     )
 
 
@@ -61,10 +55,10 @@ class DelayEstimator(Protocol):
 
 
 def _check_sample(delay_s: float, now: float) -> tuple[float, float]:
-    delay_s = _finite(delay_s, "delay_s")
+    delay_s = finite(delay_s, "delay_s", ProtocolError)
     if delay_s < 0:
         raise ProtocolError(f"delay sample {delay_s!r} s is negative; a delay is >= 0")
-    return delay_s, _finite(now, "now")
+    return delay_s, finite(now, "now", ProtocolError)
 
 
 class RunningMax:
@@ -132,7 +126,7 @@ class SlidingWindowMax:
     def estimate(self, now: float | None = None) -> float | None:
         """The window maximum [s] at ``now`` (default: the last time seen)."""
         if now is not None:
-            self._advance(_finite(now, "now"))
+            self._advance(finite(now, "now", ProtocolError))
             self._evict()
         return self._candidates[0][1] if self._candidates else None
 

@@ -10,9 +10,9 @@ less the receiver-minus-sender clock offset when one is known
 and an NTP exchange for :mod:`mmteleop.timesync`.
 
 Each sample updates the estimate of its directed pair through a policy
-(:class:`DelayEstimator`, :mod:`server.estimators`): :class:`RunningMax` (the
+(:class:`DelayEstimator`, :mod:`mmteleop.estimators`): :class:`RunningMax` (the
 paper's rule, Eq. 13) or :class:`SlidingWindowMax`. Probing lives in
-:mod:`server.probes`; both modules are re-exported here.
+:mod:`mmteleop.probes`; both modules are re-exported here.
 
 :class:`DelayMatrix` keeps one party's view, named as in METHOD §3:
 ``T_c[i][k]`` console i -> console k, ``T_u[i][j]`` console i -> object j,
@@ -35,33 +35,16 @@ from enum import StrEnum
 from types import MappingProxyType
 from typing import Any
 
+from mmteleop.checks import finite
 from mmteleop.errors import ConfigError, ProtocolError
-from server.estimators import (
+from mmteleop.estimators import (
     DelayEstimator,
-    EstimatorPolicy,
     RunningMax,
-    SlidingWindowMax,
-    _finite,
-    make_estimator,
     one_way_delay,
 )
-from server.probes import DelayProber, Probe, ProbeResult
+from mmteleop.probes import ProbeResult
 
-__all__ = [
-    "ConsoleRow",
-    "DelayEstimator",
-    "DelayKind",
-    "DelayMatrix",
-    "DelayProber",
-    "DelayStat",
-    "EstimatorPolicy",
-    "Probe",
-    "ProbeResult",
-    "RunningMax",
-    "SlidingWindowMax",
-    "make_estimator",
-    "one_way_delay",
-]
+__all__ = ["ConsoleRow", "DelayKind", "DelayMatrix", "DelayStat"]
 
 
 class DelayKind(StrEnum):
@@ -269,7 +252,7 @@ class DelayMatrix:
         return table[roles]
 
     def _tick(self, now: float) -> float:
-        now = _finite(now, "now")
+        now = finite(now, "now", ProtocolError)
         if self._now is not None and now < self._now:
             raise ProtocolError(f"time went backwards: now={now!r} s after {self._now!r} s")
         self._now = now
@@ -289,7 +272,7 @@ class DelayMatrix:
                 negative than the tolerance. A refused sample changes nothing.
         """
         kind = self.kind(src, dst)
-        delay_s = _finite(delay_s, "delay_s")
+        delay_s = finite(delay_s, "delay_s", ProtocolError)
         if delay_s < -self._tolerance_s:
             raise ProtocolError(
                 f"delay sample {src}->{dst} is {delay_s!r} s, below -{self._tolerance_s!r} s: "
