@@ -18,7 +18,8 @@ import pinocchio as pin
 
 from robot_model.executor import Executor
 from robot_model.plant import Plant, PlantConfig
-from robot_model.predictor import FastPredictor, ReferencePredictor
+from robot_model.predictor import FastPredictor
+from robot_model.reference import ReferencePredictor
 
 PERIOD = 0.05
 

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from console.agent_state import REST_LOOKAHEAD_S, REST_TOL_RAD, AgentState
-from console.planning import PlanState, _command, track_many
+from console.planning import PlanState, make_command, track_many
 from mmteleop.messages import CommandSequence, GroupKind, PredictedTrajectory, Release
 from mmteleop.parties import Outgoing
 
@@ -142,7 +142,7 @@ class Planner(AgentState):
                     self._own[k] = q
         else:
             cmds = [
-                _command(first_index + i, q, k * period, now)
+                make_command(first_index + i, q, k * period, now)
                 for i, (k, q) in enumerate(zip(tick_list, qs, strict=True))
             ]
             seq = CommandSequence(

@@ -25,7 +25,7 @@ import numpy as np
 
 from console.agent_state import AgentState
 from console.fusion import fuse
-from console.planning import _command, track_many
+from console.planning import make_command, track_many
 from console.roles import assign_roles, assign_roles_system
 from mmteleop.arbiter import ArbiterEvent, DecisionKind
 from mmteleop.checks import FloatArray
@@ -207,7 +207,7 @@ class Primary(AgentState):
             if len(who) > 1:
                 self.counts["fused"] += 1
             contributors.update(who)
-            fused.append(_command(i, fq[i], k * period, now))
+            fused.append(make_command(i, fq[i], k * period, now))
             self._seq_tick[(sid, i)] = k
         self._fq_tick = ticks[-1]
         seq = CommandSequence(

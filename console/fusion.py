@@ -40,7 +40,7 @@ from types import MappingProxyType
 import numpy as np
 import numpy.typing as npt
 
-from mmteleop.checks import FloatArray, IntArray
+from mmteleop.checks import FloatArray, IntArray, freeze
 from mmteleop.errors import ConfigError, ProtocolError
 
 __all__ = [
@@ -57,7 +57,6 @@ COMMAND_PERIOD_S = 0.05
 
 TICK_TOLERANCE_S = 1e-6
 """How far off the grid a ``t_e`` may be and still map to a tick [s]."""
-
 
 
 def _check_period(period_s: float) -> float:
@@ -109,11 +108,6 @@ def _check_tick(tick: object, where: str) -> int:
     if isinstance(tick, bool) or not isinstance(tick, numbers.Integral):
         raise ConfigError(f"{where}: a tick must be an integer, got {tick!r}")
     return int(tick)
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True)
@@ -305,7 +299,7 @@ def fuse(
     contributors = tuple(rows)
     return FusionResult(
         primary=primary_id,
-        ticks=_readonly(all_ticks.astype(np.int64)),
-        commands=_readonly(commands),
+        ticks=freeze(all_ticks.astype(np.int64)),
+        commands=freeze(commands),
         contributors=contributors,
     )

@@ -16,7 +16,7 @@ from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor import FastPredictor
 
 
-def _command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
+def make_command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
     return Command(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
 
 

@@ -56,36 +56,28 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from console.threshold import (
-    _check_delay,
-    _check_in_bounds,
-    _check_threshold,
-    _check_time,
-    _check_uplink,
-    _fmt_intervals,
     admissible_k_p,
+    check_delay,
+    check_in_bounds,
+    check_threshold,
+    check_time,
+    check_uplink,
+    fmt_intervals,
     k_p_bounds,
     k_p_bounds_system,
     tau_threshold,
-    validate_k_p,
-    validate_k_p_system,
 )
 from mmteleop.errors import ConfigError, ProtocolError
 
 __all__ = [
     "Role",
     "RoleAssignment",
-    "admissible_k_p",
     "assign_roles",
     "assign_roles_system",
     "auxiliary_slack_s",
     "classify",
     "execution_time",
     "execution_time_single_console",
-    "k_p_bounds",
-    "k_p_bounds_system",
-    "tau_threshold",
-    "validate_k_p",
-    "validate_k_p_system",
 ]
 
 
@@ -154,7 +146,7 @@ def classify(
         A new dict, console id -> role: the primary first, then the group consoles
         in the given order, then the monitors.
     """
-    tau_T = _check_threshold(tau_T_s)
+    tau_T = check_threshold(tau_T_s)
     monitor_list = list(monitors)
     others = _group_members(primary, consoles, monitor_list)
     roles: dict[str, Role] = {primary: Role.PRIMARY}
@@ -163,7 +155,7 @@ def classify(
             raise ConfigError(
                 f"no primary -> console delay for {cid!r}; tau_p_to_s has {sorted(tau_p_to_s)!r}"
             )
-        delay = _check_delay(f"tau_p_to_s[{cid!r}]", tau_p_to_s[cid])
+        delay = check_delay(f"tau_p_to_s[{cid!r}]", tau_p_to_s[cid])
         roles[cid] = Role.AUXILIARY if delay < tau_T else Role.OBSERVER
     for cid in monitor_list:
         roles[cid] = Role.MONITOR
@@ -262,19 +254,19 @@ def assign_roles(
             f"MM/SS group of primary {primary!r} has no other console; "
             "a single-console group uses Eq. 12 (execution_time_single_console)"
         )
-    tau_T = max(tau_threshold(k_p, tau_pu_s), _check_delay("floor_s", floor_s))
+    tau_T = max(tau_threshold(k_p, tau_pu_s), check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T, monitors=monitor_list)
     auxiliaries = [cid for cid in others if roles[cid] is Role.AUXILIARY]
     basis = auxiliaries or others
     group_delays = {cid: tau_p_to_s[cid] for cid in others}
     bounds = k_p_bounds(tau_pu_s, {cid: tau_p_to_s[cid] for cid in basis})
     what = "auxiliaries" if auxiliaries else "all other group consoles (no auxiliary)"
-    _check_in_bounds(
+    check_in_bounds(
         k_p,
         bounds,
         "Eq. 22",
         f" over {what} {basis!r}; admissible k_p for these delays: "
-        f"{_fmt_intervals(admissible_k_p(tau_pu_s, group_delays))}",
+        f"{fmt_intervals(admissible_k_p(tau_pu_s, group_delays))}",
     )
     return RoleAssignment(primary, roles, float(k_p), tau_T, bounds)
 
@@ -305,8 +297,8 @@ def assign_roles_system(
             f"no primary -> console delay for {missing!r}; tau_p_to_s has {sorted(tau_p_to_s)!r}"
         )
     bounds = k_p_bounds_system(tau_pu_s, {cid: tau_p_to_s[cid] for cid in others})
-    _check_in_bounds(k_p, bounds, "Eq. 27", f" over consoles {others!r}")
-    tau_T = max(tau_threshold(k_p, tau_pu_s), _check_delay("floor_s", floor_s))
+    check_in_bounds(k_p, bounds, "Eq. 27", f" over consoles {others!r}")
+    tau_T = max(tau_threshold(k_p, tau_pu_s), check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T)
     return RoleAssignment(primary, roles, float(k_p), tau_T, bounds)
 
@@ -343,9 +335,9 @@ def execution_time(
             f"a console in role {role.name} may not command; "
             f"only {Role.PRIMARY.name} and {Role.AUXILIARY.name} consoles may"
         )
-    t_send = _check_time("t_plan_send_s", t_plan_send_s)
-    tau_T = _check_threshold(tau_T_s)
-    dt_p = _check_delay("primary_processing_s", primary_processing_s)
+    t_send = check_time("t_plan_send_s", t_plan_send_s)
+    tau_T = check_threshold(tau_T_s)
+    dt_p = check_delay("primary_processing_s", primary_processing_s)
     if role is Role.PRIMARY:
         if dt_p != 0.0:
             raise ConfigError(
@@ -370,8 +362,8 @@ def auxiliary_slack_s(tau_T_s: float, tau_pu_s: float, tau_py_s: float) -> float
         tau_pu_s: Primary -> object uplink delay [s], > 0.
         tau_py_s: Primary <-> auxiliary one-way delay [s], >= 0.
     """
-    tau_T = _check_threshold(tau_T_s)
-    return tau_T - _check_uplink(tau_pu_s) - _check_delay("tau_py_s", tau_py_s)
+    tau_T = check_threshold(tau_T_s)
+    return tau_T - check_uplink(tau_pu_s) - check_delay("tau_py_s", tau_py_s)
 
 
 def execution_time_single_console(
@@ -387,8 +379,8 @@ def execution_time_single_console(
     Returns:
         ``t_e = t_plan_send_s + tau_T_s`` [s].
     """
-    t_send = _check_time("t_plan_send_s", t_plan_send_s)
-    tau_u = _check_delay("tau_u_estimate_s", tau_u_estimate_s)
+    t_send = check_time("t_plan_send_s", t_plan_send_s)
+    tau_u = check_delay("tau_u_estimate_s", tau_u_estimate_s)
     tau_T = float(tau_T_s)
     if not (math.isfinite(tau_T) and tau_T >= tau_u and tau_T > 0.0):
         raise ConfigError(

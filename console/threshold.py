@@ -77,11 +77,11 @@ class ThresholdRule(enum.StrEnum):
 def delay_bound(estimate_s: float, recent_s: float | None, drift_s: float) -> float:
     """An upper bound of a link's delay [s] (module docstring): the estimate, or the
     recent delays plus ``DRIFT_FACTOR`` typical changes, whichever is larger."""
-    est = _check_delay("estimate_s", estimate_s)
-    drift = _check_delay("drift_s", drift_s)
+    est = check_delay("estimate_s", estimate_s)
+    drift = check_delay("drift_s", drift_s)
     if recent_s is None:
         return est
-    return max(est, _check_delay("recent_s", recent_s) + DRIFT_FACTOR * drift)
+    return max(est, check_delay("recent_s", recent_s) + DRIFT_FACTOR * drift)
 
 
 def threshold_floor(
@@ -96,7 +96,7 @@ def threshold_floor(
 # --------------------------------------------------------------------------- checks
 
 
-def _check_delay(name: str, value_s: float) -> float:
+def check_delay(name: str, value_s: float) -> float:
     """A one-way delay: finite and >= 0 [s]."""
     value = float(value_s)
     if not math.isfinite(value) or value < 0.0:
@@ -104,7 +104,7 @@ def _check_delay(name: str, value_s: float) -> float:
     return value
 
 
-def _check_uplink(tau_pu_s: float) -> float:
+def check_uplink(tau_pu_s: float) -> float:
     """The primary's uplink delay: finite and > 0 [s] (it divides Eq. 22)."""
     value = float(tau_pu_s)
     if not math.isfinite(value) or value <= 0.0:
@@ -112,7 +112,7 @@ def _check_uplink(tau_pu_s: float) -> float:
     return value
 
 
-def _check_threshold(tau_T_s: float) -> float:
+def check_threshold(tau_T_s: float) -> float:
     """A delay threshold: finite and > 0 [s]."""
     value = float(tau_T_s)
     if not math.isfinite(value) or value <= 0.0:
@@ -120,7 +120,7 @@ def _check_threshold(tau_T_s: float) -> float:
     return value
 
 
-def _check_time(name: str, value_s: float) -> float:
+def check_time(name: str, value_s: float) -> float:
     """A time stamp in the common time base: finite [s]."""
     value = float(value_s)
     if not math.isfinite(value):
@@ -128,11 +128,11 @@ def _check_time(name: str, value_s: float) -> float:
     return value
 
 
-def _check_delays(name: str, delays_s: Mapping[str, float]) -> dict[str, float]:
-    return {cid: _check_delay(f"{name}[{cid!r}]", d) for cid, d in delays_s.items()}
+def check_delays(name: str, delays_s: Mapping[str, float]) -> dict[str, float]:
+    return {cid: check_delay(f"{name}[{cid!r}]", d) for cid, d in delays_s.items()}
 
 
-def _fmt_intervals(intervals: Iterable[tuple[float, float]]) -> str:
+def fmt_intervals(intervals: Iterable[tuple[float, float]]) -> str:
     return " U ".join(f"({lo:.6g}, {hi:.6g}]" for lo, hi in intervals)
 
 
@@ -152,12 +152,12 @@ def tau_threshold(k_p: float, tau_pu_s: float) -> float:
     k = float(k_p)
     if not math.isfinite(k) or k <= 0.0:
         raise ConfigError(f"k_p must be finite and > 0, got {k_p!r}")
-    return k * _check_uplink(tau_pu_s)
+    return k * check_uplink(tau_pu_s)
 
 
 def _bounds(tau_pu_s: float, delays_s: Mapping[str, float], what: str) -> tuple[float, float]:
-    tau_u = _check_uplink(tau_pu_s)
-    delays = _check_delays(what, delays_s)
+    tau_u = check_uplink(tau_pu_s)
+    delays = check_delays(what, delays_s)
     if not delays:
         raise ConfigError(
             f"{what} is empty: the k_p upper bound needs at least one console delay "
@@ -195,7 +195,7 @@ def k_p_bounds_system(tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> tupl
     return _bounds(tau_pu_s, tau_p_all_s, "tau_p_all_s")
 
 
-def _check_in_bounds(k_p: float, bounds: tuple[float, float], eq: str, extra: str = "") -> None:
+def check_in_bounds(k_p: float, bounds: tuple[float, float], eq: str, extra: str = "") -> None:
     low, high = bounds
     k = float(k_p)
     if not (math.isfinite(k) and low < k <= high):
@@ -204,12 +204,12 @@ def _check_in_bounds(k_p: float, bounds: tuple[float, float], eq: str, extra: st
 
 def validate_k_p(k_p: float, tau_pu_s: float, tau_py_s: Mapping[str, float]) -> None:
     """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 22 for ``tau_py_s``."""
-    _check_in_bounds(k_p, k_p_bounds(tau_pu_s, tau_py_s), "Eq. 22")
+    check_in_bounds(k_p, k_p_bounds(tau_pu_s, tau_py_s), "Eq. 22")
 
 
 def validate_k_p_system(k_p: float, tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> None:
     """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 27 for ``tau_p_all_s``."""
-    _check_in_bounds(k_p, k_p_bounds_system(tau_pu_s, tau_p_all_s), "Eq. 27")
+    check_in_bounds(k_p, k_p_bounds_system(tau_pu_s, tau_p_all_s), "Eq. 27")
 
 
 def admissible_k_p(tau_pu_s: float, tau_p_to_s: Mapping[str, float]) -> list[tuple[float, float]]:
@@ -227,8 +227,8 @@ def admissible_k_p(tau_pu_s: float, tau_p_to_s: Mapping[str, float]) -> list[tup
     Returns:
         Sorted, merged ``(low_exclusive, high_inclusive)`` intervals of ``k_p``.
     """
-    tau_u = _check_uplink(tau_pu_s)
-    delays = sorted(set(_check_delays("tau_p_to_s", tau_p_to_s).values()))
+    tau_u = check_uplink(tau_pu_s)
+    delays = sorted(set(check_delays("tau_p_to_s", tau_p_to_s).values()))
     if not delays:
         raise ConfigError("tau_p_to_s is empty: an MM/SS group needs consoles besides the primary")
     # Candidate tau_T intervals (lo, hi]: no auxiliary, then each prefix of nearest consoles.

@@ -10,7 +10,7 @@ import numpy.typing as npt
 
 from mmteleop.errors import ConfigError
 
-__all__ = ["FloatArray", "IntArray", "finite", "readonly"]
+__all__ = ["FloatArray", "IntArray", "finite", "freeze", "readonly"]
 
 FloatArray = npt.NDArray[np.float64]
 """A float64 array (angles in rad, times in s unless a name says otherwise)."""
@@ -34,3 +34,9 @@ def readonly(a: npt.ArrayLike) -> FloatArray:
     out = np.array(a, dtype=np.float64)
     out.setflags(write=False)
     return out
+
+
+def freeze(a: np.ndarray) -> np.ndarray:
+    """Make ``a`` read-only in place (no copy) and return it."""
+    a.setflags(write=False)
+    return a

@@ -23,9 +23,8 @@ import time
 from typing import Protocol, runtime_checkable
 
 from mmteleop.errors import ConfigError
-from mmteleop.vtime import VirtualClock
 
-__all__ = ["Clock", "VirtualClock", "WallClock", "is_realtime"]
+__all__ = ["Clock", "WallClock", "is_realtime"]
 
 
 @runtime_checkable

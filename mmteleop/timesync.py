@@ -32,7 +32,6 @@ _ROUND_OFF_S = 1e-9
 """Negative round trips up to this size [s] are float round-off, read as 0."""
 
 
-
 @dataclass(frozen=True)
 class PartyClock:
     """A party's local clock: ``local = offset_s + (1 + drift_ppm * 1e-6) * true``.

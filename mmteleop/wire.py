@@ -23,7 +23,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
-from mmteleop.messages._base import BaseMessage, PartyId
+from mmteleop.messages.base import BaseMessage, PartyId
 
 
 class _Frame(BaseModel):

@@ -47,16 +47,16 @@ import pinocchio as pin
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
 from robot_model import controller as ctl
-from robot_model._predictor_data import Schedule, Segments, powers_for
 from robot_model.chain import Chain, chain_arrays
 from robot_model.chain_kernels import rnea_many_kernel
 from robot_model.dynamics import nominal_dynamics
 from robot_model.model import load_arm
 from robot_model.plant import Measurement, PlantConfig
-from robot_model.predictor_kernels import _anchor_kernel, _eval_kernel, _extend_kernel
+from robot_model.predictor_data import Schedule, Segments, powers_for
+from robot_model.predictor_kernels import anchor_kernel, eval_kernel, extend_kernel
 from robot_model.reference import Prediction, ReferencePredictor
 
-__all__ = ["FastPredictor", "Prediction", "ReferencePredictor"]
+__all__ = ["FastPredictor"]
 
 PRUNE_AT = 256  # a schedule this long drops the setpoints before the measurement (once
 # at least half that many can go, so the copy is rare)
@@ -243,7 +243,7 @@ class FastPredictor:
         if seg.n and seg.tick[0] <= k:
             self._extend(k)
             i = seg.index(k)
-            same = _anchor_kernel(
+            same = anchor_kernel(
                 seg.tick,
                 seg.z,
                 seg.r,
@@ -293,7 +293,7 @@ class FastPredictor:
         seg = self._seg
         out = np.empty((2, self.arm.nq))
         q, dq = out[0], out[1]
-        _eval_kernel(
+        eval_kernel(
             seg.tick,
             seg.z,
             seg.r,
@@ -406,7 +406,7 @@ class FastPredictor:
             return  # no event before k_target: the last segment already covers it
         while True:
             n0 = seg.n
-            seg.n, self._next_sp = _extend_kernel(
+            seg.n, self._next_sp = extend_kernel(
                 seg.tick,
                 seg.z,
                 seg.r,

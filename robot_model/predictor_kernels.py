@@ -13,7 +13,7 @@ from numba import njit
 
 
 @njit(cache=True)
-def _anchor_kernel(
+def anchor_kernel(
     seg_tick,
     seg_z,
     seg_r,
@@ -73,7 +73,7 @@ def _power(steps, table, span):  # pragma: no cover
 
 
 @njit(cache=True)
-def _eval_kernel(
+def eval_kernel(
     seg_tick, seg_z, seg_r, seg_s, i, k, dt, dev, dev_tick, table, span, q_out, dq_out
 ):  # pragma: no cover
     """Predicted q, dq at tick ``k`` in segment ``i``, plus the propagated deviation."""
@@ -104,7 +104,7 @@ def _eval_kernel(
 
 
 @njit(cache=True)
-def _extend_kernel(
+def extend_kernel(
     tick,
     z,
     r,

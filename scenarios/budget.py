@@ -25,7 +25,7 @@ import numpy as np
 from console.book import GhostBasis
 from mmteleop.errors import ConfigError
 from scenarios.oracle import Fate, check_ticks
-from scenarios.trace import RAD_TO_MDEG, FrozenTrace
+from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace
 
 if TYPE_CHECKING:
     from scenarios.runner import GhostRecord, VirtualRun

@@ -43,7 +43,7 @@ from robot_model.arms import available_arms
 from robot_model.controller import Gains
 from robot_model.dynamics import Mismatch
 from robot_model.plant import PlantConfig
-from scenarios._config_links import (
+from scenarios.config_links import (
     NUMBER_TABLE,
     ConfigModel,
     Float,

@@ -25,7 +25,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from scenarios.jobs import FigureData
-from scenarios.trace import RAD_TO_MDEG
+from scenarios.trace_frozen import RAD_TO_MDEG
 
 __all__ = [
     "delay_figure",

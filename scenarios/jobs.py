@@ -20,7 +20,7 @@ from scenarios.budget import RunAudit, audit_run
 from scenarios.config import Scenario
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.runner import VirtualRun
-from scenarios.trace import RAD_TO_MDEG, FrozenTrace, Period
+from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace, Period
 
 __all__ = ["ArrivalMetrics", "FigureData", "RunJob", "RunOutcome", "arrival_metrics", "run_job"]
 

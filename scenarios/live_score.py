@@ -84,11 +84,12 @@ from mmteleop.messages import (
     StateSample,
     decode,
 )
-from scenarios._replay_console import ConsoleReplay
 from scenarios.config import Scenario, load_scenario, resolve_scenario
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.metrics_io import write_metrics
-from scenarios.trace import RAD_TO_MDEG, FrozenTrace, Trace
+from scenarios.replay_console import ConsoleReplay
+from scenarios.trace import Trace
+from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace
 from server.live.sessionlog import SessionLogError, open_readonly
 
 __all__ = [

@@ -59,21 +59,12 @@ from mmteleop.errors import ConfigError
 from scenarios.peaks import (
     DEFAULT_PEAK_THRESHOLD_MDEG,
     DEFAULT_SETTLE_FRACTION,
-    Peak,
-    _check_params,
+    check_peak_params,
     find_peaks,
 )
-from scenarios.trace import RAD_TO_MDEG, ConsoleTrace, FrozenTrace, Period
+from scenarios.trace_frozen import RAD_TO_MDEG, ConsoleTrace, FrozenTrace, Period
 
-__all__ = [
-    "DEFAULT_PEAK_THRESHOLD_MDEG",
-    "DEFAULT_SETTLE_FRACTION",
-    "ConsoleMetrics",
-    "Peak",
-    "RunMetrics",
-    "compute_metrics",
-    "find_peaks",
-]
+__all__ = ["ConsoleMetrics", "RunMetrics", "compute_metrics"]
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -132,7 +123,7 @@ class ConsoleMetrics:
 
     def to_json_dict(self) -> dict[str, Any]:
         """The ``metrics.json`` entry: DESIGN's keys plus extras, ``None`` for missing."""
-        return {key: _jsonable(getattr(self, name)) for key, name in _JSON_KEYS}
+        return {key: _jsonable(getattr(self, name)) for key, name in JSON_KEYS}
 
     @classmethod
     def from_json_dict(cls, data: Mapping[str, Any]) -> ConsoleMetrics:
@@ -141,17 +132,17 @@ class ConsoleMetrics:
         Raises:
             ConfigError: A key is missing.
         """
-        missing = [key for key, _ in _JSON_KEYS if key not in data]
+        missing = [key for key, _ in JSON_KEYS if key not in data]
         if missing:
             raise ConfigError(f"console metrics lack the keys {missing!r}")
-        values = {name: data[key] for key, name in _JSON_KEYS}
+        values = {name: data[key] for key, name in JSON_KEYS}
         for name in _TUPLE_FIELDS:
             values[name] = tuple(values[name])
         return cls(**values)
 
 
 # JSON key -> field, in output order; DESIGN's keys keep their spelling.
-_JSON_KEYS: tuple[tuple[str, str], ...] = (
+JSON_KEYS: tuple[tuple[str, str], ...] = (
     ("console", "console"),
     ("R", "r"),
     ("E_signed_mdeg", "e_signed_mdeg"),
@@ -360,7 +351,7 @@ def compute_metrics(
     threshold = float(peak_threshold_mdeg)
     fraction = float(settle_fraction)
     warmup = float(warmup_s)
-    _check_params(threshold, fraction)
+    check_peak_params(threshold, fraction)
     if not (math.isfinite(warmup) and warmup >= 0.0):
         raise ConfigError(f"warmup_s must be finite and >= 0 s, got {warmup_s!r}")
     t_from_s = (float(trace.t_s[0]) if trace.n_samples else 0.0) + warmup

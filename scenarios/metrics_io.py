@@ -12,7 +12,7 @@ from rich import box
 from rich.table import Table
 
 from mmteleop.errors import ConfigError
-from scenarios.metrics import _JSON_KEYS, RunMetrics
+from scenarios.metrics import JSON_KEYS, RunMetrics
 
 __all__ = ["CONSOLES_PER_TABLE", "metrics_tables", "metrics_text", "read_metrics", "write_metrics"]
 
@@ -26,7 +26,7 @@ def _csv_cell(value: Any) -> str:
 def _csv_rows(metrics: RunMetrics) -> tuple[list[str], list[list[str]]]:
     n_periods = len(metrics.periods)
     header = ["scenario", "seed", "duration_s"]
-    for key, name in _JSON_KEYS:
+    for key, name in JSON_KEYS:
         if name == "settle_times_s":
             continue  # variable length: in metrics.json only
         if name in ("e_ma_abs_mdeg", "e_ma_signed_mdeg"):
@@ -37,7 +37,7 @@ def _csv_rows(metrics: RunMetrics) -> tuple[list[str], list[list[str]]]:
     rows = []
     for cm in metrics.consoles:
         row: list[Any] = [metrics.scenario, metrics.seed, metrics.duration_s]
-        for _, name in _JSON_KEYS:
+        for _, name in JSON_KEYS:
             if name == "settle_times_s":
                 continue
             value = getattr(cm, name)

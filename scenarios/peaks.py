@@ -65,7 +65,7 @@ def find_peaks(
     Raises:
         ConfigError: Bad parameters, shapes or non-finite values.
     """
-    _check_params(threshold_mdeg, settle_fraction)
+    check_peak_params(threshold_mdeg, settle_fraction)
     t = np.asarray(t_s, dtype=np.float64)
     e = np.asarray(e_abs_mdeg, dtype=np.float64)
     if t.ndim != 1 or t.shape != e.shape:
@@ -88,7 +88,7 @@ def find_peaks(
     return tuple(peaks)
 
 
-def _check_params(threshold_mdeg: float, settle_fraction: float) -> None:
+def check_peak_params(threshold_mdeg: float, settle_fraction: float) -> None:
     if not (math.isfinite(threshold_mdeg) and threshold_mdeg > 0.0):
         raise ConfigError(f"peak_threshold_mdeg must be finite and > 0, got {threshold_mdeg!r}")
     if not (math.isfinite(settle_fraction) and 0.0 <= settle_fraction < 1.0):

@@ -36,7 +36,7 @@ from mmteleop.messages import (
 from mmteleop.recording import LinkPose, Recording
 from robot_model.model import ArmModel, load_arm
 from scenarios.runner import VirtualRun
-from scenarios.trace import RAD_TO_MDEG, FrozenTrace
+from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace
 
 __all__ = ["ARM_SPACING_M", "GHOST_RGBA", "MEASURED_RGBA", "RecordingSummary", "write_run_mcap"]
 

@@ -31,7 +31,7 @@ from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.metrics_io import write_metrics
 from scenarios.run_recording import write_run_mcap
 from scenarios.runner import RunStats, VirtualRun
-from scenarios.trace import RAD_TO_MDEG, FrozenTrace
+from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace
 
 
 @dataclass(frozen=True)

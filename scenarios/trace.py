@@ -31,37 +31,19 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mmteleop.checks import FloatArray, finite
+from mmteleop.checks import FloatArray, finite, freeze
 from mmteleop.errors import ConfigError
 from scenarios.trace_frozen import (
-    _SIGNALS,
     COUNTER_NAMES,
-    ERRORS_CSV_COLUMNS,
     GRID_TOLERANCE_S,
     NO_OBJECT,
-    RAD_TO_MDEG,
-    ConsoleTrace,
+    SIGNALS,
     FrozenTrace,
     Period,
-    _build,
-    _readonly,
-    load_npz,
+    freeze_trace,
 )
 
-__all__ = [
-    "COUNTER_NAMES",
-    "ERRORS_CSV_COLUMNS",
-    "GRID_TOLERANCE_S",
-    "NO_OBJECT",
-    "RAD_TO_MDEG",
-    "ConsoleSample",
-    "ConsoleTrace",
-    "FrozenTrace",
-    "Period",
-    "Trace",
-    "load_npz",
-]
-
+__all__ = ["ConsoleSample", "Trace"]
 
 
 def _delay(value: object, name: str) -> float:
@@ -82,7 +64,7 @@ def _vector(value: object, name: str) -> FloatArray | None:
         raise ConfigError(f"{name} must be a non-empty 1-D joint vector, got shape {arr.shape}")
     if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():  # sum: the cheap test
         raise ConfigError(f"{name} must be finite, got {arr!r}")
-    return _readonly(arr)
+    return freeze(arr)
 
 
 def _ids(values: Sequence[str], what: str) -> tuple[str, ...]:
@@ -120,10 +102,10 @@ class ConsoleSample:
     q_noshare: FloatArray | None = None
 
     def __post_init__(self) -> None:
-        for name in _SIGNALS:
+        for name in SIGNALS:
             object.__setattr__(self, name, _vector(getattr(self, name), name))
         if self.object_id is None:
-            given = [n for n in _SIGNALS if getattr(self, n) is not None]
+            given = [n for n in SIGNALS if getattr(self, n) is not None]
             if given:
                 raise ConfigError(f"a sample without object_id cannot carry {given}")
 
@@ -262,7 +244,7 @@ class Trace:
                     f"console {cid!r} predicts unknown object {sample.object_id!r}; "
                     f"objects are {list(self.objects)!r}"
                 )
-            for name in _SIGNALS:
+            for name in SIGNALS:
                 vec = getattr(sample, name)
                 if vec is not None and vec.shape[0] != nq[sample.object_id]:
                     raise ConfigError(
@@ -366,18 +348,18 @@ class Trace:
         raw: dict[str, dict[str, np.ndarray]] = {}
         for cid in self.consoles:
             idx = np.full(n, NO_OBJECT, dtype=np.int64)
-            sig = {name: np.full((n, nq_max), np.nan) for name in _SIGNALS}
+            sig = {name: np.full((n, nq_max), np.nan) for name in SIGNALS}
             for k, sample in enumerate(self._samples[cid]):
                 if sample.object_id is None:
                     continue
                 idx[k] = obj_index[sample.object_id]
-                for name in _SIGNALS:
+                for name in SIGNALS:
                     vec = getattr(sample, name)
                     if vec is not None:
                         sig[name][k, : vec.shape[0]] = vec
             delays = np.array(self._delays[cid], dtype=np.float64).reshape(-1, 4)
             raw[cid] = {"object_idx": idx, "delays": delays, **sig}
-        return _build(
+        return freeze_trace(
             scenario=self.scenario,
             seed=self.seed,
             duration_s=self.duration_s,

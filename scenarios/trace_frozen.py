@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from mmteleop.checks import FloatArray, IntArray, finite
+from mmteleop.checks import FloatArray, IntArray, finite, freeze
 from mmteleop.errors import ConfigError
 
 COUNTER_NAMES = ("late", "rejected", "fused", "sent")
@@ -47,13 +47,7 @@ ERRORS_CSV_COLUMNS = (
 
 _FORMAT = "mmteleop.trace"
 _VERSION = 1
-_SIGNALS = ("q_hat", "q_naive", "q_noshare")
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a.setflags(write=False)
-    return a
-
+SIGNALS = ("q_hat", "q_naive", "q_noshare")
 
 
 @dataclass(frozen=True)
@@ -261,10 +255,10 @@ def _mean_errors(
         diff = q[rows, : truth.shape[1]] - truth[rows]
         signed[rows] = diff.mean(axis=1)
         absolute[rows] = np.abs(diff).mean(axis=1)
-    return _readonly(signed), _readonly(absolute)
+    return freeze(signed), freeze(absolute)
 
 
-def _build(
+def freeze_trace(
     *,
     scenario: str,
     seed: int,
@@ -288,12 +282,12 @@ def _build(
                 f"q_true of {obj!r} has shape {q_true[obj].shape}, "
                 f"expected {(n, joint_counts[obj])}"
             )
-    truths = [_readonly(np.asarray(q_true[o], dtype=np.float64)) for o in objects]
+    truths = [freeze(np.asarray(q_true[o], dtype=np.float64)) for o in objects]
     per_console: dict[str, ConsoleTrace] = {}
     for cid in consoles:
         r = raw[cid]
-        idx = _readonly(np.asarray(r["object_idx"], dtype=np.int64))
-        sig = {s: _readonly(np.asarray(r[s], dtype=np.float64)) for s in _SIGNALS}
+        idx = freeze(np.asarray(r["object_idx"], dtype=np.int64))
+        sig = {s: freeze(np.asarray(r[s], dtype=np.float64)) for s in SIGNALS}
         delays = np.asarray(r["delays"], dtype=np.float64)
         if idx.shape != (n,) or any(a.shape != (n, nq_max) for a in sig.values()):
             raise ConfigError(f"console {cid!r}: sample arrays do not match {n} samples")
@@ -301,7 +295,7 @@ def _build(
             raise ConfigError(f"console {cid!r}: delays must have shape (K, 4), got {delays.shape}")
         if np.any((idx < NO_OBJECT) | (idx >= len(objects))):
             raise ConfigError(f"console {cid!r}: object index out of range")
-        errs = {s: _mean_errors(idx, sig[s], truths) for s in _SIGNALS}
+        errs = {s: _mean_errors(idx, sig[s], truths) for s in SIGNALS}
         per_console[cid] = ConsoleTrace(
             console=cid,
             object_idx=idx,
@@ -314,10 +308,10 @@ def _build(
             err_naive_abs_rad=errs["q_naive"][1],
             err_noshare_rad=errs["q_noshare"][0],
             err_noshare_abs_rad=errs["q_noshare"][1],
-            delay_t_s=_readonly(delays[:, 0].copy()),
-            tau_c_mean_s=_readonly(delays[:, 1].copy()),
-            tau_u_s=_readonly(delays[:, 2].copy()),
-            tau_d_s=_readonly(delays[:, 3].copy()),
+            delay_t_s=freeze(delays[:, 0].copy()),
+            tau_c_mean_s=freeze(delays[:, 1].copy()),
+            tau_u_s=freeze(delays[:, 2].copy()),
+            tau_d_s=freeze(delays[:, 3].copy()),
             counts=MappingProxyType({k: int(counts[cid].get(k, 0)) for k in COUNTER_NAMES}),
         )
     return FrozenTrace(
@@ -327,7 +321,7 @@ def _build(
         consoles=tuple(consoles),
         objects=tuple(objects),
         joint_counts=MappingProxyType({o: int(joint_counts[o]) for o in objects}),
-        t_s=_readonly(np.asarray(t_s, dtype=np.float64).copy()),
+        t_s=freeze(np.asarray(t_s, dtype=np.float64).copy()),
         q_true_rad=MappingProxyType(dict(zip(objects, truths, strict=True))),
         per_console=MappingProxyType(per_console),
         periods=tuple(periods),
@@ -355,11 +349,11 @@ def load_npz(path: str | Path) -> FrozenTrace:
                 cid: {
                     "object_idx": data[f"c{i}_object_idx"],
                     "delays": data[f"c{i}_delays"],
-                    **{s: data[f"c{i}_{s}"] for s in _SIGNALS},
+                    **{s: data[f"c{i}_{s}"] for s in SIGNALS},
                 }
                 for i, cid in enumerate(consoles)
             }
-            return _build(
+            return freeze_trace(
                 scenario=meta["scenario"],
                 seed=meta["seed"],
                 duration_s=meta["duration_s"],

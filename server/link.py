@@ -156,7 +156,7 @@ class LinkSpec:
         return (max(0.0, self.base_s - self.fluct_s), self.base_s + self.fluct_s)
 
 
-def _check_seed(seed: object) -> None:
+def check_seed(seed: object) -> None:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
 
@@ -167,7 +167,7 @@ def link_seed(seed: int, src: str, dst: str) -> np.random.SeedSequence:
     Derived from a hash of the names (not Python's salted ``hash``), so it is the
     same in every process and independent of which other links exist.
     """
-    _check_seed(seed)
+    check_seed(seed)
     name = f"{len(src)}:{src}|{len(dst)}:{dst}".encode()
     digest = hashlib.blake2b(name, digest_size=16).digest()
     words = tuple(int.from_bytes(digest[i : i + 4], "little") for i in range(0, 16, 4))

@@ -23,19 +23,9 @@ from numpy.typing import NDArray
 
 from mmteleop.errors import ConfigError
 from mmteleop.vtime import EventQueue
-from server.link import DelayDist, Link, LinkSpec, _check_seed, link_seed
+from server.link import Link, LinkSpec, check_seed, link_seed
 
-__all__ = [
-    "DelayDist",
-    "Delivery",
-    "Link",
-    "LinkSpec",
-    "LinkTable",
-    "Network",
-    "delay_trace",
-    "link_seed",
-    "parse_link_key",
-]
+__all__ = ["Delivery", "LinkTable", "Network", "delay_trace", "parse_link_key"]
 
 P = TypeVar("P")
 
@@ -80,7 +70,7 @@ class LinkTable:
         seed: int = 0,
         t0_s: float = 0.0,
     ) -> None:
-        _check_seed(seed)
+        check_seed(seed)
         if not math.isfinite(t0_s):
             raise ConfigError(f"t0_s must be finite, got {t0_s!r}")
         self.seed = int(seed)

@@ -6,7 +6,7 @@ time base, angles radians. :func:`encode`/:func:`decode` turn them into JSON and
 back, raising :class:`mmteleop.errors.MessageError` on bad input.
 """
 
-from mmteleop.messages._base import BaseMessage, PartyId, SeqId
+from mmteleop.messages.base import BaseMessage, PartyId, SeqId
 from mmteleop.messages.codec import (
     MESSAGE_TYPES,
     Message,

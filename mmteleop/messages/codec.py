@@ -12,7 +12,7 @@ from pydantic import Field, TypeAdapter, ValidationError
 from pydantic_core import ErrorDetails
 
 from mmteleop.errors import MessageError
-from mmteleop.messages._base import BaseMessage
+from mmteleop.messages.base import BaseMessage
 from mmteleop.messages.commands import (
     Command,
     CommandSequence,

@@ -11,7 +11,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from mmteleop.messages._base import BaseMessage, Finite, NonNegative, PartyId
+from mmteleop.messages.base import BaseMessage, Finite, NonNegative, PartyId
 
 
 class DelayProbe(BaseMessage):

@@ -12,7 +12,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from mmteleop.messages._base import BaseMessage, Finite, PartyId, check_unique
+from mmteleop.messages.base import BaseMessage, Finite, PartyId, check_unique
 from mmteleop.messages.state import StateSample
 
 

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from mmteleop.messages._base import BaseMessage, Finite, PartyId, SeqId
+from mmteleop.messages.base import BaseMessage, Finite, PartyId, SeqId
 
 
 class RejectReason(StrEnum):

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from mmteleop.messages._base import (
+from mmteleop.messages.base import (
     BaseMessage,
     Finite,
     JointVector,

@@ -10,13 +10,15 @@ from hypothesis import strategies as st
 
 from console.roles import (
     Role,
-    admissible_k_p,
     assign_roles,
     assign_roles_system,
     auxiliary_slack_s,
     classify,
     execution_time,
     execution_time_single_console,
+)
+from console.threshold import (
+    admissible_k_p,
     k_p_bounds,
     k_p_bounds_system,
     tau_threshold,

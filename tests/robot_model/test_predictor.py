@@ -9,7 +9,8 @@ from mmteleop.errors import ConfigError
 from robot_model.dynamics import Mismatch
 from robot_model.executor import Executor
 from robot_model.plant import Plant, PlantConfig
-from robot_model.predictor import FastPredictor, ReferencePredictor
+from robot_model.predictor import FastPredictor
+from robot_model.reference import ReferencePredictor
 
 PERIOD = 0.05
 

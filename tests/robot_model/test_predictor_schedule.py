@@ -6,10 +6,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robot_model._predictor_data import Schedule
 from robot_model.dynamics import Mismatch
 from robot_model.plant import Plant, PlantConfig
 from robot_model.predictor import FastPredictor
+from robot_model.predictor_data import Schedule
 
 NQ = 2
 

@@ -26,7 +26,8 @@ from scenarios.config import (
     parse_scenario,
     resolve_scenario,
 )
-from server.links import DelayDist, LinkSpec, LinkTable
+from server.link import DelayDist, LinkSpec
+from server.links import LinkTable
 
 SHIPPED = sorted(SCENARIO_DIR.rglob("*.toml"))
 PAPER = SCENARIO_DIR / "paper"

@@ -15,9 +15,11 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
-from scenarios.metrics import ConsoleMetrics, RunMetrics, compute_metrics, find_peaks
+from scenarios.metrics import ConsoleMetrics, RunMetrics, compute_metrics
 from scenarios.metrics_io import metrics_tables, metrics_text, read_metrics, write_metrics
-from scenarios.trace import RAD_TO_MDEG, ConsoleSample, FrozenTrace, Period, Trace, load_npz
+from scenarios.peaks import find_peaks
+from scenarios.trace import ConsoleSample, Trace
+from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace, Period, load_npz
 
 DT_S = 0.05
 NQ = 7

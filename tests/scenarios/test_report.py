@@ -265,7 +265,7 @@ def test_disturbance_is_judged_against_the_all_sharing_run(
     """A Type-2 run equal to its all-sharing reference disturbs nobody (finding 3 does
     not hold, finding 4 holds); ten times its error everywhere disturbs everyone."""
     from scenarios.findings import check_nonsharing_disturbs, check_sharing_spares
-    from scenarios.trace import Period
+    from scenarios.trace_frozen import Period
 
     base = serial_outcomes[0].metrics
     periods = (Period(0.0, 1.0, "c1"), Period(1.0, 2.0, "c2"), Period(2.0, 3.0, "c3"))

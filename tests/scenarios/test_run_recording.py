@@ -13,7 +13,7 @@ from mmteleop.messages import CommandSequence
 from scenarios.config import load_scenario, resolve_scenario
 from scenarios.run_recording import write_run_mcap
 from scenarios.runner import VirtualRun
-from scenarios.trace import FrozenTrace
+from scenarios.trace_frozen import FrozenTrace
 
 
 @cache

@@ -8,16 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mmteleop.errors import ConfigError, ProtocolError
-from server.links import (
-    DelayDist,
-    Link,
-    LinkSpec,
-    LinkTable,
-    Network,
-    delay_trace,
-    link_seed,
-    parse_link_key,
-)
+from server.link import DelayDist, Link, LinkSpec, link_seed
+from server.links import LinkTable, Network, delay_trace, parse_link_key
 
 UNIFORM = LinkSpec(base_s=6.0, fluct_s=2.0, dist=DelayDist.UNIFORM)
 WALK = LinkSpec(base_s=6.0, fluct_s=2.0, dist=DelayDist.RANDOM_WALK, walk_step_s=0.2)

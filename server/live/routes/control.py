@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from mmteleop import wire
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
-from mmteleop.messages._base import PartyId, check_unique
+from mmteleop.messages.base import PartyId, check_unique
 from mmteleop.parties import NODE_ID
 from server.live import guard
 from server.live.auth import Role

@@ -9,9 +9,10 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from mmteleop.clock import Clock, VirtualClock, WallClock, is_realtime
+from mmteleop.clock import Clock, WallClock, is_realtime
 from mmteleop.errors import ConfigError
 from mmteleop.messages import OperationRequest
+from mmteleop.vtime import VirtualClock
 from server.live.app import build_state
 from server.live.auth import AuthError, TokenStore
 from server.live.export import export_log

@@ -39,7 +39,7 @@ from pydantic import (
 )
 
 from mmteleop.parties import NODE_ID
-from server.links import LinkSpec
+from server.link import LinkSpec
 
 """Party id of the mediation node."""
 
