@@ -178,7 +178,8 @@ def report(
     """Reproduce the paper's Tables 1-2 side by side with it, plus figures and sweeps."""
     from mmteleop.errors import MMTeleopError
     from scenarios.executors import make_executor
-    from scenarios.report import ReportConfig, run_report
+    from scenarios.report import run_report
+    from scenarios.report_config import ReportConfig
 
     try:
         config = (ReportConfig.quick() if quick else ReportConfig.full()).with_durations(

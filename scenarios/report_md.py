@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from scenarios import figures
 from scenarios.findings import (
@@ -22,10 +22,8 @@ from scenarios.findings import (
 )
 from scenarios.jobs import RunOutcome
 from scenarios.paper_tables import PAPER_ROWS
+from scenarios.report_config import ReportConfig
 from scenarios.sweeps import NODE_SPOKES_S
-
-if TYPE_CHECKING:
-    from scenarios.report import ReportConfig
 
 Row = dict[str, Any]
 

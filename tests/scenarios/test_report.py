@@ -26,7 +26,8 @@ from scenarios.jobs import RunJob, RunOutcome, arrival_metrics, run_job
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.metrics_io import read_metrics
 from scenarios.paper_tables import PAPER_ROWS, paper_row
-from scenarios.report import FIGURE_FILES, TABLE_FILES, ReportConfig
+from scenarios.report import FIGURE_FILES, TABLE_FILES
+from scenarios.report_config import ReportConfig
 from scenarios.report_md import _f
 from scenarios.runner import VirtualRun
 from scenarios.sweeps import fastest_route, ratio_sweep, route_sweep, team_sweep
