@@ -1,32 +1,19 @@
-"""Delay maintenance (METHOD §3, §5.1; the paper's Eqs. 4-9 and 13-16).
+"""One party's view of the link delays (Eqs. 4-9, 13-16; docs/method.md, "Delays").
 
-Theory of operation
--------------------
-A party probes its peers periodically (:class:`DelayProber`): each probe carries
-its send stamp ``t_send``; the peer stamps its receive time (and, optionally, its
-reply time) and echoes it back. The one-way delay is ``dt = t_recv - t_send``,
-less the receiver-minus-sender clock offset when one is known
-(:func:`one_way_delay`). With a reply stamp the echo also gives the return leg
-and an NTP exchange for :mod:`mmteleop.timesync`.
-
-Each sample updates the estimate of its directed pair through a policy
-(:class:`DelayEstimator`, :mod:`mmteleop.estimators`): :class:`RunningMax` (the
-paper's rule, Eq. 13) or :class:`SlidingWindowMax`. Probing lives in
-:mod:`mmteleop.probes`; both modules are re-exported here.
-
-:class:`DelayMatrix` keeps one party's view, named as in METHOD §3:
-``T_c[i][k]`` console i -> console k, ``T_u[i][j]`` console i -> object j,
-``T_d[i][j]`` object j -> console i, ``T'_u[i]`` console i -> node and
-``T'_d[i]`` node i -> console (the ``tau_i`` of Eq. 13), plus node <-> object.
-A console's own row ``T_i = [T_c^i, T_u^i, tau_i]`` (Eq. 14) is a
-:class:`ConsoleRow`.
+:class:`DelayMatrix` keeps, per directed pair, the estimate of its policy
+(:mod:`mmteleop.estimators`: :class:`~mmteleop.estimators.RunningMax`, Eq. 13, or
+a sliding-window maximum) and the drift statistics of :mod:`mmteleop.delay_drift`.
+The matrices are named as in Eqs. 4-9: ``T_c[i][k]`` console i -> console k,
+``T_u[i][j]`` console i -> object j, ``T_d[i][j]`` object j -> console i,
+``T'_u[i]`` console i -> node and ``T'_d[i]`` node -> console i (the ``tau_i`` of
+Eq. 13), plus node <-> object. A console's own row ``T_i = [T_c^i, T_u^i, tau_i]``
+(Eq. 14) is a :class:`ConsoleRow`. Probing is :mod:`mmteleop.probes`.
 
 Times passed as ``now`` must not go backwards. Everything here is sans-IO.
 """
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -36,6 +23,7 @@ from types import MappingProxyType
 from typing import Any
 
 from mmteleop.checks import finite
+from mmteleop.delay_drift import DriftHistory
 from mmteleop.errors import ConfigError, ProtocolError
 from mmteleop.estimators import (
     DelayEstimator,
@@ -48,7 +36,7 @@ __all__ = ["ConsoleRow", "DelayKind", "DelayMatrix", "DelayStat"]
 
 
 class DelayKind(StrEnum):
-    """Which matrix of METHOD §3 a directed pair belongs to."""
+    """Which matrix of Eqs. 4-9 a directed pair belongs to."""
 
     CONSOLE_CONSOLE = "T_c"
     """Console i -> console k."""
@@ -102,12 +90,6 @@ class ConsoleRow:
         return [*self.consoles_s.values(), *self.objects_s.values(), self.node_s]
 
 
-DRIFT_WINDOW_S = 300.0
-"""How long a change of a link's delay counts towards :meth:`DelayMatrix.drift` [s]."""
-RECENT_S = 30.0
-"""How far back from the freshest sample :meth:`DelayMatrix.recent` looks [s]."""
-
-
 class _Pair:
     def __init__(self, kind: DelayKind, estimator: DelayEstimator, mean_samples: int) -> None:
         self.kind = kind
@@ -115,57 +97,7 @@ class _Pair:
         self.recent: deque[float] = deque(maxlen=mean_samples)
         self.samples = 0
         self.clamped = 0
-        # Samples in the order they were learned: when (t_known), and the freshest one
-        # known by then (the largest send time so far, and its delay); squared changes
-        # of the delay over one information age (t_known, change^2) with their sum.
-        self._known_t: list[float] = []
-        self._fresh: list[tuple[float, float]] = []  # (t_sent, delay) of the freshest
-        self.changes: deque[tuple[float, float]] = deque()
-        self._sum_sq = 0.0
-        self._by_sent: list[tuple[float, float]] = []  # (t_sent, delay), sorted
-
-    def record(self, delay_s: float, now: float, sent_at: float) -> None:
-        # A sender at ``sent_at`` relied on the freshest sample it knew then; this one
-        # shows what that sample was short by.
-        i = bisect.bisect_right(self._known_t, sent_at) - 1
-        if i >= 0:
-            change = delay_s - self._fresh[i][1]
-            self.changes.append((now, change * change))
-            self._sum_sq += change * change
-        last = self._fresh[-1] if self._fresh else None
-        by_sent = self._by_sent
-        bisect.insort(by_sent, (sent_at, delay_s))
-        if len(by_sent) > 256:
-            del by_sent[: bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))]
-        self._known_t.append(now)
-        self._fresh.append((sent_at, delay_s) if last is None or sent_at >= last[0] else last)
-        self._evict(now)
-        if len(self._known_t) > 1024:
-            cut = bisect.bisect_left(self._known_t, now - 2 * DRIFT_WINDOW_S)
-            if cut:
-                del self._known_t[:cut]
-                del self._fresh[:cut]
-
-    def _evict(self, now: float) -> None:
-        horizon = now - DRIFT_WINDOW_S
-        while self.changes and self.changes[0][0] < horizon:
-            self._sum_sq -= self.changes.popleft()[1]
-
-    def drift(self, now: float | None) -> float:
-        if now is not None:
-            self._evict(now)
-        n = len(self.changes)
-        return math.sqrt(max(0.0, self._sum_sq) / n) if n else 0.0
-
-    def freshest(self) -> float | None:
-        return self._fresh[-1][1] if self._fresh else None
-
-    def recent_max(self) -> float | None:
-        by_sent = self._by_sent
-        if not by_sent:
-            return None
-        start = bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))
-        return max(d for _, d in by_sent[start:])
+        self.history = DriftHistory()
 
 
 _STATISTICS = ("estimate", "mean", "last")
@@ -289,45 +221,40 @@ class DelayMatrix:
         pair.recent.append(delay_s)
         estimate = pair.estimator.update(delay_s, now)
         if sent_at is not None:
-            pair.record(delay_s, now, sent_at)
+            pair.history.record(delay_s, now, sent_at)
         return estimate
 
     def drift(self, src: str, dst: str, now: float | None = None) -> float:
         """The typical change of the delay of ``src -> dst`` over one information age
-        [s]: the root mean square over the last :data:`DRIFT_WINDOW_S` seconds (0
-        before two samples with known send times).
-
-        A sample is learned some time after its message was sent (a probe's forward
-        leg, one round trip later): a sender relying on its freshest sample is short
-        by the change of the delay since. For each sample with a known send time the
-        change is its delay minus that of the freshest sample known when it was sent.
-        A drifting link (a random walk) changes by its drift over that age; a link
-        whose delays are drawn independently by about its spread.
+        [s]: the root mean square over the last
+        :data:`~mmteleop.delay_drift.DRIFT_WINDOW_S` seconds (0 before two samples with
+        known send times; :class:`~mmteleop.delay_drift.DriftHistory` says how).
         """
         pair = self._pair(src, dst)
         if pair is None:
             return 0.0
         if now is not None:
             now = self._tick(now)
-        return pair.drift(now)
+        return pair.history.drift(now)
 
     def drift_samples(self, src: str, dst: str) -> int:
         """How many changes :meth:`drift` rests on (those of its window)."""
         pair = self._pair(src, dst)
-        return 0 if pair is None else len(pair.changes)
+        return 0 if pair is None else pair.history.changes()
 
     def freshest(self, src: str, dst: str) -> float | None:
         """The delay of the most recently *sent* message of ``src -> dst`` whose delay is
         known [s] (``None``: none with a known send time)."""
         pair = self._pair(src, dst)
-        return None if pair is None else pair.freshest()
+        return None if pair is None else pair.history.freshest()
 
     def recent(self, src: str, dst: str) -> float | None:
         """The largest delay of ``src -> dst`` among the messages sent within
-        :data:`RECENT_S` before the freshest known one [s] (``None``: no sample with a
-        known send time). Steadier than the freshest sample alone, and as fresh."""
+        :data:`~mmteleop.delay_drift.RECENT_S` before the freshest known one [s]
+        (``None``: no sample with a known send time). Steadier than the freshest sample
+        alone, and as fresh."""
         pair = self._pair(src, dst)
-        return None if pair is None else pair.recent_max()
+        return None if pair is None else pair.history.recent_max()
 
     def _pair(self, src: str, dst: str) -> _Pair | None:
         self.kind(src, dst)

@@ -421,7 +421,7 @@ def test_a_ramping_link_drifts_by_its_slope_over_the_information_age() -> None:
 
 def test_recent_is_the_largest_delay_of_the_last_half_minute() -> None:
     """The bound starts from the largest delay sent within RECENT_S of the freshest."""
-    from mmteleop.delays import RECENT_S
+    from mmteleop.delay_drift import RECENT_S
 
     m = _matrix()
     m.observe_delay("c1", "g1", 9.0, 2.0, sent_at=1.0)
@@ -443,7 +443,7 @@ def test_samples_without_a_send_time_do_not_count_for_drift() -> None:
 
 def test_drift_forgets_changes_older_than_its_window() -> None:
     """A burst of change long ago no longer widens the bound."""
-    from mmteleop.delays import DRIFT_WINDOW_S
+    from mmteleop.delay_drift import DRIFT_WINDOW_S
 
     m = _matrix()
     for t in range(1, 11):  # jumping by 3 s per sample
