@@ -1,14 +1,13 @@
-"""``report.md``: the report's text, tables, findings and figures.
+"""``report.md``: the report's text, findings and figures around its tables.
 
-Called by :func:`scenarios.report.run_report` with the CSV rows it wrote, so a
-number in the Markdown is the CSV's number rounded (``_f``), nothing recomputed.
+Called by :func:`scenarios.report.run_report` with the CSV rows it wrote; the tables
+are :mod:`scenarios.report_md_tables`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 from scenarios import figures
 from scenarios.findings import (
@@ -23,180 +22,15 @@ from scenarios.findings import (
 from scenarios.jobs import RunOutcome
 from scenarios.paper_tables import PAPER_ROWS
 from scenarios.report_config import ReportConfig
+from scenarios.report_md_tables import (
+    budget_markdown,
+    md_cell,
+    paper_markdown,
+    rule_markdown,
+    sweep_markdown,
+)
+from scenarios.report_tables import Row
 from scenarios.sweeps import NODE_SPOKES_S
-
-Row = dict[str, Any]
-
-
-def _f(v: Any, digits: int = 2) -> str:
-    """A cell: ``-`` for missing, numbers to ``digits`` decimals."""
-    if v is None or v == "":
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.{digits}f}"
-    return str(v)
-
-
-def _pair(paper: Any, ours: Any, digits: int = 2) -> str:
-    return f"{_f(paper, digits)} / {_f(ours, digits)}"
-
-
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
-
-
-def paper_markdown(rows: Sequence[Row]) -> str:
-    """Table 1/2 rows: paper / ours per metric, then the baselines."""
-    main = []
-    base = []
-    for r in rows:
-        who = [str(r["group"]), r["console"] + ("" if r["uses_method"] else " (no sharing)")]
-        main.append(
-            [
-                *who,
-                _pair(r["R_paper"], r["R"], 3),
-                f"{r['tau_u_paper_s']:g}({r['loop_fluct_paper_s']:g}) / {_f(r['tau_u_s'])}",
-                f"{r['tau_d_paper_s']:g}({r['loop_fluct_paper_s']:g}) / {_f(r['tau_d_s'])}",
-                f"{r['tau_c_paper_s']} ({r['tau_c_fluct_paper_s']:g}) / {_f(r['tau_c_mean_s'])}",
-                _pair(r["E_paper"], r["E_signed_mdeg"]),
-                *(_pair(r[f"E_ma{i}_paper"], r[f"E_ma{i}_signed_mdeg"]) for i in (1, 2, 3)),
-                _pair(r["E_p_paper"], r["E_p_mdeg"], 1),
-                _pair(r["t_p_paper_s"], r["t_p_s"]),
-            ]
-        )
-        base.append(
-            [
-                *who,
-                _f(r["E_abs_mdeg"]),
-                *(_f(r[f"E_ma{i}_abs_mdeg"]) for i in (1, 2, 3)),
-                _f(r["E_arr_signed_mdeg"]),
-                _f(r["E_arr_abs_mdeg"]),
-                _f(r["E_arr_p_mdeg"], 1),
-                _f(r["naive_E_abs_mdeg"]),
-                _f(r["noshare_E_abs_mdeg"]),
-                f"{r['n_peaks']} ({r['n_peaks_unsettled']})",
-                str(r["late"]),
-                str(r["fused"]),
-            ]
-        )
-    head = [
-        "group",
-        "console",
-        "R",
-        "tau_u [s]",
-        "tau_d [s]",
-        "tau_c c1/c2/c3 [s]",
-        "E",
-        "E_ma c1",
-        "E_ma c2",
-        "E_ma c3",
-        "E_p",
-        "t_p [s]",
-    ]
-    head2 = [
-        "group",
-        "console",
-        "|E|",
-        "|E_ma| c1",
-        "|E_ma| c2",
-        "|E_ma| c3",
-        "E_arr",
-        "|E_arr|",
-        "E_arr_p",
-        "naive |E|",
-        "no-share |E|",
-        "peaks (unsettled)",
-        "late",
-        "fused",
-    ]
-    return (
-        "Each cell is *paper / ours*. Errors in mdeg (1e-3 deg), signed like the paper's; "
-        "delays: the paper's base(fluctuation) / our measured mean.\n\n"
-        + _table(head, main)
-        + "\n\nOurs only: absolute errors, the paper-style arrival error, and the baselines "
-        "(naive: the last measured state; no-share: own commands only).\n\n" + _table(head2, base)
-    )
-
-
-def budget_markdown(rows: Sequence[Row]) -> str:
-    """The error budget of every console of the paper runs, and the oracle's counts."""
-    head = [
-        "group",
-        "console",
-        "|E|",
-        "model + noise",
-        "unknown tick",
-        "late/refused",
-        "stale intent",
-        "switch",
-        "oracle mismatch",
-        "model peak",
-        "ticks checked",
-        "mismatched",
-        "ghost on known",
-    ]
-    body = []
-    for r in rows:
-        checked = sum(int(r[k]) for k in r if k.startswith("ticks_"))
-        body.append(
-            [
-                str(r["group"]),
-                r["console"],
-                _f(r["E_abs_mdeg"]),
-                _f(r["model_mdeg"], 3),
-                _f(r["unknown_mdeg"], 3),
-                _f(r["refused_mdeg"], 3),
-                _f(r["stale_mdeg"], 3),
-                _f(r["switch_mdeg"], 3),
-                _f(r["bug_mdeg"], 3),
-                _f(r["model_peak_mdeg"], 1),
-                str(checked),
-                str(r["ticks_mismatch"]),
-                f"{100 * float(r['ghost_known_share']):.0f} %",
-            ]
-        )
-    return (
-        "Each console's mean |E| split by cause (mdeg; the causes add up to |E|): for every "
-        "scored sample, the commands that ran between the measurement the ghost rests on and "
-        "now are compared with what the console held (`scenarios/oracle.py`, "
-        "`scenarios/budget.py`). *Mismatched* ticks (held as known, and something else ran) "
-        "would be a bug. *Ghost on known*: share of the time every command from the "
-        "measurement to now was known.\n\n" + _table(head, body)
-    )
-
-
-def rule_markdown(rows: Sequence[Row]) -> str:
-    """Groups 1-5 under the paper's threshold rule beside the margin rule."""
-    head = ["group", "console", "late", "rejected", "|E|", "worst |E_ma|", "E_p"]
-    body = [
-        [
-            str(r["group"]),
-            r["console"],
-            _pair(r["late_paper_rule"], r["late_margin_rule"]),
-            _pair(r["rejected_paper_rule"], r["rejected_margin_rule"]),
-            _pair(r["E_abs_paper_rule_mdeg"], r["E_abs_margin_rule_mdeg"]),
-            _pair(r["E_ma_max_paper_rule_mdeg"], r["E_ma_max_margin_rule_mdeg"]),
-            _pair(r["E_p_paper_rule_mdeg"], r["E_p_margin_rule_mdeg"], 1),
-        ]
-        for r in rows
-    ]
-    return (
-        "Each cell is *paper's rule / margin rule*, same scenario and seed. The paper's rule "
-        "sets `tau_T = k_p tau_u` (Eq. 21, `k_p` inside Eq. 22); the margin rule never lets "
-        "`tau_T` below a bound of the uplink delay: the largest recent delay plus five "
-        "root-mean-square changes of the delay over the age of the console's information "
-        "(`console/threshold.py`, docs/method.md). Late: commands the arm refused as late "
-        "plus auxiliary commands that reached the primary after it had sent their tick.\n\n"
-        + _table(head, body)
-    )
-
-
-def _sweep_markdown(rows: Sequence[Row], cols: Sequence[tuple[str, str, int]]) -> str:
-    return _table([c[1] for c in cols], [[_f(r.get(k), d) for k, _, d in cols] for r in rows])
 
 
 def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> list[Finding]:
@@ -252,11 +86,12 @@ def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
         lo, hi = min(team, key=lambda r: r["consoles"]), max(team, key=lambda r: r["consoles"])
         text["team"] = (
             f"From {lo['consoles']} consoles on {lo['arms']} arm(s) to {hi['consoles']} on "
-            f"{hi['arms']}: mean |E| {_f(lo['E_abs_mdeg'])} -> {_f(hi['E_abs_mdeg'])} mdeg, late "
-            f"commands per console {_f(lo['late_per_console'], 1)} -> "
-            f"{_f(hi['late_per_console'], 1)}, fused per console {_f(lo['fused_per_console'], 1)}"
-            f" -> {_f(hi['fused_per_console'], 1)}, wall time per virtual second "
-            f"{_f(lo['wall_per_virtual_s'], 3)} -> {_f(hi['wall_per_virtual_s'], 3)} s."
+            f"{hi['arms']}: mean |E| {md_cell(lo['E_abs_mdeg'])} -> "
+            f"{md_cell(hi['E_abs_mdeg'])} mdeg, late commands per console "
+            f"{md_cell(lo['late_per_console'], 1)} -> {md_cell(hi['late_per_console'], 1)}, "
+            f"fused per console {md_cell(lo['fused_per_console'], 1)} -> "
+            f"{md_cell(hi['fused_per_console'], 1)}, wall time per virtual second "
+            f"{md_cell(lo['wall_per_virtual_s'], 3)} -> {md_cell(hi['wall_per_virtual_s'], 3)} s."
         )
     route = tables["sweep_route.csv"]
     cases = sorted({(r["R_set"], r["node"]) for r in route})
@@ -392,7 +227,7 @@ def write_report(
         "`tau_c = R (tau_u + tau_d)` (0.5 s fluctuation). Means over the consoles; E_p is the "
         "largest console peak.",
         "",
-        _sweep_markdown(
+        sweep_markdown(
             tables["sweep_ratio.csv"],
             [
                 ("estimator", "estimator", 0),
@@ -416,7 +251,7 @@ def write_report(
         "`n` consoles on `k` arms, each arm an MM/SS group of `n/k` consoles with rotating "
         "primary; console sites cycle through group 4's delays, console links 3(0.5) s.",
         "",
-        _sweep_markdown(
+        sweep_markdown(
             tables["sweep_team.csv"],
             [
                 ("consoles", "consoles", 0),
@@ -444,7 +279,7 @@ def write_report(
         "*fastest* policy is chosen here per scenario from the delay matrix: the route whose "
         "mean configured delay over console pairs is smaller (`fastest` column).",
         "",
-        _sweep_markdown(
+        sweep_markdown(
             tables["sweep_route.csv"],
             [
                 ("R_set", "R set", 2),

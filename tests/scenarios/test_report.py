@@ -28,7 +28,7 @@ from scenarios.metrics_io import read_metrics
 from scenarios.paper_tables import PAPER_ROWS, paper_row
 from scenarios.report import FIGURE_FILES, TABLE_FILES
 from scenarios.report_config import ReportConfig
-from scenarios.report_md import _f
+from scenarios.report_md_tables import md_cell
 from scenarios.runner import VirtualRun
 from scenarios.sweeps import fastest_route, ratio_sweep, route_sweep, team_sweep
 
@@ -97,7 +97,7 @@ def test_report_tables_equal_compute_metrics_of_the_same_run(report_dir: Path) -
         arr = arrival_metrics(run.arrival_err[cm.console])
         assert _num(row["E_arr_abs_mdeg"]) == arr.e_abs_mdeg
         p = paper_row(5, cm.console)
-        cell = f"{_f(p.e_mdeg)} / {_f(cm.e_signed_mdeg)}"
+        cell = f"{md_cell(p.e_mdeg)} / {md_cell(cm.e_signed_mdeg)}"
         assert re.search(rf"\| 5 \| {cm.console} \|[^\n]*\| {re.escape(cell)} \|", md)
     assert read_metrics(report_dir / "runs" / "paper_group5") == metrics
 
