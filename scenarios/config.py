@@ -1,12 +1,13 @@
 """Scenario files: the schema of ``scenarios/*.toml`` and its loader.
 
 A scenario fixes everything one run needs: the objects (simulated arms), the
-consoles (operators and how they behave), the method's settings (METHOD §5-§7),
-the emulated links (METHOD §3) and the sub-task schedule (METHOD §2). All times
-are seconds in the common time base.
+consoles (operators and how they behave), the method's settings, the emulated
+links (Eqs. 4-9) and the sub-task schedule (Eqs. 1-3). All times are seconds in the
+common time base. The tables are :mod:`scenarios.config_tables` and
+:mod:`scenarios.config_links`; :class:`Scenario` is the whole file.
 
 :func:`load_scenario` reads a TOML file, :func:`parse_scenario` a table already in
-memory. Both validate with the frozen pydantic models below and turn any problem
+memory. Both validate with the frozen pydantic models and turn any problem
 into one :class:`~mmteleop.errors.ConfigError` whose lines each give the source,
 the dotted key path (``consoles[2].weight``), what is wrong and the bad value;
 unknown keys list the valid keys and enum values the valid choices. Cross-key
@@ -18,224 +19,32 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
-from pydantic import (
-    BeforeValidator,
-    Field,
-    StrictBool,
-    StrictInt,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import Field, StrictInt, ValidationError, model_validator
 
-from console.threshold import ThresholdRule
 from mmteleop.errors import ConfigError
-from mmteleop.estimators import EstimatorPolicy
 from mmteleop.grouping import group
-from mmteleop.messages import Assignment, SubtaskSchedule
+from mmteleop.messages import SubtaskSchedule
 from mmteleop.parties import NODE_ID
-from robot_model.arms import available_arms
-from robot_model.controller import Gains
-from robot_model.dynamics import Mismatch
 from robot_model.plant import PlantConfig
 from scenarios.config_links import (
-    NUMBER_TABLE,
     ConfigModel,
-    Float,
     KeyPathError,
     LinksConfig,
-    NonNegative,
-    PartyName,
     Positive,
     derive_seed,
     format_errors,
-    strict_table,
 )
+from scenarios.config_tables import ConsoleConfig, MethodConfig, ObjectConfig, SubtaskConfig
 from server.links import LinkTable
 
 SCENARIO_DIR = Path(__file__).resolve().parent
 """Folder of the scenario files shipped with the package."""
 
 _PLANT_STREAM, _BEHAVIOUR_STREAM = 1, 2  # seed streams derived from the scenario seed
-
-
-class Behaviour(StrEnum):
-    """Scripted operator behaviours a console can run."""
-
-    WAYPOINTS = "waypoints"
-    """Move through seeded joint-space waypoints, one command sequence per start."""
-    SINUSOID = "sinusoid"
-    """Sinusoidal joint motion around home."""
-    RANDOM = "random"
-    """Seeded random joint targets."""
-    IDLE = "idle"
-    """Send nothing (an observer, or a human at a live console)."""
-
-
-class Arbiter(StrEnum):
-    """Who arbitrates operation requests (METHOD §5.2, §7)."""
-
-    NODE = "node"
-    """The mediation node ``S``."""
-    PRIMARY = "primary"
-    """The primary console takes the node's functions (MM/SS system, METHOD §7)."""
-
-
-class ShareRoute(StrEnum):
-    """How shared intent travels between the consoles of an MM/SS group."""
-
-    DIRECT = "direct"
-    """Over the console -> console link (the paper's ``tau_c``)."""
-    NODE = "node"
-    """Via the node: console -> S -> console."""
-    FASTEST = "fastest"
-    """Whichever of the two the delay matrix says is faster, per pair."""
-
-
-def _mismatch_or_none(value: object) -> object:
-    if value == "none":
-        return Mismatch.none()
-    if isinstance(value, str):
-        raise ValueError("must be a table of mismatch fields or the string 'none'")
-    return value
-
-
-class ObjectConfig(ConfigModel):
-    """One ``[[objects]]`` entry: a simulated arm."""
-
-    id: PartyName
-    arm: str
-    """Arm name, one of :func:`robot_model.arms.available_arms`."""
-    gravity: StrictBool = True
-    """False for a space manipulator (the paper's arm)."""
-    noise_q: NonNegative = PlantConfig.noise_q
-    """Std of measured joint angles [rad]."""
-    noise_dq: NonNegative = PlantConfig.noise_dq
-    """Std of measured joint velocities [rad/s]."""
-    mismatch: Annotated[Mismatch, strict_table(Mismatch), BeforeValidator(_mismatch_or_none)] = (
-        Mismatch()
-    )
-    """Plant/model mismatch: fields of :class:`~robot_model.dynamics.Mismatch`, or "none"."""
-    controller: Annotated[Gains, strict_table(Gains)] = Gains()
-    """Joint controller gains: fields of :class:`~robot_model.controller.Gains`."""
-
-    @field_validator("arm")
-    @classmethod
-    def _known_arm(cls, arm: str) -> str:
-        if arm not in available_arms():
-            raise ValueError(f"unknown arm; available arms: {', '.join(available_arms())}")
-        return arm
-
-
-class ConsoleConfig(ConfigModel):
-    """One ``[[consoles]]`` entry: an operator's console."""
-
-    id: PartyName
-    uses_method: StrictBool = True
-    """False: a Type 2 console that does not share (METHOD §8 Table 2)."""
-    weight: NonNegative = 1.0
-    """Fusion weight (Eq. 24)."""
-    behaviour: Behaviour = Behaviour.WAYPOINTS
-    behaviour_seed: Annotated[StrictInt, Field(ge=0)] | None = None
-    """Seed of the behaviour; derived from the scenario seed if not given."""
-    behaviour_params: Annotated[dict[str, int | float | list[float]], NUMBER_TABLE] = Field(
-        default_factory=dict
-    )
-    """Free-form behaviour settings, e.g. ``{offset_rad = 0.01}``."""
-
-
-def _check_kp(value: object) -> object:
-    if value == "auto":
-        return value
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 1:
-        raise ValueError("must be a number > 1 or the string 'auto' (Eq. 22)")
-    if not np.isfinite(value):
-        raise ValueError("must be finite")
-    return float(value)
-
-
-class MethodConfig(ConfigModel):
-    """The ``[method]`` table: settings of METHOD §5-§7."""
-
-    k_p: Annotated[float | Literal["auto"], BeforeValidator(_check_kp)] = 2.0
-    """Threshold factor of Eq. 21, > 1, or ``"auto"`` (chosen inside Eq. 22's bounds)."""
-    estimator: EstimatorPolicy = EstimatorPolicy.RUNNING_MAX
-    window_s: Positive = 30.0
-    """Window of ``sliding_window_max`` [s]."""
-    arbiter: Arbiter = Arbiter.NODE
-    command_period_s: Positive = 0.05
-    sample_period_s: Positive = 0.05
-    """State downlink period [s]."""
-    probe_period_s: Positive = 1.0
-    lease_s: Positive = 10.0
-    chunk_s: Positive = 1.0
-    """Commands are sent in chunks of this length [s]."""
-    primary_processing_s: NonNegative = 0.01
-    """``dt_p`` of Eq. 23 [s]."""
-    share_route: ShareRoute = ShareRoute.NODE
-    threshold: ThresholdRule = ThresholdRule.MARGIN
-    """How ``tau_T`` is chosen: ``"margin"`` (default: never below an honest bound of
-    the uplink delay) or ``"paper"`` (Eq. 21 alone); see docs/method.md."""
-
-    @model_validator(mode="after")
-    def _periods(self) -> MethodConfig:
-        ticks = self.command_period_s / PlantConfig.dt
-        if abs(ticks - round(ticks)) > 1e-6:
-            raise KeyPathError(
-                ["command_period_s"],
-                f"must be a multiple of the plant step ({PlantConfig.dt} s)",
-                self.command_period_s,
-            )
-        if self.chunk_s < self.command_period_s:
-            raise KeyPathError(
-                ["chunk_s"], f"must be >= command_period_s ({self.command_period_s})", self.chunk_s
-            )
-        return self
-
-
-class SubtaskConfig(ConfigModel):
-    """One ``[[subtasks]]`` entry: window ``[t_start, t_end)`` and assignment."""
-
-    t_start: NonNegative
-    t_end: Float
-    needs: Annotated[dict[PartyName, list[PartyName]], Field(min_length=1)]
-    """Console id -> ids of the objects it must operate."""
-    primaries: dict[PartyName, PartyName] = Field(default_factory=dict)
-    """Object id -> its primary console."""
-    sequence_starts: list[Float] | None = None
-    """Times new command sequences start; default ``[t_start]``."""
-
-    @model_validator(mode="after")
-    def _window(self) -> SubtaskConfig:
-        if self.t_end <= self.t_start:
-            raise KeyPathError(["t_end"], f"must be after t_start ({self.t_start})", self.t_end)
-        starts = self.sequence_starts or []
-        for i, t in enumerate(starts):
-            if not self.t_start <= t < self.t_end:
-                raise KeyPathError(
-                    ["sequence_starts", i],
-                    f"must be inside the window [{self.t_start}, {self.t_end})",
-                    t,
-                )
-            if i and t <= starts[i - 1]:
-                raise KeyPathError(["sequence_starts", i], "must be increasing", t)
-        return self
-
-    @property
-    def starts(self) -> tuple[float, ...]:
-        """Times [s] new command sequences start in this window."""
-        return tuple(self.sequence_starts) if self.sequence_starts else (self.t_start,)
-
-    def assignment(self) -> Assignment:
-        """The window as a :class:`~mmteleop.messages.Assignment`."""
-        return Assignment(
-            t_start=self.t_start, t_end=self.t_end, needs=self.needs, primaries=self.primaries
-        )
 
 
 class Scenario(ConfigModel):

@@ -26,6 +26,7 @@ LAYERS = {
     "console": 3,
     "scenarios.config": 4,
     "scenarios.config_links": 4,
+    "scenarios.config_tables": 4,
     "scenarios.trace": 4,
     "scenarios.trace_frozen": 4,
     "scenarios.runner": 5,

@@ -18,14 +18,13 @@ from mmteleop.messages import SubtaskSchedule
 from robot_model.dynamics import Mismatch
 from scenarios.config import (
     SCENARIO_DIR,
-    Arbiter,
     Scenario,
-    ShareRoute,
     builtin_scenarios,
     load_scenario,
     parse_scenario,
     resolve_scenario,
 )
+from scenarios.config_tables import Arbiter, ShareRoute
 from server.link import DelayDist, LinkSpec
 from server.links import LinkTable
 
