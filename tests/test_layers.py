@@ -40,6 +40,9 @@ LAYERS = {
     "console.ik": 5,
     "scenarios": 6,
     "mmteleop.cli": 6,
+    "mmteleop.cli_live": 6,
+    "mmteleop.cli_output": 6,
+    "mmteleop.cli_runs": 6,
     "console.launch": 6,
     "server.live.cli": 6,
 }

@@ -296,11 +296,12 @@ def test_summary_rows_as_json_and_csv() -> None:
     """--format json|csv prints the same summary rows for scripts."""
     import json
 
-    from mmteleop.cli import OutputFormat, _rows_text
+    from mmteleop.cli_output import OutputFormat
+    from mmteleop.cli_runs import rows_text
 
     rows = [{"group": 1, "console": "c1", "E_abs_mdeg": 0.5}]
-    assert json.loads(_rows_text(rows, OutputFormat.json)) == rows
-    assert _rows_text(rows, OutputFormat.csv).splitlines() == [
+    assert json.loads(rows_text(rows, OutputFormat.json)) == rows
+    assert rows_text(rows, OutputFormat.csv).splitlines() == [
         "group,console,E_abs_mdeg",
         "1,c1,0.5",
     ]

@@ -1,0 +1,186 @@
+"""The live commands of ``mmteleop``: server, consoles, scripted operators, and what
+to do with a session log afterwards (export, score)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from mmteleop.cli_output import FormatOption, OutputFormat, err, out
+
+__all__ = ["console", "export", "score", "scripted", "server", "up"]
+
+
+def up(
+    scenario: Annotated[str, typer.Argument(help="Scenario file or shipped name.")] = "default",
+    host: Annotated[
+        str, typer.Option(help="Bind address of the server (consoles: loopback).")
+    ] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Server port (consoles: 8081, 8082, ...).")] = 8000,
+    low_poly: Annotated[bool, typer.Option("--low-poly", help="Collision meshes, no shadows.")] = (
+        False
+    ),
+    log: Annotated[Path | None, typer.Option(help="Session log (default out/up/NAME.sqlite).")] = (
+        None
+    ),
+    resume: Annotated[bool, typer.Option(help="Resume the session in --log.")] = False,
+    allow_remote_consoles: Annotated[
+        bool,
+        typer.Option(
+            "--allow-remote-consoles",
+            help="Bind the consoles on --host too (else loopback): their pages hold the "
+            "operators' authority and have no login.",
+        ),
+    ] = False,
+) -> None:
+    """Live: server + simulated arm(s) + one browser console per operator; prints the URLs."""
+    from console.launch import run_up
+    from mmteleop.errors import MMTeleopError
+
+    try:
+        raise typer.Exit(run_up(scenario, host=host, port=port, low_poly=low_poly, log=log,
+                                resume=resume,
+                                allow_remote_consoles=allow_remote_consoles))  # fmt: skip
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
+
+
+def console(
+    operator: Annotated[str, typer.Option(help="Console id to operate, e.g. c1.")],
+    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    token: Annotated[str | None, typer.Option(help="Operator token (or MMTELEOP_TOKEN).")] = None,
+    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
+    host: Annotated[str, typer.Option(help="Bind address of the console.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Console port (next free one if busy).")] = 8081,
+    low_poly: Annotated[bool, typer.Option("--low-poly", help="Collision meshes, no shadows.")] = (
+        False
+    ),
+    allow_remote: Annotated[
+        bool,
+        typer.Option(
+            "--allow-remote",
+            help="Allow a non-loopback --host (the page has no login; a warning is printed).",
+        ),
+    ] = False,
+) -> None:
+    """One operator's browser console (viser) joining a server elsewhere."""
+    from console.launch import run_one_console
+    from mmteleop.errors import MMTeleopError
+    from server.live.cli import resolve_token
+
+    try:
+        tok = resolve_token(operator, token, token_file)
+        raise typer.Exit(run_one_console(server_url, operator, tok, host=host, port=port,
+                                         low_poly=low_poly,
+                                         allow_remote=allow_remote))  # fmt: skip
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
+
+
+def server(
+    scenario: Annotated[str, typer.Argument(help="Scenario file or shipped name.")] = "default",
+    host: Annotated[str, typer.Option(help="Bind address (loopback by default).")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.")] = 8000,
+    log: Annotated[Path, typer.Option(help="Session log (resumed if it exists).")] = Path(
+        "session.sqlite"
+    ),
+    emulate: Annotated[bool, typer.Option(help="Apply the scenario's link delays.")] = True,
+    lease: Annotated[float | None, typer.Option(help="Permission lease (s).")] = None,
+) -> None:
+    """Live mediation server + simulated arm(s); GET /health answers without a token."""
+    from mmteleop.errors import MMTeleopError
+    from server.live.cli import run_server
+
+    try:
+        run_server(scenario, host, port, log, emulate=emulate, lease_s=lease)
+    except MMTeleopError as err:
+        out.print(f"[red]error:[/] {err}")
+        raise typer.Exit(2) from None
+
+
+def scripted(
+    operator: Annotated[str, typer.Option(help="Console id to play, e.g. c2.")],
+    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    behaviour: Annotated[str | None, typer.Option(help="Behaviour (default: scenario's).")] = None,
+    token: Annotated[str | None, typer.Option(help="Operator token (or MMTELEOP_TOKEN).")] = None,
+    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
+    duration: Annotated[float | None, typer.Option(help="Stop at this session time (s).")] = None,
+) -> None:
+    """Headless scripted operator over the network (same behaviours as in virtual time)."""
+    from server.live.cli import resolve_token, run_scripted
+
+    tok = resolve_token(operator, token, token_file)
+    raise typer.Exit(run_scripted(server_url, operator, tok, behaviour, duration))
+
+
+def export(
+    log: Annotated[Path, typer.Argument(help="Session log (SQLite).")],
+    format: Annotated[str, typer.Option(help="csv or parquet.")] = "csv",
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Folder (default: beside log).")] = (
+        None
+    ),
+) -> None:
+    """Export a session log: events and state samples as CSV or Parquet."""
+    from server.live.export import export_log
+
+    for path in export_log(log, format, out_dir):
+        out.print(str(path))
+
+
+def score(
+    log: Annotated[Path, typer.Argument(help="Session log (SQLite) of a live session.")],
+    scenario: Annotated[
+        str | None,
+        typer.Option(help="Scenario file (default: the shipped scenario the log names)."),
+    ] = None,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Where metrics.json, metrics.csv, errors.csv go "
+            "(default: LOG_STEM.score beside the log).",
+        ),
+    ] = None,
+    period: Annotated[float, typer.Option(help="Scoring grid (s).")] = 0.25,
+    warmup: Annotated[float, typer.Option(help="Leave out the first seconds.")] = 0.0,
+    fmt: FormatOption = OutputFormat.table,
+) -> None:
+    """Score a live session from its log: each console's prediction replayed from what it
+    received, against the measured states (sensor noise included); prints the metrics."""
+    from mmteleop.errors import MMTeleopError
+    from scenarios.live_score import replay_log, write_score
+    from scenarios.metrics_io import metrics_tables, metrics_text
+
+    try:
+        result = replay_log(log, scenario, record_period_s=period, warmup_s=warmup)
+    except MMTeleopError as exc:
+        err.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    folder = (
+        out_dir
+        if out_dir is not None
+        else log.with_name(log.name.removesuffix(".sqlite") + ".score")
+    )
+    if fmt is not OutputFormat.table:
+        write_score(result, folder)
+        print(metrics_text(result.metrics, fmt.value))
+        return
+    for table in metrics_tables(result.metrics):
+        out.print(table)
+    arrival = ", ".join(
+        f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
+        if v["E_arrival_abs_mdeg"] is not None
+    )  # fmt: skip
+    out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
+    for note in result.notes:
+        out.print(f"note: {note}")
+    files = write_score(result, folder)
+    out.print("wrote " + ", ".join(str(f) for f in files))
