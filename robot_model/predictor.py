@@ -28,12 +28,10 @@ Only when the measured reference disagrees with the schedule (a command the cons
 did not know) or a setpoint is added before the last measurement is the base rebuilt
 from the measurement. Segments are built lazily, up to the latest time asked for.
 
-Torque feasibility. The linear law holds while the controller torque stays inside
-the effort limits and the joints inside their limits. Each segment's start (where
-the acceleration jumps) is checked with RNEA (the numba chain kernel, or Pinocchio for
-an arm that is not a serial revolute chain); a prediction that crosses an infeasible
-segment falls back to the reference rollout and says so (``Prediction.linear`` is
-False then).
+Torque feasibility. The linear law holds while the controller torque and the joints
+stay inside their limits (:mod:`robot_model.feasibility` checks each segment); a
+prediction that crosses an infeasible segment falls back to the reference rollout
+and says so (``Prediction.linear`` is False then).
 """
 
 from __future__ import annotations
@@ -42,14 +40,11 @@ from collections.abc import Hashable, Iterable
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model import controller as ctl
-from robot_model.chain import Chain, chain_arrays
-from robot_model.chain_kernels import rnea_many_kernel
 from robot_model.dynamics import nominal_dynamics
+from robot_model.feasibility import Feasibility
 from robot_model.model import load_arm
 from robot_model.plant import Measurement, PlantConfig
 from robot_model.predictor_data import Schedule, Segments, powers_for
@@ -75,15 +70,11 @@ class FastPredictor:
         self.config = config
         self.arm = load_arm(config.arm)
         self.dt = config.dt
-        self.check_limits = check_limits
         self.nominal = nominal_dynamics(self.arm, gravity=config.gravity)
-        self._data = self.nominal.model.createData()
-        try:  # batch RNEA of the feasibility check in numba where the arm allows it
-            self._chain: Chain | None = chain_arrays(self.nominal.model)
-        except ValueError:
-            self._chain = None
+        self._feasibility = Feasibility(
+            self.arm, self.nominal, config.gains, check_limits=check_limits
+        )
         self._pow = powers_for(config.gains, config.dt)
-        self._gains = config.gains
         self._vmax = np.array(self.arm.limits.velocity)
         self.schedule = Schedule(self.arm.nq)
         self._seg = Segments(self.arm.nq)
@@ -142,11 +133,8 @@ class FastPredictor:
     def replace_setpoints(
         self, rows: Iterable[tuple[Hashable, Hashable, float, npt.ArrayLike]]
     ) -> None:
-        """Several :meth:`replace_setpoint` at once (one invalidation).
-
-        Rows whose ``old`` setpoint is not known (or sits at another tick) become a
-        removal of ``old`` plus an insertion of ``new``, done together at the end.
-        """
+        """Several :meth:`replace_setpoint` at once (one invalidation; see
+        :meth:`~robot_model.predictor_data.Schedule.replace_or_move`)."""
         self._flush()
         batch = list(rows)
         if not batch:
@@ -158,25 +146,10 @@ class FastPredictor:
         if qs.shape != (len(batch), self.arm.nq) or not np.isfinite(qs).all():
             for r in batch:
                 self.arm.check_q(r[3], "setpoint")  # raises, naming the bad vector
-        olds = [r[0] for r in batch]
-        news = [r[1] for r in batch]
         tick_arr = np.ceil(np.array([r[2] for r in batch], dtype=np.float64) / self.dt - 1e-9)
-        ticks_all = tick_arr.astype(np.int64).tolist()
-        done = self.schedule.replace_many(olds, news, ticks_all, qs)
-        first: int | None = min(ticks_all[i] for i in done) if done else None
-        left = sorted(set(range(len(batch))) - set(done))
-        gone = [olds[i] for i in left]
-        keys = [news[i] for i in left]
-        ticks = [ticks_all[i] for i in left]
-        goals = [qs[i] for i in left]
-        if keys:
-            changed = self.schedule.remove_many(gone)
-            added = self.schedule.extend(keys, np.array(ticks, dtype=np.int64), np.array(goals))
-            if added is not None:
-                changed.append(added)
-            if changed:
-                low = min(changed)
-                first = low if first is None else min(first, low)
+        first = self.schedule.replace_or_move(
+            [r[0] for r in batch], [r[1] for r in batch], tick_arr.astype(np.int64).tolist(), qs
+        )
         if first is not None:
             self._invalidate(first)
 
@@ -331,7 +304,7 @@ class FastPredictor:
         self._extend(k_max)
         seg = self._seg
         lo, hi = seg.index(self._dev_tick), seg.index(k_max)
-        self._check(lo, hi + 1)
+        self._feasibility.check(seg, lo, hi + 1)
         linear = bool((seg.feasible[lo : hi + 1] == 1).all())
         if not linear and fallback:
             self.fallbacks += 1
@@ -429,34 +402,3 @@ class FastPredictor:
             if seg.n < seg.tick.shape[0]:
                 return
             seg.grow()
-
-    def _check(self, lo: int, hi: int) -> None:
-        """Torque and joint-limit feasibility of segments ``lo..hi-1`` not yet checked."""
-        seg = self._seg
-        todo = lo + np.flatnonzero(seg.feasible[lo:hi] < 0)
-        if not todo.size:
-            return
-        if not self.check_limits:
-            seg.feasible[todo] = 1
-            return
-        g, lim, nom = self._gains, self.arm.limits, self.nominal
-        z = seg.z[todo]
-        q = seg.r[todo] + z[:, 0]
-        v = seg.s[todo] + z[:, 1]
-        a = -g.kp * z[:, 0] - g.kd * z[:, 1] + g.ki * z[:, 2]
-        if self._chain is not None:
-            tau = rnea_many_kernel(
-                self._chain.table,
-                self._chain.gravity,
-                np.ascontiguousarray(q),
-                np.ascontiguousarray(v),
-                np.ascontiguousarray(a),
-            )
-        else:
-            tau = np.empty_like(q)
-            for i in range(todo.size):
-                tau[i] = pin.rnea(nom.model, self._data, q[i], v[i], a[i])
-        tau += nom.viscous * v + nom.coulomb * np.tanh(v / ctl.COULOMB_EPS)
-        ok = (np.abs(tau) <= lim.effort).all(axis=1)
-        ok &= ((q >= lim.lower) & (q <= lim.upper)).all(axis=1)
-        seg.feasible[todo] = ok

@@ -133,6 +133,33 @@ class Schedule:
             self.goals[pos] = goals[done]
         return done
 
+    def replace_or_move(
+        self,
+        olds: list[Hashable],
+        news: list[Hashable],
+        ticks: list[int],
+        goals: FloatArray,
+    ) -> int | None:
+        """:meth:`replace_many`; rows it cannot replace in place (``old`` unknown, or at
+        another tick) become a removal of ``old`` plus an insertion of ``new``, done
+        together at the end. Returns the lowest tick that changed (``None``: none)."""
+        done = self.replace_many(olds, news, ticks, goals)
+        first: int | None = min(ticks[i] for i in done) if done else None
+        left = sorted(set(range(len(olds))) - set(done))
+        gone = [olds[i] for i in left]
+        keys = [news[i] for i in left]
+        moved = [ticks[i] for i in left]
+        rows = [goals[i] for i in left]
+        if keys:
+            changed = self.remove_many(gone)
+            added = self.extend(keys, np.array(moved, dtype=np.int64), np.array(rows))
+            if added is not None:
+                changed.append(added)
+            if changed:
+                low = min(changed)
+                first = low if first is None else min(first, low)
+        return first
+
     def remove(self, key: Hashable) -> int | None:
         sv = self._where.pop(key, None)
         if sv is None:
