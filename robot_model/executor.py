@@ -1,4 +1,4 @@
-"""Timestamped execution of command sequences at the remote site (METHOD Eqs. 10-11).
+"""Timestamped execution of command sequences at the remote site (Eqs. 10-11).
 
 Theory of operation
 -------------------
@@ -77,7 +77,7 @@ class ExecEvent:
 
 
 @dataclass(frozen=True)
-class Rejection:
+class SetpointRefusal:
     """Why a setpoint (``index``) or a whole sequence (``index=None``) was refused."""
 
     seq_id: str
@@ -94,7 +94,7 @@ class SubmitResult:
     """Outcome of one :meth:`Executor.submit`."""
 
     accepted: tuple[int, ...]  # indices queued
-    rejected: tuple[Rejection, ...]
+    rejected: tuple[SetpointRefusal, ...]
     duplicates: int = 0
     events: tuple[ExecEvent, ...] = ()
 
@@ -150,7 +150,7 @@ class Executor:
             first_index = int(indices[0])
         if not items:
             return SubmitResult(
-                (), (Rejection(seq_id, None, RejectReason.MALFORMED, "empty sequence"),)
+                (), (SetpointRefusal(seq_id, None, RejectReason.MALFORMED, "empty sequence"),)
             )
         qs: list[FloatArray] = []
         valid = self._all_valid(items)
@@ -170,16 +170,16 @@ class Executor:
                 idx = first_index + k
                 detail = f"t_e must increase: index {idx} has t_e={t_es[k]} after {t_es[k - 1]}"
                 return SubmitResult(
-                    (), (Rejection(seq_id, first_index + k, RejectReason.MALFORMED, detail),)
+                    (), (SetpointRefusal(seq_id, first_index + k, RejectReason.MALFORMED, detail),)
                 )
             fast = self._too_fast(qs[k - 1], qs[k])
             if fast:
                 detail = f"step from index {first_index + k - 1} to {first_index + k}: {fast}"
                 return SubmitResult(
-                    (), (Rejection(seq_id, first_index + k, RejectReason.TOO_FAST, detail),)
+                    (), (SetpointRefusal(seq_id, first_index + k, RejectReason.TOO_FAST, detail),)
                 )
 
-        rejected: list[Rejection] = []
+        rejected: list[SetpointRefusal] = []
         fresh: list[int] = []
         duplicates = 0
         for k, t_e in enumerate(t_es):
@@ -189,7 +189,7 @@ class Executor:
             elif t_e < now:
                 late = now - t_e
                 why = f"arrived at t_r={now:.6f} s, {late:.6f} s after its t_e={t_e:.6f} s"
-                rejected.append(Rejection(seq_id, idx, RejectReason.LATE, why, late))
+                rejected.append(SetpointRefusal(seq_id, idx, RejectReason.LATE, why, late))
             else:
                 fresh.append(k)
         if fresh:
@@ -201,7 +201,7 @@ class Executor:
                     f"first setpoint (index {first_index + k0}) from the preceding setpoint: {fast}"
                 )
                 return SubmitResult(
-                    (), (Rejection(seq_id, first_index + k0, RejectReason.TOO_FAST, detail),)
+                    (), (SetpointRefusal(seq_id, first_index + k0, RejectReason.TOO_FAST, detail),)
                 )
         events = []
         dt = self.plant.dt
@@ -241,25 +241,27 @@ class Executor:
             ).all()
         )
 
-    def _check_one(self, seq_id: str, idx: int, t_e: float, q: npt.ArrayLike) -> Rejection | None:
+    def _check_one(
+        self, seq_id: str, idx: int, t_e: float, q: npt.ArrayLike
+    ) -> SetpointRefusal | None:
         try:
             arr = np.asarray(q, dtype=np.float64)
         except (TypeError, ValueError):
-            return Rejection(
+            return SetpointRefusal(
                 seq_id, idx, RejectReason.MALFORMED, f"index {idx}: q is not a number vector"
             )
         n = self.arm.nq
         if arr.shape != (n,):
             why = f"index {idx}: expected {n} joint values, got shape {arr.shape}"
-            return Rejection(seq_id, idx, RejectReason.WRONG_LENGTH, why)
+            return SetpointRefusal(seq_id, idx, RejectReason.WRONG_LENGTH, why)
         if not np.all(np.isfinite(arr)) or not np.isfinite(t_e):
             why = f"index {idx}: non-finite value in t_e={t_e!r} or q={arr.tolist()}"
-            return Rejection(seq_id, idx, RejectReason.NON_FINITE, why)
+            return SetpointRefusal(seq_id, idx, RejectReason.NON_FINITE, why)
         lim = self.arm.limits
         out = np.flatnonzero((arr < lim.lower) | (arr > lim.upper))
         if out.size:
             j = int(out[0])
-            return Rejection(
+            return SetpointRefusal(
                 seq_id,
                 idx,
                 RejectReason.OUT_OF_LIMITS,
@@ -345,7 +347,7 @@ class Executor:
 
     def drop(
         self, which: Callable[[Setpoint], bool], reason: RejectReason, now: float
-    ) -> list[Rejection]:
+    ) -> list[SetpointRefusal]:
         """Remove queued setpoints selected by ``which``; returns their rejections."""
         keep: list[tuple[int, int, float, int, Setpoint]] = []
         dropped: list[tuple[int, int, float, int, Setpoint]] = []
@@ -357,11 +359,11 @@ class Executor:
         self._heap = keep
         why = f"dropped at t={now:.6f} s ({reason.value})"
         return [
-            Rejection(sp.seq_id, sp.index, reason, why, origin=sp.origin, t_e=sp.t_e)
+            SetpointRefusal(sp.seq_id, sp.index, reason, why, origin=sp.origin, t_e=sp.t_e)
             for *_, sp in sorted(dropped)
         ]
 
-    def hold(self, now: float) -> list[Rejection]:
+    def hold(self, now: float) -> list[SetpointRefusal]:
         """Drop every queued setpoint and hold the arm where it is (e-stop)."""
         dropped = self.drop(lambda sp: True, RejectReason.ESTOPPED, now)
         self.plant.hold()

@@ -1,7 +1,7 @@
 """Pluggable executors: run a batch of independent jobs serially, on a local process
 pool, or on Ray.
 
-An :class:`Executor` has one method, ``map(fn, items, on_done=None) -> list``:
+A :class:`JobExecutor` has one method, ``map(fn, items, on_done=None) -> list``:
 results come back in the order of ``items`` whatever order the workers finish in, so
 a report built from them does not depend on the executor; ``on_done(i)`` is called
 as item ``i`` finishes (for a progress bar). ``fn`` must be a module-level function
@@ -28,7 +28,7 @@ from mmteleop.errors import ConfigError
 
 __all__ = [
     "EXECUTORS",
-    "Executor",
+    "JobExecutor",
     "LocalPoolExecutor",
     "RayExecutor",
     "SerialExecutor",
@@ -47,7 +47,7 @@ OnDone = Callable[[int], None] | None
 """Called with an item's index as it finishes."""
 
 
-class Executor(Protocol):
+class JobExecutor(Protocol):
     """Runs ``fn`` on every item; results in item order."""
 
     name: str
@@ -173,7 +173,7 @@ class RayExecutor:
 
 def make_executor(
     kind: str, workers: int | None = None, *, ray_address: str | None = None
-) -> Executor:
+) -> JobExecutor:
     """The executor named ``kind`` (one of :data:`EXECUTORS`).
 
     Args:

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from scenarios.audit_io import write_audit
 from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
-from scenarios.executors import Executor, SerialExecutor
+from scenarios.executors import JobExecutor, SerialExecutor
 from scenarios.jobs import RunJob, RunOutcome, run_job
 from scenarios.metrics_io import write_metrics
 from scenarios.paper_tables import PAPER_GROUPS
@@ -171,7 +171,7 @@ def _cost(job: RunJob) -> float:
 
 
 def _run_all(
-    jobs: Sequence[RunJob], executor: Executor, progress: Progress | None = None
+    jobs: Sequence[RunJob], executor: JobExecutor, progress: Progress | None = None
 ) -> dict[str, RunOutcome]:
     # Longest first, so the pool is not left waiting on one big run at the end.
     order = sorted(jobs, key=_cost, reverse=True)
@@ -188,7 +188,7 @@ def _run_all(
 def run_report(
     config: ReportConfig,
     out_dir: str | Path,
-    executor: Executor | None = None,
+    executor: JobExecutor | None = None,
     progress: Progress | None = None,
 ) -> ReportResult:
     """Run everything in ``config`` on ``executor`` (default: serial) and write the report;

@@ -42,7 +42,7 @@ from mmteleop.messages import (
 )
 from mmteleop.parties import NODE_ID, Outgoing
 from robot_model.executor import ExecKind, Executor, Setpoint
-from robot_model.executor import Rejection as ExecRejection
+from robot_model.executor import SetpointRefusal as ExecRejection
 from robot_model.plant import Plant, PlantConfig
 
 
