@@ -7,6 +7,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from console.book import GhostBasis
 from mmteleop.errors import ConfigError
 from scenarios.budget import Cause, ConsoleAudit, RunAudit
 from scenarios.oracle import Fate
@@ -82,8 +83,8 @@ def budget_table(audit: RunAudit, console: ConsoleAudit) -> Table:
 
 def _fates_line(c: ConsoleAudit) -> str:
     held = sum(c.fates.values())
-    parts = [f"{c.fates.get(f.value, 0)} {f.value}" for f in Fate if c.fates.get(f.value)]
-    known = 100 * c.basis.get("known", 0.0)
+    parts = [f"{c.fates.get(f, 0)} {f.value}" for f in Fate if c.fates.get(f)]
+    known = 100 * c.basis.get(GhostBasis.KNOWN, 0.0)
     return (
         f"mdeg; 'adds' sums to the mean. Ticks: {held} checked, {', '.join(parts) or 'none'}; "
         f"ghost on known commands {known:.0f} % of the time"

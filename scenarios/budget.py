@@ -90,22 +90,22 @@ class ConsoleAudit:
     """
 
     console: str
-    fates: Mapping[str, int]
+    fates: Mapping[Fate, int]
     budget: tuple[BudgetRow, ...]
-    basis: Mapping[str, float]
+    basis: Mapping[GhostBasis, float]
     e_abs_mdeg: float | None
 
     @property
     def mismatches(self) -> int:
         """Ticks the console held before they ran, and another command ran."""
-        return int(self.fates.get(Fate.MISMATCH.value, 0))
+        return int(self.fates.get(Fate.MISMATCH, 0))
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
             "console": self.console,
             "E_abs_mdeg": self.e_abs_mdeg,
-            "fates": dict(self.fates),
-            "basis": dict(self.basis),
+            "fates": {f.value: n for f, n in self.fates.items()},
+            "basis": {b.value: s for b, s in self.basis.items()},
             "budget": [
                 {
                     "cause": r.cause.value,
@@ -134,7 +134,9 @@ class ConsoleAudit:
                 )
                 for r in d["budget"]
             )
-            return cls(str(d["console"]), dict(d["fates"]), rows, dict(d["basis"]), d["E_abs_mdeg"])
+            fates = {Fate(f): n for f, n in d["fates"].items()}
+            basis = {GhostBasis(b): s for b, s in d["basis"].items()}
+            return cls(str(d["console"]), fates, rows, basis, d["E_abs_mdeg"])
         except (KeyError, TypeError, ValueError) as err:
             raise ConfigError(f"audit entry of console {d.get('console')!r}: {err}") from None
 
@@ -238,7 +240,7 @@ def _budget(
     spans: Mapping[str, Sequence[tuple[int, int]]],
     period: float,
     t_from: float,
-    counts: Counter[str],
+    counts: Counter[Fate],
 ) -> ConsoleAudit:
     ct = trace.console(cid)
     err = np.asarray(ct.err_abs_rad) * RAD_TO_MDEG
@@ -247,7 +249,7 @@ def _budget(
     disc = {obj: _Discrepancies(f, spans.get(obj, ())) for obj, f in fates.items()}
     causes: list[Cause] = []
     values: list[float] = []
-    basis: Counter[str] = Counter()
+    basis: Counter[GhostBasis] = Counter()
     for i, t in enumerate(t_s):
         e = err[i]
         if not math.isfinite(e) or t < t_from - 1e-9:
@@ -255,7 +257,7 @@ def _budget(
         r = by_t.get(round(t / period))
         cause = Cause.MODEL
         if r is not None and r.t_m is not None and r.obj in disc:
-            basis[r.basis.value] += 1
+            basis[r.basis] += 1
             k_from = math.floor(r.t_m / period + 1e-9) + 1
             cause = disc[r.obj].cause(k_from, math.floor(t / period + 1e-9))
         causes.append(cause)
@@ -277,7 +279,7 @@ def _budget(
             )
         )
     total = sum(basis.values())
-    shares = {b.value: (basis[b.value] / total if total else 0.0) for b in GhostBasis}
+    shares = {b: (basis[b] / total if total else 0.0) for b in GhostBasis}
     return ConsoleAudit(
         cid, dict(sorted(counts.items())), tuple(rows), shares, float(vals.mean()) if n else None
     )

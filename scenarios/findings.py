@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mmteleop.estimators import EstimatorPolicy
 from scenarios.metrics import RunMetrics
 from scenarios.paper_tables import PAPER_ROWS
 
@@ -174,7 +175,7 @@ def check_buildups(
         parts.append(f"Group 5 ({desc}; rank correlation {_fmt(rho)}).")
         if rho is not None:
             checks.append(rho > 0)
-    sweep = [r for r in ratio_rows if r.get("estimator") == "running_max"]
+    sweep = [r for r in ratio_rows if r.get("estimator") == EstimatorPolicy.RUNNING_MAX]
     high = [r for r in sweep if float(str(r["R_set"])) > 1.0]
     unsettled += sum(int(str(r.get("n_peaks_unsettled") or 0)) for r in high)
     pts2 = [

@@ -204,11 +204,11 @@ class TickCheck:
     fates: Mapping[str, Mapping[str, Mapping[int, Fate]]]
     switch_spans: Mapping[str, Sequence[tuple[int, int]]]
 
-    def counts(self, console: str) -> Counter[str]:
+    def counts(self, console: str) -> Counter[Fate]:
         """Ticks per fate of one console."""
-        out: Counter[str] = Counter()
+        out: Counter[Fate] = Counter()
         for f in self.fates.get(console, {}).values():
-            out.update(v.value for v in f.values())
+            out.update(f.values())
         return out
 
 

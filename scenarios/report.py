@@ -31,6 +31,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from console.threshold import ThresholdRule
 from scenarios.audit_io import write_audit
 from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
 from scenarios.executors import JobExecutor, SerialExecutor
@@ -127,7 +128,9 @@ class ReportResult:
         return rows
 
 
-def variant(sc: Scenario, *, threshold: str | None = None, all_sharing: bool = False) -> Scenario:
+def variant(
+    sc: Scenario, *, threshold: ThresholdRule | None = None, all_sharing: bool = False
+) -> Scenario:
     """The same scenario (seed, delays, operators) with another threshold rule, or with
     every console using the method."""
     data = sc.model_dump(mode="json")
@@ -151,7 +154,9 @@ def build_jobs(config: ReportConfig) -> tuple[list[RunJob], list[SweepPoint]]:
         )
         if g in RULE_GROUPS:
             rule: dict[str, float | int | str] = {"variant_of": g, "variant": "paper-rule"}
-            jobs.append(RunJob(rule_label(g), variant(sc, threshold="paper"), params=rule))
+            jobs.append(
+                RunJob(rule_label(g), variant(sc, threshold=ThresholdRule.PAPER), params=rule)
+            )
         if g in TYPE2_GROUPS:
             ref: dict[str, float | int | str] = {"variant_of": g, "variant": "all-sharing"}
             jobs.append(RunJob(all_sharing_label(g), variant(sc, all_sharing=True), params=ref))

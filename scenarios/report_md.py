@@ -9,7 +9,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from mmteleop.estimators import EstimatorPolicy
 from scenarios import figures
+from scenarios.config_tables import ShareRoute
 from scenarios.findings import (
     DISTURB_FACTOR,
     FLAT_LEVEL_MDEG,
@@ -65,10 +67,11 @@ def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
     text: dict[str, str] = {}
     ratio = tables["sweep_ratio.csv"]
     by = {(r["estimator"], r["R_set"]): r for r in ratio}
+    run_max, window = EstimatorPolicy.RUNNING_MAX, EstimatorPolicy.SLIDING_WINDOW_MAX
     wins = [
-        (rs, by[("sliding_window_max", rs)]["E_abs_mdeg"], by[("running_max", rs)]["E_abs_mdeg"])
+        (rs, by[(window, rs)]["E_abs_mdeg"], by[(run_max, rs)]["E_abs_mdeg"])
         for (est, rs) in by
-        if est == "running_max" and ("sliding_window_max", rs) in by
+        if est == run_max and (window, rs) in by
     ]
     wins = [w for w in wins if w[1] is not None and w[2] is not None]
     if wins:
@@ -98,11 +101,11 @@ def _beyond_text(tables: Mapping[str, Sequence[Row]]) -> dict[str, str]:
     parts = []
     for rs, node in cases:
         rows = {r["route"]: r for r in route if (r["R_set"], r["node"]) == (rs, node)}
-        if "direct" in rows and "node" in rows:
-            f = rows["direct"]["fastest"]
-            d, v = rows["direct"]["E_abs_mdeg"], rows["node"]["E_abs_mdeg"]
+        if ShareRoute.DIRECT in rows and ShareRoute.NODE in rows:
+            f = rows[ShareRoute.DIRECT]["fastest"]
+            d, v = rows[ShareRoute.DIRECT]["E_abs_mdeg"], rows[ShareRoute.NODE]["E_abs_mdeg"]
             if d is not None and v is not None:
-                better = "direct" if d < v else "node"
+                better = ShareRoute.DIRECT if d < v else ShareRoute.NODE
                 verdict = (
                     "both routes give the same error"
                     if _tie(d, v)

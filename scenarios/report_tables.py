@@ -12,8 +12,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from console.book import GhostBasis
 from scenarios.budget import Cause
 from scenarios.jobs import RunOutcome
+from scenarios.oracle import Fate
 from scenarios.paper_tables import PaperRow, paper_row
 from scenarios.sweeps import SweepPoint, fastest_route
 
@@ -146,9 +148,9 @@ def budget_rows(outcomes: Mapping[str, RunOutcome], groups: Sequence[int]) -> li
                 row[f"{key}_mdeg"] = r.contribution_mdeg
                 row[f"{key}_share"] = r.share
             row["model_peak_mdeg"] = c.budget[list(Cause).index(Cause.MODEL)].peak_mdeg
-            for fate in ("match", "mismatch", "stale", "refused", "lost", "unknown", "guessed"):
-                row[f"ticks_{fate}"] = int(c.fates.get(fate, 0))
-            row["ghost_known_share"] = c.basis.get("known", 0.0)
+            for fate in Fate:
+                row[f"ticks_{fate.value}"] = int(c.fates.get(fate, 0))
+            row["ghost_known_share"] = c.basis.get(GhostBasis.KNOWN, 0.0)
             rows.append(row)
     return rows
 
@@ -239,5 +241,3 @@ def sweep_rows(
             row["is_fastest"] = row["fastest"] == p.params["route"]
         rows.append(row | _summary(outcomes[p.label]))
     return rows
-
-

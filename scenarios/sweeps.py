@@ -31,7 +31,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mmteleop.errors import ConfigError
+from mmteleop.estimators import EstimatorPolicy
 from scenarios.config import Scenario, parse_scenario
+from scenarios.config_tables import ShareRoute
 
 __all__ = [
     "ESTIMATORS",
@@ -51,7 +53,7 @@ SITES = ((2.75, 6.0), (6.0, 11.0), (11.0, 15.5))
 """Group 4's console sites: (tau_u, tau_d) [s] (Table 2)."""
 TEAM_TAU_C_S = 3.0
 """Console <-> console delay in the team sweep [s]."""
-ESTIMATORS = ("running_max", "sliding_window_max")
+ESTIMATORS = (EstimatorPolicy.RUNNING_MAX, EstimatorPolicy.SLIDING_WINDOW_MAX)
 """Delay estimator policies the ratio sweep compares."""
 NODE_SPOKES_S = {"near": 3.0, "far": 15.0}
 """Console <-> node delays of the route sweep [s]."""
@@ -220,8 +222,8 @@ def team_sweep(
     return points
 
 
-def fastest_route(table: Mapping[str, Any]) -> str:
-    """``"direct"`` or ``"node"``: the smaller mean base delay over console pairs.
+def fastest_route(table: Mapping[str, Any]) -> ShareRoute:
+    """Direct or via the node: the smaller mean base delay over console pairs.
 
     The direct delay of a pair is its ``a<->b`` (or ``a->b``) base delay, the node
     delay the sum of the two spokes ``a->S`` and ``S->b``; unlisted links take the
@@ -235,15 +237,17 @@ def fastest_route(table: Mapping[str, Any]) -> str:
         direct.append(links.spec(a, b).base_s)
         via.append(links.spec(a, "S").base_s + links.spec("S", b).base_s)
     if not direct:
-        return "direct"
-    return "node" if sum(via) / len(via) < sum(direct) / len(direct) else "direct"
+        return ShareRoute.DIRECT
+    if sum(via) / len(via) < sum(direct) / len(direct):
+        return ShareRoute.NODE
+    return ShareRoute.DIRECT
 
 
 def route_sweep(ratios: Sequence[float], *, duration_s: float, seed: int = 13) -> list[SweepPoint]:
     """At each ``R`` and node placement, shared intent direct vs via the node."""
     points = []
     for r, (where, spoke_s) in itertools.product(ratios, NODE_SPOKES_S.items()):
-        for route in ("direct", "node"):
+        for route in (ShareRoute.DIRECT, ShareRoute.NODE):
             label = f"route-R{r:g}-{where}-{route}"
             table = mission_table(
                 label,

@@ -18,6 +18,7 @@ from robot_model.model import load_arm
 from scenarios.budget import Cause, RunAudit, audit_run
 from scenarios.config import load_scenario, resolve_scenario
 from scenarios.metrics import RunMetrics, compute_metrics
+from scenarios.oracle import Fate
 from scenarios.runner import VirtualRun
 
 SHORT_S = 240.0  # each of the three sub-task windows lasts 80 s
@@ -42,9 +43,9 @@ def test_no_console_holds_a_wrong_command_before_it_runs(name: str) -> None:
     tick the arm ran, and nobody held a command of a console that was not the primary."""
     _, _, audit = audited(name)
     for c in audit.consoles:
-        assert c.fates.get("mismatch", 0) == 0, f"{c.console}: {c.fates}"
-        assert c.fates.get("stale", 0) == 0, f"{c.console}: {c.fates}"
-        assert c.fates.get("match", 0) > 500  # the oracle did check something
+        assert c.fates.get(Fate.MISMATCH, 0) == 0, f"{c.console}: {c.fates}"
+        assert c.fates.get(Fate.STALE, 0) == 0, f"{c.console}: {c.fates}"
+        assert c.fates.get(Fate.MATCH, 0) > 500  # the oracle did check something
 
 
 @pytest.mark.parametrize("name", ALL_SHARING)

@@ -11,9 +11,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from console.threshold import ThresholdRule
 from mmteleop.cli import app
 from mmteleop.errors import ConfigError
+from mmteleop.estimators import EstimatorPolicy
 from scenarios.config import load_scenario, resolve_scenario
+from scenarios.config_tables import ShareRoute
 from scenarios.executors import (
     LocalPoolExecutor,
     RayExecutor,
@@ -161,14 +164,14 @@ def test_ratio_sweep_sets_tau_c_from_r() -> None:
     (point,) = ratio_sweep([1.5], duration_s=30.0)[:1]
     pairs = point.table["links"]["pairs"]
     assert pairs["c1<->c2"]["base_s"] == pytest.approx(1.5 * 17.0)
-    assert point.scenario().method.estimator == "running_max"
+    assert point.scenario().method.estimator is EstimatorPolicy.RUNNING_MAX
 
 
 def test_fastest_route_follows_the_delay_matrix() -> None:
     """A near node (3 s spokes) beats 25 s console links; a far one (15 s) does not."""
     by = {(p.params["node"], p.params["route"]): p for p in route_sweep([1.5], duration_s=30.0)}
-    assert fastest_route(by[("near", "direct")].table) == "node"
-    assert fastest_route(by[("far", "direct")].table) == "direct"
+    assert fastest_route(by[("near", ShareRoute.DIRECT)].table) is ShareRoute.NODE
+    assert fastest_route(by[("far", ShareRoute.DIRECT)].table) is ShareRoute.DIRECT
 
 
 def test_team_sweep_rejects_more_arms_than_consoles() -> None:
@@ -257,7 +260,7 @@ def test_variants_change_only_what_they_say() -> None:
     shared = variant(sc, all_sharing=True)
     assert all(c.uses_method for c in shared.consoles) and not sc.consoles[2].uses_method
     assert shared.seed == sc.seed and shared.link_config() == sc.link_config()
-    assert variant(sc, threshold="paper").method.threshold == "paper"
+    assert variant(sc, threshold=ThresholdRule.PAPER).method.threshold is ThresholdRule.PAPER
 
 
 def test_disturbance_is_judged_against_the_all_sharing_run(
