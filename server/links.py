@@ -1,10 +1,10 @@
-"""Emulated links between parties (METHOD §3, §8): the table of links and the network.
+"""The table of emulated links between parties (the delays of Eqs. 4-9).
 
 Every ordered pair of parties ``(src, dst)`` has a :class:`~server.link.Link` built
 from a :class:`~server.link.LinkSpec` (delay model, loss, duplication; see
-:mod:`server.link`, re-exported here). Messages are delivered by delivery time, not
-send order, so they may reorder; :class:`Network` keeps the messages in flight and
-hands them out when due.
+:mod:`server.link`). :meth:`LinkTable.transmit` gives a message's delivery times;
+they need not follow the send order, so messages may reorder. The virtual runner
+(docs/architecture.md, "Two runtimes") delivers them by time.
 
 Determinism: each link draws from its own numpy Generators, seeded from the
 table's master seed and a hash of ``(src, dst)``, so a run is a function of the
@@ -15,19 +15,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mmteleop.errors import ConfigError
-from mmteleop.vtime import EventQueue
 from server.link import Link, LinkSpec, check_seed, link_seed
 
-__all__ = ["Delivery", "LinkTable", "Network", "delay_trace", "parse_link_key"]
-
-P = TypeVar("P")
+__all__ = ["LinkTable", "delay_trace", "parse_link_key"]
 
 
 def parse_link_key(key: str | tuple[str, str]) -> tuple[str, str]:
@@ -152,55 +148,6 @@ class LinkTable:
         """
         fresh = self._new_link(src, dst)
         return np.array([fresh.delay_at(t) for t in times_s], dtype=np.float64)
-
-
-@dataclass(frozen=True)
-class Delivery(Generic[P]):
-    """A message arriving over an emulated link."""
-
-    src: str
-    dst: str
-    t_send_s: float
-    """When it was sent [s]."""
-    t_deliver_s: float
-    """When it arrives [s]."""
-    payload: P
-
-
-class Network(Generic[P]):
-    """Messages in flight over a :class:`LinkTable`, delivered by arrival time (sans-IO).
-
-    Args:
-        links: the link table.
-    """
-
-    def __init__(self, links: LinkTable) -> None:
-        self.links = links
-        self._in_flight: EventQueue[Delivery[P]] = EventQueue()
-
-    def send(self, src: str, dst: str, payload: P, now: float) -> list[Delivery[P]]:
-        """Put a message on the link ``src -> dst`` at time ``now`` [s].
-
-        Returns:
-            The deliveries it will make (none if lost, two if duplicated).
-        """
-        out = [Delivery(src, dst, now, t, payload) for t in self.links.transmit(src, dst, now)]
-        for d in out:
-            self._in_flight.schedule(d.t_deliver_s, d)
-        return out
-
-    def next_delivery_s(self) -> float | None:
-        """Arrival time [s] of the next message in flight, or ``None``."""
-        return self._in_flight.next_time()
-
-    def deliver_due(self, now: float) -> list[Delivery[P]]:
-        """Every message that has arrived by ``now`` [s], in arrival order."""
-        return [e.item for e in self._in_flight.pop_due(now)]
-
-    @property
-    def in_flight(self) -> int:
-        """Number of messages on the wire."""
-        return len(self._in_flight)
 
 
 def delay_trace(

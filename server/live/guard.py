@@ -33,7 +33,6 @@ after the emulated delay and come back as :class:`~mmteleop.messages.Rejection`.
 from __future__ import annotations
 
 import hashlib
-import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -318,8 +317,3 @@ def log_reject(state: LiveState, who: str, err: IngressError, raw: str | None) -
         if not room:
             info["raw_dropped"] = "this token's budget of logged refused bytes is used up"
     state.engine.reject(who, state.now(), err.code, err.detail, info)
-
-
-def finite_or_none(x: float | None) -> float | None:
-    """``x`` if finite, else None (for JSON answers)."""
-    return x if x is not None and math.isfinite(x) else None

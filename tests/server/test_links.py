@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mmteleop.errors import ConfigError, ProtocolError
 from server.link import DelayDist, Link, LinkSpec, link_seed
-from server.links import LinkTable, Network, delay_trace, parse_link_key
+from server.links import LinkTable, delay_trace, parse_link_key
 
 UNIFORM = LinkSpec(base_s=6.0, fluct_s=2.0, dist=DelayDist.UNIFORM)
 WALK = LinkSpec(base_s=6.0, fluct_s=2.0, dist=DelayDist.RANDOM_WALK, walk_step_s=0.2)
@@ -67,26 +67,6 @@ def test_messages_reorder() -> None:
     table = LinkTable({"c1->g1": UNIFORM}, seed=0)
     arrivals = [table.transmit("c1", "g1", 0.05 * k)[0] for k in range(100)]
     assert arrivals != sorted(arrivals)
-
-
-def test_network_delivers_by_arrival_time() -> None:
-    """The network hands messages out by arrival time, not send order."""
-    net: Network[int] = Network(LinkTable({"c1->g1": UNIFORM}, seed=0))
-    for k in range(100):
-        net.send("c1", "g1", k, now=0.05 * k)
-    out = net.deliver_due(1000.0)
-    assert [d.t_deliver_s for d in out] == sorted(d.t_deliver_s for d in out)
-    assert [d.payload for d in out] != list(range(100))
-    assert net.in_flight == 0
-
-
-def test_network_holds_messages_until_due() -> None:
-    """A message is not delivered before its arrival time."""
-    net: Network[str] = Network(LinkTable(default=LinkSpec(base_s=2.0)))
-    net.send("c1", "S", "hello", now=1.0)
-    assert net.deliver_due(2.999) == []
-    assert net.next_delivery_s() == 3.0
-    assert [d.payload for d in net.deliver_due(3.0)] == ["hello"]
 
 
 def test_loss_rate_within_tolerance() -> None:
