@@ -1,4 +1,4 @@
-"""Fusion of primary and auxiliary commands on the command grid (METHOD §6, Eq. 24).
+"""Fusion of primary and auxiliary commands on the command grid (Eq. 24).
 
 Theory of operation
 -------------------

@@ -1,4 +1,4 @@
-"""Roles and command timing inside an MM/SS group (METHOD §6, §7; Eqs. 12, 20-23, 27).
+"""Roles and command timing inside an MM/SS group (Eqs. 12, 20-23, 27).
 
 Theory of operation
 -------------------
@@ -36,13 +36,15 @@ processed) ``tau_T - tau_p^u - tau_p^y`` before the primary must send that tick
 to the object (:func:`auxiliary_slack_s`); ``dt_p`` cancels. The slack is >= 0
 only for ``k_p >= 1 + tau_p^y / tau_p^u``, so below the Eq. 22 upper bound the
 farthest auxiliaries are classified auxiliary yet arrive late for fusion; the
-fusion and the remote site have to treat such commands as late. A single-console group uses Eq. 12:
-``t_e = t_send + tau_T`` with ``tau_T >= tau_u`` (the uplink estimate).
+fusion and the remote site have to treat such commands as late (docs/method.md,
+"Roles and execution times", says how the auxiliary's lead avoids that). A
+single-console group uses Eq. 12: ``t_e = t_send + tau_T`` with ``tau_T >= tau_u``
+(the uplink estimate).
 
-In the MM/SS *system* mode (§7) the primary also plays the mediation node and
-Eq. 27 bounds ``k_p`` by the primary's delays to *all* other consoles:
+In the MM/SS *system* mode (Eqs. 25-27) the primary also plays the mediation node
+and Eq. 27 bounds ``k_p`` by the primary's delays to *all* other consoles:
 :func:`k_p_bounds_system` and :func:`assign_roles_system`. The threshold and the
-bounds (Eqs. 21, 22, 27) live in :mod:`console.threshold`, re-exported here.
+bounds (Eqs. 21, 22, 27) are :mod:`console.threshold`'s.
 
 All times and delays are in seconds, in the common time base.
 """

@@ -13,9 +13,10 @@ group, say) raises :class:`~mmteleop.errors.ProtocolError` and changes nothing.
 
 * SM/SS and SM/MS groups are exclusive: the earliest request is granted when the
   objects are free; a request while they are held waits in the queue.
-* MM/SS groups are shared (METHOD §6): the primary's request takes the group; an
-  auxiliary's request (forwarded by the primary) joins the operation while the
-  primary holds it and waits in the queue while it does not.
+* MM/SS groups are shared (docs/method.md, "Requests and permission"): the
+  primary's request takes the group; an auxiliary's request (forwarded by the
+  primary) joins the operation while the primary holds it and waits in the queue
+  while it does not.
 * A lease lasts ``lease_s`` from the holder's last message; a silent holder loses the
   permission (the arm holds its last setpoint). Closing the group (sub-task switch)
   releases every holder and drops the queue.

@@ -6,8 +6,8 @@ Protocol objects never read a clock; the runtime passes ``now`` to them. A runti
 gets its ``now`` from a :class:`Clock`:
 
 - :class:`WallClock` is the live runtime's clock: seconds of the common time base
-  ``t_0`` (METHOD §4, item 1) = seconds since the server started (plus a start
-  offset when a session resumes), read from ``time.monotonic`` so it never jumps
+  ``t_0`` (docs/method.md, "Time base") = seconds since the server started (plus a
+  start offset when a session resumes), read from ``time.monotonic`` so it never jumps
   when the system clock is set. ``unix_at(t)`` maps a session time to Unix time
   for humans and logs.
 - :class:`mmteleop.vtime.VirtualClock` (reused as is) moves only when told to; tests

@@ -1,4 +1,4 @@
-"""Time-sharing tree grouping of one sub-task (METHOD §2, Eqs. 1-3).
+"""Time-sharing tree grouping of one sub-task (Eqs. 1-3).
 
 Theory of operation
 -------------------

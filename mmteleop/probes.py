@@ -1,4 +1,4 @@
-"""Delay probes (METHOD §3): when to probe which peer, and matching echoes to probes.
+"""Delay probes (Eqs. 13-16): when to probe which peer, and matching echoes to probes.
 
 Each probe carries its send stamp ``t_send``; the peer stamps its receive time (and,
 optionally, its reply time) and echoes it back. The echo gives the forward leg, with

@@ -1,7 +1,8 @@
 """Clocks of the parties and NTP-style offset estimation.
 
-The method assumes a common time base ``t_0`` for all parties (METHOD §4, item
-1); the paper assumes it is perfect. Here every party may run its own clock:
+The method assumes a common time base ``t_0`` for all parties (docs/method.md,
+"Time base"); the paper assumes it is perfect. Here every party may run its own
+clock:
 
 - :class:`PartyClock` maps true time (the common base) to a party's local time,
   with a constant offset and an optional drift.

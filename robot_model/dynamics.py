@@ -2,7 +2,8 @@
 
 The consoles predict with the arm's *nominal* model (URDF inertias, the registry's
 armature and friction). The simulated remote arm runs a *true* model that differs by
-a seeded perturbation, so prediction error is real (DESIGN principle 4).
+a seeded perturbation, so prediction error is real (docs/method.md, "Shared
+prediction and the ghost").
 
 Default mismatch (``Mismatch()``) and why it is plausible:
 

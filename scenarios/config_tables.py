@@ -64,12 +64,12 @@ class Behaviour(StrEnum):
 
 
 class Arbiter(StrEnum):
-    """Who arbitrates operation requests (METHOD §5.2, §7)."""
+    """Who arbitrates operation requests (Eqs. 17-19, 25-27)."""
 
     NODE = "node"
     """The mediation node ``S``."""
     PRIMARY = "primary"
-    """The primary console takes the node's functions (MM/SS system, METHOD §7)."""
+    """The primary console takes the node's functions (MM/SS system mode, Eqs. 25-27)."""
 
 
 class ShareRoute(StrEnum):
@@ -123,7 +123,7 @@ class ConsoleConfig(ConfigModel):
 
     id: PartyName
     uses_method: StrictBool = True
-    """False: a Type 2 console that does not share (METHOD §8 Table 2)."""
+    """False: a Type 2 console that does not share (the paper's Table 2)."""
     weight: NonNegative = 1.0
     """Fusion weight (Eq. 24)."""
     behaviour: Behaviour = Behaviour.WAYPOINTS
@@ -146,7 +146,7 @@ def _check_kp(value: object) -> object:
 
 
 class MethodConfig(ConfigModel):
-    """The ``[method]`` table: settings of METHOD §5-§7."""
+    """The ``[method]`` table: the method's settings (docs/method.md)."""
 
     k_p: Annotated[float | Literal["auto"], BeforeValidator(_check_kp)] = 2.0
     """Threshold factor of Eq. 21, > 1, or ``"auto"`` (chosen inside Eq. 22's bounds)."""

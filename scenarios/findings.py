@@ -1,4 +1,4 @@
-"""The paper's findings (METHOD §8), checked against our numbers.
+"""The paper's findings (its experiments of Tables 1-2), checked against our numbers.
 
 Each check reads metrics and returns a :class:`Finding` whose verdict and wording
 come from the numbers; nothing here knows what the answer "should" be.

@@ -1,4 +1,4 @@
-"""The paper's metrics (METHOD §8, Tables 1-2), computed from a :class:`FrozenTrace`.
+"""The paper's metrics (Tables 1-2), computed from a :class:`FrozenTrace`.
 
 Definitions, per console; angles in mdeg (1e-3 degree), converted from rad:
 
@@ -122,7 +122,7 @@ class ConsoleMetrics:
     settle_times_s: tuple[float, ...]
 
     def to_json_dict(self) -> dict[str, Any]:
-        """The ``metrics.json`` entry: DESIGN's keys plus extras, ``None`` for missing."""
+        """The ``metrics.json`` entry: the paper's names plus extras, ``None`` for missing."""
         return {key: _jsonable(getattr(self, name)) for key, name in JSON_KEYS}
 
     @classmethod
@@ -141,7 +141,7 @@ class ConsoleMetrics:
         return cls(**values)
 
 
-# JSON key -> field, in output order; DESIGN's keys keep their spelling.
+# JSON key -> field, in output order; the paper's names keep their spelling.
 JSON_KEYS: tuple[tuple[str, str], ...] = (
     ("console", "console"),
     ("R", "r"),
@@ -214,7 +214,7 @@ class RunMetrics:
         raise ConfigError(f"unknown console {console_id!r}; the run has {names!r}")
 
     def to_json_dict(self) -> dict[str, Any]:
-        """The ``metrics.json`` document (DESIGN's keys, plus periods and parameters)."""
+        """The ``metrics.json`` document (the paper's names, plus periods and parameters)."""
         return {
             "scenario": self.scenario,
             "seed": self.seed,

@@ -1,4 +1,5 @@
-"""The paper's Tables 1 and 2 (METHOD §8), transcribed as data.
+"""The paper's Tables 1 and 2, transcribed as data (docs/method.md, "The paper's
+experiments").
 
 Delays in seconds; ``fluct`` is the paper's "(2)" (a base delay with a random
 fluctuation of that size). Errors in mdeg (1e-3 degree), signed as in the paper.

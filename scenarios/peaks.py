@@ -1,4 +1,4 @@
-"""Peaks of the prediction error and when they settle (the ``E_p`` and ``t_p`` of METHOD §8).
+"""Peaks of the prediction error and when they settle (the paper's ``E_p`` and ``t_p``).
 
 A peak is an excursion: a maximal run of consecutive samples with ``|e|`` above a
 threshold; it settles when ``|e|`` first drops below ``settle_fraction`` times its

@@ -3,10 +3,10 @@
 Writes into ``out``:
 
 * ``metrics.json`` / ``metrics.csv`` -- the metrics of :mod:`scenarios.metrics`
-  (DESIGN's keys) plus, per console, the paper-style error ``E_arrival_*``: the
+  (the paper's names) plus, per console, the paper-style error ``E_arrival_*``: the
   prediction the console held for a stamp ``t_m`` at the moment the measurement
   of ``t_m`` arrived, against the truth at ``t_m`` (what the paper's state set
-  compares, METHOD §5 step 4);
+  compares; docs/method.md, "The state set and the release");
 * ``errors.csv`` -- per-console error traces for plotting;
 * ``trace.npz`` -- the whole recorded run (reload with ``scenarios.trace.load_npz``);
 * ``audit.json`` -- the consistency oracle's tick counts and each console's error

@@ -1,4 +1,4 @@
-"""Scenario families beyond the paper (METHOD §9), built with :func:`parse_scenario`.
+"""Scenario families beyond the paper (docs/method.md), built with :func:`parse_scenario`.
 
 Every sweep point is a :class:`SweepPoint`: a label, the parameters that define
 it, and a plain scenario table (a ``dict`` that :func:`~scenarios.config.parse_scenario`

@@ -17,7 +17,7 @@ The virtual-time runner owns a :class:`Trace` and appends to it while it runs:
 Appends are cheap (Python lists) and validated before anything is stored, so a
 refused append leaves the trace unchanged. :meth:`Trace.freeze` turns the lists
 into a :class:`~scenarios.trace_frozen.FrozenTrace` of read-only numpy arrays with
-the derived error traces (:mod:`scenarios.trace_frozen`, re-exported here).
+the derived error traces (:mod:`scenarios.trace_frozen`).
 """
 
 from __future__ import annotations

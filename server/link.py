@@ -1,4 +1,4 @@
-"""One emulated directed link: its spec, delay models and seeded draws (METHOD §3, §8).
+"""One emulated directed link: its spec, delay models and seeded draws (Eqs. 4-9).
 
 Theory of operation
 -------------------

@@ -2,8 +2,8 @@
 
 Consoles send their accelerated predictions (stamped ``t_s`` .. ``t'_E``); the object
 sends measured states. Entries are keyed by the 1 ms tick of their stamp; a measured
-sample replaces a predicted entry at the same stamp (METHOD §5 step 4). Only a
-window of recent history is kept.
+sample replaces a predicted entry at the same stamp (docs/method.md, "The state set
+and the release"). Only a window of recent history is kept.
 """
 
 from __future__ import annotations

@@ -2,7 +2,8 @@
 
 Every model that crosses a link derives from :class:`BaseMessage`: frozen, no extra
 fields, ``version`` 1, non-finite floats refused. Times are seconds in the common
-time base ``t_0`` (METHOD §4.1) unless a field says otherwise; angles are radians.
+time base ``t_0`` (docs/method.md, "Time base") unless a field says otherwise;
+angles are radians.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Commands and what the object reports back about them (METHOD §4.4, Eqs. 10-11).
+"""Commands and what the object reports back about them (Eqs. 10-11).
 
 A command carries the paper's five time stamps: ``t_e`` desired execution, ``t_s``
 sent, ``t_r`` received at the object, ``t_E`` executed and ``t_E_stable`` (the

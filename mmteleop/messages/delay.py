@@ -1,4 +1,4 @@
-"""Delay maintenance messages (METHOD §5.1, Eqs. 13-16).
+"""Delay maintenance messages (Eqs. 13-16).
 
 A party sends a :class:`DelayProbe` stamped with its clock; the receiver answers
 with a :class:`DelayEcho` carrying the probe's fields plus its own receive and

@@ -1,4 +1,4 @@
-"""Operation requests and the node's answers (METHOD §5 steps 1-2, §5.2, Eqs. 17-19).
+"""Operation requests and the node's answers (Eqs. 17-19).
 
 A console asks to operate objects of its group; the node grants (with the states of
 all other groups' objects), denies, or queues the request; the console releases, or

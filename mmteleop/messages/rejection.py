@@ -1,4 +1,5 @@
-"""Rejections: what an object or the node refused, and why (DESIGN principle 5)."""
+"""Rejections: what an object or the node refused, and why (docs/method.md, "Commands
+and their stamps": every refusal says why)."""
 
 from __future__ import annotations
 

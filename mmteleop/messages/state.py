@@ -1,4 +1,5 @@
-"""Measured object state (METHOD §5 step 4): what the node swaps in for predictions."""
+"""Measured object state: what the node swaps in for predictions (docs/method.md,
+"The state set and the release")."""
 
 from __future__ import annotations
 

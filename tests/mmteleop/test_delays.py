@@ -141,7 +141,7 @@ def test_make_estimator_window_needed() -> None:
 
 
 def test_matrix_classifies_pairs() -> None:
-    """Pairs map to the matrices of METHOD §3."""
+    """Pairs map to the matrices of Eqs. 4-9."""
     m = _matrix()
     assert [
         m.kind(*p) for p in [("c1", "c2"), ("c1", "g1"), ("g1", "c1"), ("c1", "S"), ("S", "c1")]

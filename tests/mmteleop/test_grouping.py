@@ -1,4 +1,4 @@
-"""Tests for mmteleop.grouping: the time-sharing tree grouping (METHOD §2, Eqs. 1-3)."""
+"""Tests for mmteleop.grouping: the time-sharing tree grouping (Eqs. 1-3)."""
 
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace, Period, load_npz
 
 DT_S = 0.05
 NQ = 7
-DESIGN_CONSOLE_KEYS = {
+PAPER_CONSOLE_KEYS = {
     "console",
     "R",
     "E_signed_mdeg",
@@ -414,12 +414,12 @@ def _run_metrics() -> RunMetrics:
     return compute_metrics(trace.freeze())
 
 
-def test_json_has_designs_keys() -> None:
-    """metrics.json carries every key DESIGN lists, E_ma one entry per period."""
+def test_json_has_the_papers_keys() -> None:
+    """metrics.json carries every metric of the paper, E_ma one entry per period."""
     doc = _run_metrics().to_json_dict()
     assert {"scenario", "seed", "duration_s", "consoles"} <= set(doc)
     for entry in doc["consoles"]:
-        assert set(entry) >= DESIGN_CONSOLE_KEYS
+        assert set(entry) >= PAPER_CONSOLE_KEYS
         assert len(entry["E_ma_abs_mdeg"]) == 3
 
 

@@ -151,7 +151,7 @@ def test_every_shipped_scenario_runs(name: str) -> None:
 
 
 def test_primary_arbitration_runs_the_group_without_the_node() -> None:
-    """MM/SS system mode (METHOD §7): the primary grants and tells the arm; the node does not."""
+    """MM/SS system mode (Eqs. 25-27): the primary grants and tells the arm; the node does not."""
     from scenarios.config import parse_scenario
 
     sc = load_scenario(resolve_scenario("paper/group1"))
@@ -179,7 +179,7 @@ def test_primary_arbitration_needs_a_single_shared_object() -> None:
 
 
 def test_sm_console_releases_when_its_sequence_is_complete_and_stable() -> None:
-    """METHOD §5 step 5: the operator at rest releases after t'_E, and asks again later."""
+    """The release: the operator at rest releases after t'_E, and asks again later."""
     from scenarios.config import parse_scenario
 
     data = {

@@ -97,7 +97,7 @@ class RequestBody(BaseModel):
 async def request(
     console_id: str, state: StateDep, who: OperatorDep, body: RequestBody | None = None
 ) -> Accepted:
-    """Send an operation request (via the primary for an MM/SS auxiliary, METHOD §6)."""
+    """Send an operation request (via the primary for an MM/SS auxiliary, Eqs. 17-19)."""
     who.require_console(console_id)
     grp = _group(state, console_id)
     objs = body.object_ids if body and body.object_ids else list(grp.objects)
