@@ -1,61 +1,58 @@
-"""A console's operator logic c_i (METHOD §5, §6): requests, planning, fusion, prediction.
+"""A console's operator logic ``c_i``: a sans-IO protocol party (docs/architecture.md).
 
-Theory of operation
--------------------
-A sans-IO party (``handle(msg, src, now)``, ``on_timer(now)``, ``next_timer()``)
-that plays one operator station:
+The agent takes messages and timer calls with ``now`` and returns what to send. It
+is a composition of small parts, each with its own state:
 
-* Groups and roles. The node's :class:`GroupTable` says which group the console is
-  in. In an MM/SS group the primary computes the roles and ``tau_T`` (Eqs. 20-22)
-  from its own delay estimates and announces them (:class:`GroupRoles`); the others
-  take ``tau_T`` from it. A single-console group uses Eq. 12 with
-  ``tau_T = k_p * tau_u``.
-* Permission. SM consoles and the primary ask the node; an auxiliary asks the
-  primary, which forwards the request and relays the answer (METHOD §6).
-  Observers do not command.
-* Planning (:mod:`console.agent_planning`). While it may command, the console
-  plans chunks of setpoints from its operator's intent with ``t_e`` by Eq. 12 / 23.
-* Primary (:mod:`console.agent_primary`): roles and ``tau_T``, forwarding of the
-  auxiliaries' requests, fusion (Eq. 24) of its own and the auxiliaries' setpoints,
-  and in system mode the group's arbitration.
-* Prediction. A :class:`FastPredictor` per group object knows the console's own
-  setpoints and replaces them with the fused ones as they arrive; it anchors on the
-  newest measured state (lazily, when next asked). A shadow predictor that knows only
-  the console's own setpoints gives the no-sharing baseline; the last measured state
-  is the naive baseline.
-* A console that does not use the shared method (Type 2, METHOD §8) sends its
-  own setpoints straight to the arm, shares nothing and fuses nothing, but still
-  takes the fused setpoints it receives into its prediction.
-* Delays. The console probes the other consoles and the objects, measures the
-  downlink passively from every state sample, and reports its row ``T_i``.
+* :class:`~console.group_view.GroupView`: the group table, the console's group and
+  role, the primary's role announcement;
+* :class:`~console.delay_upkeep.DelayUpkeep`: probes, passive downlink samples, the
+  delay matrix, its row report and the bounds drawn from it;
+* :class:`~console.timing.Timing`: ``tau_T``, the lead and the reach (Eqs. 12, 23);
+* :class:`~console.permission.Permission`: the permission life cycle (a table);
+* :class:`~console.planner.Planner`: chunks of setpoints from the operator's
+  :class:`~console.intent.IntentSource`;
+* :class:`~console.fusion_stream.FusionStream` and
+  :class:`~console.primary.PrimaryDuties`: what a primary does for its group;
+* :class:`~console.book.CommandBook`: what each object is expected to run, and the
+  predictors of the ghost.
+
+The agent routes messages between them and keeps the order of what they send.
 """
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+
 import numpy as np
 
-from console.agent_planning import Planner
-from console.agent_primary import Primary
-from console.agent_state import (
-    REQUEST_POLL_S,
-    REQUEST_RETRY_S,
-    ROLES_PERIOD_S,
-    Outgoing,
-)
-from console.planning import rejected_ticks
-from console.roles import Role
-from mmteleop.arbiter import ArbiterEvent, GroupArbiter
+from console.behaviours import Behaviour
+from console.book import Basis, CommandBook
+from console.delay_upkeep import DelayUpkeep
+from console.fusion_stream import FusionStream
+from console.group_view import GroupView
+from console.intent import IntentSource, ScriptedIntent
+from console.permission import PermEvent, Permission
+from console.planner import Planner
+from console.primary import PrimaryDuties
+from console.sent_log import SentLog
+from console.settings import REQUEST_POLL_S, AgentSettings, ShareRoute
+from console.timing import Timing
+from mmteleop.arbiter import ArbiterEvent
+from mmteleop.checks import FloatArray
+from mmteleop.delays import DelayMatrix
 from mmteleop.errors import MMTeleopError
+from mmteleop.estimators import DelayEstimator, RunningMax
 from mmteleop.messages import (
     BaseMessage,
     CommandSequence,
     DelayEcho,
     DelayProbe,
-    DelayRow,
     Deny,
     ExecutionReport,
     Grant,
-    GroupKind,
+    Group,
+    GroupRole,
     GroupRoles,
     GroupTable,
     OperationRequest,
@@ -67,16 +64,170 @@ from mmteleop.messages import (
     ReleaseReason,
     StateSample,
 )
+from mmteleop.parties import NODE_ID, Outgoing
+from robot_model.plant import PlantConfig
 
 __all__ = ["ConsoleAgent"]
 
+WAKE_MIN_S = 1e-6  # [s] a timer due now runs this much later (never twice at one time)
 
-class ConsoleAgent(Planner, Primary):
+
+class ConsoleAgent:
     """Operator station ``c_i`` (sans-IO): messages and timers over the parts it joins."""
 
+    def __init__(
+        self,
+        console_id: str,
+        consoles: Sequence[str],
+        objects: Mapping[str, PlantConfig],
+        intent: IntentSource | Behaviour | Mapping[str, Behaviour],
+        *,
+        settings: AgentSettings | None = None,
+        weights: Mapping[str, float] | None = None,
+        sequence_starts: Sequence[float] = (0.0,),
+        estimator: Callable[[], DelayEstimator] = RunningMax,
+        node_id: str = NODE_ID,
+    ) -> None:
+        self.id = console_id
+        self.consoles = tuple(consoles)
+        self.objects = dict(objects)
+        self.node_id = node_id
+        self.settings = cfg = settings or AgentSettings()
+        self.weights = dict(weights or {c: 1.0 for c in self.consoles})
+        if isinstance(intent, IntentSource):
+            self.intent: IntentSource = intent
+        elif isinstance(intent, Mapping):
+            self.intent = ScriptedIntent(intent)
+        else:
+            self.intent = ScriptedIntent(dict.fromkeys(self.objects, intent))
+        self.counts: Counter[str] = Counter()
+        self.latest: dict[str, StateSample] = {}
+        self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
+        # Keep arrivals only for samples taken on this grid [s] (None: every sample);
+        # a scorer that reads a coarser grid spares the predictions it would drop.
+        self.arrival_grid_s: float | None = None
+        self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
+        self.releases = 0
+        self.view = GroupView(console_id)
+        self.links = DelayUpkeep(
+            console_id, self.consoles, list(self.objects), node_id, cfg, estimator
+        )
+        self.timing = Timing(self.view, self.links, cfg)
+        self.permission = Permission()
+        # What each object is expected to run (own plan, shared intent) and its predictors.
+        self.book = CommandBook(console_id, cfg.command_period_s, journal=cfg.journal)
+        self.sent = SentLog()
+        self.fusion = FusionStream(
+            console_id, node_id, cfg, self.view, self.timing, self.book, self.sent,
+            self.weights, self.counts,
+        )  # fmt: skip
+        self.primary = PrimaryDuties(console_id, node_id, cfg, self.view, self.links)
+        self.planner = Planner(
+            console_id, node_id, cfg, self.view, self.timing, self.book, self.intent,
+            self.latest, self.sent, self.fusion, self.counts, sequence_starts,
+        )  # fmt: skip
+        self._next_wake = 0.0
+
+    # -- what others read -------------------------------------------------------------
+    @property
+    def table(self) -> GroupTable | None:
+        return self.view.table
+
+    @property
+    def group(self) -> Group | None:
+        return self.view.group
+
+    @property
+    def roles(self) -> GroupRoles | None:
+        return self.view.roles
+
+    @property
+    def role(self) -> GroupRole:
+        """This console's role in its group now."""
+        return self.view.role
+
+    @property
+    def object_id(self) -> str | None:
+        """The object this console predicts and commands (its group's first)."""
+        return self.view.object_id
+
+    def commanded(self) -> tuple[str, ...]:
+        """The objects this console plans for (all of an SM/MS group, one of an MM/SS)."""
+        return self.view.commanded()
+
+    @property
+    def holding(self) -> bool:
+        """Whether this console holds its group's permission."""
+        return self.permission.holding
+
+    @property
+    def delays(self) -> DelayMatrix:
+        """This console's delay matrix."""
+        return self.links.matrix
+
+    @property
+    def aux_late(self) -> Counter[str]:
+        """Primary: late auxiliary setpoints by origin."""
+        return self.fusion.late
+
+    def tau_T(self, obj: str | None = None) -> float | None:
+        """The delay threshold this console uses now [s] (``None``: not known yet)."""
+        return self.timing.tau_T(obj)
+
+    def predicted_now(self, t: float, shadow: bool = False) -> FloatArray | None:
+        """Predicted-now joint angles of the group's object (None before any sample)."""
+        obj = self.object_id
+        if obj is None or obj not in self.book:
+            return None
+        p = self.book.shadow(obj) if shadow else self.book.predictor(obj)
+        m = p.last_measurement
+        if m is None or t < m.t_m:
+            return None
+        return p.state_at(t)[0]
+
+    def basis(self, now: float) -> Basis:
+        """What the predicted-now ghost of the group's object rests on at ``now``."""
+        return self.book.basis(self.object_id, now, sole=self.view.sole_commander)
+
+    def next_timer(self) -> float:
+        return self._next_wake
+
+    # -- the operator's acts ----------------------------------------------------------
+    def ask(self, now: float) -> list[Outgoing]:
+        """Ask for permission now (any back-off ends); a monitor asks the node anyway,
+        which answers why not."""
+        self.permission.handle(PermEvent.RETRY, now)
+        self._next_wake = min(self._next_wake, now)
+        if self.group is None:
+            if self.table is None or not self.objects:
+                return []
+            obj = next(iter(self.objects))
+            grp = self.table.group_of_object(obj)
+            gid = grp.group_id if grp is not None else self.table.groups[0].group_id
+            req = OperationRequest(console_id=self.id, group_id=gid, object_ids=[obj], t_s=now)
+            return [(self.node_id, req)]
+        return self._request(now)
+
+    def release(self, now: float) -> list[Outgoing]:
+        """Give the permission back (or withdraw the request): nothing of this console
+        runs after ``tau_T`` from now."""
+        g = self.group
+        if g is None or not (self.permission.holding or self.permission.pending):
+            return []
+        self.permission.handle(PermEvent.RELEASE, now)
+        self.planner.clear()
+        self.book.clear_from(now + (self.tau_T() or 0.0), now)
+        return [(self.node_id, Release(console_id=self.id, group_id=g.group_id, t_s=now))]
+
+    def wake(self, now: float) -> None:
+        """Run the timer at ``now`` (the operator's intent changed)."""
+        self._next_wake = min(self._next_wake, now)
+
+    # -- messages ---------------------------------------------------------------------
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
-        if self.arbiter is not None:
-            self.arbiter.touch(src, now)
+        arb = self.primary.arbiter
+        if arb is not None:
+            arb.touch(src, now)
             if isinstance(msg, Release) and msg.console_id == src:
                 return self._arbitrate(ArbiterEvent.RELEASE, now, console=src)
         if isinstance(msg, StateSample):
@@ -84,119 +235,70 @@ class ConsoleAgent(Planner, Primary):
         if isinstance(msg, CommandSequence):
             return self._on_commands(msg, src, now)
         if isinstance(msg, DelayProbe):
-            self.delays.observe(src, self.id, msg.t_send, now, now)
-            return [(src, DelayEcho.answer(msg, t_recv=now, t_reply=now))]
+            return [self.links.on_probe(msg, src, now)]
         if isinstance(msg, DelayEcho):
-            result = self.prober.on_echo(src, msg.probe_id, msg.t_recv, now, msg.t_reply)
-            if result is not None:
-                self.delays.observe_probe(result, now)
+            self.links.on_echo(msg, src, now)
             return []
         if isinstance(msg, GroupTable):
-            return self._on_table(msg, now)
+            self._on_table(msg, now)
+            return []
         if isinstance(msg, GroupRoles):
-            g = self.group
-            # Only the current primary's announcement counts: group ids repeat across
-            # sub-tasks, and the old primary's last ones may arrive after the switch.
-            if (
-                g is not None
-                and msg.group_id == g.group_id
-                and msg.primary == g.primary
-                and msg.primary != self.id
-                and src == msg.primary
-            ):
-                self.roles = msg
+            self.view.take_roles(msg, src)
             return []
         if isinstance(msg, Grant | Queued | Deny | Released):
             return self._on_answer(msg, now)
         if isinstance(msg, OperationRequest):
-            return self._forward_request(msg, src, now)
+            return self._route(self.primary.forward_request(msg, src, now), now)
         if isinstance(msg, Rejection):
-            return self._on_rejection(msg, now)
+            self._on_rejection(msg, now)
+            return []
         if isinstance(msg, ExecutionReport):
             self.counts["stable"] += 1
-            self._stable[msg.object_id] = (msg.seq_id, msg.index)
+            self.planner.stamp_stable(msg.object_id, msg.seq_id, msg.index)
             return []
         raise MMTeleopError(f"console {self.id}: unexpected {type(msg).__name__} from {src}")
 
-    def _on_table(self, table: GroupTable, now: float) -> list[Outgoing]:
-        resent = self.table is not None and self.table.subtask_index == table.subtask_index
-        self.table = table
-        self.group = table.group_of_console(self.id)
-        if not self._windows or self._windows[-1][0] != table.t_start:
-            primaries = {o: g.primary for g in table.groups if g.primary for o in g.objects}
-            self._windows.append((table.t_start, table.t_end, primaries))
-        self.roles = None
-        self.holding = False
-        self._requested_at = None
-        self._plans.clear()
-        self._own.clear()
-        self._aux.clear()
-        self._joined.clear()
-        self._sent_tick = None
-        self._fq = None
+    def _on_table(self, table: GroupTable, now: float) -> None:
+        resent = self.view.take_table(table)
+        self.permission.handle(PermEvent.TABLE, now)
+        self.planner.clear()
+        self.fusion.reset()
         if not resent:
             # A new sub-task resets every permission: nothing queued for it will run.
             # (Nobody plans past its window's end, so nothing of the old one is lost.)
             self.book.clear_from(table.t_start, now)
-        self.arbiter = None
-        if self._system_mode():
-            assert self.group is not None
-            self.arbiter = GroupArbiter(self.group, self.config.lease_s)
-            self._perm_serial = 0
+        self.primary.take_table()
         for obj in self.group.objects if self.group else ():
             self.book.track(obj, self.objects[obj], self.latest.get(obj))
-        return []
-
-    def _request(self, now: float) -> list[Outgoing]:
-        g = self.group
-        if g is None or self.holding:
-            return []
-        if self._requested_at is not None and now - self._requested_at < REQUEST_RETRY_S:
-            return []
-        mm = g.group_kind is GroupKind.MM_SS
-        if mm and g.primary != self.id and self.role is not Role.AUXILIARY:
-            return []
-        if not mm and not any(self._wants_motion(obj, now) for obj in g.objects):
-            return []  # an SM operator at rest does not ask (it released when done)
-        self._requested_at = now
-        req = OperationRequest(
-            console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
-        )
-        if self.arbiter is not None:  # §7: the primary is its own node
-            return self._arbitrate(ArbiterEvent.REQUEST, now, request=req)
-        dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
-        return [(dst, req)]
 
     def _on_answer(self, msg: Grant | Queued | Deny | Released, now: float) -> list[Outgoing]:
+        table, g = self.table, self.group
         switch = isinstance(msg, Released) and msg.reason is ReleaseReason.SUBTASK_SWITCH
         if (
-            self.table is None
-            or msg.t_s < self.table.t_start
-            or (switch and msg.t_s <= self.table.t_start)
-            or (self.group is not None and msg.group_id != self.group.group_id)
+            table is None
+            or msg.t_s < table.t_start
+            or (switch and msg.t_s <= table.t_start)
+            or (g is not None and msg.group_id != g.group_id)
         ):
             return []  # an answer about an earlier sub-task, relayed late
         if msg.console_id != self.id:  # the primary relays answers to its auxiliaries
-            if isinstance(msg, Grant):
-                self._joined.add(msg.console_id)
-            elif isinstance(msg, Released):
-                self._joined.discard(msg.console_id)
             return [(msg.console_id, msg)]
         self.last_answer = msg
         if isinstance(msg, Grant):
-            self.holding = True
+            self.permission.handle(PermEvent.GRANT, now)
             for s in msg.states:  # reload the monitoring model of the other groups' objects
                 self._on_sample(s, now, record=False)
         elif isinstance(msg, Released):
-            aux = self.role is Role.AUXILIARY
-            self.holding = False
-            self._requested_at = None
-            self._plans.clear()
+            aux = self.role is GroupRole.AUXILIARY
+            self.permission.handle(PermEvent.RELEASED, now)
+            self.planner.clear()
             # The arm drops this console's queue; an auxiliary's own setpoints were only
             # stand-ins, and the primary's shared commands still run.
             self.book.clear_from(now, now, own_only=aux)
         elif isinstance(msg, Deny):
-            self._requested_at = now + 3.0  # back off before asking again
+            self.permission.handle(PermEvent.DENY, now)
+        else:
+            self.permission.handle(PermEvent.QUEUED, now)
         return []
 
     def _on_sample(self, s: StateSample, now: float, record: bool = True) -> list[Outgoing]:
@@ -204,9 +306,8 @@ class ConsoleAgent(Planner, Primary):
         if old is not None and old.t_m >= s.t_m:
             return []
         self.latest[s.object_id] = s
-        if record and now >= self._next_passive.get(s.object_id, 0.0):
-            self._next_passive[s.object_id] = now + self.config.passive_delay_s
-            self.delays.observe(s.object_id, self.id, s.t_m, now, now)
+        if record:
+            self.links.on_sample(s, now)
         if s.object_id in self.book:
             p = self.book.predictor(s.object_id)
             if (
@@ -231,135 +332,147 @@ class ConsoleAgent(Planner, Primary):
         if g is None or seq.object_id not in g.objects:
             return []
         if seq.shared and seq.origin != self.id:
-            return self._on_shared(seq, src, now)
-        if g.primary == self.id and not seq.shared and self.config.uses_method:
-            period = self.config.command_period_s
-            self._aux_seen[src] = now
-            for c in seq.commands:
-                k = round(c.t_e / period)
-                if self._sent_tick is not None and k <= self._sent_tick:
-                    self.aux_late[src] += 1
-                else:
-                    self._aux[src][k] = np.asarray(c.q)
+            self._on_shared(seq, src, now)
+            return []
+        if g.primary == self.id and not seq.shared and self.settings.uses_method:
+            self.fusion.take_aux(seq, src, now)
             if self._fuses():
-                out = self._fuse_and_send(now)
+                out = self.fusion.send_ready(now)
                 self._next_wake = self._wake_time(now)
                 return out
         return []
 
-    def _on_shared(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
+    def _on_shared(self, seq: CommandSequence, src: str, now: float) -> None:
         """Shared intent: the fused commands replace this console's own stand-ins.
 
         Only the primary's commands for its own window count: the arm dropped, at the
         sub-task switch, whatever an earlier primary had queued for later, and it
         never took another console's "shared" commands at all.
         """
-        via_node = self.config.share_route == "node" and src == self.node_id
+        via_node = self.settings.share_route is ShareRoute.NODE and src == self.node_id
         sender = seq.origin if via_node else src
         if sender != seq.origin or seq.object_id not in self.book:
-            return []
-        period = self.config.command_period_s
+            return
+        period = self.settings.command_period_s
         obj = seq.object_id
         ticks: list[int] = []
         qs: list[list[float]] = []
         for c in seq.commands:
-            if self._window_primary(obj, c.t_e) == sender:
+            if self.view.window_primary(obj, c.t_e) == sender:
                 ticks.append(round(c.t_e / period))
                 qs.append(c.q)
         if ticks:
             self.book.share(obj, ticks, np.asarray(qs, dtype=np.float64), now, sender)
-        return []
 
-    def _on_rejection(self, rej: Rejection, now: float) -> list[Outgoing]:
+    def _on_rejection(self, rej: Rejection, now: float) -> None:
         self.counts["rejected"] += 1
         late = rej.reason is RejectReason.LATE
         if late:
             self.counts["late"] += 1
-            sent = self._sent_time(rej.seq_id, rej.index)
+            sent = self.sent.sent_time(rej.seq_id, rej.index)
             if sent is not None and rej.rejected_by in self.objects:
-                # A late arrival is an uplink delay sample the probes missed: it raises
-                # the estimate (and so tau_T) like a probe would (Eq. 13/16), and it
-                # is the freshest known sample of the link's drift.
-                self.delays.observe_delay(
-                    self.id, rej.rejected_by, max(0.0, rej.t_s - sent), now, sent_at=sent
-                )
+                self.links.on_late(rej.rejected_by, rej.t_s, sent, now)
         if late or rej.reason is RejectReason.TOO_FAST:
             # Re-plan the next chunk (own and fused) from the re-anchored prediction.
-            for ps in self._plans.values():
-                ps.last_q = None
-            self._fq = None
+            self.planner.re_anchor()
+            self.fusion.re_anchor()
         obj = rej.rejected_by if rej.rejected_by in self.book else self.object_id
         if rej.seq_id is not None and obj is not None:
-            ticks = rejected_ticks(self._seq_tick, rej.seq_id, rej.index)
-            self.book.forget(obj, ticks, now)
-        return []
+            self.book.forget(obj, self.sent.ticks_of(rej.seq_id, rej.index), now)
 
+    # -- timers -----------------------------------------------------------------------
     def on_timer(self, now: float) -> list[Outgoing]:
-        out: list[Outgoing] = []
-        for probe in self.prober.poll(now):
-            msg = DelayProbe(
-                sender=self.id, receiver=probe.dst, probe_id=probe.probe_id, t_send=probe.t_send_s
-            )
-            out.append((probe.dst, msg))
-        if now >= self._next_row:
-            self._next_row = now + self.config.row_period_s
-            out.append((self.node_id, self._row(now)))
-        g = self.group
-        if self.arbiter is not None:
-            self.arbiter.touch(self.id, now)
-            end = self.arbiter.next_expiry()
+        out = self.links.poll(now)
+        arb = self.primary.arbiter
+        if arb is not None:
+            arb.touch(self.id, now)
+            end = arb.next_expiry()
             if end is not None and end <= now:
                 out += self._arbitrate(ArbiterEvent.EXPIRE, now)
-        if g is not None:
-            if self._is_primary_mm() and now >= self._next_roles:
-                self._next_roles = now + ROLES_PERIOD_S
-                out += self._announce_roles(now)
+        if self.group is not None:
+            if self.view.leads_mm and now >= self.primary.next_roles:
+                out += self.primary.announce_roles(now)
             out += self._request(now)
-            if self.holding and self.role in (Role.PRIMARY, Role.AUXILIARY):
-                out += self._plan(now)
+            if self.holding and self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY):
+                out += self.planner.plan(now)
+                out += self._release_when_done(now)
             if self._fuses():
-                out += self._fuse_and_send(now)
+                out += self.fusion.send_ready(now)
         self._next_wake = self._wake_time(now)
         return out
 
+    def _fuses(self) -> bool:
+        return self.view.leads_mm and self.settings.uses_method and self.holding
+
+    def _route(self, out: list[Outgoing], now: float) -> list[Outgoing]:
+        """Messages of the local arbiter: this console's own answers are taken here."""
+        kept: list[Outgoing] = []
+        for dst, msg in out:
+            if dst == self.id and isinstance(msg, Grant | Queued | Deny | Released):
+                self._on_answer(msg, now)
+            else:
+                kept.append((dst, msg))
+        return kept
+
+    def _arbitrate(self, event: ArbiterEvent, now: float, **kw: object) -> list[Outgoing]:
+        return self._route(self.primary.arbitrate(event, now, **kw), now)
+
+    def _request(self, now: float) -> list[Outgoing]:
+        """Ask for the group's permission if this console wants it and may ask now."""
+        g = self.group
+        if g is None or not self.permission.may_ask(now):
+            return []
+        mm = self.view.mm
+        if mm and g.primary != self.id and self.role is not GroupRole.AUXILIARY:
+            return []
+        wants = self.intent.wants_control()
+        if wants is False:
+            return []
+        if (
+            wants is None
+            and not mm
+            and not any(self.planner.wants_motion(obj, now) for obj in g.objects)
+        ):
+            return []  # an SM operator at rest does not ask (it released when done)
+        self.permission.handle(PermEvent.ASK, now)
+        req = OperationRequest(
+            console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
+        )
+        if self.primary.arbiter is not None:  # system mode: the primary is its own node
+            return self._arbitrate(ArbiterEvent.REQUEST, now, request=req)
+        dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
+        return [(dst, req)]
+
+    def _release_when_done(self, now: float) -> list[Outgoing]:
+        """SM groups (the paper's step 5): release once every sequence is complete and
+        stable and the operator's intent is at rest."""
+        g = self.group
+        if g is None or self.view.mm or not self.holding or not self.intent.releases_at_rest:
+            return []
+        for obj in g.objects:
+            if self.planner.wants_motion(obj, now) or not self.planner.settled(obj):
+                return []
+        self.permission.handle(PermEvent.RELEASE, now)
+        self.planner.clear()
+        self.releases += 1
+        return [(self.node_id, Release(console_id=self.id, group_id=g.group_id, t_s=now))]
+
     def _wake_time(self, now: float) -> float:
         """When this console next has something to do (timers are events, not polls)."""
-        cfg = self.config
-        period = cfg.command_period_s
-        times = [self.prober.next_due_s, self._next_row]
+        times = [self.links.next_due]
         if self.group is not None:
-            if self._is_primary_mm():
-                times.append(self._next_roles)
+            if self.view.leads_mm:
+                times.append(self.primary.next_roles)
             if not self.holding:
                 times.append(now + REQUEST_POLL_S)
-            elif self.role in (Role.PRIMARY, Role.AUXILIARY):
-                for obj in self._commanded():
-                    tau_T, ps = self.tau_T(obj), self._plans.get(obj)
-                    lead = None if tau_T is None else self._lead(tau_T)
-                    if lead is None or ps is None or ps.next_tick is None:
-                        times.append(now + period)
-                    elif self.table is None or ps.next_tick * period < self.table.t_end:
-                        times.append(ps.next_tick * period - lead)
-                    # else: the window is planned to its end; the next table wakes us
-            pending = [min(d) for d in (self._own, *self._aux.values()) if d]
-            reach = self._fusion_reach() if self._fuses() else None
-            if pending and reach is not None:
-                times.append(min(pending) * period - reach)  # the tick's deadline
+            elif self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY):
+                for obj in self.commanded():
+                    t = self.planner.next_send(obj, now)
+                    if t is not None:
+                        times.append(t)
+            if self._fuses():
+                deadline = self.fusion.deadline()
+                if deadline is not None:
+                    times.append(deadline)  # the buffered tick's deadline
         t = min(times)
-        return max(t, now + 1e-6) if t <= now else t
-
-    def _row(self, now: float) -> DelayRow:
-        d = self.delays
-        to_c = {
-            k: v for k in self.consoles if k != self.id and (v := d.get(self.id, k)) is not None
-        }
-        to_o = {g: v for g in self.objects if (v := d.get(self.id, g)) is not None}
-        from_o = {g: v for g in self.objects if (v := d.get(g, self.id)) is not None}
-        return DelayRow(
-            console_id=self.id,
-            t_m=now,
-            to_consoles=to_c,
-            to_objects=to_o,
-            from_objects=from_o,
-            to_node=d.get(self.id, self.node_id),
-        )
+        return max(t, now + WAKE_MIN_S) if t <= now else t

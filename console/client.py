@@ -44,14 +44,11 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 
 from console.agent import ConsoleAgent
-from console.agent_state import ConsoleConfig
-from console.behaviours import make_behaviour
 from mmteleop.errors import MMTeleopError
-from mmteleop.estimators import make_estimator
 from mmteleop.messages import BaseMessage, CommandSequence, decode, encode
 from mmteleop.timesync import OffsetEstimator
 from mmteleop.wire import kind_of
-from robot_model.model import load_arm
+from scenarios.agents import build_agent
 from scenarios.config import Scenario, parse_scenario
 from scenarios.warmup import warm_up
 
@@ -105,33 +102,6 @@ class ClientStats:
     sync_error_s: float | None = None
     reconnect_waits: list[float] = field(default_factory=list)  # backoff delays used [s]
     warm_up_s: float | None = None  # time spent compiling and loading before connecting
-
-
-def build_agent(sc: Scenario, console_id: str, behaviour: str | None = None) -> ConsoleAgent:
-    """The console agent of ``console_id``, built as :class:`scenarios.runner.VirtualRun` does."""
-    if console_id not in sc.console_ids:
-        raise ClientError(f"unknown console {console_id!r}; consoles: {sc.console_ids}")
-    m = sc.method
-    c = sc.console(console_id)
-    plant_cfgs = {o.id: sc.plant_config(o.id) for o in sc.objects}
-    policy = str(m.estimator)
-    estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
-    name = behaviour or str(c.behaviour)
-    params = c.behaviour_params if behaviour in (None, str(c.behaviour)) else {}
-    beh = {g: make_behaviour(name, load_arm(pc.arm), seed=sc.behaviour_seed(c.id),
-                             params=params, horizon_s=sc.duration_s + 60)
-           for g, pc in plant_cfgs.items()}  # fmt: skip
-    cfg = ConsoleConfig(
-        uses_method=c.uses_method, k_p=None if m.k_p == "auto" else float(m.k_p),
-        command_period_s=m.command_period_s, chunk_s=m.chunk_s,
-        primary_processing_s=m.primary_processing_s, probe_period_s=m.probe_period_s,
-        share_route="node" if str(m.share_route) == "node" else "direct",
-        arbiter=str(m.arbiter), lease_s=m.lease_s, threshold=m.threshold,
-    )  # fmt: skip
-    starts = sorted(t for st in sc.subtasks for t in st.starts)
-    return ConsoleAgent(c.id, sc.console_ids, plant_cfgs, beh, config=cfg,
-                        weights={k.id: k.weight for k in sc.consoles}, sequence_starts=starts,
-                        estimator=estimator)  # fmt: skip
 
 
 def ws_url(http_url: str) -> str:

@@ -3,10 +3,9 @@
 :class:`OperatorClient` *is* :class:`console.client.ScriptedClient` (same
 WebSocket session, authentication, NTP-style time sync, reconnects, acks); only
 the agent differs: a :class:`~console.operator.HumanAgent` configured exactly as
-the scripted one (it is built by :func:`console.client.build_agent` and takes
-its settings). GUI actions arrive from viser's worker threads and run on the
-client's event loop through :meth:`OperatorClient.act`, so the agent is only ever
-touched by one thread.
+the scripted one (:func:`scenarios.agents.agent_kwargs`). GUI actions arrive from
+viser's worker threads and run on the client's event loop through
+:meth:`OperatorClient.act`, so the agent is only ever touched by one thread.
 
 Safety and supervision use the REST API with the operator's token: e-stop and
 reset (``/safety``), and registering the console's URL for the overview page.
@@ -24,32 +23,21 @@ from typing import Any
 import httpx
 from websockets.exceptions import ConnectionClosed
 
-from console.client import ClientError, ScriptedClient, build_agent
-from console.operator import HumanAgent, HumanBehaviour
+from console.client import ClientError, ScriptedClient
+from console.operator import HumanAgent
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import decode
 from mmteleop.parties import NODE_ID, Outgoing
-from robot_model.model import load_arm
+from scenarios.agents import agent_kwargs
+from scenarios.config import Scenario
 
 Action = Callable[[HumanAgent, float], list[Outgoing] | None]
 
 
-def human_agent(scenario: Any, console_id: str) -> HumanAgent:
-    """The console's agent as :func:`build_agent` configures it, with GUI behaviours."""
-    base = build_agent(scenario, console_id, "idle")
-    behaviours = {o: HumanBehaviour(load_arm(cfg.arm)) for o, cfg in base.objects.items()}
-    agent = HumanAgent(
-        base.id,
-        base.consoles,
-        base.objects,
-        behaviours,
-        config=base.config,
-        weights=base.weights,
-        sequence_starts=base._seq_starts,
-        node_id=base.node_id,
-    )
-    agent.delays = base.delays  # the scenario's delay estimator (running max or window)
-    return agent
+def human_agent(scenario: Scenario, console_id: str) -> HumanAgent:
+    """The console's agent as :func:`scenarios.agents.build_agent` configures it, with
+    the GUI as its operator."""
+    return HumanAgent(**agent_kwargs(scenario, console_id))
 
 
 class OperatorClient(ScriptedClient):

@@ -1,44 +1,42 @@
-"""A human operator's console logic: the GUI's joint target as the behaviour.
+"""A human operator's console: the GUI's joint target as the operator's intent.
 
-Theory of operation
--------------------
-:class:`HumanBehaviour` is a :class:`~console.behaviours.Behaviour` whose target is
-a step function of time: the joint target the operator last *sent* (sliders or the
-IK gizmo), from the moment of "Send" on. Before the first "Send" it holds the
-arm's goal as first measured, so taking control does not move the arm.
+:class:`HumanBehaviour` is the target as a step function of time: the joint target
+the operator last *sent* (sliders or the IK gizmo), from the moment of "Send" on.
+Before the first "Send" it holds the arm's goal as first measured, so taking
+control does not move the arm.
 
-:class:`HumanAgent` is the scripted :class:`~console.agent.ConsoleAgent` with three
-differences, all additive (it overrides two hooks and adds three actions):
-
-* it asks for permission only while the operator wants control (button "Request
-  control"), and never releases by itself (button "Release");
-* a monitor (no group this sub-task) may still ask: the node answers with its
-  reason (``not_in_group``), which the console shows;
-* it records the shared intent (fused sequences) it sees, and scores every
-  measurement as it arrives: the prediction it held for ``t_m`` against the
-  measured ``q(t_m)`` (the paper-style error; a live console has no ground truth).
+:class:`HumanIntent` plugs the GUI into the agent as its
+:class:`~console.intent.IntentSource`: it asks for permission only while the
+operator wants control ("Request control"), also with the arm at rest, and never
+releases by itself ("Release"). :class:`HumanAgent` is the
+:class:`~console.agent.ConsoleAgent` with that intent; it adds the operator's
+actions and records, for the GUI, the shared intent (fused sequences) it sees and
+the paper-style error of every measurement as it arrives (the prediction it held
+for ``t_m`` against the measured ``q(t_m)``; a live console has no ground truth).
+A monitor (no group this sub-task) may still ask: the node answers why not.
 
 Everything else (``t_e`` by Eq. 12 / 23, chunking, fusion, prediction) is the
-agent's normal planning path: "Send" only changes the behaviour's target.
+agent's normal path: "Send" only changes the target.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from console.agent import ConsoleAgent
 from console.planning import track_many
-from console.roles import Role
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
-from mmteleop.messages import BaseMessage, CommandSequence, OperationRequest, Release, StateSample
+from mmteleop.messages import BaseMessage, CommandSequence, GroupRole, StateSample
 from mmteleop.parties import Outgoing
-from robot_model.model import ArmModel
+from robot_model.model import ArmModel, load_arm
+from robot_model.plant import PlantConfig
 from robot_model.predictor import FastPredictor
 
 _MARGIN = 0.05  # [rad] the GUI keeps targets this far inside the joint limits
@@ -114,34 +112,51 @@ class SharedIntent:
     q: FloatArray  # (n, nq) [rad]
 
 
+class HumanIntent:
+    """A person's intent (an :class:`~console.intent.IntentSource`): the GUI's sent
+    target per object; asks only while the operator wants control, never releases
+    by itself."""
+
+    releases_at_rest = False
+
+    def __init__(self, behaviours: Mapping[str, HumanBehaviour]) -> None:
+        self.behaviours = dict(behaviours)
+        self.want_control = False
+
+    def targets(self, obj: str, times: FloatArray) -> FloatArray:
+        return self.behaviours[obj].targets(times)
+
+    def wants_control(self) -> bool | None:
+        return self.want_control
+
+
 class HumanAgent(ConsoleAgent):
     """A :class:`ConsoleAgent` driven by a person through the GUI (see module doc)."""
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        for obj, b in self.behaviours.items():
-            if not isinstance(b, HumanBehaviour):
-                raise ConfigError(f"HumanAgent needs a HumanBehaviour for {obj}, got {b!r}")
-        self.want_control = False
+    def __init__(
+        self,
+        console_id: str,
+        consoles: Sequence[str],
+        objects: Mapping[str, PlantConfig],
+        **kwargs: Any,
+    ) -> None:
+        self.human = HumanIntent(
+            {o: HumanBehaviour(load_arm(cfg.arm)) for o, cfg in objects.items()}
+        )
+        super().__init__(console_id, consoles, objects, self.human, **kwargs)
         self.shared: dict[str, SharedIntent] = {}
         self.errors: deque[tuple[float, float, float]] = deque(maxlen=4000)  # t_m, signed, abs
         self.answers: deque[tuple[float, BaseMessage]] = deque(maxlen=50)
 
-    # -- hooks of the scripted agent ----------------------------------------------------
-    def _request(self, now: float) -> list[Outgoing]:
-        if not self.want_control:
-            return []
-        return super()._request(now)
+    @property
+    def want_control(self) -> bool:
+        """Whether the operator pressed "Request control" (and not "Release" since)."""
+        return self.human.want_control
 
-    def _release_if_done(self, now: float) -> list[Outgoing]:
-        return []  # the operator releases (button), not the planner
-
-    def _wants_motion(self, obj: str, now: float) -> bool:
-        # A person who presses "Request control" wants it even with the arm at rest
-        # (the scripted SM operator only asks when its intent moves).
-        if self.want_control and not self.holding:
-            return True
-        return super()._wants_motion(obj, now)
+    @property
+    def behaviours(self) -> dict[str, HumanBehaviour]:
+        """The GUI target of every object."""
+        return self.human.behaviours
 
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         n_before = len(self.arrivals)
@@ -149,7 +164,7 @@ class HumanAgent(ConsoleAgent):
         out = super().handle(msg, src, now)
         if isinstance(msg, StateSample):
             b = self.behaviours.get(msg.object_id)
-            if isinstance(b, HumanBehaviour):
+            if b is not None:
                 b.seed(np.asarray(msg.q_goal))
             for obj, t_m, q_pred in self.arrivals[n_before:]:
                 if obj == msg.object_id:
@@ -183,40 +198,22 @@ class HumanAgent(ConsoleAgent):
     @property
     def may_request(self) -> bool:
         """Whether "Request control" makes sense now (observers may not command, Eq. 20)."""
-        return not self.holding and self.role is not Role.OBSERVER
+        return not self.holding and self.role is not GroupRole.OBSERVER
 
     @property
     def may_send(self) -> bool:
         """Whether "Send" would reach the arm (permission and a commanding role)."""
-        return self.holding and self.role in (Role.PRIMARY, Role.AUXILIARY)
+        return self.holding and self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
 
     def request_control(self, now: float) -> list[Outgoing]:
         """The operator asks to operate its group (or, as a monitor, to operate at all)."""
-        self.want_control = True
-        self._requested_at = None
-        if self.group is None:  # monitor: ask anyway, the node says why not
-            if self.table is None or not self.objects:
-                return []
-            obj = next(iter(self.objects))
-            grp = self.table.group_of_object(obj)
-            gid = grp.group_id if grp is not None else self.table.groups[0].group_id
-            req = OperationRequest(console_id=self.id, group_id=gid, object_ids=[obj], t_s=now)
-            return [(self.node_id, req)]
-        out = self._request(now)
-        self._next_wake = min(self._next_wake, now)
-        return out
+        self.human.want_control = True
+        return self.ask(now)
 
     def release(self, now: float) -> list[Outgoing]:
         """The operator gives the permission back (or withdraws its request)."""
-        self.want_control = False
-        g = self.group
-        if g is None or not (self.holding or self._requested_at is not None):
-            return []
-        self.holding = False
-        self._requested_at = None
-        self._plans.clear()
-        self.book.clear_from(now + (self.tau_T() or 0.0), now)
-        return [(self.node_id, Release(console_id=self.id, group_id=g.group_id, t_s=now))]
+        self.human.want_control = False
+        return super().release(now)
 
     def send_target(
         self, q: Sequence[float] | FloatArray, now: float, obj: str | None = None
@@ -225,10 +222,8 @@ class HumanAgent(ConsoleAgent):
         obj = obj or self.object_id
         if obj is None or obj not in self.behaviours:
             raise ConfigError(f"{self.id} has no object to command (role {self.role.value})")
-        b = self.behaviours[obj]
-        assert isinstance(b, HumanBehaviour)
-        qa = b.set_target(q, now)
-        self._next_wake = min(self._next_wake, now)
+        qa = self.behaviours[obj].set_target(q, now)
+        self.wake(now)
         return qa
 
     def plan_preview(
@@ -242,12 +237,10 @@ class HumanAgent(ConsoleAgent):
         m = p.last_measurement
         if m is None:
             return None
-        b = self.behaviours[obj]
-        assert isinstance(b, HumanBehaviour)
-        target = b.clip(q)
-        period = self.config.command_period_s
+        target = self.behaviours[obj].clip(q)
+        period = self.settings.command_period_s
         tau_T = self.tau_T(obj) or 0.0
-        lead = self._lead(tau_T) or tau_T
+        lead = self.timing.lead(tau_T) or tau_T
         last = p.last_setpoint_time()
         t0 = max(now + lead, (last + period) if last is not None else -math.inf)
         t0 = math.ceil(t0 / period - 1e-9) * period

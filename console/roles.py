@@ -51,7 +51,6 @@ All times and delays are in seconds, in the common time base.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -70,9 +69,9 @@ from console.threshold import (
     tau_threshold,
 )
 from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.messages import GroupRole
 
 __all__ = [
-    "Role",
     "RoleAssignment",
     "assign_roles",
     "assign_roles_system",
@@ -81,31 +80,6 @@ __all__ = [
     "execution_time",
     "execution_time_single_console",
 ]
-
-
-class Role(enum.Enum):
-    """What a console may do with respect to one MM/SS group's object."""
-
-    PRIMARY = "primary"
-    """Manages the group: commands directly, fuses auxiliary commands (Eq. 24) and
-    forwards auxiliary requests to the node."""
-
-    AUXILIARY = "auxiliary"
-    """Group console close enough to the primary (``tau_p^q < tau_T``, Eq. 20): its
-    commands go to the primary, which fuses them with its own."""
-
-    OBSERVER = "observer"
-    """Group console too far from the primary (``tau_p^q >= tau_T``): follows the
-    shared state but may not command."""
-
-    MONITOR = "monitor"
-    """Console outside the group: keeps a monitoring model of the object only."""
-
-    @property
-    def may_command(self) -> bool:
-        """Whether commands from a console in this role are accepted."""
-        return self in (Role.PRIMARY, Role.AUXILIARY)
-
 
 # ------------------------------------------------------------------------- Eq. 20
 
@@ -133,7 +107,7 @@ def classify(
     tau_T_s: float,
     *,
     monitors: Iterable[str] = (),
-) -> dict[str, Role]:
+) -> dict[str, GroupRole]:
     """Roles by Eq. 20: auxiliary if ``tau_p^q < tau_T``, else observer.
 
     Args:
@@ -151,16 +125,16 @@ def classify(
     tau_T = check_threshold(tau_T_s)
     monitor_list = list(monitors)
     others = _group_members(primary, consoles, monitor_list)
-    roles: dict[str, Role] = {primary: Role.PRIMARY}
+    roles: dict[str, GroupRole] = {primary: GroupRole.PRIMARY}
     for cid in others:
         if cid not in tau_p_to_s:
             raise ConfigError(
                 f"no primary -> console delay for {cid!r}; tau_p_to_s has {sorted(tau_p_to_s)!r}"
             )
         delay = check_delay(f"tau_p_to_s[{cid!r}]", tau_p_to_s[cid])
-        roles[cid] = Role.AUXILIARY if delay < tau_T else Role.OBSERVER
+        roles[cid] = GroupRole.AUXILIARY if delay < tau_T else GroupRole.OBSERVER
     for cid in monitor_list:
-        roles[cid] = Role.MONITOR
+        roles[cid] = GroupRole.MONITOR
     return roles
 
 
@@ -181,33 +155,33 @@ class RoleAssignment:
     """
 
     primary: str
-    roles: Mapping[str, Role]
+    roles: Mapping[str, GroupRole]
     k_p: float
     tau_T_s: float
     k_p_bounds: tuple[float, float]
-    _by_role: Mapping[Role, tuple[str, ...]] = field(init=False, repr=False, compare=False)
+    _by_role: Mapping[GroupRole, tuple[str, ...]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         roles = MappingProxyType(dict(self.roles))
         object.__setattr__(self, "roles", roles)
-        by_role = {r: tuple(c for c, rc in roles.items() if rc is r) for r in Role}
+        by_role = {r: tuple(c for c, rc in roles.items() if rc is r) for r in GroupRole}
         object.__setattr__(self, "_by_role", MappingProxyType(by_role))
 
-    def with_role(self, role: Role) -> tuple[str, ...]:
+    def with_role(self, role: GroupRole) -> tuple[str, ...]:
         """Console ids holding ``role``, in assignment order."""
         return self._by_role[role]
 
     @property
     def auxiliaries(self) -> tuple[str, ...]:
         """Auxiliary console ids."""
-        return self._by_role[Role.AUXILIARY]
+        return self._by_role[GroupRole.AUXILIARY]
 
     @property
     def observers(self) -> tuple[str, ...]:
         """Observer console ids."""
-        return self._by_role[Role.OBSERVER]
+        return self._by_role[GroupRole.OBSERVER]
 
-    def role_of(self, console: str) -> Role:
+    def role_of(self, console: str) -> GroupRole:
         """The role of ``console``; unknown ids raise :class:`ConfigError`."""
         try:
             return self.roles[console]
@@ -258,7 +232,7 @@ def assign_roles(
         )
     tau_T = max(tau_threshold(k_p, tau_pu_s), check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T, monitors=monitor_list)
-    auxiliaries = [cid for cid in others if roles[cid] is Role.AUXILIARY]
+    auxiliaries = [cid for cid in others if roles[cid] is GroupRole.AUXILIARY]
     basis = auxiliaries or others
     group_delays = {cid: tau_p_to_s[cid] for cid in others}
     bounds = k_p_bounds(tau_pu_s, {cid: tau_p_to_s[cid] for cid in basis})
@@ -309,7 +283,7 @@ def assign_roles_system(
 
 
 def execution_time(
-    role: Role,
+    role: GroupRole,
     t_plan_send_s: float,
     tau_T_s: float,
     primary_processing_s: float = 0.0,
@@ -330,17 +304,17 @@ def execution_time(
     Raises:
         ProtocolError: ``role`` may not command (observer, monitor).
     """
-    if not isinstance(role, Role):
-        raise ConfigError(f"role must be one of {[r.name for r in Role]}, got {role!r}")
+    if not isinstance(role, GroupRole):
+        raise ConfigError(f"role must be one of {[r.name for r in GroupRole]}, got {role!r}")
     if not role.may_command:
         raise ProtocolError(
             f"a console in role {role.name} may not command; "
-            f"only {Role.PRIMARY.name} and {Role.AUXILIARY.name} consoles may"
+            f"only {GroupRole.PRIMARY.name} and {GroupRole.AUXILIARY.name} consoles may"
         )
     t_send = check_time("t_plan_send_s", t_plan_send_s)
     tau_T = check_threshold(tau_T_s)
     dt_p = check_delay("primary_processing_s", primary_processing_s)
-    if role is Role.PRIMARY:
+    if role is GroupRole.PRIMARY:
         if dt_p != 0.0:
             raise ConfigError(
                 f"primary_processing_s = {primary_processing_s!r} applies to AUXILIARY "

@@ -42,7 +42,6 @@ from console.book import Basis, GhostBasis
 from console.client_ui import OperatorClient
 from console.controls import ConsolePanel, PanelView
 from console.operator import HumanAgent, HumanBehaviour, Plan
-from console.roles import Role
 from console.scene import (
     GHOST_STYLE,
     MEASURED,
@@ -57,7 +56,7 @@ from console.scene import (
 )
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
-from mmteleop.messages import Deny, Grant, GroupKind, Queued, Released
+from mmteleop.messages import Deny, Grant, GroupKind, GroupRole, Queued, Released
 from robot_model.model import load_arm
 
 PANEL_PERIOD_S = 0.25
@@ -298,7 +297,7 @@ class ConsoleApp:
 
     def commanded_object(self, a: HumanAgent) -> str | None:
         """The object the panel commands: the chosen one while the group lists it."""
-        objs = a._commanded()
+        objs = a.commanded()
         if self.selected in objs:
             return self.selected
         return a.object_id
@@ -306,7 +305,7 @@ class ConsoleApp:
     def _select(self, a: HumanAgent, obj: str) -> None:
         """Command ``obj``: sliders of its arm, gizmo at its end effector, its target."""
         panel = self.panel
-        if panel is None or obj not in a._commanded() or obj not in self._views:
+        if panel is None or obj not in a.commanded() or obj not in self._views:
             return
         self.selected = obj
         self._panel_object(a, obj)
@@ -349,7 +348,7 @@ class ConsoleApp:
 
     def _send(self, a: HumanAgent, q: FloatArray, now: float, obj: str | None = None) -> None:
         obj = obj or a.object_id
-        if not a.may_send or obj not in a._commanded():
+        if not a.may_send or obj not in a.commanded():
             return
         a.send_target(q, now, obj)
         self._plan, self._plan_obj = a.plan_preview(q, now, obj), obj
@@ -357,7 +356,7 @@ class ConsoleApp:
 
     def _preview(self, a: HumanAgent, q: FloatArray, now: float, obj: str | None = None) -> None:
         obj = obj or a.object_id
-        if obj is not None and obj not in a._commanded():
+        if obj is not None and obj not in a.commanded():
             return
         self._plan, self._plan_obj = a.plan_preview(q, now, obj), obj
 
@@ -459,12 +458,12 @@ class ConsoleApp:
             if panel.target_version != self._target_seen:
                 self._target_seen = panel.target_version
                 v.target.set_q(panel.target)
-            v.target.visible = agent.role in (Role.PRIMARY, Role.AUXILIARY)
+            v.target.visible = agent.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
         self.stats.scene_s += time.perf_counter() - t0
         mono = time.monotonic()
         if mono >= self._next_panel:
             self._next_panel = mono + PANEL_PERIOD_S
-            panel.set_objects(agent._commanded())
+            panel.set_objects(agent.commanded())
             panel.show(self._panel_view(agent, now))
         if mono >= self._next_slow:
             self._next_slow = mono + SLOW_PERIOD_S
@@ -473,7 +472,7 @@ class ConsoleApp:
     def _panel_view(self, agent: HumanAgent, now: float) -> PanelView:
         role = agent.role
         g = agent.group
-        commanding = role in (Role.PRIMARY, Role.AUXILIARY)
+        commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
         return PanelView(
             console_id=agent.id,
             role=role.value,
@@ -505,7 +504,7 @@ class ConsoleApp:
             if tau_c and tau_u is not None and tau_d is not None and tau_u + tau_d > 0
             else None
         )
-        k_p = agent.roles.k_p if agent.roles is not None else agent.config.k_p
+        k_p = agent.roles.k_p if agent.roles is not None else agent.settings.k_p
         cons = ", ".join(f"{k} {fmt(v)}" for k, v in row.consoles_s.items() if k != agent.id)
         objs = ", ".join(f"{k} {fmt(v)}" for k, v in row.objects_s.items())
         off = "-" if st.offset_s is None else f"{st.offset_s * 1e3:+.1f} ms"

@@ -26,14 +26,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from console.agent import ConsoleAgent
-from console.agent_state import ConsoleConfig
-from console.behaviours import make_behaviour
 from console.book import GhostBasis
 from mmteleop.errors import ConfigError
 from mmteleop.estimators import make_estimator
 from mmteleop.messages import BaseMessage
 from mmteleop.vtime import Scheduler
-from robot_model.model import load_arm
+from scenarios.agents import build_agent
 from scenarios.config import Scenario
 from scenarios.trace import ConsoleSample, Trace
 from server.links import LinkTable
@@ -125,43 +123,9 @@ class VirtualRun:
             for g, cfg in plant_cfgs.items()
         }
         starts = sorted(t for st in sc.subtasks for t in st.starts)
-        weights = {c.id: c.weight for c in sc.consoles}
-        k_p = None if m.k_p == "auto" else float(m.k_p)
-        self.consoles: dict[str, ConsoleAgent] = {}
-        for c in sc.consoles:
-            behaviour = {
-                g: make_behaviour(
-                    str(c.behaviour),
-                    load_arm(cfg.arm),
-                    seed=sc.behaviour_seed(c.id),
-                    params=c.behaviour_params,
-                    horizon_s=sc.duration_s + 60,
-                )
-                for g, cfg in plant_cfgs.items()
-            }
-            cfg = ConsoleConfig(
-                uses_method=c.uses_method,
-                k_p=k_p,
-                command_period_s=m.command_period_s,
-                chunk_s=m.chunk_s,
-                primary_processing_s=m.primary_processing_s,
-                probe_period_s=m.probe_period_s,
-                share_route="node" if str(m.share_route) == "node" else "direct",
-                arbiter=arbiter,
-                lease_s=m.lease_s,
-                threshold=m.threshold,
-                journal=audit,
-            )
-            self.consoles[c.id] = ConsoleAgent(
-                c.id,
-                console_ids,
-                plant_cfgs,
-                behaviour,
-                config=cfg,
-                weights=weights,
-                sequence_starts=starts,
-                estimator=estimator,
-            )
+        self.consoles: dict[str, ConsoleAgent] = {
+            c.id: build_agent(sc, c.id, journal=audit) for c in sc.consoles
+        }
         self.parties: dict[str, Any] = {self.node.id: self.node, **self.remotes, **self.consoles}
         self.links = LinkTable.from_config(sc.link_config(), seed=self.seed)
         self.sched: Scheduler[_Deliver | _Timer | _Record] = Scheduler()

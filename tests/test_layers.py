@@ -27,6 +27,7 @@ LAYERS = {
     "scenarios.config": 4,
     "scenarios.config_links": 4,
     "scenarios.config_tables": 4,
+    "scenarios.agents": 4,
     "scenarios.trace": 4,
     "scenarios.trace_frozen": 4,
     "scenarios.runner": 5,

@@ -27,6 +27,30 @@ class GroupKind(StrEnum):
     """Multiple masters, single slave: two or more consoles share one object (§6)."""
 
 
+class GroupRole(StrEnum):
+    """What a console may do with respect to one MM/SS group's object (Eq. 20)."""
+
+    PRIMARY = "primary"
+    """Manages the group: commands directly, fuses auxiliary commands (Eq. 24) and
+    forwards auxiliary requests to the node."""
+
+    AUXILIARY = "auxiliary"
+    """Group console close enough to the primary (``tau_p^q < tau_T``, Eq. 20): its
+    commands go to the primary, which fuses them with its own."""
+
+    OBSERVER = "observer"
+    """Group console too far from the primary (``tau_p^q >= tau_T``): follows the
+    shared state but may not command."""
+
+    MONITOR = "monitor"
+    """Console outside the group: keeps a monitoring model of the object only."""
+
+    @property
+    def may_command(self) -> bool:
+        """Whether commands from a console in this role are accepted."""
+        return self in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
+
+
 class Group(BaseMessage):
     """One group of a sub-task: consoles, objects and (MM/SS only) the primary.
 
@@ -174,9 +198,18 @@ class GroupRoles(BaseMessage):
     kind: Literal["group_roles"] = "group_roles"
     group_id: str = Field(min_length=1, description="The MM/SS group.")
     primary: PartyId = Field(description="The group's primary console.")
-    roles: dict[PartyId, str] = Field(
-        description="Console -> role name (primary/auxiliary/observer)."
+    roles: dict[PartyId, GroupRole] = Field(
+        description="Console -> its role in the group (Eq. 20; never 'monitor')."
     )
     k_p: float = Field(gt=1.0, allow_inf_nan=False, description="Threshold factor (Eq. 21).")
     tau_T_s: float = Field(gt=0.0, allow_inf_nan=False, description="Delay threshold tau_T [s].")
     t_s: Finite = Field(description="Time the primary sent it [s].")
+
+    @model_validator(mode="after")
+    def _group_roles_only(self) -> GroupRoles:
+        monitors = sorted(c for c, r in self.roles.items() if r is GroupRole.MONITOR)
+        if monitors:
+            raise ValueError(f"roles: a group's roles never include 'monitor' ({monitors})")
+        if self.roles.get(self.primary) not in (None, GroupRole.PRIMARY):
+            raise ValueError(f"roles: the primary {self.primary!r} must have role 'primary'")
+        return self

@@ -48,6 +48,7 @@ from mmteleop.messages import (
     Deny,
     Grant,
     GroupKind,
+    GroupRole,
     GroupRoles,
     OperationRequest,
     Permission,
@@ -268,7 +269,7 @@ def _check_commands(
     grp = engine.node.table.group_of_console(console) if engine.node.table else None
     if grp is not None and grp.group_kind is GroupKind.MM_SS:
         roles = engine.roles.get(grp.group_id)
-        if roles is not None and roles.roles.get(console) == "observer":
+        if roles is not None and roles.roles.get(console) is GroupRole.OBSERVER:
             raise IngressError(
                 403,
                 "observer",

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from console.agent import ConsoleAgent
-from console.agent_state import ConsoleConfig
 from console.behaviours import make_behaviour
 from console.planning import ACCEL_MAX, SPEED_FRAC, track_many
+from console.settings import AgentSettings
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     Deny,
@@ -30,7 +30,7 @@ def agent(cid: str, **cfg: object) -> ConsoleAgent:
         ["c1", "c2", "c3"],
         {"g1": PlantConfig(gravity=False)},
         make_behaviour("idle", arm),
-        config=ConsoleConfig(**cfg),
+        settings=AgentSettings(**cfg),
     )  # type: ignore[arg-type]
 
 
@@ -60,7 +60,7 @@ def test_primary_refuses_an_observers_request_with_the_reason() -> None:
     """An observer (Eq. 20) asking the primary is denied, naming the rule."""
     p = agent("c1")
     p.handle(mm_table(), "S", 0.1)
-    p.roles = roles()
+    p.view.roles = roles()
     req = OperationRequest(console_id="c3", group_id="G1", object_ids=["g1"], t_s=0.2)
     ((dst, deny),) = p.handle(req, "c3", 0.3)
     assert dst == "c3" and isinstance(deny, Deny) and deny.reason is DenyReason.OBSERVER
@@ -71,7 +71,7 @@ def test_primary_forwards_an_auxiliarys_request_to_the_node() -> None:
     """Auxiliary requests go through the primary (METHOD §6)."""
     p = agent("c1")
     p.handle(mm_table(), "S", 0.1)
-    p.roles = roles()
+    p.view.roles = roles()
     req = OperationRequest(console_id="c2", group_id="G1", object_ids=["g1"], t_s=0.2)
     assert p.handle(req, "c2", 0.3) == [("S", req)]
 
@@ -96,16 +96,16 @@ def test_auxiliary_execution_time_includes_the_primarys_processing() -> None:
     a.handle(mm_table(), "S", 0.1)
     a.handle(roles(tau_T=7.5), "c1", 1.0)
     a.delays.observe_delay("c2", "c1", 0.3, 1.0)
-    assert a._lead(7.5) == pytest.approx(7.82)
+    assert a.timing.lead(7.5) == pytest.approx(7.82)
     p = agent("c1", primary_processing_s=0.02)
     p.handle(mm_table(), "S", 0.1)
-    assert p._lead(7.5) == pytest.approx(7.5)
+    assert p.timing.lead(7.5) == pytest.approx(7.5)
 
 
 def test_k_p_must_exceed_one() -> None:
     """k_p <= 1 is refused with the rule (Eq. 22)."""
     with pytest.raises(ConfigError, match="k_p must be > 1"):
-        ConsoleConfig(k_p=1.0)
+        AgentSettings(k_p=1.0)
 
 
 def test_planned_setpoints_respect_speed_and_acceleration_bounds() -> None:

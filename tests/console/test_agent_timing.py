@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from console.agent import ConsoleAgent
-from console.agent_state import ConsoleConfig
 from console.behaviours import make_behaviour
+from console.settings import AgentSettings
 from console.threshold import MIN_CHANGES
 from mmteleop.messages import (
     Command,
@@ -50,7 +50,7 @@ def agent(cid: str, behaviour: str = "sinusoid", **cfg: object) -> ConsoleAgent:
         ["c1", "c2", "c3"],
         {"g1": PlantConfig(gravity=False)},
         make_behaviour(behaviour, arm, params=params),
-        config=ConsoleConfig(**cfg),  # type: ignore[arg-type]
+        settings=AgentSettings(**cfg),  # type: ignore[arg-type]
     )
 
 
@@ -184,7 +184,7 @@ def test_an_auxiliary_plans_early_enough_to_reach_the_primary() -> None:
     for seq in to_primary:
         for c in seq.commands:
             assert c.t_s is not None
-            assert c.t_e - c.t_s >= 5.0 + 2.0 + a.config.primary_processing_s - 1e-6
+            assert c.t_e - c.t_s >= 5.0 + 2.0 + a.settings.primary_processing_s - 1e-6
 
 
 def primary_with_roles(tau_pu: float, tau_pq: float) -> ConsoleAgent:

@@ -9,7 +9,6 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from console.roles import (
-    Role,
     assign_roles,
     assign_roles_system,
     auxiliary_slack_s,
@@ -26,6 +25,7 @@ from console.threshold import (
     validate_k_p_system,
 )
 from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.messages import GroupRole
 
 # The paper's group 4 (Table 1/2): c1 primary, uplink 2.75 s, c1->c2 3 s, c1->c3 6 s.
 G4_TAU_PU_S = 2.75
@@ -52,19 +52,19 @@ def test_tau_threshold_rejects_zero_uplink() -> None:
 def test_classify_at_threshold_is_observer() -> None:
     """tau_p^q == tau_T makes q an observer (Eq. 20 is strict)."""
     roles = classify("c1", ["c1", "c2"], {"c2": 6.0}, 6.0)
-    assert roles == {"c1": Role.PRIMARY, "c2": Role.OBSERVER}
+    assert roles == {"c1": GroupRole.PRIMARY, "c2": GroupRole.OBSERVER}
 
 
 def test_classify_just_below_threshold_is_auxiliary() -> None:
     """tau_p^q one ulp below tau_T makes q an auxiliary."""
     roles = classify("c1", ["c2"], {"c2": math.nextafter(6.0, 0.0)}, 6.0)
-    assert roles["c2"] is Role.AUXILIARY
+    assert roles["c2"] is GroupRole.AUXILIARY
 
 
 def test_classify_marks_monitors() -> None:
     """Consoles outside the group are MONITOR."""
     roles = classify("c1", ["c2"], {"c2": 1.0}, 6.0, monitors=["c4"])
-    assert roles == {"c1": Role.PRIMARY, "c2": Role.AUXILIARY, "c4": Role.MONITOR}
+    assert roles == {"c1": GroupRole.PRIMARY, "c2": GroupRole.AUXILIARY, "c4": GroupRole.MONITOR}
 
 
 def test_classify_rejects_missing_delay() -> None:
@@ -142,7 +142,7 @@ def test_assign_roles_group4_both_auxiliary() -> None:
 def test_assign_roles_group4_far_console_observer() -> None:
     """Group 4 with tau_T = 5.5 s: c2 is auxiliary, c3 (6 s) an observer."""
     a = assign_roles("c1", ["c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 2.0)
-    assert a.roles == {"c1": Role.PRIMARY, "c2": Role.AUXILIARY, "c3": Role.OBSERVER}
+    assert a.roles == {"c1": GroupRole.PRIMARY, "c2": GroupRole.AUXILIARY, "c3": GroupRole.OBSERVER}
     assert a.k_p_bounds == (1.0, 1.0 + 3.0 / 2.75)
 
 
@@ -171,7 +171,7 @@ def test_assign_roles_is_repeatable_with_new_delays() -> None:
     """Re-evaluating with new delay estimates is just another call."""
     near = assign_roles("c1", ["c2"], {"c2": 3.0}, 2.75, 2.0)
     far = assign_roles("c1", ["c2"], {"c2": 6.0}, 2.75, 2.0)
-    assert (near.role_of("c2"), far.role_of("c2")) == (Role.AUXILIARY, Role.OBSERVER)
+    assert (near.role_of("c2"), far.role_of("c2")) == (GroupRole.AUXILIARY, GroupRole.OBSERVER)
 
 
 def test_role_of_unknown_console() -> None:
@@ -256,13 +256,13 @@ def test_assign_roles_system_group5() -> None:
 def test_execution_time_primary_group4() -> None:
     """Eq. 23 primary: t_e = t_send + tau_T (group 4, k_p = 3 -> tau_T = 8.25 s)."""
     tau_T_s = tau_threshold(3.0, G4_TAU_PU_S)
-    assert execution_time(Role.PRIMARY, 100.0, tau_T_s) == pytest.approx(108.25)
+    assert execution_time(GroupRole.PRIMARY, 100.0, tau_T_s) == pytest.approx(108.25)
 
 
 def test_execution_time_auxiliary_group4() -> None:
     """Eq. 23 auxiliary: t_e = t_send_to_primary + dt_p + tau_T."""
     tau_T_s = tau_threshold(3.0, G4_TAU_PU_S)
-    t_e_s = execution_time(Role.AUXILIARY, 100.0, tau_T_s, primary_processing_s=0.05)
+    t_e_s = execution_time(GroupRole.AUXILIARY, 100.0, tau_T_s, primary_processing_s=0.05)
     assert t_e_s == pytest.approx(108.30)
 
 
@@ -280,19 +280,19 @@ def test_auxiliary_slack_negative_below_upper_bound() -> None:
 def test_execution_time_observer_refused() -> None:
     """Observers may not command; the error names the role."""
     with pytest.raises(ProtocolError, match=r"role OBSERVER may not command"):
-        execution_time(Role.OBSERVER, 0.0, 8.25)
+        execution_time(GroupRole.OBSERVER, 0.0, 8.25)
 
 
 def test_execution_time_monitor_refused() -> None:
     """Monitors may not command; the error names the role."""
     with pytest.raises(ProtocolError, match=r"role MONITOR may not command"):
-        execution_time(Role.MONITOR, 0.0, 8.25)
+        execution_time(GroupRole.MONITOR, 0.0, 8.25)
 
 
 def test_execution_time_primary_refuses_processing_time() -> None:
     """A processing time on a primary command is refused: Eq. 23 has none there."""
     with pytest.raises(ConfigError, match=r"primary_processing_s = 0\.1 applies to AUXILIARY"):
-        execution_time(Role.PRIMARY, 0.0, 8.25, primary_processing_s=0.1)
+        execution_time(GroupRole.PRIMARY, 0.0, 8.25, primary_processing_s=0.1)
 
 
 def test_execution_time_single_console() -> None:

@@ -12,6 +12,7 @@ from console.client_ui import human_agent
 from console.operator import HumanAgent, HumanBehaviour
 from console.viser_app import ConsoleApp
 from mmteleop.grouping import group
+from mmteleop.messages import Grant
 from scenarios.config import load_scenario
 
 SCENARIO = "scenarios/fig2_mmms.toml"
@@ -41,7 +42,7 @@ def test_selecting_the_second_object_rebuilds_sliders_and_sends_to_it(
     a, agent = app
     panel = a.panel
     assert panel is not None
-    objs = agent._commanded()
+    objs = agent.commanded()
     assert set(objs) == {"g2", "g4"}
     panel.set_objects(objs)
     assert panel.object_dd.visible and tuple(panel.object_dd.options) == objs
@@ -60,7 +61,12 @@ def test_selecting_the_second_object_rebuilds_sliders_and_sends_to_it(
     b_first, b_second = agent.behaviours[first], agent.behaviours[second]
     assert isinstance(b_first, HumanBehaviour) and isinstance(b_second, HumanBehaviour)
     before = b_first.current.copy()
-    agent.holding = True
+    g, table = agent.group, agent.table
+    assert g is not None and table is not None
+    grant = Grant(console_id=agent.id, group_id=g.group_id, object_ids=list(g.objects),
+                  t_s=table.t_start, lease_s=10.0)  # fmt: skip
+    agent.handle(grant, "S", table.t_start)
+    assert agent.holding
     obj, q = panel.command()
     q = q + 0.1
     a._send(agent, q, 1.0, obj)

@@ -531,3 +531,14 @@ def test_request_object_ids_unique() -> None:
     """An operation request naming an object twice is refused."""
     with pytest.raises(ValidationError, match=r"object_ids lists 'g1' twice"):
         OperationRequest(console_id="c1", group_id="G1", object_ids=["g1", "g1"], t_s=0.0)
+
+
+def test_group_roles_name_group_roles_only() -> None:
+    """A role announcement names primary/auxiliary/observer, the primary as primary."""
+    ok = {"group_id": "G1", "primary": "c1", "k_p": 2.0, "tau_T_s": 5.5, "t_s": 3.0}
+    with pytest.raises(ValidationError, match="monitor"):
+        GroupRoles(roles={"c1": "primary", "c2": "monitor"}, **ok)
+    with pytest.raises(ValidationError, match="must have role 'primary'"):
+        GroupRoles(roles={"c1": "auxiliary"}, **ok)
+    with pytest.raises(ValidationError):
+        GroupRoles(roles={"c1": "primary", "c2": "boss"}, **ok)

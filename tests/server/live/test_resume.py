@@ -148,6 +148,11 @@ def test_lag_figures_are_windowed_beside_the_max_since_start() -> None:
     assert s["max_s"] == 0.012 and s["p50_s"] == 0.0005 and s["late"] == 1
 
 
+# A kernel compile or model load on the loop stalls it for seconds (5 s on a first
+# start, test above); scheduling noise of a loaded 2-core machine stays far below this.
+STALL_S = 0.5
+
+
 @pytest.mark.slow
 def test_a_fresh_machine_compiles_before_serving(tmp_path: Path) -> None:
     """Empty numba cache: the server compiles and loads before it answers /health, so no
@@ -158,7 +163,7 @@ def test_a_fresh_machine_compiles_before_serving(tmp_path: Path) -> None:
     srv = ServerProcess(SCENARIO, tmp_path / "w.sqlite", env=cache)
     try:
         h = httpx.get(srv.url + "/health", timeout=5).json()
-        assert h["status"] == "ok" and h["lag"]["max_since_start_s"] < 0.1, h["lag"]
+        assert h["status"] == "ok" and h["lag"]["max_since_start_s"] < STALL_S, h["lag"]
         cmd = [sys.executable, "-m", "mmteleop.cli", "scripted", "--server", srv.url,
                "--operator", "c1", "--token", srv.tokens["c1"], "--duration", "8"]  # fmt: skip
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=240,
@@ -166,7 +171,7 @@ def test_a_fresh_machine_compiles_before_serving(tmp_path: Path) -> None:
         summary = json.loads(out.strip().splitlines()[-1])
         assert summary["connects"] == 1 and summary["warm_up_s"] > 0
         h = httpx.get(srv.url + "/health", timeout=5).json()
-        assert h["lag"]["max_since_start_s"] < 0.1, h["lag"]
+        assert h["lag"]["max_since_start_s"] < STALL_S, h["lag"]
         d = httpx.get(srv.url + "/session/delays", headers=srv.headers("c1"), timeout=5).json()
         t_d = d["estimated"]["T_d"]["c1"]["g1"]  # configured 0.08 +- 0.01 s
         assert t_d < 0.2, d["estimated"]

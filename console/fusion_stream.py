@@ -1,0 +1,188 @@
+"""The primary's fused command stream (Eq. 24).
+
+The primary keeps its own and the auxiliaries' setpoints per tick. A tick is sent
+as soon as the primary's own setpoint and every recently active auxiliary's are in,
+and at the latest when it must leave to reach the arm and every auxiliary (Eq. 20)
+before it runs (a bound of the slowest of those links, :meth:`Timing.fusion_reach`).
+The primary plans its own ticks at ``t_e - tau_T`` (Eq. 23) and the auxiliaries
+plan theirs to be at the primary by then, so a tick is normally complete, fused and
+forwarded at once. The fused chunk passes the same speed and acceleration bounds
+as any plan and goes to the object and, as shared intent, to the other group
+consoles. Auxiliary setpoints for a tick already sent are late.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+from collections.abc import Mapping
+
+import numpy as np
+
+from console.book import CommandBook
+from console.fusion import fuse
+from console.group_view import GroupView
+from console.planning import make_command, track_many
+from console.sent_log import SentLog
+from console.settings import AgentSettings, ShareRoute
+from console.timing import Timing
+from mmteleop.checks import FloatArray
+from mmteleop.messages import Command, CommandSequence
+from mmteleop.parties import Outgoing
+
+
+class FusionStream:
+    """The fusion buffers and the fused stream of one primary console."""
+
+    def __init__(
+        self,
+        me: str,
+        node_id: str,
+        settings: AgentSettings,
+        view: GroupView,
+        timing: Timing,
+        book: CommandBook,
+        sent: SentLog,
+        weights: Mapping[str, float],
+        counts: Counter[str],
+    ) -> None:
+        self.me = me
+        self._node_id = node_id
+        self._settings = settings
+        self._view = view
+        self._timing = timing
+        self._book = book
+        self._sent = sent
+        self._weights = weights
+        self._counts = counts
+        self.late: Counter[str] = Counter()  # late auxiliary setpoints, by origin
+        self._own: dict[int, FloatArray] = {}
+        self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
+        self._aux_seen: dict[str, float] = {}
+        self._sent_tick: int | None = None  # the latest tick sent
+        self._fused_no = 0
+        self._fq: FloatArray | None = None  # the last fused setpoint sent, and its rate
+        self._fv: FloatArray | None = None
+        self._fq_tick = -1
+
+    def reset(self) -> None:
+        """A new group table: nothing buffered carries over."""
+        self._own.clear()
+        self._aux.clear()
+        self._sent_tick = None
+        self._fq = None
+
+    def re_anchor(self) -> None:
+        """Start the next fused chunk from the re-anchored prediction (after a refusal)."""
+        self._fq = None
+
+    def take_own(self, ticks: list[int], qs: FloatArray) -> None:
+        """The primary's own planned setpoints (into the buffer, not onto the wire)."""
+        for k, q in zip(ticks, qs, strict=True):
+            if self._sent_tick is not None and k <= self._sent_tick:
+                self._counts["skipped"] += 1  # already sent (forwarded at its deadline)
+            else:
+                self._own[k] = q
+
+    def take_aux(self, seq: CommandSequence, src: str, now: float) -> None:
+        """An auxiliary's setpoints (Eq. 23: auxiliary commands go to the primary)."""
+        period = self._settings.command_period_s
+        self._aux_seen[src] = now
+        for c in seq.commands:
+            k = round(c.t_e / period)
+            if self._sent_tick is not None and k <= self._sent_tick:
+                self.late[src] += 1
+            else:
+                self._aux[src][k] = np.asarray(c.q)
+
+    def deadline(self) -> float | None:
+        """When the oldest buffered tick must leave at the latest [s] (``None``: none)."""
+        pending = [min(d) for d in (self._own, *self._aux.values()) if d]
+        if not pending:
+            return None
+        reach = self._timing.fusion_reach()
+        if reach is None:
+            return None
+        return min(pending) * self._settings.command_period_s - reach
+
+    def send_ready(self, now: float) -> list[Outgoing]:
+        """Fuse and send every tick that is complete or at its deadline (Eq. 24)."""
+        obj, g = self._view.object_id, self._view.group
+        if obj is None or g is None or not (self._own or any(self._aux.values())):
+            return []
+        cfg = self._settings
+        period = cfg.command_period_s
+        reach = self._timing.fusion_reach()
+        if reach is None:
+            return []
+        active = [
+            c for c, t in self._aux_seen.items() if now - t <= cfg.active_aux_s and c in g.consoles
+        ]
+        # Every tick someone planned is sent, in order: the primary's own, and
+        # auxiliary-only ticks (forwarded unchanged, e.g. before the primary's stream
+        # starts after a hand-over), so no console waits for a command that never comes.
+        ready: list[int] = []
+        wanted = set(self._own)
+        for c in active:
+            wanted.update(self._aux[c])
+        for k in sorted(wanted):
+            complete = k in self._own and all(k in self._aux[c] for c in active)
+            if complete or now >= k * period - reach - 1e-9:
+                ready.append(k)
+            else:
+                break
+        if not ready:
+            return []
+        own = {k: self._own.pop(k) for k in ready if k in self._own}
+        streams: dict[str, dict[int, FloatArray]] = {self.me: own}
+        for c, cmds in self._aux.items():
+            mine = {k: cmds.pop(k) for k in ready if k in cmds}
+            if mine:
+                streams[c] = mine
+        weights = {c: self._weights.get(c, 1.0) for c in streams}
+        result = fuse(self.me, streams, weights)
+        self._sent_tick = max(ready) if self._sent_tick is None else max(self._sent_tick, *ready)
+        for c in list(self._aux):  # anything older than what was sent can only be late now
+            stale = [k for k in self._aux[c] if k <= self._sent_tick]
+            for k in stale:
+                del self._aux[c][k]
+                self.late[c] += 1
+        self._fused_no += 1
+        p = self._book.predictor(obj)
+        ticks = result.ticks.tolist()
+        if self._fq is None or self._fq_tick != ticks[0] - 1:
+            t0 = (ticks[0] - 1) * period
+            anchor = p.last_measurement.t_m if p.last_measurement else t0
+            self._fq, self._fv = p.state_at(max(t0, anchor))
+        # Safety stage: the fused stream stays inside the same speed/acceleration
+        # bounds as each console's own plan, also when contributors join or leave.
+        fv0 = self._fv if self._fv is not None else np.zeros_like(self._fq)
+        fq, fv = track_many(
+            self._fq, fv0, np.asarray(result.commands), p.arm.limits.velocity, period
+        )
+        self._fq, self._fv = fq[-1], fv[-1]
+        sid = f"{self.me}-F{self._fused_no}"
+        contributors: set[str] = set()
+        fused: list[Command] = []
+        for i, (k, who) in enumerate(zip(ticks, result.contributors, strict=True)):
+            if len(who) > 1:
+                self._counts["fused"] += 1
+            contributors.update(who)
+            fused.append(make_command(i, fq[i], k * period, now))
+        self._sent.planned(sid, 0, ticks)
+        self._fq_tick = ticks[-1]
+        seq = CommandSequence(
+            seq_id=sid,
+            origin=self.me,
+            object_id=obj,
+            commands=fused,
+            shared=True,
+            fused_from=sorted(contributors),
+        )
+        self._book.share(obj, ticks, fq, now, self.me)  # its own fused stream is what runs
+        self._sent.sent(sid, 0, now)
+        out: list[Outgoing] = [(obj, seq)]
+        if cfg.share_route is ShareRoute.NODE:
+            out.append((self._node_id, seq))
+        else:
+            out += [(c, seq) for c in g.consoles if c != self.me]
+        return out

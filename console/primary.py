@@ -1,0 +1,164 @@
+"""What a primary does for its MM/SS group besides fusion (Eqs. 20-22, 25-27).
+
+* Roles: from its own delay estimates the primary computes the roles and
+  ``tau_T`` (Eqs. 20-22) and announces them every second when they change, and at
+  least every five seconds.
+* Requests: an auxiliary asks the primary, which forwards the request to the node
+  (observers are refused) and relays the answer.
+* System mode (``arbiter = primary``, Eqs. 25-27): the primary arbitrates its group
+  itself with a local :class:`~mmteleop.arbiter.GroupArbiter` and tells the object
+  who may command.
+
+See docs/method.md, "Roles" and "System mode".
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from console.delay_upkeep import DelayUpkeep
+from console.group_view import GroupView
+from console.roles import assign_roles, assign_roles_system
+from console.settings import ROLES_PERIOD_S, AgentSettings, ArbiterMode
+from mmteleop.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
+from mmteleop.errors import MMTeleopError, ProtocolError
+from mmteleop.messages import (
+    BaseMessage,
+    Deny,
+    DenyReason,
+    Grant,
+    GroupRole,
+    GroupRoles,
+    OperationRequest,
+    Permission,
+    Queued,
+    Released,
+)
+from mmteleop.parties import Outgoing
+
+ROLES_RESEND_S = 5.0  # [s] unchanged roles are announced again this often
+TAU_T_CHANGE_S = 0.05  # [s] a change of tau_T smaller than this is not announced
+
+
+class PrimaryDuties:
+    """Roles, request forwarding and system-mode arbitration of a primary console."""
+
+    def __init__(
+        self, me: str, node_id: str, settings: AgentSettings, view: GroupView, links: DelayUpkeep
+    ) -> None:
+        self.me = me
+        self._node_id = node_id
+        self._settings = settings
+        self._view = view
+        self._links = links
+        self.arbiter: GroupArbiter | None = None  # system mode, while primary
+        self._perm_serial = 0
+        self._last_roles_sent = -math.inf
+        self.next_roles = 0.0
+
+    def take_table(self) -> None:
+        """A new group table: the system mode's arbiter, if this console arbitrates."""
+        self.arbiter = None
+        if self._settings.arbiter is ArbiterMode.PRIMARY and self._view.leads_mm:
+            assert self._view.group is not None
+            self.arbiter = GroupArbiter(self._view.group, self._settings.lease_s)
+            self._perm_serial = 0
+
+    def arbitrate(self, event: ArbiterEvent, now: float, **kw: Any) -> list[Outgoing]:
+        """Run the local arbiter: its answers (this console's own among them), then who
+        may command, for the object."""
+        arb, g = self.arbiter, self._view.group
+        if arb is None or g is None:
+            return []
+        try:
+            decisions = arb.handle(event, now, **kw)
+        except ProtocolError:
+            return []  # e.g. a duplicate release: nothing changes
+        out: list[Outgoing] = []
+        for d in decisions:
+            if d.kind is DecisionKind.GRANT:
+                msg: BaseMessage = Grant(
+                    console_id=d.console,
+                    group_id=g.group_id,
+                    object_ids=list(g.objects),
+                    t_s=now,
+                    lease_s=arb.lease_s,
+                )
+            elif d.kind is DecisionKind.QUEUED:
+                msg = Queued(
+                    console_id=d.console, group_id=g.group_id, position=d.position, t_s=now
+                )
+            elif d.kind is DecisionKind.RELEASED and d.reason is not None:
+                msg = Released(console_id=d.console, group_id=g.group_id, reason=d.reason, t_s=now)
+            else:
+                continue
+            out.append((d.console, msg))
+        self._perm_serial += 1
+        perm = Permission(
+            object_id=g.objects[0], consoles=arb.permitted(), t_s=now, serial=self._perm_serial
+        )
+        return [*out, (g.objects[0], perm)]
+
+    def announce_roles(self, now: float) -> list[Outgoing]:
+        """Roles and ``tau_T`` from this console's estimates (Eqs. 20-22; Eq. 27 in
+        system mode), to the other group consoles if they changed."""
+        view = self._view
+        g, obj = view.group, view.object_id
+        self.next_roles = now + ROLES_PERIOD_S
+        if g is None or obj is None:
+            return []
+        tau_pu = self._links.estimate(obj)
+        others = [c for c in g.consoles if c != self.me]
+        tau_pq = {c: self._links.estimate(c) for c in others}
+        if tau_pu is None or not tau_pu > 0 or any(v is None for v in tau_pq.values()):
+            return []
+        tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
+        k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu  # Eq. 22's upper bound
+        k_p = self._settings.k_p or k_auto
+        floor = self._links.floor(obj, tau_pu)
+        if floor is None:
+            return []  # no bound of the uplink yet: no threshold, nothing planned
+        assign = assign_roles_system if self.arbiter is not None else assign_roles
+        try:
+            ra = assign(self.me, g.consoles, tau_p, tau_pu, k_p, floor_s=floor)
+        except MMTeleopError:
+            ra = assign_roles(self.me, g.consoles, tau_p, tau_pu, k_auto, floor_s=floor)
+        old = view.roles
+        roles = {c: ra.role_of(c) for c in g.consoles}
+        changed = (
+            old is None or old.roles != roles or abs(old.tau_T_s - ra.tau_T_s) > TAU_T_CHANGE_S
+        )
+        if not changed and now - self._last_roles_sent < ROLES_RESEND_S:
+            return []
+        view.roles = GroupRoles(
+            group_id=g.group_id,
+            primary=self.me,
+            roles=roles,
+            k_p=ra.k_p,
+            tau_T_s=ra.tau_T_s,
+            t_s=now,
+        )
+        self._last_roles_sent = now
+        return [(c, view.roles) for c in others]
+
+    def forward_request(self, req: OperationRequest, src: str, now: float) -> list[Outgoing]:
+        """An auxiliary's request: refused for an observer, else to the node (or to the
+        local arbiter in system mode)."""
+        g = self._view.group
+        roles = self._view.roles
+        if g is None or g.primary != self.me or req.console_id != src:
+            return []
+        if roles is not None and roles.roles.get(src) is GroupRole.OBSERVER:
+            deny = Deny(
+                console_id=src,
+                group_id=g.group_id,
+                reason=DenyReason.OBSERVER,
+                detail=f"{src} is an observer of {g.group_id} (Eq. 20: tau_p^q >= "
+                f"tau_T = {roles.tau_T_s:.3f} s) and may not command",
+                t_s=now,
+            )
+            return [(src, deny)]
+        if self.arbiter is not None:
+            return self.arbitrate(ArbiterEvent.REQUEST, now, request=req)
+        return [(self._node_id, req)]

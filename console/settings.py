@@ -1,0 +1,94 @@
+"""A console's settings, and the constants of its timing and permission rules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+from console.threshold import ThresholdRule
+from mmteleop.errors import ConfigError
+
+__all__ = [
+    "DENY_BACKOFF_S",
+    "REQUEST_POLL_S",
+    "REQUEST_RETRY_S",
+    "REST_LOOKAHEAD_S",
+    "REST_TOL_RAD",
+    "ROLES_PERIOD_S",
+    "SENT_MEMORY",
+    "SM_K_P",
+    "AgentSettings",
+    "ArbiterMode",
+    "ShareRoute",
+]
+
+
+class ShareRoute(StrEnum):
+    """How a primary's shared (fused) commands reach the other group consoles."""
+
+    DIRECT = "direct"
+    """Over the console-to-console links (the paper's ``tau_c``)."""
+    NODE = "node"
+    """Through the mediation node, which relays them to the group."""
+    FASTEST = "fastest"
+    """Whichever the delay matrix says is faster (the virtual runner takes it as direct;
+    the report's routing sweep chooses per scenario)."""
+
+
+class ArbiterMode(StrEnum):
+    """Who arbitrates the requests of an MM/SS group (Eqs. 17-19, 25-27)."""
+
+    NODE = "node"
+    """The mediation node (the paper's Sec. 4-5)."""
+    PRIMARY = "primary"
+    """The group's primary: the MM/SS system mode (Sec. 6, Eqs. 25-27)."""
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """Settings of one console agent (the scenario's method section, per console)."""
+
+    uses_method: bool = True  # False: Type 2 (no sharing, no fusion)
+    k_p: float | None = None  # None: automatic (Eq. 22 upper bound; SM_K_P in SM groups)
+    command_period_s: float = 0.05
+    chunk_s: float = 1.0  # setpoints are sent in chunks of this length
+    primary_processing_s: float = 0.01  # dt_p of Eq. 23
+    probe_period_s: float = 1.0
+    row_period_s: float = 2.0
+    predict_step_s: float = 2.0  # sampling of the trajectory sent to the node
+    share_prediction_s: float = 10.0  # how often the predicted trajectory goes to the node
+    passive_delay_s: float = 0.5  # downlink delay measured from a state sample this often
+    active_aux_s: float = 2.0  # an auxiliary counts as active this long after its last chunk
+    share_route: ShareRoute = ShareRoute.DIRECT
+    arbiter: ArbiterMode = ArbiterMode.NODE
+    lease_s: float = 10.0  # [s] leases the primary grants in system mode
+    threshold: ThresholdRule = ThresholdRule.MARGIN  # how tau_T is chosen (console.threshold)
+    journal: bool = False  # keep the command book's journal (audit of a virtual run)
+
+    def __post_init__(self) -> None:
+        for name, enum in (
+            ("threshold", ThresholdRule),
+            ("arbiter", ArbiterMode),
+            ("share_route", ShareRoute),
+        ):
+            try:
+                object.__setattr__(self, name, enum(getattr(self, name)))
+            except ValueError:
+                choices = ", ".join(repr(r.value) for r in enum)
+                raise ConfigError(
+                    f"{name} must be one of {choices}, got {getattr(self, name)!r}"
+                ) from None
+        if self.share_route is ShareRoute.FASTEST:
+            object.__setattr__(self, "share_route", ShareRoute.DIRECT)
+        if self.k_p is not None and not self.k_p > 1.0:
+            raise ConfigError(f"k_p must be > 1 (Eq. 22) or None for automatic, got {self.k_p!r}")
+
+
+SM_K_P = 1.5  # automatic k_p of single-console groups (Eq. 12 margin over the uplink)
+ROLES_PERIOD_S = 1.0  # [s] the primary re-evaluates roles and tau_T (Eqs. 20-22)
+REQUEST_POLL_S = 0.5  # [s] how often a console without permission checks whether to ask
+REST_LOOKAHEAD_S = 5.0  # [s] an SM operator is "at rest" if its intent holds this long
+REST_TOL_RAD = 1e-4  # [rad] and stays this close to the arm's goal
+REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
+DENY_BACKOFF_S = 3.0  # [s] a deny pushes the next ask this much past REQUEST_RETRY_S
+SENT_MEMORY = 4096  # sequences whose send times and ticks are kept (LATE answers, refusals)

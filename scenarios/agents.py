@@ -1,0 +1,85 @@
+"""The console agents a scenario describes, built once for both runtimes.
+
+The virtual-time runner, a scripted client and a browser console all build a
+console's agent from the scenario: the same settings, behaviours, seeds, weights,
+sequence starts and delay estimator, so a console behaves alike in all three.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from console.agent import ConsoleAgent
+from console.behaviours import make_behaviour
+from console.intent import ScriptedIntent
+from console.settings import AgentSettings, ArbiterMode, ShareRoute
+from mmteleop.errors import ConfigError
+from mmteleop.estimators import make_estimator
+from robot_model.model import load_arm
+from scenarios.config import Scenario
+
+BEHAVIOUR_SLACK_S = 60.0  # [s] behaviours are drawn this far past the scenario's end
+
+
+def agent_settings(sc: Scenario, console_id: str, *, journal: bool = False) -> AgentSettings:
+    """The settings of ``console_id``'s agent (the scenario's method, per console)."""
+    m, c = sc.method, sc.console(console_id)
+    return AgentSettings(
+        uses_method=c.uses_method,
+        k_p=None if m.k_p == "auto" else float(m.k_p),
+        command_period_s=m.command_period_s,
+        chunk_s=m.chunk_s,
+        primary_processing_s=m.primary_processing_s,
+        probe_period_s=m.probe_period_s,
+        share_route=ShareRoute(m.share_route),
+        arbiter=ArbiterMode(m.arbiter),
+        lease_s=m.lease_s,
+        threshold=m.threshold,
+        journal=journal,
+    )
+
+
+def agent_kwargs(sc: Scenario, console_id: str, *, journal: bool = False) -> dict[str, Any]:
+    """Everything :class:`~console.agent.ConsoleAgent` takes for ``console_id``, but
+    the operator's intent."""
+    if console_id not in sc.console_ids:
+        raise ConfigError(f"unknown console {console_id!r}; consoles: {sc.console_ids}")
+    m = sc.method
+    policy = str(m.estimator)
+    return {
+        "console_id": console_id,
+        "consoles": sc.console_ids,
+        "objects": {o.id: sc.plant_config(o.id) for o in sc.objects},
+        "settings": agent_settings(sc, console_id, journal=journal),
+        "weights": {k.id: k.weight for k in sc.consoles},
+        "sequence_starts": sorted(t for st in sc.subtasks for t in st.starts),
+        "estimator": make_estimator(policy, m.window_s if policy != "running_max" else None),
+    }
+
+
+def scripted_intent(sc: Scenario, console_id: str, behaviour: str | None = None) -> ScriptedIntent:
+    """The scripted operator of ``console_id``: its behaviour (or ``behaviour``, then
+    with default parameters) for every object, seeded per console."""
+    c = sc.console(console_id)
+    name = behaviour or str(c.behaviour)
+    params = c.behaviour_params if behaviour in (None, str(c.behaviour)) else {}
+    return ScriptedIntent(
+        {
+            o.id: make_behaviour(
+                name,
+                load_arm(sc.plant_config(o.id).arm),
+                seed=sc.behaviour_seed(c.id),
+                params=params,
+                horizon_s=sc.duration_s + BEHAVIOUR_SLACK_S,
+            )
+            for o in sc.objects
+        }
+    )
+
+
+def build_agent(
+    sc: Scenario, console_id: str, behaviour: str | None = None, *, journal: bool = False
+) -> ConsoleAgent:
+    """The scripted agent of ``console_id`` (``journal``: keep its command book's journal)."""
+    kwargs = agent_kwargs(sc, console_id, journal=journal)
+    return ConsoleAgent(intent=scripted_intent(sc, console_id, behaviour), **kwargs)
