@@ -121,6 +121,11 @@ class Executor:
         return [item[-1] for item in sorted(self._heap)]
 
     @property
+    def queued(self) -> int:
+        """How many setpoints are queued (cheaper than ``len(pending)``: no sort)."""
+        return len(self._heap)
+
+    @property
     def goal(self) -> FloatArray:
         """The setpoint the arm is tracking or holding."""
         return self.plant.controller_state().q_goal

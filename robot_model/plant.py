@@ -114,6 +114,28 @@ class ControllerState:
     w: FloatArray  # [rad s] integral of the reference error
 
 
+def controller_params(
+    cfg: PlantConfig, arm: ArmModel, nominal: Dynamics, true: Dynamics
+) -> FloatArray:
+    """The tick kernels' per-joint parameter matrix (rows ``controller.P*``): gains,
+    nominal and true friction, limits and the stability tolerances."""
+    lim = arm.limits
+    p = np.zeros((ctl.N_P, arm.nq))
+    p[ctl.PKP] = cfg.gains.kp
+    p[ctl.PKD] = cfg.gains.kd
+    p[ctl.PKI] = cfg.gains.ki
+    p[ctl.PFVN] = nominal.viscous
+    p[ctl.PFCN] = nominal.coulomb
+    p[ctl.PFVT] = true.viscous
+    p[ctl.PFCT] = true.coulomb
+    p[ctl.PLIM] = lim.effort
+    p[ctl.PLO] = lim.lower
+    p[ctl.PHI] = lim.upper
+    p[ctl.PTOLQ] = cfg.tol_q
+    p[ctl.PTOLV] = cfg.tol_v
+    return p
+
+
 class Plant:
     """One simulated arm at the remote site.
 
@@ -144,21 +166,7 @@ class Plant:
                 self._chains = None  # not a serial revolute chain: the Pinocchio loop runs
         self._rng = np.random.default_rng([cfg.seed, 1])
         n = self.arm.nq
-        lim = self.arm.limits
-        p = np.zeros((ctl.N_P, n))
-        p[ctl.PKP] = cfg.gains.kp
-        p[ctl.PKD] = cfg.gains.kd
-        p[ctl.PKI] = cfg.gains.ki
-        p[ctl.PFVN] = self.nominal.viscous
-        p[ctl.PFCN] = self.nominal.coulomb
-        p[ctl.PFVT] = self.true.viscous
-        p[ctl.PFCT] = self.true.coulomb
-        p[ctl.PLIM] = lim.effort
-        p[ctl.PLO] = lim.lower
-        p[ctl.PHI] = lim.upper
-        p[ctl.PTOLQ] = cfg.tol_q
-        p[ctl.PTOLV] = cfg.tol_v
-        self._p = p
+        self._p = controller_params(cfg, self.arm, self.nominal, self.true)
         self._x = np.zeros((ctl.N_X, n))
         q_start = self.arm.home if q0 is None else self.arm.check_q(q0, "q0")
         self.tick = tick0

@@ -18,7 +18,7 @@ from robot_model.chain_kernels import (
 )
 from robot_model.dynamics import Mismatch, nominal_dynamics, true_dynamics
 from robot_model.model import load_arm
-from robot_model.plant import Plant, PlantConfig
+from robot_model.plant import Plant, PlantConfig, controller_params
 
 REL_TOL = 1e-9
 N_STATES = 25
@@ -302,9 +302,16 @@ def test_stop_when_stable_stops_on_the_same_tick() -> None:
 def test_run_ticks_kernel_reports_ticks_and_stability() -> None:
     """(n, False) when it runs through, (k < n, True) when it stops on a stable tick."""
     plant = Plant(PlantConfig(noise_q=0.0, noise_dq=0.0))
-    nom, tru = plant._chains or (None, None)
-    assert nom is not None and tru is not None
-    x, p = plant._x, plant._p
+    plant.apply_setpoint(plant.arm.home + 0.05)
+    plant.run(plant.config.period_ticks)  # through the ramp; the arm still lags
+    ctrl = plant.controller_state()
+    assert ctrl.ramp_end_tick <= plant.tick
+    # The kernel's own arrays, built from the plant's public state.
+    nom, tru = chain_arrays(plant.nominal.model), chain_arrays(plant.true.model)
+    p = controller_params(plant.config, plant.arm, plant.nominal, plant.true)
+    x = np.zeros((ctl.N_X, plant.arm.nq))
+    x[ctl.XQ], x[ctl.XV], x[ctl.XW], x[ctl.XGOAL] = plant.q, plant.dq, ctrl.w, ctrl.q_goal
+    ctl.set_reference_kernel(x, p, np.array(ctrl.q_ref), np.array(ctrl.dq_ref))
 
     def run(n: int, stop: bool) -> tuple[int, bool]:
         return run_ticks_kernel(
@@ -312,9 +319,6 @@ def test_run_ticks_kernel_reports_ticks_and_stability() -> None:
         )
 
     assert run(0, True) == (0, False)
-    plant.apply_setpoint(plant.arm.home + 0.05)
-    plant.run(plant.config.period_ticks)  # through the ramp; the arm still lags
-    assert not plant._ramping
     assert run(5, False) == (5, False)
     done, stable = run(5000, True)
     assert stable and 10 < done < 5000

@@ -64,8 +64,9 @@ def test_arm_holds_last_setpoint_when_commands_stop() -> None:
     plant, ex = make()
     goal = plant.arm.home + 0.03
     ex.submit("s", "c1", [(0.1, plant.arm.home + 0.015), (0.15, goal)], now=0.0)
+    assert ex.queued == len(ex.pending) == 2
     ex.advance_to(6.0)
-    assert not ex.pending
+    assert not ex.pending and ex.queued == 0
     np.testing.assert_array_equal(ex.goal, goal)
     assert np.abs(plant.q - goal).max() < 3e-4
     assert np.abs(plant.dq).max() < 1e-3

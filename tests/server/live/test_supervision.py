@@ -46,10 +46,10 @@ async def test_a_failing_item_stops_the_scheduler_and_every_arm_holds(live: Live
     eng = live.state.engine
     remote = eng.remotes["g1"]
 
-    def broken(now: float) -> list:
+    def broken(t: float) -> list:
         raise RuntimeError("plant exploded")
 
-    remote._run_to = broken  # type: ignore[method-assign]
+    remote.executor.advance_to = broken  # type: ignore[method-assign]
     live.advance(0.6)  # the next plant step fails
     assert eng.failure is not None and "plant exploded" in eng.failure.error
     assert eng.failure.where == "plant step"
@@ -98,10 +98,10 @@ async def test_the_driver_is_supervised_on_the_wall_clock(tmp_path: Path) -> Non
             h = (await http.get("/health")).json()
             assert h["status"] == "ok" and h["lag"]["items"] > 10
 
-            def broken(now: float) -> list:
+            def broken(t: float) -> list:
                 raise ValueError("boom")
 
-            state.engine.remotes["g1"]._run_to = broken
+            state.engine.remotes["g1"].executor.advance_to = broken  # type: ignore[method-assign]
             await asyncio.sleep(0.3)
             h = await http.get("/health")
             assert h.status_code == 503 and "boom" in h.json()["failure"]["error"]
