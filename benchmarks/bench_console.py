@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import sys
 import tempfile
 import threading
 import time
@@ -24,13 +23,25 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+from console.client import ScriptedClient
+from console.viser_app import ConsoleApp
+from server.live.process import ServerProcess
 
-from console.client import ScriptedClient  # noqa: E402
-from console.viser_app import ConsoleApp  # noqa: E402
-from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
-from tests.server.live.serverproc import ServerProcess  # noqa: E402
+HERE = Path(__file__).resolve().parent
+CHROMIUM = Path("/usr/bin/chromium")
+"""Debian chromium, as the browser tests use it (tests/e2e/conftest.py)."""
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",  # WebGL in software: no GPU here
+    "--enable-unsafe-swiftshader",
+]
 
 
 async def drive(app: ConsoleApp, seconds: float, timings: list[float]) -> None:

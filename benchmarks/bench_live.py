@@ -37,10 +37,7 @@ from websockets.asyncio.client import connect
 from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
-
-from tests.server.live.serverproc import ServerProcess  # noqa: E402
+from server.live.process import ServerProcess
 
 LINK_S = 0.1  # arm -> console, constant
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from console.viser_app import ConsoleApp
-from tests.server.live.serverproc import ServerProcess
+from server.live.process import ServerProcess
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE / "handover.toml"

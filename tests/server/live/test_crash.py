@@ -9,9 +9,9 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
+from server.live.process import ServerProcess
 from server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
-from tests.server.live.serverproc import ServerProcess
 
 pytestmark = pytest.mark.slow
 

@@ -19,8 +19,8 @@ import pytest
 from websockets.sync.client import connect
 
 from scenarios.config import resolve_scenario
+from server.live.process import ServerProcess
 from server.live.sessionlog import open_readonly
-from tests.server.live.serverproc import ServerProcess
 
 pytestmark = pytest.mark.slow
 

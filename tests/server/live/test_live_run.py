@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from console.client import ScriptedClient
+from server.live.process import ServerProcess
 from server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
-from tests.server.live.serverproc import ServerProcess
 
 pytestmark = pytest.mark.slow
 

@@ -15,8 +15,8 @@ import pytest
 
 from console.client import Backoff
 from mmteleop.messages import DelayEcho
+from server.live.process import ServerProcess
 from tests.server.live.conftest import SCENARIO, Live, auth
-from tests.server.live.serverproc import ServerProcess
 
 
 async def test_past_the_duration_commands_get_session_ended(live: Live) -> None:

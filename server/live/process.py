@@ -1,4 +1,8 @@
-"""A real ``mmteleop server`` in a subprocess on a free loopback port."""
+"""A real ``mmteleop server`` in a subprocess on a free loopback port.
+
+For the tests and benchmarks that need a server process of their own (crash and
+resume, the hostile suite, the live benchmarks, the browser tests).
+"""
 
 from __future__ import annotations
 
@@ -56,6 +60,7 @@ class ServerProcess:
 
     @property
     def token_file(self) -> Path:
+        """The server's token file, beside its log."""
         return self.log.with_name(self.log.name + ".tokens.json")
 
     def _wait_up(self, timeout_s: float = 60.0) -> None:
@@ -72,6 +77,7 @@ class ServerProcess:
         raise RuntimeError(f"server not up after {timeout_s} s: {self.stderr.read_text()}")
 
     def headers(self, console: str) -> dict[str, str]:
+        """The bearer header of ``console``'s token."""
         return {"Authorization": f"Bearer {self.tokens[console]}"}
 
     def kill9(self) -> None:
@@ -81,6 +87,7 @@ class ServerProcess:
         self._err.close()
 
     def stop(self) -> None:
+        """SIGTERM (the server shuts down cleanly), then SIGKILL if it hangs."""
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
