@@ -256,7 +256,7 @@ def assign_roles_system(
     *,
     floor_s: float = 0.0,
 ) -> RoleAssignment:
-    """Roles in MM/SS system mode (§7): Eq. 27 over all other consoles, then Eq. 20.
+    """Roles in MM/SS system mode (Eqs. 25-27): Eq. 27 over all other consoles, then Eq. 20.
 
     Args:
         primary: The primary console's id (it also plays the mediation node).

@@ -182,7 +182,7 @@ def k_p_bounds(tau_pu_s: float, tau_py_s: Mapping[str, float]) -> tuple[float, f
 
 
 def k_p_bounds_system(tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> tuple[float, float]:
-    """Eq. 27 bounds on ``k_p`` in MM/SS system mode (§7).
+    """Eq. 27 bounds on ``k_p`` in MM/SS system mode (Eqs. 25-27).
 
     Args:
         tau_pu_s: Primary -> object uplink delay [s], > 0.

@@ -144,9 +144,10 @@ class ExecutionReport(BaseMessage):
 
 
 class PredictedTrajectory(BaseMessage):
-    """A console's accelerated prediction of a sequence, ``t_s`` to ``t'_E`` (§5 step 3-4).
+    """A console's accelerated prediction of a sequence, ``t_s`` to ``t'_E``.
 
-    Direction: console -> node (into the group's state set sigma_i).
+    Direction: console -> node (into the group's state set sigma_i; docs/method.md,
+    "The state set and the release").
     """
 
     kind: Literal["predicted_trajectory"] = "predicted_trajectory"

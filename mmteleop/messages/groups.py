@@ -1,4 +1,4 @@
-"""Sub-task assignments and the time-sharing tree grouping (METHOD §2, Eqs. 1-3).
+"""Sub-task assignments and the time-sharing tree grouping (Eqs. 1-3).
 
 :class:`Assignment` and :class:`SubtaskSchedule` describe what the mission needs;
 :class:`GroupTable` is what ``mmteleop.grouping.group`` makes of one assignment.
@@ -24,7 +24,7 @@ class GroupKind(StrEnum):
     SM_MS = "SM/MS"
     """Single master, multiple slaves: one console, two or more objects."""
     MM_SS = "MM/SS"
-    """Multiple masters, single slave: two or more consoles share one object (§6)."""
+    """Multiple masters, single slave: two or more consoles share one object (Eqs. 20-24)."""
 
 
 class GroupRole(StrEnum):

@@ -19,7 +19,7 @@ from mmteleop.messages.state import StateSample
 class OperationRequest(BaseMessage):
     """A console's request to operate objects of its group (delta_i entry).
 
-    Direction: console -> node (an auxiliary's goes via its primary, §6).
+    Direction: console -> node (an auxiliary's goes via its primary, Eqs. 17-19).
     """
 
     kind: Literal["operation_request"] = "operation_request"
@@ -73,7 +73,7 @@ class DenyReason(StrEnum):
     OBSERVER = "observer"
     """The console is an observer of its MM/SS group (Eq. 20) and may not command."""
     NOT_PRIMARY = "not_primary"
-    """An auxiliary asked the node directly; its requests go through the primary (§6)."""
+    """An auxiliary asked the node directly; its requests go through the primary."""
     NO_SUBTASK = "no_subtask"
     """No sub-task window is active at the request time."""
     ALREADY_GRANTED = "already_granted"
@@ -110,7 +110,8 @@ class Queued(BaseMessage):
 
 
 class Release(BaseMessage):
-    """The console gives its permission back (operating flag to 0, §5 step 5).
+    """The console gives its permission back (operating flag to 0; docs/method.md,
+    "The state set and the release").
 
     Direction: console -> node.
     """
@@ -148,7 +149,7 @@ class Released(BaseMessage):
 class Permission(BaseMessage):
     """Which consoles may command an object now (ζ bits for that object).
 
-    Direction: node -> object (or primary -> object when the primary arbitrates, §7).
+    Direction: node -> object (or primary -> object when the primary arbitrates, Eqs. 25-27).
     The object refuses commands from any console not listed.
     """
 
