@@ -13,6 +13,8 @@ is a composition of small parts, each with its own state:
   :class:`~console.intent.IntentSource`;
 * :class:`~console.fusion_stream.FusionStream` and
   :class:`~console.primary.PrimaryDuties`: what a primary does for its group;
+* :class:`~console.feedback.Feedback`: state samples, shared commands, refusals
+  and stability reports coming back;
 * :class:`~console.book.CommandBook`: what each object is expected to run, and the
   predictors of the ghost.
 
@@ -24,11 +26,10 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 
-import numpy as np
-
 from console.behaviours import Behaviour
 from console.book import Basis, CommandBook
 from console.delay_upkeep import DelayUpkeep
+from console.feedback import Feedback
 from console.fusion_stream import FusionStream
 from console.group_view import GroupView
 from console.intent import IntentSource, ScriptedIntent
@@ -36,7 +37,7 @@ from console.permission import PermEvent, Permission
 from console.planner import Planner
 from console.primary import PrimaryDuties
 from console.sent_log import SentLog
-from console.settings import REQUEST_POLL_S, AgentSettings, ShareRoute
+from console.settings import REQUEST_POLL_S, AgentSettings
 from console.timing import Timing
 from mmteleop.arbiter import ArbiterEvent
 from mmteleop.checks import FloatArray
@@ -58,7 +59,6 @@ from mmteleop.messages import (
     OperationRequest,
     Queued,
     Rejection,
-    RejectReason,
     Release,
     Released,
     ReleaseReason,
@@ -101,11 +101,7 @@ class ConsoleAgent:
         else:
             self.intent = ScriptedIntent(dict.fromkeys(self.objects, intent))
         self.counts: Counter[str] = Counter()
-        self.latest: dict[str, StateSample] = {}
-        self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
-        # Keep arrivals only for samples taken on this grid [s] (None: every sample);
-        # a scorer that reads a coarser grid spares the predictions it would drop.
-        self.arrival_grid_s: float | None = None
+        self.latest: dict[str, StateSample] = {}  # the newest sample of every object
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
         self.releases = 0
         self.view = GroupView(console_id)
@@ -126,6 +122,11 @@ class ConsoleAgent:
             console_id, node_id, cfg, self.view, self.timing, self.book, self.intent,
             self.latest, self.sent, self.fusion, self.counts, sequence_starts,
         )  # fmt: skip
+        self.feedback = Feedback(
+            console_id, node_id, self.objects, cfg, self.view, self.links, self.book,
+            self.sent, self.planner, self.fusion, self.counts, self.latest,
+        )  # fmt: skip
+        self.arrivals = self.feedback.arrivals  # (object, t_m, predicted q), for scoring
         self._next_wake = 0.0
 
     # -- what others read -------------------------------------------------------------
@@ -154,6 +155,15 @@ class ConsoleAgent:
     def commanded(self) -> tuple[str, ...]:
         """The objects this console plans for (all of an SM/MS group, one of an MM/SS)."""
         return self.view.commanded()
+
+    @property
+    def arrival_grid_s(self) -> float | None:
+        """Keep arrivals only for samples on this grid [s] (``None``: every sample)."""
+        return self.feedback.arrival_grid_s
+
+    @arrival_grid_s.setter
+    def arrival_grid_s(self, grid: float | None) -> None:
+        self.feedback.arrival_grid_s = grid
 
     @property
     def holding(self) -> bool:
@@ -231,7 +241,8 @@ class ConsoleAgent:
             if isinstance(msg, Release) and msg.console_id == src:
                 return self._arbitrate(ArbiterEvent.RELEASE, now, console=src)
         if isinstance(msg, StateSample):
-            return self._on_sample(msg, now)
+            self.feedback.on_sample(msg, now)
+            return []
         if isinstance(msg, CommandSequence):
             return self._on_commands(msg, src, now)
         if isinstance(msg, DelayProbe):
@@ -250,11 +261,10 @@ class ConsoleAgent:
         if isinstance(msg, OperationRequest):
             return self._route(self.primary.forward_request(msg, src, now), now)
         if isinstance(msg, Rejection):
-            self._on_rejection(msg, now)
+            self.feedback.on_rejection(msg, now)
             return []
         if isinstance(msg, ExecutionReport):
-            self.counts["stable"] += 1
-            self.planner.stamp_stable(msg.object_id, msg.seq_id, msg.index)
+            self.feedback.on_report(msg)
             return []
         raise MMTeleopError(f"console {self.id}: unexpected {type(msg).__name__} from {src}")
 
@@ -287,7 +297,7 @@ class ConsoleAgent:
         if isinstance(msg, Grant):
             self.permission.handle(PermEvent.GRANT, now)
             for s in msg.states:  # reload the monitoring model of the other groups' objects
-                self._on_sample(s, now, record=False)
+                self.feedback.on_sample(s, now, record=False)
         elif isinstance(msg, Released):
             aux = self.role is GroupRole.AUXILIARY
             self.permission.handle(PermEvent.RELEASED, now)
@@ -301,38 +311,12 @@ class ConsoleAgent:
             self.permission.handle(PermEvent.QUEUED, now)
         return []
 
-    def _on_sample(self, s: StateSample, now: float, record: bool = True) -> list[Outgoing]:
-        old = self.latest.get(s.object_id)
-        if old is not None and old.t_m >= s.t_m:
-            return []
-        self.latest[s.object_id] = s
-        if record:
-            self.links.on_sample(s, now)
-        if s.object_id in self.book:
-            p = self.book.predictor(s.object_id)
-            if (
-                record
-                and p.last_measurement is not None
-                and s.t_m > p.last_measurement.t_m
-                and self._on_arrival_grid(s.t_m)
-            ):
-                self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
-            self.book.measured(s)  # both predictors anchor lazily, when next asked
-        return []
-
-    def _on_arrival_grid(self, t_m: float) -> bool:
-        grid = self.arrival_grid_s
-        if grid is None:
-            return True
-        k = t_m / grid
-        return abs(k - round(k)) < 1e-6
-
     def _on_commands(self, seq: CommandSequence, src: str, now: float) -> list[Outgoing]:
         g = self.group
         if g is None or seq.object_id not in g.objects:
             return []
         if seq.shared and seq.origin != self.id:
-            self._on_shared(seq, src, now)
+            self.feedback.on_shared(seq, src, now)
             return []
         if g.primary == self.id and not seq.shared and self.settings.uses_method:
             self.fusion.take_aux(seq, src, now)
@@ -341,44 +325,6 @@ class ConsoleAgent:
                 self._next_wake = self._wake_time(now)
                 return out
         return []
-
-    def _on_shared(self, seq: CommandSequence, src: str, now: float) -> None:
-        """Shared intent: the fused commands replace this console's own stand-ins.
-
-        Only the primary's commands for its own window count: the arm dropped, at the
-        sub-task switch, whatever an earlier primary had queued for later, and it
-        never took another console's "shared" commands at all.
-        """
-        via_node = self.settings.share_route is ShareRoute.NODE and src == self.node_id
-        sender = seq.origin if via_node else src
-        if sender != seq.origin or seq.object_id not in self.book:
-            return
-        period = self.settings.command_period_s
-        obj = seq.object_id
-        ticks: list[int] = []
-        qs: list[list[float]] = []
-        for c in seq.commands:
-            if self.view.window_primary(obj, c.t_e) == sender:
-                ticks.append(round(c.t_e / period))
-                qs.append(c.q)
-        if ticks:
-            self.book.share(obj, ticks, np.asarray(qs, dtype=np.float64), now, sender)
-
-    def _on_rejection(self, rej: Rejection, now: float) -> None:
-        self.counts["rejected"] += 1
-        late = rej.reason is RejectReason.LATE
-        if late:
-            self.counts["late"] += 1
-            sent = self.sent.sent_time(rej.seq_id, rej.index)
-            if sent is not None and rej.rejected_by in self.objects:
-                self.links.on_late(rej.rejected_by, rej.t_s, sent, now)
-        if late or rej.reason is RejectReason.TOO_FAST:
-            # Re-plan the next chunk (own and fused) from the re-anchored prediction.
-            self.planner.re_anchor()
-            self.fusion.re_anchor()
-        obj = rej.rejected_by if rej.rejected_by in self.book else self.object_id
-        if rej.seq_id is not None and obj is not None:
-            self.book.forget(obj, self.sent.ticks_of(rej.seq_id, rej.index), now)
 
     # -- timers -----------------------------------------------------------------------
     def on_timer(self, now: float) -> list[Outgoing]:

@@ -39,6 +39,8 @@ class DriftHistory:
         self._changes: deque[tuple[float, float]] = deque()
         self._sum_sq = 0.0
         self._by_sent: list[tuple[float, float]] = []  # (t_sent, delay), sorted
+        self._recent: float | None = None  # recent_max() until the next sample
+        self._recent_known = False
 
     def record(self, delay_s: float, now: float, sent_at: float) -> None:
         """Add a sample of ``delay_s`` [s] learned at ``now``, sent at ``sent_at``."""
@@ -52,6 +54,7 @@ class DriftHistory:
         last = self._fresh[-1] if self._fresh else None
         by_sent = self._by_sent
         bisect.insort(by_sent, (sent_at, delay_s))
+        self._recent_known = False
         if len(by_sent) > 256:
             del by_sent[: bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))]
         self._known_t.append(now)
@@ -86,8 +89,12 @@ class DriftHistory:
 
     def recent_max(self) -> float | None:
         """The largest delay sent within :data:`RECENT_S` of the freshest [s]."""
+        if self._recent_known:
+            return self._recent
         by_sent = self._by_sent
         if not by_sent:
             return None
         start = bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))
-        return max(d for _, d in by_sent[start:])
+        self._recent = max(d for _, d in by_sent[start:])
+        self._recent_known = True
+        return self._recent

@@ -1,28 +1,12 @@
 """Virtual time: a clock that only moves forward and a deterministic event queue.
 
-Theory of operation
--------------------
 Every protocol object in this project takes the current time as a parameter
-``now`` [s, common time base]. In virtual time that ``now`` comes from a
-:class:`VirtualClock`, which a :class:`Scheduler` advances event by event:
-
-1. ``schedule(t, item)`` files an item for time ``t`` (never before the clock).
-2. ``run_until(t_end, handler)`` pops the earliest event, moves the clock to its
-   time, and calls ``handler(now, item)``; the handler may schedule further
-   events (directly, or by returning ``(t, item)`` pairs). Events at the same
-   time run in the order they were scheduled, so a run is a pure function of its
-   inputs. When no event is left at or before ``t_end`` the clock moves to
-   ``t_end``.
-
-Rules
------
-- The clock refuses to go backwards (:class:`~mmteleop.errors.ProtocolError`),
-  and an event cannot be scheduled before the clock's ``now``.
-- Times are finite floats; NaN or infinity is refused, except
-  ``run_until(math.inf, ...)``, which runs until the queue is empty and leaves the
-  clock at the last event's time.
-- A refused call leaves the clock and the queue unchanged. An exception raised
-  by a handler propagates; the event it was handling counts as run.
+``now`` [s, common time base]. A :class:`VirtualClock` is a ``now`` that moves only
+when told to, never backwards; an :class:`EventQueue` holds timed items, earliest
+first and, at equal times, in the order they were filed, so a run driven by it is a
+pure function of its inputs. :class:`mmteleop.party_events.PartyEvents` joins the
+two for both runtimes. Times are finite floats (NaN or infinity is refused with
+:class:`~mmteleop.errors.ProtocolError`); a refused call changes nothing.
 """
 
 from __future__ import annotations
@@ -32,7 +16,7 @@ import math
 from collections.abc import Callable, Iterable
 from typing import Generic, NamedTuple, TypeVar
 
-from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.errors import ProtocolError
 
 T = TypeVar("T")
 
@@ -178,7 +162,7 @@ class EventQueue(Generic[T]):
         del self._pending[seq]
         return ScheduledEvent(t, seq, item)
 
-    def _pop_due_item(self, t_end: float) -> tuple[float, T] | None:
+    def pop_due_item(self, t_end: float) -> tuple[float, T] | None:
         """Remove and return ``(time, item)`` of the earliest pending event if it is
         due at or before ``t_end`` (the scheduler's hot path: no handle is made)."""
         heap, cancelled = self._heap, self._cancelled
@@ -202,128 +186,3 @@ class EventQueue(Generic[T]):
         while (nxt := self.next_time()) is not None and nxt <= t:
             due.append(self.pop())
         return due
-
-
-class Scheduler(Generic[T]):
-    """An :class:`EventQueue` driving a :class:`VirtualClock`.
-
-    Args:
-        clock: the clock to advance; a new one starting at ``start_s`` if omitted.
-        start_s: start time [s] of the new clock (ignored when ``clock`` is given).
-    """
-
-    def __init__(self, clock: VirtualClock | None = None, start_s: float = 0.0) -> None:
-        self.clock = clock if clock is not None else VirtualClock(start_s)
-        self.queue: EventQueue[T] = EventQueue()
-        self._processed = 0
-
-    @property
-    def now(self) -> float:
-        """Current virtual time [s]."""
-        return self.clock.now
-
-    @property
-    def events_processed(self) -> int:
-        """Number of events handed to a handler so far (for benchmarks)."""
-        return self._processed
-
-    @property
-    def pending(self) -> int:
-        """Number of events still queued."""
-        return len(self.queue)
-
-    def schedule(self, t: float, item: T) -> ScheduledEvent[T]:
-        """File ``item`` for time ``t`` [s], which must not be before ``now``.
-
-        Raises:
-            ProtocolError: ``t`` is before ``now`` or not finite.
-        """
-        t = _finite_time(t, "event time")
-        if t < self.clock.now:
-            raise ProtocolError(
-                f"cannot schedule an event at {t!r} s: it is before now ({self.clock.now!r} s)"
-            )
-        return self.queue.schedule(t, item)
-
-    def schedule_in(self, delay_s: float, item: T) -> ScheduledEvent[T]:
-        """File ``item`` for ``now + delay_s`` (``delay_s`` >= 0) [s]."""
-        delay_s = _finite_time(delay_s, "delay_s")
-        if delay_s < 0:
-            raise ProtocolError(f"cannot schedule an event {delay_s!r} s in the past")
-        return self.queue.schedule(self.clock.now + delay_s, item)
-
-    def cancel(self, event: ScheduledEvent[T]) -> None:
-        """Withdraw a pending event (see :meth:`EventQueue.cancel`)."""
-        self.queue.cancel(event)
-
-    def next_time(self) -> float | None:
-        """Time [s] of the earliest pending event, or ``None``."""
-        return self.queue.next_time()
-
-    def step(self, handler: Handler[T]) -> ScheduledEvent[T] | None:
-        """Run the earliest event, if any, and return it (``None`` when empty)."""
-        if self.queue.next_time() is None:
-            return None
-        return self._run_next(handler)
-
-    def _run_next(self, handler: Handler[T]) -> ScheduledEvent[T]:
-        """Run the earliest event (the queue is known not to be empty)."""
-        event = self.queue.pop()
-        self.clock.advance_to(event.time_s)
-        self._processed += 1
-        follow_ups = handler(event.time_s, event.item)
-        if follow_ups is not None:
-            for t, item in follow_ups:
-                self.schedule(t, item)
-        return event
-
-    def run_until(self, t_end: float, handler: Handler[T], max_events: int | None = None) -> int:
-        """Run every event due at or before ``t_end`` [s], then move the clock there.
-
-        Args:
-            t_end: end time [s]; ``math.inf`` runs until the queue is empty and
-                leaves the clock at the last event's time.
-            handler: called as ``handler(now, item)`` for each event in order.
-            max_events: optional guard against runaway loops of zero-delay events.
-
-        Returns:
-            Number of events run by this call.
-
-        Raises:
-            ProtocolError: ``t_end`` is before ``now`` or NaN, or more than
-                ``max_events`` events were due.
-            ConfigError: ``max_events`` is negative.
-        """
-        t_end = float(t_end)
-        if math.isnan(t_end) or t_end == -math.inf:
-            raise ProtocolError(f"run_until end time must be a time in seconds, got {t_end!r}")
-        if t_end < self.clock.now:
-            raise ProtocolError(
-                f"cannot run until {t_end!r} s: it is before now ({self.clock.now!r} s)"
-            )
-        if max_events is not None and max_events < 0:
-            raise ConfigError(f"max_events must be >= 0 or None, got {max_events!r}")
-        ran = 0
-        queue, clock = self.queue, self.clock
-        while True:
-            if max_events is not None and ran >= max_events:
-                nxt = queue.next_time()
-                if nxt is not None and nxt <= t_end:
-                    raise ProtocolError(
-                        f"run_until({t_end!r}) stopped after max_events={max_events} events at "
-                        f"{clock.now!r} s with {len(queue)} still due or pending"
-                    )
-            due = queue._pop_due_item(t_end)
-            if due is None:
-                break
-            t, item = due
-            clock.advance_to(t)
-            self._processed += 1
-            follow_ups = handler(t, item)
-            if follow_ups is not None:
-                for t_next, next_item in follow_ups:
-                    self.schedule(t_next, next_item)
-            ran += 1
-        if math.isfinite(t_end):
-            self.clock.advance_to(t_end)
-        return ran

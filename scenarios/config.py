@@ -25,6 +25,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import Field, StrictInt, ValidationError, model_validator
 
+from console.settings import ArbiterMode
 from mmteleop.errors import ConfigError
 from mmteleop.grouping import group
 from mmteleop.messages import SubtaskSchedule
@@ -76,6 +77,16 @@ class Scenario(ConfigModel):
             raise KeyPathError(["links", *err.parts], str(err)) from None
         for i, sub in enumerate(self.subtasks):
             self._check_subtask(i, sub)
+        if self.method.arbiter is ArbiterMode.PRIMARY and (
+            len(self.objects) != 1
+            or any(sum(1 for objs in st.needs.values() if objs) < 2 for st in self.subtasks)
+        ):
+            raise KeyPathError(
+                ["method", "arbiter"],
+                "'primary' is the MM/SS system mode (Eqs. 25-27): one object shared by "
+                "several consoles in every sub-task",
+                "primary",
+            )
         for i, obj in enumerate(self.objects):
             try:
                 self.plant_config(obj.id)

@@ -21,6 +21,7 @@ from pydantic import (
     model_validator,
 )
 
+from console.settings import ArbiterMode, ShareRoute
 from console.threshold import ThresholdRule
 from mmteleop.estimators import EstimatorPolicy
 from mmteleop.messages import Assignment
@@ -40,12 +41,10 @@ from scenarios.config_links import (
 )
 
 __all__ = [
-    "Arbiter",
     "Behaviour",
     "ConsoleConfig",
     "MethodConfig",
     "ObjectConfig",
-    "ShareRoute",
     "SubtaskConfig",
 ]
 
@@ -61,26 +60,6 @@ class Behaviour(StrEnum):
     """Seeded random joint targets."""
     IDLE = "idle"
     """Send nothing (an observer, or a human at a live console)."""
-
-
-class Arbiter(StrEnum):
-    """Who arbitrates operation requests (Eqs. 17-19, 25-27)."""
-
-    NODE = "node"
-    """The mediation node ``S``."""
-    PRIMARY = "primary"
-    """The primary console takes the node's functions (MM/SS system mode, Eqs. 25-27)."""
-
-
-class ShareRoute(StrEnum):
-    """How shared intent travels between the consoles of an MM/SS group."""
-
-    DIRECT = "direct"
-    """Over the console -> console link (the paper's ``tau_c``)."""
-    NODE = "node"
-    """Via the node: console -> S -> console."""
-    FASTEST = "fastest"
-    """Whichever of the two the delay matrix says is faster, per pair."""
 
 
 def _mismatch_or_none(value: object) -> object:
@@ -153,7 +132,7 @@ class MethodConfig(ConfigModel):
     estimator: EstimatorPolicy = EstimatorPolicy.RUNNING_MAX
     window_s: Positive = 30.0
     """Window of ``sliding_window_max`` [s]."""
-    arbiter: Arbiter = Arbiter.NODE
+    arbiter: ArbiterMode = ArbiterMode.NODE
     command_period_s: Positive = 0.05
     sample_period_s: Positive = 0.05
     """State downlink period [s]."""

@@ -9,9 +9,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from console.settings import ShareRoute
 from mmteleop.estimators import EstimatorPolicy
 from scenarios import figures
-from scenarios.config_tables import ShareRoute
 from scenarios.findings import (
     DISTURB_FACTOR,
     FLAT_LEVEL_MDEG,

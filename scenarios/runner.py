@@ -1,36 +1,33 @@
 """The virtual-time runtime: node, remote sites and consoles over emulated links.
 
-Theory of operation
--------------------
-Every party is a sans-IO object with ``handle(msg, src, now)``, ``on_timer(now)`` and
-``next_timer()``. The runtime owns the only clock (a :class:`Scheduler` of virtual
-time) and the emulated links: each message a party returns is given to the link
-``(src, dst)``, whose seeded delay model yields zero (lost), one or two (duplicated)
-delivery times; deliveries are events, so messages reorder as the delays say.
-A party's timer is an event at its ``next_timer()``; a stale timer event (the
-party's wish changed since) is skipped. A recorder event every sample period reads
-the ground truth of each arm and every console's predicted-now state into the
-:class:`Trace` (ground truth is used only for scoring).
+Every party is a sans-IO protocol object (:class:`~mmteleop.parties.Party`). The
+runtime owns the only clock: one :class:`~mmteleop.party_events.PartyEvents` of
+virtual time, shared in design with the live server. Each message a party returns
+is given to the link ``(src, dst)``, whose seeded delay model yields zero (lost),
+one or two (duplicated) delivery times; deliveries are items, so messages reorder
+as the delays say. A party's timer is an item at its ``next_timer()``. A recorder
+item every sample period reads the ground truth of each arm and every console's
+predicted-now state into the :class:`Trace` (ground truth is used only for scoring).
 
-Same scenario and seed -> the same event sequence, bit for bit.
+Same scenario and seed -> the same run, bit for bit.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from console.agent import ConsoleAgent
 from console.book import GhostBasis
-from mmteleop.errors import ConfigError
+from console.settings import ArbiterMode
 from mmteleop.estimators import make_estimator
 from mmteleop.messages import BaseMessage
-from mmteleop.vtime import Scheduler
+from mmteleop.parties import Party
+from mmteleop.party_events import PartyEvents, PartyTimer
 from scenarios.agents import build_agent
 from scenarios.config import Scenario
 from scenarios.trace import ConsoleSample, Trace
@@ -46,10 +43,6 @@ class _Deliver(NamedTuple):
     dst: str
     src: str
     msg: BaseMessage
-
-
-class _Timer(NamedTuple):
-    party: str
 
 
 class _Record(NamedTuple):
@@ -96,15 +89,6 @@ class VirtualRun:
         self.seed = sc.seed if seed is None else seed
         self.duration_s = sc.duration_s
         m = sc.method
-        arbiter = str(m.arbiter)
-        if arbiter == "primary" and (
-            len(sc.objects) != 1
-            or any(sum(1 for objs in st.needs.values() if objs) < 2 for st in sc.subtasks)
-        ):
-            raise ConfigError(
-                f"scenario {sc.name!r}: method.arbiter = 'primary' is the MM/SS system mode "
-                "(METHOD §7): one object shared by several consoles in every sub-task"
-            )
         console_ids = [c.id for c in sc.consoles]
         object_ids = [o.id for o in sc.objects]
         policy = str(m.estimator)
@@ -112,7 +96,7 @@ class VirtualRun:
         node_cfg = NodeConfig(
             lease_s=m.lease_s,
             probe_period_s=m.probe_period_s,
-            arbitrate_mm_ss=arbiter == "node",
+            arbitrate_mm_ss=m.arbiter is ArbiterMode.NODE,
         )
         self.node = MediationNode(
             console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator
@@ -126,10 +110,9 @@ class VirtualRun:
         self.consoles: dict[str, ConsoleAgent] = {
             c.id: build_agent(sc, c.id, journal=audit) for c in sc.consoles
         }
-        self.parties: dict[str, Any] = {self.node.id: self.node, **self.remotes, **self.consoles}
+        self.parties: dict[str, Party] = {self.node.id: self.node, **self.remotes, **self.consoles}
         self.links = LinkTable.from_config(sc.link_config(), seed=self.seed)
-        self.sched: Scheduler[_Deliver | _Timer | _Record] = Scheduler()
-        self._timer_at: dict[str, float] = {}
+        self.events: PartyEvents[_Deliver | _Record] = PartyEvents(self.parties)
         self.trace = Trace(sc.name, self.seed, self.duration_s, console_ids, object_ids)
         self.trace.set_periods(
             [(st.t_start, st.t_end, (st.primaries or {}).get(object_ids[0])) for st in sc.subtasks],
@@ -168,41 +151,30 @@ class VirtualRun:
             if not times:
                 stats.lost += 1
             for t in times:
-                self.sched.schedule(max(t, now), _Deliver(dst, src, msg))
+                self.events.schedule(max(t, now), _Deliver(dst, src, msg))
 
-    def _arm_timer(self, pid: str) -> None:
-        t = self.parties[pid].next_timer()
-        if t is None or not math.isfinite(t):
-            return
-        t = max(t, self.sched.now)
-        if t < self._timer_at.get(pid, math.inf) - _EPS:
-            self._timer_at[pid] = t
-            self.sched.schedule(t, _Timer(pid))
-
-    def _handle(self, now: float, ev: _Deliver | _Timer | _Record) -> None:
+    def _handle(self, t_due: float, now: float, ev: _Deliver | _Record | PartyTimer) -> None:
         if isinstance(ev, _Deliver):
             party = self.parties[ev.dst]
             if self.log is not None:
                 self.log.append((now, ev.src, ev.dst, getattr(ev.msg, "kind", "")))
             self._send(ev.dst, party.handle(ev.msg, ev.src, now), now)
-            self._arm_timer(ev.dst)
-        elif isinstance(ev, _Timer):
-            if abs(self._timer_at.get(ev.party, math.inf) - now) > _EPS:
-                return  # superseded by an earlier wish
-            del self._timer_at[ev.party]
-            self._send(ev.party, self.parties[ev.party].on_timer(now), now)
-            self._arm_timer(ev.party)
+            self.events.arm(ev.dst)
+        elif isinstance(ev, PartyTimer):
+            if self.events.fire(ev, t_due):
+                self._send(ev.party, self.parties[ev.party].on_timer(now), now)
+                self.events.arm(ev.party)
         else:
             self._record(now)
             nxt = now + self._sample_dt
             if nxt <= self.duration_s + _EPS:
-                self.sched.schedule(nxt, _Record())
+                self.events.schedule(nxt, _Record())
 
     def _record(self, now: float) -> None:
         truth = {}
         t0 = time.perf_counter()
         for g, r in self.remotes.items():
-            self._send(g, r._run_to(now), now)
+            self._send(g, r.run_to(now), now)
             truth[g] = np.array(r.plant.q)
         self.stats.plant_wall_s += time.perf_counter() - t0
         samples = {}
@@ -258,13 +230,13 @@ class VirtualRun:
         """Run to the end of the scenario; returns the recorded trace."""
         t_wall = time.perf_counter()
         for pid in self.parties:
-            self._arm_timer(pid)
-        self.sched.schedule(0.0, _Record())
+            self.events.arm(pid)
+        self.events.schedule(0.0, _Record())
         step = max(1.0, self.duration_s / 100)
         t = 0.0
         while t < self.duration_s:
             t = min(self.duration_s, t + step)
-            self.stats.events += self.sched.run_until(t, self._handle)
+            self.stats.events += self.events.run_due(t, self._handle)
             if progress is not None:
                 progress(t)
         self._finish()

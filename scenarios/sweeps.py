@@ -30,10 +30,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from console.settings import ShareRoute
 from mmteleop.errors import ConfigError
 from mmteleop.estimators import EstimatorPolicy
 from scenarios.config import Scenario, parse_scenario
-from scenarios.config_tables import ShareRoute
 
 __all__ = [
     "ESTIMATORS",

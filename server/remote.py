@@ -102,10 +102,11 @@ class RemoteSite:
     @property
     def queued(self) -> int:
         """Setpoints queued at the arm (not yet applied), without sorting the queue."""
-        return len(self.executor._heap)
+        return self.executor.queued
 
     # -- time -----------------------------------------------------------------
-    def _run_to(self, now: float) -> list[Outgoing]:
+    def run_to(self, now: float) -> list[Outgoing]:
+        """Step the arm to ``now``: the reports of the setpoints that became stable."""
         out: list[Outgoing] = []
         for ev in self.executor.advance_to(now):
             if ev.kind is ExecKind.STABLE:
@@ -122,7 +123,7 @@ class RemoteSite:
         return out
 
     def on_timer(self, now: float) -> list[Outgoing]:
-        out = self._run_to(now)
+        out = self.run_to(now)
         if now + 1e-9 >= self._next_sample:
             sample = self.sample()
             out += [(self.node_id, sample)] + [(c, sample) for c in self.consoles]
@@ -150,7 +151,7 @@ class RemoteSite:
 
     # -- messages -----------------------------------------------------------------
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
-        out = self._run_to(now)
+        out = self.run_to(now)
         if isinstance(msg, CommandSequence):
             return out + self._on_commands(msg, src, now)
         if isinstance(msg, Permission):
@@ -246,7 +247,7 @@ class RemoteSite:
         The permission stamp is kept, so the node's next :class:`Permission` still
         applies; the arm holds whatever it was last commanded by the others.
         """
-        out = self._run_to(now)
+        out = self.run_to(now)
         if console not in self.permitted:
             return out
         self.permitted.discard(console)
@@ -263,7 +264,7 @@ class RemoteSite:
     # -- safety -----------------------------------------------------------------
     def estop(self, by: str, now: float) -> list[Outgoing]:
         """Latch an e-stop: drop the queue, hold the arm, refuse commands until reset."""
-        out = self._run_to(now)
+        out = self.run_to(now)
         self.estop_by = by
         for r in self.executor.hold(now):
             out.append(self._dropped(r, now))

@@ -9,7 +9,8 @@ every pair of parties. The consoles are remote: their messages come in through
 :meth:`LiveEngine.ingress` (WebSocket or REST), and messages for them go out
 through a *sink* registered by their socket (:meth:`connect`).
 
-One scheduler: a heap of ``(t_due, seq, item)``. Items are
+One event core, :class:`~mmteleop.party_events.PartyEvents` (the virtual-time
+runner's too), holds three kinds of items:
 
 * deliveries: a message ``src -> dst`` due at ``t_send + delay`` where the delay
   comes from the scenario's emulated link ``(src, dst)`` (:class:`LinkTable`; lost
@@ -19,11 +20,10 @@ One scheduler: a heap of ``(t_due, seq, item)``. Items are
 * party timers at each party's ``next_timer()`` (a stale one is skipped);
 * plant steps every ``plant_step_s``, so the arms stay in step with the clock.
 
-:meth:`pump` processes every item due at or before ``now`` in time order, each at
-its own due time (so emulated delays are exact in every stamp), records how late
-it ran (lag), and flushes the session log. The asyncio driver in
-:mod:`server.live.app` calls it when the earliest item is due; tests call it
-after moving a virtual clock.
+:meth:`pump` runs every item due at or before ``now`` in time order, each at its own
+due time (so emulated delays are exact in every stamp), records how late it ran
+(lag), and flushes the session log. The asyncio driver in :mod:`server.live.app`
+calls it when the earliest item is due; tests call it after moving a virtual clock.
 
 What the engine adds around the protocol objects (without changing them):
 
@@ -39,18 +39,17 @@ What the engine adds around the protocol objects (without changing them):
 from __future__ import annotations
 
 import contextlib
-import heapq
 import json
 import math
 import traceback
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
+from console.settings import ArbiterMode
 from mmteleop import wire
-from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.errors import MMTeleopError
 from mmteleop.estimators import make_estimator
 from mmteleop.messages import (
     BaseMessage,
@@ -65,7 +64,8 @@ from mmteleop.messages import (
     StateSample,
     encode,
 )
-from mmteleop.parties import NODE_ID
+from mmteleop.parties import NODE_ID, Party
+from mmteleop.party_events import PartyEvents, PartyTimer
 from scenarios.config import Scenario
 from server.links import LinkTable
 from server.live.faults import EngineFailed, Estop, Failure, LagStats
@@ -79,8 +79,6 @@ SERVER_ID = "server"
 Sink = Callable[[str], None]
 """Writes one text frame to a console's socket (non-blocking)."""
 
-_EPS = 1e-9
-
 
 class ResetRefused(MMTeleopError):
     """Someone who neither pressed the latched e-stop nor supervises tried to reset it."""
@@ -89,10 +87,8 @@ class ResetRefused(MMTeleopError):
     code = "not_presser"
 
 
-class _Kind(Enum):
-    DELIVER = 0
-    TIMER = 1
-    STEP = 2
+class _PlantStep(NamedTuple):
+    pass
 
 
 @dataclass(frozen=True)
@@ -148,19 +144,11 @@ class LiveEngine:
         self.console_ids = sc.console_ids
         policy = str(m.estimator)
         estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
-        self.arbiter = arbiter = str(m.arbiter)
-        if arbiter == "primary" and (
-            len(sc.objects) != 1
-            or any(sum(1 for objs in st.needs.values() if objs) < 2 for st in sc.subtasks)
-        ):
-            raise ConfigError(
-                f"scenario {sc.name!r}: method.arbiter = 'primary' is the MM/SS system mode "
-                "(METHOD §7): one object shared by several consoles in every sub-task"
-            )
+        self.arbiter = ArbiterMode(m.arbiter)
         cfg = NodeConfig(
             lease_s=lease_s or m.lease_s,
             probe_period_s=m.probe_period_s,
-            arbitrate_mm_ss=arbiter == "node",  # "primary": the MM/SS system mode (§7)
+            arbitrate_mm_ss=m.arbiter is ArbiterMode.NODE,  # PRIMARY: the system mode
         )
         self.node = MediationNode(
             sc.console_ids, sc.object_ids, sc.schedule(), cfg, estimator=estimator
@@ -177,11 +165,11 @@ class LiveEngine:
                 q0=q0,
                 t0=t0,
             )
-        self.parties: dict[str, Any] = {NODE_ID: self.node, **self.remotes}
+        self.parties: dict[str, Party] = {NODE_ID: self.node, **self.remotes}
         self.links = LinkTable.from_config(
             sc.link_config(), seed=sc.seed if seed is None else seed, t0_s=t0
         )
-        self.t = t0
+        self.events: PartyEvents[_Delivery | _PlantStep] = PartyEvents(self.parties, t0)
         self.t0 = t0
         self.plant_step_s = plant_step_s
         self.max_commands = max_commands
@@ -201,38 +189,34 @@ class LiveEngine:
         self.warmup_s = warmup_s
         self.released_at: dict[str, float] = {}
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
-        self.on_schedule: Callable[[float], None] | None = None  # the driver's wake-up
-        self._heap: list[tuple[float, int, _Kind, Any]] = []
-        self._seq = 0
-        self._timer_at: dict[str, float] = {}
+        self._where = "pump"  # what the scheduler was doing (a failure says)
         self._node_log_seen = 0
         self._last_sample: dict[str, int] = {}
         self._lag_logged = -math.inf
         self._tables: deque[Any] = deque([None], maxlen=2)  # the last two group tables
         self._table_since = -math.inf  # when the newest of them became current
         for pid in self.parties:
-            self._arm_timer(pid)
-        self._push(t0 + plant_step_s, _Kind.STEP, None)
+            self.events.arm(pid)
+        self.events.schedule(t0 + plant_step_s, _PlantStep())
 
     # -- scheduling ---------------------------------------------------------------------
-    def _push(self, t: float, kind: _Kind, item: Any) -> None:
-        self._seq += 1
-        heapq.heappush(self._heap, (t, self._seq, kind, item))
-        if self.on_schedule is not None:
-            self.on_schedule(t)
+    @property
+    def t(self) -> float:
+        """The session time of the item being run, or of the last pump [s]."""
+        return self.events.now
+
+    @property
+    def on_schedule(self) -> Callable[[float], None] | None:
+        """The driver's wake-up, called with the due time of every item filed."""
+        return self.events.on_schedule
+
+    @on_schedule.setter
+    def on_schedule(self, hook: Callable[[float], None] | None) -> None:
+        self.events.on_schedule = hook
 
     def next_due(self) -> float:
         """Time of the earliest scheduled item [s] (inf if none)."""
-        return self._heap[0][0] if self._heap else math.inf
-
-    def _arm_timer(self, pid: str) -> None:
-        t = self.parties[pid].next_timer()
-        if t is None or not math.isfinite(t):
-            return
-        t = max(t, self.t)
-        if t < self._timer_at.get(pid, math.inf) - _EPS:
-            self._timer_at[pid] = t
-            self._push(t, _Kind.TIMER, pid)
+        return self.events.next_time()
 
     def _transmit(self, src: str, dst: str, msg: BaseMessage, text: str, t: float) -> list[float]:
         times = [max(td, t) for td in self.links.transmit(src, dst, t)] if self.emulate else [t]
@@ -242,7 +226,7 @@ class LiveEngine:
                 t, "event", src=src, dst=dst, kind="lost", body={"kind": wire.kind_of(msg)}
             )
         for td in times:
-            self._push(td, _Kind.DELIVER, _Delivery(src, dst, msg, text, t))
+            self.events.schedule(td, _Delivery(src, dst, msg, text, t))
         return times
 
     # -- the pump ---------------------------------------------------------------------------
@@ -254,39 +238,37 @@ class LiveEngine:
         """
         if self.failure is not None:
             return 0
+        self._where = "pump"
         n = 0
-        where = "pump"
         try:
-            while self._heap and self._heap[0][0] <= now:
-                t_due, _, kind, item = heapq.heappop(self._heap)
-                t = max(t_due, self.t)
-                self.t = t
-                lag = now - t_due
-                self.lag.add(t_due, lag, self.lag_warn_s)
-                if lag > self.lag_warn_s and now - self._lag_logged > 1.0:
-                    self._lag_logged = now
-                    self.log.append(now, "event", kind="lag", body={"lag_s": lag, "due": t_due})
-                if kind is _Kind.DELIVER:
-                    where = f"delivery {item.src}->{item.dst} ({wire.kind_of(item.msg)})"
-                    self._deliver(item, t)
-                elif kind is _Kind.TIMER:
-                    where = f"timer of {item}"
-                    if abs(self._timer_at.get(item, math.inf) - t_due) <= _EPS:
-                        del self._timer_at[item]
-                        self._route(item, self.parties[item].on_timer(t), t)
-                        self._arm_timer(item)
-                else:
-                    where = "plant step"
-                    for g, r in self.remotes.items():
-                        self._route(g, r._run_to(t), t)
-                    self._push(t_due + self.plant_step_s, _Kind.STEP, None)
-                n += 1
-            self.t = max(self.t, now)
-            where = "session log"
+            n = self.events.run_due(now, lambda t_due, t, item: self._run_item(now, t_due, t, item))
+            self._where = "session log"
             self.log.flush()
         except Exception as err:  # the scheduler must never die silently
-            self.fail(err, where)
+            self.fail(err, self._where)
         return n
+
+    def _run_item(
+        self, now: float, t_due: float, t: float, item: _Delivery | _PlantStep | PartyTimer
+    ) -> None:
+        lag = now - t_due
+        self.lag.add(t_due, lag, self.lag_warn_s)
+        if lag > self.lag_warn_s and now - self._lag_logged > 1.0:
+            self._lag_logged = now
+            self.log.append(now, "event", kind="lag", body={"lag_s": lag, "due": t_due})
+        if isinstance(item, _Delivery):
+            self._where = f"delivery {item.src}->{item.dst} ({wire.kind_of(item.msg)})"
+            self._deliver(item, t)
+        elif isinstance(item, PartyTimer):
+            self._where = f"timer of {item.party}"
+            if self.events.fire(item, t_due):
+                self._route(item.party, self.parties[item.party].on_timer(t), t)
+                self.events.arm(item.party)
+        else:
+            self._where = "plant step"
+            for g, r in self.remotes.items():
+                self._route(g, r.run_to(t), t)
+            self.events.schedule(t_due + self.plant_step_s, _PlantStep())
 
     def fail(self, err: BaseException, where: str) -> Failure:
         """Stop scheduling for good: log why, hold every arm, tell every socket."""
@@ -354,7 +336,7 @@ class LiveEngine:
                 )
                 return
             self._route(d.dst, outs, t)
-            self._arm_timer(d.dst)
+            self.events.arm(d.dst)
             return
         sink = self.sinks.get(d.dst)
         sample = isinstance(d.msg, StateSample)
@@ -512,7 +494,7 @@ class LiveEngine:
         if grp is not None and arb is not None and console in arb.holders:
             rel = Release(console_id=console, group_id=grp.group_id, t_s=now)
             self._route(NODE_ID, self.node.handle(rel, console, now), now)
-            self._arm_timer(NODE_ID)
+            self.events.arm(NODE_ID)
             released = grp.group_id
         if dropped or released:
             self.log.append(now, "event", src=console, kind="vanished",
@@ -555,7 +537,7 @@ class LiveEngine:
 
     def system_mode(self, grp: Any) -> bool:
         """Whether group ``grp`` is arbitrated by its primary (MM/SS system mode, §7)."""
-        return self.arbiter == "primary" and grp.group_kind is GroupKind.MM_SS
+        return self.arbiter is ArbiterMode.PRIMARY and grp.group_kind is GroupKind.MM_SS
 
     def ended(self, now: float) -> bool:
         """Whether the session is past its scenario's ``duration_s``."""

@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from console.settings import ArbiterMode, ShareRoute
 from mmteleop.errors import ConfigError
 from mmteleop.messages import SubtaskSchedule
 from robot_model.dynamics import Mismatch
@@ -24,7 +25,6 @@ from scenarios.config import (
     parse_scenario,
     resolve_scenario,
 )
-from scenarios.config_tables import Arbiter, ShareRoute
 from server.link import DelayDist, LinkSpec
 from server.links import LinkTable
 
@@ -165,7 +165,7 @@ def test_paper_group_shape(n: int) -> None:
     assert scenario.object("g1").gravity is False and scenario.method.k_p == "auto"
     assert [s.primaries for s in scenario.subtasks] == [{"g1": c} for c in ("c1", "c2", "c3")]
     assert [s.starts for s in scenario.subtasks] == [(0.0, 117.0), (233.0,), (466.0, 583.0)]
-    assert scenario.method.arbiter is Arbiter.NODE
+    assert scenario.method.arbiter is ArbiterMode.NODE
     assert scenario.method.share_route is ShareRoute.DIRECT
 
 

@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from console.settings import ShareRoute
 from console.threshold import ThresholdRule
 from mmteleop.cli import app
 from mmteleop.errors import ConfigError
 from mmteleop.estimators import EstimatorPolicy
 from scenarios.config import load_scenario, resolve_scenario
-from scenarios.config_tables import ShareRoute
 from scenarios.executors import (
     LocalPoolExecutor,
     RayExecutor,

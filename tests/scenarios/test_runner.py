@@ -61,7 +61,7 @@ def test_command_from_a_console_without_permission_is_refused_with_reason() -> N
     """c4 commanding c1's arm gets a NO_PERMISSION rejection; the arm is unaffected."""
     run, _ = finished("fig2_mmms", 60.0)
     g1 = run.remotes["g1"]
-    now = run.sched.now
+    now = run.events.now
     g1.on_timer(now)  # bring the arm to `now` first
     pending = len(g1.executor.pending)
     q = g1.plant.q.tolist()
@@ -83,7 +83,7 @@ def test_acting_for_another_console_is_refused() -> None:
     """A sequence whose origin is not its sender is refused."""
     run, _ = finished("fig2_mmms", 60.0)
     g4 = run.remotes["g4"]
-    now = run.sched.now
+    now = run.events.now
     seq = CommandSequence(
         seq_id="x",
         origin="c4",

@@ -107,7 +107,7 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
             continue
         truth = {}
         for g, r in eng.remotes.items():  # as the runner's record: run the arm to t
-            eng._route(g, r._run_to(t), t)
+            eng._route(g, r.run_to(t), t)
             truth[g] = np.array(r.plant.q)
         samples = {}
         for c, a in agents.items():

@@ -1,0 +1,142 @@
+"""What comes back to a console about its arms: state samples, shared commands,
+refusals and stability reports, and what the console's bookkeeping does with them.
+
+* A state sample is the newest measurement of an object: the predictors anchor on
+  it (lazily, when next asked), the downlink gets a passive delay sample, and the
+  prediction the console held for its time is kept as an *arrival* (the paper-style
+  error, scored by the runtime).
+* Shared commands (a primary's fused stream) replace the console's own stand-ins,
+  but only the primary's commands for its own window count (docs/method.md,
+  "Shared intent").
+* A refusal makes the console forget the refused ticks; a late one is also a sample
+  of the uplink delay, and a late or too-fast one re-anchors the next chunks.
+* A stability report (``t'_E``) tells the planner its sequence is done.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping
+
+import numpy as np
+
+from console.book import CommandBook
+from console.delay_upkeep import DelayUpkeep
+from console.fusion_stream import FusionStream
+from console.group_view import GroupView
+from console.planner import Planner
+from console.sent_log import SentLog
+from console.settings import AgentSettings, ShareRoute
+from mmteleop.checks import FloatArray
+from mmteleop.messages import CommandSequence, ExecutionReport, Rejection, RejectReason, StateSample
+from robot_model.plant import PlantConfig
+
+ARRIVAL_GRID_TOL = 1e-6  # [grid steps] a sample time this close to the grid is on it
+
+
+class Feedback:
+    """A console's intake of what its arms report (module docstring)."""
+
+    def __init__(
+        self,
+        me: str,
+        node_id: str,
+        objects: Mapping[str, PlantConfig],
+        settings: AgentSettings,
+        view: GroupView,
+        links: DelayUpkeep,
+        book: CommandBook,
+        sent: SentLog,
+        planner: Planner,
+        fusion: FusionStream,
+        counts: Counter[str],
+        latest: dict[str, StateSample],
+    ) -> None:
+        self.me = me
+        self._node_id = node_id
+        self._objects = objects
+        self._settings = settings
+        self._view = view
+        self._links = links
+        self._book = book
+        self._sent = sent
+        self._planner = planner
+        self._fusion = fusion
+        self._counts = counts
+        self.latest = latest  # the newest sample of every object (shared with the planner)
+        self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
+        # Keep arrivals only for samples taken on this grid [s] (None: every sample);
+        # a scorer that reads a coarser grid spares the predictions it would drop.
+        self.arrival_grid_s: float | None = None
+
+    def on_sample(self, s: StateSample, now: float, *, record: bool = True) -> None:
+        """A state sample (``record=False``: a grant's snapshot of another group's
+        object: no delay sample, no arrival)."""
+        old = self.latest.get(s.object_id)
+        if old is not None and old.t_m >= s.t_m:
+            return
+        self.latest[s.object_id] = s
+        if record:
+            self._links.on_sample(s, now)
+        book = self._book
+        if s.object_id in book:
+            p = book.predictor(s.object_id)
+            if (
+                record
+                and p.last_measurement is not None
+                and s.t_m > p.last_measurement.t_m
+                and self._on_arrival_grid(s.t_m)
+            ):
+                self.arrivals.append((s.object_id, s.t_m, p.state_at(s.t_m)[0]))
+            book.measured(s)  # both predictors anchor lazily, when next asked
+
+    def _on_arrival_grid(self, t_m: float) -> bool:
+        grid = self.arrival_grid_s
+        if grid is None:
+            return True
+        k = t_m / grid
+        return abs(k - round(k)) < ARRIVAL_GRID_TOL
+
+    def on_shared(self, seq: CommandSequence, src: str, now: float) -> None:
+        """Shared intent: the fused commands replace this console's own stand-ins.
+
+        Only the primary's commands for its own window count: the arm dropped, at the
+        sub-task switch, whatever an earlier primary had queued for later, and it
+        never took another console's "shared" commands at all.
+        """
+        via_node = self._settings.share_route is ShareRoute.NODE and src == self._node_id
+        sender = seq.origin if via_node else src
+        if sender != seq.origin or seq.object_id not in self._book:
+            return
+        period = self._settings.command_period_s
+        obj = seq.object_id
+        ticks: list[int] = []
+        qs: list[list[float]] = []
+        for c in seq.commands:
+            if self._view.window_primary(obj, c.t_e) == sender:
+                ticks.append(round(c.t_e / period))
+                qs.append(c.q)
+        if ticks:
+            self._book.share(obj, ticks, np.asarray(qs, dtype=np.float64), now, sender)
+
+    def on_rejection(self, rej: Rejection, now: float) -> None:
+        """A refusal of one of this console's setpoints (or of a whole sequence)."""
+        self._counts["rejected"] += 1
+        late = rej.reason is RejectReason.LATE
+        if late:
+            self._counts["late"] += 1
+            sent = self._sent.sent_time(rej.seq_id, rej.index)
+            if sent is not None and rej.rejected_by in self._objects:
+                self._links.on_late(rej.rejected_by, rej.t_s, sent, now)
+        if late or rej.reason is RejectReason.TOO_FAST:
+            # Re-plan the next chunk (own and fused) from the re-anchored prediction.
+            self._planner.re_anchor()
+            self._fusion.re_anchor()
+        obj = rej.rejected_by if rej.rejected_by in self._book else self._view.object_id
+        if rej.seq_id is not None and obj is not None:
+            self._book.forget(obj, self._sent.ticks_of(rej.seq_id, rej.index), now)
+
+    def on_report(self, rep: ExecutionReport) -> None:
+        """The arm stamped a setpoint complete and stable (``t'_E``)."""
+        self._counts["stable"] += 1
+        self._planner.stamp_stable(rep.object_id, rep.seq_id, rep.index)
