@@ -6,6 +6,11 @@ operator moving g2 (so the monitored arm moves too), and the viser console of c1
 Debian chromium shows the console. Prints, measured in this run:
 
 * the console's update loop rate [Hz] with the browser connected (target >= 30 Hz);
+* the frames the browser draws per second while the arms move: the page's
+  ``requestAnimationFrame`` callbacks over ``--raf-seconds``, and among them the
+  frames in which WebGL drew (viser renders on demand, so an idle page ticks without
+  drawing), with the draw calls per drawn frame (target >= 30 frames/s in headless
+  chromium with SwiftShader's software WebGL and the low-poly arms);
 * the Python time of one scene update (``ConsoleApp.update``) [ms], mean and p95,
   and of one arm re-posing (``ArmDrawing.set_q``) as the baseline it is made of.
 
@@ -28,6 +33,34 @@ from console.viser_app import ConsoleApp
 from server.live.process import ServerProcess
 
 HERE = Path(__file__).resolve().parent
+COUNT_DRAWS_JS = """(() => {
+  window.__draws = 0;
+  for (const proto of [WebGL2RenderingContext.prototype, WebGLRenderingContext.prototype]) {
+    for (const name of ["drawArrays", "drawElements", "drawArraysInstanced",
+                        "drawElementsInstanced", "drawRangeElements"]) {
+      const f = proto[name];
+      if (!f) continue;
+      proto[name] = function (...args) { window.__draws += 1; return f.apply(this, args); };
+    }
+  }
+})();"""
+"""Page init script: counts WebGL draw calls (``window.__draws``)."""
+RAF_JS = """(ms) => new Promise((done) => {
+  let ticks = 0, drawn = 0, last = window.__draws;
+  const t0 = performance.now();
+  const tick = () => {
+    ticks += 1;
+    if (window.__draws > last) drawn += 1;
+    const dt = performance.now() - t0;
+    if (dt < ms) requestAnimationFrame(tick);
+    else done([ticks, drawn, window.__draws - start, dt]);
+    last = window.__draws;
+  };
+  const start = window.__draws;
+  requestAnimationFrame(tick);
+})"""
+"""Over ``ms`` milliseconds: [requestAnimationFrame callbacks, of them frames in which
+WebGL drew (viser renders on demand), draw calls, elapsed ms]."""
 CHROMIUM = Path("/usr/bin/chromium")
 """Debian chromium, as the browser tests use it (tests/e2e/conftest.py)."""
 CHROMIUM_ARGS = [
@@ -44,7 +77,9 @@ CHROMIUM_ARGS = [
 ]
 
 
-async def drive(app: ConsoleApp, seconds: float, timings: list[float]) -> None:
+async def drive(
+    app: ConsoleApp, seconds: float, timings: list[float], done: threading.Event
+) -> None:
     await app.started.wait()
     client = app.client
     while not client.connected:
@@ -52,7 +87,7 @@ async def drive(app: ConsoleApp, seconds: float, timings: list[float]) -> None:
     client.act(lambda a, now: a.request_control(now))
     end = time.monotonic() + seconds
     k = 0
-    while time.monotonic() < end:
+    while time.monotonic() < end and not done.is_set():
         await asyncio.sleep(2.0)
         k += 1
         agent = client.human
@@ -70,6 +105,7 @@ async def drive(app: ConsoleApp, seconds: float, timings: list[float]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--raf-seconds", type=float, default=5.0, help="browser frame count window")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     server = ServerProcess(HERE / "two_arms.toml", tmp / "bench.sqlite")
@@ -77,11 +113,12 @@ def main() -> None:
     scripted = ScriptedClient(server.url, "c2", server.tokens["c2"], duration_s=1e9)
     timings: list[float] = []
     loop_box: dict[str, asyncio.AbstractEventLoop] = {}
+    done = threading.Event()  # the browser measurements are over
 
     async def run_all() -> None:
         loop_box["loop"] = asyncio.get_running_loop()
         tasks = [asyncio.create_task(app.run()), asyncio.create_task(scripted.run())]
-        await drive(app, args.seconds + 8.0, timings)
+        await drive(app, args.seconds + args.raf_seconds + 60.0, timings, done)
         app.stop()
         scripted.stop()
         await asyncio.gather(*tasks, return_exceptions=True)
@@ -96,6 +133,7 @@ def main() -> None:
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
             page = b.new_page(viewport={"width": 1280, "height": 800})
+            page.add_init_script(COUNT_DRAWS_JS)
             page.goto(app.url)
             page.get_by_role("button", name="Send").wait_for(timeout=60_000)
             time.sleep(5.0)  # warm-up: grant, first chunks
@@ -104,8 +142,12 @@ def main() -> None:
             time.sleep(args.seconds)
             dt = time.perf_counter() - t0
             frames, scene = app.stats.frames - f0, app.stats.scene_s - s0
+            # Frames drawn by the browser, while the arms move (after the loop figures,
+            # so the count does not slow the loop it is compared with).
+            ticks, drawn, draws, raf_ms = page.evaluate(RAF_JS, args.raf_seconds * 1e3)
             moved = sum(v.measured.updates + v.predicted.updates for v in app._views.values())
             b.close()
+        done.set()
         th.join(30)
     finally:
         server.stop()
@@ -130,6 +172,12 @@ def main() -> None:
     print(
         f"  update loop rate        {frames / dt:6.1f} Hz   (target >= 30 Hz, set {app.rate_hz:g})"
     )
+    raf_s = raf_ms / 1e3
+    print(
+        f"  browser frames drawn    {drawn / raf_s:6.1f} /s  (target >= 30; WebGL drew in "
+        f"{drawn} of {ticks} requestAnimationFrame callbacks over {raf_s:.1f} s)"
+    )
+    print(f"  draw calls per frame    {draws / max(drawn, 1):6.1f}")
     print(f"  scene posing per frame  {scene / max(frames, 1) * 1e3:6.2f} ms  (mean, in the loop)")
     if ut.size:
         print(

@@ -85,6 +85,8 @@ class Backoff:
 
 RETRYABLE = (OSError, ConnectionClosed, TimeoutError, InvalidHandshake, httpx.TransportError)
 """Connection failures worth retrying (not a refused token)."""
+SESSION_LASTED_S = 10.0
+"""[s] a session this long resets the reconnect backoff."""
 
 
 @dataclass
@@ -98,8 +100,9 @@ class ClientStats:
     errors: list[dict[str, Any]] = field(default_factory=list)
     notices: list[dict[str, Any]] = field(default_factory=list)
     connects: int = 0
-    offset_s: float | None = None
-    sync_error_s: float | None = None
+    offset_s: float | None = None  # session time minus this process's monotonic clock [s]
+    sync_error_s: float | None = None  # its bound: half the exchange's round trip [s]
+    wall_offset_s: float | None = None  # the server's wall clock minus this machine's [s]
     reconnect_waits: list[float] = field(default_factory=list)  # backoff delays used [s]
     warm_up_s: float | None = None  # time spent compiling and loading before connecting
 
@@ -144,6 +147,7 @@ class ScriptedClient:
         self._early: list[dict[str, Any]] = []  # deliveries before the clock is known
         self._wake = asyncio.Event()  # stop() or the connection's end
         self._warmed = False
+        self._server_unix_t0: float | None = None  # the server's Unix time of t = 0 [s]
 
     # -- time ---------------------------------------------------------------------------
     def now(self) -> float:
@@ -162,6 +166,11 @@ class ScriptedClient:
             est = self._offset.add_stamps(t1, t2, t3, t4)
         self.stats.offset_s = est.offset_s
         self.stats.sync_error_s = est.error_bound_s
+        if self._server_unix_t0 is not None:
+            # Session time is the server's Unix time less its t = 0: both wall clocks,
+            # read at one instant (the bound is the exchange's, above).
+            mono, wall = time.monotonic(), time.time()
+            self.stats.wall_offset_s = self._server_unix_t0 + mono + est.offset_s - wall
 
     # -- sending ----------------------------------------------------------------------------
     async def send(self, dst: str, msg: BaseMessage) -> None:
@@ -223,12 +232,17 @@ class ScriptedClient:
                             type(err).__name__, err)  # fmt: skip
             if self._stop.is_set() or (self._offset.ready and self.now() >= end):
                 break
-            if time.monotonic() - t_start > 10.0:
-                backoff.reset()  # a session that lasted: start the backoff afresh
-            self.stats.reconnect_waits.append(delay := backoff.next())
-            if await self._pause(delay):
+            if await self.wait_to_reconnect(backoff, time.monotonic() - t_start):
                 break
         return self.stats
+
+    async def wait_to_reconnect(self, backoff: Backoff, session_s: float) -> bool:
+        """After a session that lasted ``session_s`` [s]: wait the next backoff delay
+        (afresh after a session that lasted); True if stopped meanwhile."""
+        if session_s > SESSION_LASTED_S:
+            backoff.reset()
+        self.stats.reconnect_waits.append(delay := backoff.next())
+        return await self._pause(delay)
 
     async def warm_up(self) -> None:
         """Compile and load everything before the first message (see the module doc)."""
@@ -271,6 +285,8 @@ class ScriptedClient:
                 self._stop.set()
                 raise ClientError(f"server refused the connection: {hello}")
             self.stats.connects += 1
+            unix_t0 = (hello.get("time_base") or {}).get("unix_t0")
+            self._server_unix_t0 = float(unix_t0) if isinstance(unix_t0, int | float) else None
             # A new connection may be to a restarted server with a new clock: sync afresh.
             self._offset = OffsetEstimator(window=16)
             self._early.clear()

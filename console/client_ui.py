@@ -7,6 +7,11 @@ the scripted one (:func:`scenarios.agents.agent_kwargs`). GUI actions arrive fro
 viser's worker threads and run on the client's event loop through
 :meth:`OperatorClient.act`, so the agent is only ever touched by one thread.
 
+With ``scripted=True`` the console is watched, not operated (``mmteleop up
+--scripted``): its agent runs the scenario's scripted behaviour for it
+(:func:`scenarios.agents.scripted_intent`), as ``mmteleop scripted`` would, while
+the page shows it.
+
 Safety and supervision use the REST API with the operator's token: e-stop and
 reset (``/safety``), and registering the console's URL for the overview page.
 """
@@ -17,34 +22,36 @@ import asyncio
 import contextlib
 import json
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
 import httpx
-from websockets.exceptions import ConnectionClosed
 
-from console.client import ClientError, ScriptedClient
+from console.client import RETRYABLE, Backoff, ClientError, ScriptedClient
 from console.operator import HumanAgent
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import decode
 from mmteleop.parties import NODE_ID, Outgoing
-from scenarios.agents import agent_kwargs
+from scenarios.agents import agent_kwargs, scripted_intent
 from scenarios.config import Scenario
 
 Action = Callable[[HumanAgent, float], list[Outgoing] | None]
 
 
-def human_agent(scenario: Scenario, console_id: str) -> HumanAgent:
+def human_agent(scenario: Scenario, console_id: str, *, scripted: bool = False) -> HumanAgent:
     """The console's agent as :func:`scenarios.agents.build_agent` configures it, with
-    the GUI as its operator."""
-    return HumanAgent(**agent_kwargs(scenario, console_id))
+    the GUI as its operator (``scripted``: the scenario's behaviour, watched in the GUI)."""
+    script = scripted_intent(scenario, console_id) if scripted else None
+    return HumanAgent(**agent_kwargs(scenario, console_id), script=script)
 
 
 class OperatorClient(ScriptedClient):
     """A console played by a person (see module doc); runs until :meth:`stop`."""
 
-    def __init__(self, url: str, console_id: str, token: str) -> None:
+    def __init__(self, url: str, console_id: str, token: str, *, scripted: bool = False) -> None:
         super().__init__(url, console_id, token, duration_s=math.inf)
+        self.scripted = scripted
         self.ready = asyncio.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
         self.actions_sent: list[str] = []  # kinds of messages sent by GUI actions
@@ -60,18 +67,21 @@ class OperatorClient(ScriptedClient):
         self.loop = asyncio.get_running_loop()
         try:
             self.scenario = sc = await self.fetch_scenario()
-            self.agent = human_agent(sc, self.console_id)
+            self.agent = human_agent(sc, self.console_id, scripted=self.scripted)
         except BaseException as err:
             self.failure = err
             self.ready.set()
             raise
         self.ready.set()
-        while not self._stop.is_set():
-            with contextlib.suppress(OSError, ConnectionClosed, TimeoutError):
+        backoff = Backoff()
+        while not self._stop.is_set():  # reconnect with the same token, as the scripted client
+            t_start = time.monotonic()
+            with contextlib.suppress(*RETRYABLE):
                 await self._session(math.inf)
-            if self._stop.is_set():
+            if self._stop.is_set() or await self.wait_to_reconnect(
+                backoff, time.monotonic() - t_start
+            ):
                 break
-            await asyncio.sleep(0.5)  # reconnect with the same token
         return self.stats
 
     async def _timer_loop(self, end: float) -> None:
@@ -90,6 +100,13 @@ class OperatorClient(ScriptedClient):
         if data.get("groups") and agent.table is None:
             table = decode(json.dumps(data["groups"]))
             await self._send_all(agent.handle(table, NODE_ID, self.now()))
+
+    @property
+    def scripted_behaviour(self) -> str | None:
+        """The behaviour driving a scripted console (None: a person operates it)."""
+        if not self.scripted or self.scenario is None:
+            return None
+        return str(self.scenario.console(self.console_id).behaviour)
 
     @property
     def connected(self) -> bool:

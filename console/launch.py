@@ -6,6 +6,12 @@ the server's token file, then runs one :class:`~console.viser_app.ConsoleApp` pe
 console of the scenario in this process (ports 8081, 8082, ...; viser moves on
 when a port is busy, the printed URLs are the real ones). Ctrl-C stops the
 consoles, then the server.
+
+``up --scripted c2,c3`` has the scenario's scripted behaviours operate the named
+consoles (:func:`parse_scripted` checks the names) while their pages stay open to
+watch; the other consoles wait for a person. The overview page's token is a
+supervisor's (``MMTELEOP_SUPERVISORS``: it reads everything and may press and
+reset an e-stop, never command).
 """
 
 from __future__ import annotations
@@ -23,11 +29,32 @@ from typing import Any
 import httpx
 
 from console.viser_app import ConsoleApp, check_bind
-from mmteleop.errors import MMTeleopError
+from mmteleop.errors import ConfigError, MMTeleopError
 from scenarios.config import load_scenario, resolve_scenario
 
-SUPERVISOR = "supervisor"  # the overview page's read-only observer token
+SUPERVISOR = "supervisor"  # the overview page's token: reads, e-stops, never commands
 CONSOLE_PORT = 8081
+
+
+def parse_scripted(
+    names: str | list[str] | None, consoles: tuple[str, ...] | list[str]
+) -> list[str]:
+    """The consoles named in ``--scripted`` (``"c2,c3"``), in the scenario's order.
+
+    Raises:
+        ConfigError: a name is not a console of the scenario (all unknown ones named).
+    """
+    if not names:
+        return []
+    raw = names.split(",") if isinstance(names, str) else [n for x in names for n in x.split(",")]
+    wanted = [n.strip() for n in raw if n.strip()]
+    unknown = [n for n in wanted if n not in consoles]
+    if unknown:
+        raise ConfigError(
+            f"--scripted names {', '.join(unknown)}, not consoles of the scenario; "
+            f"its consoles: {', '.join(consoles)}"
+        )
+    return [c for c in consoles if c in wanted]
 
 
 def wait_healthy(
@@ -68,8 +95,13 @@ async def run_consoles(
     low_poly: bool,
     supervisor: str | None,
     allow_remote: bool = False,
+    scripted: list[str] | None = None,
 ) -> None:
-    """Run one console per id until cancelled; prints the URLs once all are up."""
+    """Run one console per id until cancelled; prints the URLs once all are up.
+
+    The consoles in ``scripted`` run the scenario's behaviours (watched, not operated).
+    """
+    auto = set(scripted or ())
     apps = [
         ConsoleApp(
             url,
@@ -79,6 +111,7 @@ async def run_consoles(
             port=first_port + i,
             low_poly=low_poly,
             allow_remote=allow_remote,
+            scripted=c in auto,
         )
         for i, c in enumerate(consoles)
     ]
@@ -97,10 +130,12 @@ async def run_consoles(
         if supervisor:
             print(f"  open {url}/#token={supervisor}", flush=True)
         for a in apps:
-            print(
-                f"  console {a.console_id}: {a.url}   (operator token {tokens[a.console_id]})",
-                flush=True,
+            who = (
+                f"scripted: {a.client.scripted_behaviour}, watch it"
+                if a.console_id in auto
+                else f"for you, operator token {tokens[a.console_id]}"
             )
+            print(f"  console {a.console_id}: {a.url}   ({who})", flush=True)
         print("Ctrl-C stops everything.", flush=True)
         await asyncio.gather(*tasks)
     finally:
@@ -122,14 +157,17 @@ def run_up(
     resume: bool = False,
     emulate: bool = True,
     allow_remote_consoles: bool = False,
+    scripted: str | list[str] | None = None,
 ) -> int:
     """Server + simulated arm(s) + one console per operator, until Ctrl-C.
 
     The server binds ``host``; the consoles bind loopback unless
     ``allow_remote_consoles`` (then ``host`` too, with a warning): a console page
-    holds its operator's authority and has no login of its own.
+    holds its operator's authority and has no login of its own. ``scripted``
+    (``"c2,c3"``) names the consoles the scenario's behaviours operate.
     """
     sc = load_scenario(resolve_scenario(scenario))
+    auto = parse_scripted(scripted, sc.console_ids)
     console_host = host if allow_remote_consoles else "127.0.0.1"
     check_bind(console_host, allow_remote_consoles)
     log = log or Path("out/up") / f"{sc.name}.sqlite"
@@ -138,7 +176,7 @@ def run_up(
     if not resume:
         for suffix in ("", "-wal", "-shm", ".tokens.json"):
             Path(str(log) + suffix).unlink(missing_ok=True)
-    env = dict(os.environ, MMTELEOP_OBSERVERS=json.dumps([SUPERVISOR]))
+    env = dict(os.environ, MMTELEOP_SUPERVISORS=json.dumps([SUPERVISOR]))
     cmd = [
         sys.executable,
         "-m",
@@ -168,6 +206,7 @@ def run_up(
                 low_poly=low_poly,
                 supervisor=tokens.get(SUPERVISOR),
                 allow_remote=allow_remote_consoles,
+                scripted=auto,
             )
         )
     except KeyboardInterrupt:

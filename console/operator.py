@@ -15,6 +15,12 @@ the paper-style error of every measurement as it arrives (the prediction it held
 for ``t_m`` against the measured ``q(t_m)``; a live console has no ground truth).
 A monitor (no group this sub-task) may still ask: the node answers why not.
 
+A console can also be *watched* rather than operated (``mmteleop up --scripted``):
+a :class:`HumanAgent` given a ``script`` (the scenario's
+:class:`~console.intent.ScriptedIntent`) runs that script as its intent, exactly
+as the scripted client's agent would, and keeps the GUI's records; the operator's
+actions are then off (:attr:`HumanAgent.may_request`, :attr:`HumanAgent.may_send`).
+
 Everything else (``t_e`` by Eq. 12 / 23, chunking, fusion, prediction) is the
 agent's normal path: "Send" only changes the target.
 """
@@ -30,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from console.agent import ConsoleAgent
+from console.intent import ScriptedIntent
 from console.planning import track_many
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
@@ -138,12 +145,16 @@ class HumanAgent(ConsoleAgent):
         console_id: str,
         consoles: Sequence[str],
         objects: Mapping[str, PlantConfig],
+        *,
+        script: ScriptedIntent | None = None,
         **kwargs: Any,
     ) -> None:
         self.human = HumanIntent(
             {o: HumanBehaviour(load_arm(cfg.arm)) for o, cfg in objects.items()}
         )
-        super().__init__(console_id, consoles, objects, self.human, **kwargs)
+        self.script = script
+        intent = self.human if script is None else script
+        super().__init__(console_id, consoles, objects, intent, **kwargs)
         self.shared: dict[str, SharedIntent] = {}
         self.errors: deque[tuple[float, float, float]] = deque(maxlen=4000)  # t_m, signed, abs
         self.answers: deque[tuple[float, BaseMessage]] = deque(maxlen=50)
@@ -197,13 +208,19 @@ class HumanAgent(ConsoleAgent):
     # -- operator actions --------------------------------------------------------------
     @property
     def may_request(self) -> bool:
-        """Whether "Request control" makes sense now (observers may not command, Eq. 20)."""
-        return not self.holding and self.role is not GroupRole.OBSERVER
+        """Whether "Request control" makes sense now (observers may not command, Eq. 20;
+        a scripted console asks by itself)."""
+        return self.script is None and not self.holding and self.role is not GroupRole.OBSERVER
 
     @property
     def may_send(self) -> bool:
-        """Whether "Send" would reach the arm (permission and a commanding role)."""
-        return self.holding and self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
+        """Whether "Send" would reach the arm (permission and a commanding role; a
+        scripted console's intent is its script)."""
+        return (
+            self.script is None
+            and self.holding
+            and self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
+        )
 
     def request_control(self, now: float) -> list[Outgoing]:
         """The operator asks to operate its group (or, as a monitor, to operate at all)."""

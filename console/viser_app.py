@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from console.book import Basis, GhostBasis
+from console.book import GhostBasis
 from console.client_ui import OperatorClient
-from console.controls import ConsolePanel, PanelView
+from console.controls import ConsolePanel
 from console.operator import HumanAgent, HumanBehaviour, Plan
 from console.scene import (
     GHOST_STYLE,
@@ -54,9 +54,10 @@ from console.scene import (
     base_of,
     setup_stage,
 )
+from console.status_view import known_ahead, panel_view
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
-from mmteleop.messages import Deny, Grant, GroupKind, GroupRole, Queued, Released
+from mmteleop.messages import GroupRole
 from robot_model.model import load_arm
 
 PANEL_PERIOD_S = 0.25
@@ -93,29 +94,6 @@ class _ObjectView:
     shared_trail: Trail
     label: Any
     monitor: bool = False
-
-
-def known_ahead(b: Basis, now: float) -> float:
-    """How far ahead of ``now`` the ghost's commands are known [s]; negative: for how
-    long it has rested on stand-ins (own plan, or hold assumed)."""
-    if b.kind is GhostBasis.KNOWN:
-        return max(0.0, (b.known_until_s or now) - now)
-    return -(now - (b.since_s if b.since_s is not None else now))
-
-
-def describe_answer(msg: object | None) -> str:
-    """The node's latest answer in words (shown under "Request control")."""
-    if msg is None:
-        return "node: *no request yet*"
-    if isinstance(msg, Grant):
-        return f"node: **granted** {', '.join(msg.object_ids)} (lease {msg.lease_s:g} s)"
-    if isinstance(msg, Queued):
-        return f"node: **queued**, position {msg.position} in {msg.group_id}"
-    if isinstance(msg, Deny):
-        return f"node: **denied** ({msg.reason.value}): {msg.detail}"
-    if isinstance(msg, Released):
-        return f"node: **released** ({msg.reason.value})"
-    return f"node: {type(msg).__name__}"
 
 
 def is_loopback(host: str) -> bool:
@@ -163,6 +141,8 @@ class ConsoleApp:
         allow_remote: allow a non-loopback ``host`` (see :func:`check_bind`).
         low_poly: collision meshes, no shadows (headless browsers, slow machines).
         rate_hz: update loop rate [Hz].
+        scripted: the scenario's scripted behaviour operates the console; the page
+            only watches it (``mmteleop up --scripted``).
     """
 
     def __init__(
@@ -176,9 +156,10 @@ class ConsoleApp:
         low_poly: bool = False,
         rate_hz: float = 32.0,
         allow_remote: bool = False,
+        scripted: bool = False,
     ) -> None:
         check_bind(host, allow_remote)
-        self.client = OperatorClient(server_url, console_id, token)
+        self.client = OperatorClient(server_url, console_id, token, scripted=scripted)
         self.console_id = console_id
         self.host = host
         self.port = port
@@ -464,64 +445,19 @@ class ConsoleApp:
         if mono >= self._next_panel:
             self._next_panel = mono + PANEL_PERIOD_S
             panel.set_objects(agent.commanded())
-            panel.show(self._panel_view(agent, now))
+            panel.show(
+                panel_view(
+                    agent,
+                    now,
+                    self.client.stats,
+                    estop=self._estop,
+                    loop_hz=self.stats.rate_hz,
+                    scripted=self.client.scripted_behaviour,
+                )
+            )
         if mono >= self._next_slow:
             self._next_slow = mono + SLOW_PERIOD_S
             self._slow(agent, now)
-
-    def _panel_view(self, agent: HumanAgent, now: float) -> PanelView:
-        role = agent.role
-        g = agent.group
-        commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
-        return PanelView(
-            console_id=agent.id,
-            role=role.value,
-            group="-"
-            if g is None
-            else f"{g.group_id} ({g.group_kind.value}"
-            + (f", primary {g.primary})" if g.group_kind is GroupKind.MM_SS else ")"),
-            holding=agent.holding,
-            may_request=agent.may_request and self._estop is None,
-            may_release=agent.holding or agent.want_control,
-            may_send=agent.may_send and self._estop is None,
-            may_edit=commanding or g is None,
-            answer=describe_answer(agent.last_answer),
-            status_md=self._status(agent, now, agent.basis(now)),
-            estop=self._estop,
-        )
-
-    def _status(self, agent: HumanAgent, now: float, basis: Basis) -> str:
-        st = self.client.stats
-        obj = agent.object_id
-        row = agent.delays.console_row(agent.id, now)
-        fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
-        tau_u = agent.delays.get(agent.id, obj) if obj else None
-        tau_d = agent.delays.get(obj, agent.id) if obj else None
-        peers = [c for c in (agent.group.consoles if agent.group else ()) if c != agent.id]
-        tau_c = [v for c in peers if (v := agent.delays.get(agent.id, c)) is not None]
-        ratio = (
-            float(np.mean(tau_c)) / (tau_u + tau_d)
-            if tau_c and tau_u is not None and tau_d is not None and tau_u + tau_d > 0
-            else None
-        )
-        k_p = agent.roles.k_p if agent.roles is not None else agent.settings.k_p
-        cons = ", ".join(f"{k} {fmt(v)}" for k, v in row.consoles_s.items() if k != agent.id)
-        objs = ", ".join(f"{k} {fmt(v)}" for k, v in row.objects_s.items())
-        off = "-" if st.offset_s is None else f"{st.offset_s * 1e3:+.1f} ms"
-        err = "" if st.sync_error_s is None else f" (±{st.sync_error_s * 1e3:.1f} ms)"
-        sub = agent.table.subtask_index if agent.table else "-"
-        return (
-            f"**ghost**: {basis.describe(now)}\n\n"
-            f"session t = {now:.2f} s · sub-task {sub}\n\n"
-            f"clock offset {off}{err}\n\n"
-            f"T_i: consoles [{cons}] · objects [{objs}] · node {fmt(row.node_s)} s\n\n"
-            f"tau_u {fmt(tau_u)} s · tau_d {fmt(tau_d)} s · "
-            f"**tau_T {fmt(agent.tau_T())} s** · k_p {fmt(k_p) if k_p else 'auto'} · "
-            f"R {fmt(ratio)}\n\n"
-            f"sent {agent.counts['sent']} setpoints · rejected {agent.counts['rejected']} "
-            f"(late {agent.counts['late']}) · fused {agent.counts['fused']} · "
-            f"loop {self.stats.rate_hz:.0f} Hz"
-        )
 
     def _slow(self, agent: HumanAgent, now: float) -> None:
         obj = self.commanded_object(agent)
@@ -560,9 +496,3 @@ class ConsoleApp:
             np.array(self._delays, dtype=np.float64).reshape(-1, 5)[-600:],
             np.array(self._basis, dtype=np.float64).reshape(-1, 2)[-600:],
         )
-
-
-def run_console_blocking(app: ConsoleApp) -> None:
-    """Run one console until Ctrl-C (``mmteleop console``)."""
-    with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(app.run())

@@ -34,6 +34,13 @@ def up(
             "operators' authority and have no login.",
         ),
     ] = False,
+    scripted: Annotated[
+        str | None,
+        typer.Option(
+            help="Consoles the scenario's scripted behaviours operate, e.g. c2,c3 (their "
+            "pages stay open to watch); the others wait for a person.",
+        ),
+    ] = None,
 ) -> None:
     """Live: server + simulated arm(s) + one browser console per operator; prints the URLs."""
     from console.launch import run_up
@@ -41,7 +48,7 @@ def up(
 
     try:
         raise typer.Exit(run_up(scenario, host=host, port=port, low_poly=low_poly, log=log,
-                                resume=resume,
+                                resume=resume, scripted=scripted,
                                 allow_remote_consoles=allow_remote_consoles))  # fmt: skip
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")

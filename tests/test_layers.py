@@ -37,6 +37,7 @@ LAYERS = {
     "console.client_ui": 5,
     "console.viser_app": 5,
     "console.scene": 5,
+    "console.status_view": 5,
     "console.controls": 5,
     "console.ik": 5,
     "scenarios": 6,

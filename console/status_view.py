@@ -1,0 +1,162 @@
+"""The console panel's texts: what the ghost rests on, the clock, the delays, the answers.
+
+Everything here turns the agent's and the client's state into words for an
+operator, for one refresh of :class:`~console.controls.ConsolePanel`
+(:func:`panel_view`); nothing here draws or talks to the network.
+
+The status panel reads, top to bottom (:func:`status_markdown`):
+
+* **ghost**: what the predicted-now ghost rests on (:meth:`console.book.Basis.describe`);
+* **clock**: session time, and this console's clock against the server's
+  (:func:`clock_text`): the server's wall clock minus this machine's, in ms, with
+  the bound of the time-sync exchange (± half its round trip, docs/method.md
+  "Time base"), so two processes on one machine read about ``+0.0 ms ± 0.2 ms``;
+* **delays** in seconds (:func:`delays_text`): to and from the arm (``tau_u``,
+  ``tau_d``), the loop ``tau_T``, the other consoles of the group, the node;
+* the method's parameters (``k_p``, ``R``), the sub-task, and the counts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from console.book import Basis, GhostBasis
+from console.client import ClientStats
+from console.controls import PanelView
+from console.operator import HumanAgent
+from mmteleop.messages import Deny, Grant, GroupKind, GroupRole, Queued, Released
+
+
+def known_ahead(b: Basis, now: float) -> float:
+    """How far ahead of ``now`` the ghost's commands are known [s]; negative: for how
+    long it has rested on stand-ins (own plan, or hold assumed)."""
+    if b.kind is GhostBasis.KNOWN:
+        return max(0.0, (b.known_until_s or now) - now)
+    return -(now - (b.since_s if b.since_s is not None else now))
+
+
+def describe_answer(msg: object | None) -> str:
+    """The node's latest answer in words (shown under "Request control")."""
+    if msg is None:
+        return "node: *no request yet*"
+    if isinstance(msg, Grant):
+        return f"node: **granted** {', '.join(msg.object_ids)} (lease {msg.lease_s:g} s)"
+    if isinstance(msg, Queued):
+        return f"node: **queued**, position {msg.position} in {msg.group_id}"
+    if isinstance(msg, Deny):
+        return f"node: **denied** ({msg.reason.value}): {msg.detail}"
+    if isinstance(msg, Released):
+        return f"node: **released** ({msg.reason.value})"
+    return f"node: {type(msg).__name__}"
+
+
+def seconds(v: float | None, digits: int = 2) -> str:
+    """A delay for the panel: ``2.51 s``, or ``-`` while unknown."""
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f} s"
+
+
+def clock_text(stats: ClientStats) -> str:
+    """This console's clock against the server's, e.g. ``+0.1 ms ± 0.3 ms``.
+
+    The offset is the server's wall clock minus this machine's (both Unix time), as
+    the last time-sync exchange saw it; the bound is half that exchange's round trip.
+    Without the server's wall clock (a virtual-time server) only the bound is known.
+    """
+    err = "" if stats.sync_error_s is None else f" ± {stats.sync_error_s * 1e3:.1f} ms"
+    if stats.wall_offset_s is None:
+        return "not synchronised yet" if stats.sync_error_s is None else f"synchronised{err}"
+    return f"{stats.wall_offset_s * 1e3:+.1f} ms{err}"
+
+
+def delays_text(agent: HumanAgent, now: float) -> str:
+    """The delays this console knows, in seconds, named for an operator."""
+    obj = agent.object_id
+    parts = []
+    if obj is not None:
+        parts.append(f"to {obj} {seconds(agent.delays.get(agent.id, obj))}")
+        parts.append(f"from {obj} {seconds(agent.delays.get(obj, agent.id))}")
+    parts.append(f"**loop tau_T {seconds(agent.tau_T())}**")
+    row = agent.delays.console_row(agent.id, now)
+    peers = [f"{k} {seconds(v)}" for k, v in row.consoles_s.items() if k != agent.id]
+    if peers:
+        parts.append("consoles " + ", ".join(peers))
+    parts.append(f"node {seconds(row.node_s)}")
+    return " · ".join(parts)
+
+
+def share_ratio(agent: HumanAgent) -> float | None:
+    """``R``: the mean delay to the group's other consoles over the loop ``tau_u + tau_d``."""
+    obj = agent.object_id
+    if obj is None:
+        return None
+    tau_u, tau_d = agent.delays.get(agent.id, obj), agent.delays.get(obj, agent.id)
+    peers = [c for c in (agent.group.consoles if agent.group else ()) if c != agent.id]
+    tau_c = [v for c in peers if (v := agent.delays.get(agent.id, c)) is not None]
+    if not tau_c or tau_u is None or tau_d is None or tau_u + tau_d <= 0:
+        return None
+    return float(np.mean(tau_c)) / (tau_u + tau_d)
+
+
+def status_markdown(
+    agent: HumanAgent,
+    now: float,
+    basis: Basis,
+    stats: ClientStats,
+    *,
+    loop_hz: float,
+    scripted: str | None = None,
+) -> str:
+    """The status panel (see module doc); ``scripted``: the behaviour driving the console."""
+    k_p = agent.roles.k_p if agent.roles is not None else agent.settings.k_p
+    ratio = share_ratio(agent)
+    sub = agent.table.subtask_index if agent.table else "-"
+    driver = f"scripted operator ({scripted}) · " if scripted else ""
+    return (
+        f"**ghost** rests on: {basis.describe(now)}\n\n"
+        f"**clock**: session t = {now:.1f} s · offset to the server {clock_text(stats)}\n\n"
+        f"**delays**: {delays_text(agent, now)}\n\n"
+        f"{driver}sub-task {sub} · k_p {'auto' if not k_p else f'{k_p:.3f}'} · "
+        f"R {'-' if ratio is None else f'{ratio:.2f}'}\n\n"
+        f"sent {agent.counts['sent']} setpoints · rejected {agent.counts['rejected']} "
+        f"(late {agent.counts['late']}) · fused {agent.counts['fused']} · "
+        f"loop {loop_hz:.0f} Hz"
+    )
+
+
+def group_text(agent: HumanAgent) -> str:
+    """The console's group for the badge: ``G1 (mm_ss, primary c1)``."""
+    g = agent.group
+    if g is None:
+        return "-"
+    primary = f", primary {g.primary}" if g.group_kind is GroupKind.MM_SS else ""
+    return f"{g.group_id} ({g.group_kind.value}{primary})"
+
+
+def panel_view(
+    agent: HumanAgent,
+    now: float,
+    stats: ClientStats,
+    *,
+    estop: str | None,
+    loop_hz: float,
+    scripted: str | None = None,
+) -> PanelView:
+    """One refresh of the panel; a scripted console (``scripted``) is only watched."""
+    role = agent.role
+    commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
+    person = scripted is None
+    return PanelView(
+        console_id=agent.id,
+        role=role.value,
+        group=group_text(agent),
+        holding=agent.holding,
+        may_request=person and agent.may_request and estop is None,
+        may_release=person and (agent.holding or agent.want_control),
+        may_send=person and agent.may_send and estop is None,
+        may_edit=person and (commanding or agent.group is None),
+        answer=describe_answer(agent.last_answer),
+        status_md=status_markdown(
+            agent, now, agent.basis(now), stats, loop_hz=loop_hz, scripted=scripted
+        ),
+        estop=estop,
+    )
