@@ -130,16 +130,36 @@ def scripted(
 
 def export(
     log: Annotated[Path, typer.Argument(help="Session log (SQLite).")],
-    format: Annotated[str, typer.Option(help="csv or parquet.")] = "csv",
+    format: Annotated[str, typer.Option(help="csv, parquet or mcap (Foxglove).")] = "csv",
     out_dir: Annotated[Path | None, typer.Option("--out", help="Folder (default: beside log).")] = (
         None
     ),
+    scenario: Annotated[
+        str | None,
+        typer.Option(help="mcap: scenario file (default: the shipped scenario the log names)."),
+    ] = None,
 ) -> None:
-    """Export a session log: events and state samples as CSV or Parquet."""
-    from server.live.export import export_log
+    """Export a session log: events and state samples as CSV or Parquet, or the session
+    as one Foxglove MCAP file (arms, replayed ghosts, commands, permissions, delays)."""
+    from mmteleop.errors import MMTeleopError
 
-    for path in export_log(log, format, out_dir):
-        out.print(str(path))
+    try:
+        if format == "mcap":
+            from scenarios.live_recording import write_log_mcap
+
+            folder = out_dir if out_dir is not None else log.parent
+            path = folder / (log.name.removesuffix(".sqlite") + ".mcap")
+            summary = write_log_mcap(log, path, scenario)
+            out.print(str(summary.path))
+            out.print(f"{len(summary.counts)} topics, {sum(summary.counts.values())} messages")
+            return
+        from server.live.export import export_log
+
+        for path in export_log(log, format, out_dir):
+            out.print(str(path))
+    except MMTeleopError as exc:
+        err.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
 
 
 def score(
@@ -159,6 +179,10 @@ def score(
     period: Annotated[float, typer.Option(help="Scoring grid (s).")] = 0.25,
     warmup: Annotated[float, typer.Option(help="Leave out the first seconds.")] = 0.0,
     fmt: FormatOption = OutputFormat.table,
+    mcap: Annotated[
+        Path | None,
+        typer.Option(help="Also write the session as a Foxglove MCAP file (ghosts on the grid)."),
+    ] = None,
 ) -> None:
     """Score a live session from its log: each console's prediction replayed from what it
     received, against the measured states (sensor noise included); prints the metrics."""
@@ -176,6 +200,15 @@ def score(
         if out_dir is not None
         else log.with_name(log.name.removesuffix(".sqlite") + ".score")
     )
+    if mcap is not None:
+        from scenarios.live_recording import write_log_mcap
+
+        try:
+            write_log_mcap(log, mcap, replay=result)
+        except MMTeleopError as exc:
+            err.print(f"[red]error:[/] {exc}")
+            raise typer.Exit(2) from None
+        err.print(f"wrote {mcap}")
     if fmt is not OutputFormat.table:
         write_score(result, folder)
         print(metrics_text(result.metrics, fmt.value))

@@ -1,6 +1,8 @@
 """A session as a Foxglove-readable MCAP recording (joint states, frames, events).
 
-One :class:`Recording` writes one ``.mcap`` file through the Foxglove SDK
+:class:`Channels` logs the topics below into a Foxglove SDK context (whatever sinks
+it has: a file, a live WebSocket server); one :class:`Recording` writes them to one
+``.mcap`` file through the Foxglove SDK
 (``foxglove-sdk``), with Foxglove's well-known schemas where they exist and JSON
 with a JSON schema elsewhere, so Foxglove's panels read it without set-up (the plot
 panel takes any numeric field, e.g. ``/c1/error.e_abs_mdeg``). Log times are the
@@ -15,10 +17,13 @@ topic                           schema                what
 ``/<console>/ghost/basis``      JSON                  what the ghost rests on
 ``/<console>/error``            JSON                  prediction error [mdeg]
 ``/<console>/delays``           JSON                  the console's delay estimates [s]
+``/<console>/delay_row``        JSON                  the delay row a console reported [s]
 ``/commands``                   JSON                  command sequences with their stamps
+``/<arm>/stamps``               JSON                  each setpoint's five stamps [s]
 ``/permission``                 JSON                  requests, grants, denies, releases
 ``/roles``                      JSON                  role announcements of the primaries
 ``/estop``                      JSON                  e-stops and resets
+``/events``                     JSON                  other session events (live logs)
 ``/tf``                         foxglove.FrameTransforms  every link of every drawn arm
 ``/scene``                      foxglove.SceneUpdate  each drawn arm as a line skeleton
 ==============================  ====================  =====================================
@@ -31,7 +36,8 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+import struct
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,9 +66,22 @@ from foxglove.messages import (
 
 from mmteleop.errors import ConfigError
 
-__all__ = ["WORLD_FRAME", "LinkPose", "Recording"]
+__all__ = [
+    "ARM_SPACING_M",
+    "GHOST_RGBA",
+    "MEASURED_RGBA",
+    "WORLD_FRAME",
+    "Channels",
+    "LinkPose",
+    "Recording",
+    "read_frame_ids",
+    "read_joint_states",
+]
 
 WORLD_FRAME = "world"
+ARM_SPACING_M = 1.2  # [m] arms stand side by side along y (as the consoles draw them)
+MEASURED_RGBA = (0.8, 0.8, 0.82, 1.0)
+GHOST_RGBA = (0.16, 0.47, 1.0, 0.6)
 
 LinkPose = tuple[str, Sequence[float], Sequence[float]]
 """One link: ``(name, position xyz [m], orientation wxyz)`` in the world frame."""
@@ -75,51 +94,45 @@ def _stamp(t_s: float) -> tuple[Timestamp, int]:
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000), ns
 
 
-class Recording:
-    """An open ``.mcap`` file (use as a context manager, or call :meth:`close`).
+class Channels:
+    """The topics, logged into ``context`` (its sinks get them: an MCAP file, a live
+    WebSocket server). Thread-safe as the SDK's channels are, but one writer at a time.
 
-    Args:
-        path: The file to write (replaced if it exists).
-        metadata: Key/value strings stored in the file's ``mmteleop`` metadata record
-            (scenario, seed, source, ...).
+    Attributes:
+        counts: Messages logged per topic.
     """
 
-    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._context = foxglove.Context()
-        self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context)
-        if metadata:
-            self._writer.write_metadata("mmteleop", {k: str(v) for k, v in metadata.items()})
+    def __init__(self, context: foxglove.Context) -> None:
+        self._context = context
         self._joints: dict[str, JointStatesChannel] = {}
         self._json: dict[str, foxglove.Channel] = {}
         self._tf = FrameTransformsChannel("/tf", context=self._context)
         self._scene = SceneUpdateChannel("/scene", context=self._context)
         self.counts: dict[str, int] = {}
 
-    def __enter__(self) -> Recording:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Finish the file (its index and summary)."""
-        self._writer.close()
-
     def _count(self, topic: str) -> None:
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     # -- messages --------------------------------------------------------------------
     def joint_states(
-        self, t_s: float, topic: str, names: Sequence[str], q: Sequence[float]
+        self,
+        t_s: float,
+        topic: str,
+        names: Sequence[str],
+        q: Sequence[float],
+        dq: Sequence[float] | None = None,
     ) -> None:
-        """Joint angles [rad] at session time ``t_s`` on ``topic`` (JointStates)."""
+        """Joint angles [rad] (and velocities [rad/s]) at session time ``t_s`` on
+        ``topic`` (JointStates)."""
         ch = self._joints.get(topic)
         if ch is None:
             ch = self._joints[topic] = JointStatesChannel(topic, context=self._context)
         stamp, ns = _stamp(t_s)
-        joints = [JointState(name=n, position=float(v)) for n, v in zip(names, q, strict=True)]
+        if dq is None:
+            joints = [JointState(name=n, position=float(v)) for n, v in zip(names, q, strict=True)]
+        else:
+            joints = [JointState(name=n, position=float(v), velocity=float(w))
+                      for n, v, w in zip(names, q, dq, strict=True)]  # fmt: skip
         ch.log(JointStates(timestamp=stamp, joints=joints), log_time=ns)
         self._count(topic)
 
@@ -172,6 +185,35 @@ class Recording:
         self._count("/scene")
 
 
+class Recording(Channels):
+    """An open ``.mcap`` file (use as a context manager, or call :meth:`close`).
+
+    Args:
+        path: The file to write (replaced if it exists).
+        metadata: Key/value strings stored in the file's ``mmteleop`` metadata record
+            (scenario, seed, source, ...).
+    """
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        context = foxglove.Context()
+        self._writer = foxglove.open_mcap(self.path, allow_overwrite=True, context=context)
+        if metadata:
+            self._writer.write_metadata("mmteleop", {k: str(v) for k, v in metadata.items()})
+        super().__init__(context)
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Finish the file (its index and summary)."""
+        self._writer.close()
+
+
 def _json_type(v: object) -> dict[str, str]:
     if isinstance(v, bool):
         return {"type": "boolean"}
@@ -184,3 +226,63 @@ def _json_type(v: object) -> dict[str, str]:
     if v is None:
         return {}
     return {"type": "object"}
+
+
+# -- reading back (tests, figures) without a protobuf runtime ----------------------------
+def _fields(data: bytes) -> Iterator[tuple[int, int | bytes]]:
+    """The (field number, value) pairs of one protobuf message: varints as ints,
+    length-delimited and fixed-width fields as bytes."""
+    pos, n = 0, len(data)
+
+    def varint() -> int:
+        nonlocal pos
+        shift = value = 0
+        while True:
+            b = data[pos]
+            pos += 1
+            value |= (b & 0x7F) << shift
+            if b < 0x80:
+                return value
+            shift += 7
+
+    while pos < n:
+        key = varint()
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            yield field, varint()
+        elif wire in (1, 5):
+            size = 8 if wire == 1 else 4
+            yield field, data[pos : pos + size]
+            pos += size
+        elif wire == 2:
+            size = varint()
+            yield field, data[pos : pos + size]
+            pos += size
+        else:
+            raise ConfigError(f"unsupported protobuf wire type {wire} (field {field})")
+
+
+def read_joint_states(data: bytes) -> tuple[int, list[str], list[float]]:
+    """One ``foxglove.JointStates`` message as :meth:`Channels.joint_states` writes it:
+    its timestamp [ns], joint names and positions [rad] (NaN where absent)."""
+    t_ns, names, q = 0, [], []
+    for field, value in _fields(data):
+        if field == 1 and isinstance(value, bytes):
+            parts = dict(_fields(value))
+            t_ns = int(parts.get(1, 0)) * 1_000_000_000 + int(parts.get(2, 0))
+        elif field == 2 and isinstance(value, bytes):
+            joint = dict(_fields(value))
+            name, pos = joint.get(1, b""), joint.get(2)
+            names.append(name.decode() if isinstance(name, bytes) else "")
+            q.append(struct.unpack("<d", pos)[0] if isinstance(pos, bytes) else math.nan)
+    return t_ns, names, q
+
+
+def read_frame_ids(data: bytes) -> list[str]:
+    """The child frame ids of one ``foxglove.FrameTransforms`` message."""
+    out = []
+    for field, value in _fields(data):
+        if field == 1 and isinstance(value, bytes):
+            child = dict(_fields(value)).get(3, b"")
+            out.append(child.decode() if isinstance(child, bytes) else "")
+    return out

@@ -66,12 +66,13 @@ import math
 import sqlite3
 from collections import defaultdict
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from console.book import Basis
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.messages import (
@@ -116,6 +117,8 @@ class LiveReplay:
         metrics: ``compute_metrics`` of the trace.
         arrival: Console -> paper-style ``E_arrival_{signed,abs,p}_mdeg`` (None if none).
         notes: What the scorer had to approximate for this log.
+        basis: Console -> ``(t, basis)`` at each grid time the console was in a group:
+            what its ghost rested on (:class:`~console.book.Basis`).
     """
 
     scenario: Scenario
@@ -123,6 +126,7 @@ class LiveReplay:
     metrics: RunMetrics
     arrival: dict[str, dict[str, float | None]]
     notes: tuple[str, ...]
+    basis: dict[str, list[tuple[float, Basis]]] = field(default_factory=dict)
 
 
 # -- reading the log ------------------------------------------------------------------------------
@@ -302,10 +306,14 @@ def _replay(
         starts,
     )
     reps = {c: ConsoleReplay(c, plants, m.command_period_s) for c in consoles}
+    bases: dict[str, list[tuple[float, Basis]]] = {c: [] for c in consoles}
     for t, _, k, cid, what, x, peer in events:
         if what == "record":
             samples = {c: cs for c, r in reps.items() if (cs := r.sample(t)) is not None}
             trace.add_sample(t, {o: q_true[o][k] for o in objects}, samples)
+            for c, r in reps.items():
+                if (b := r.basis(t)) is not None:
+                    bases[c].append((t, b))
             continue
         rep = reps[cid]
         if what == "own":
@@ -332,7 +340,7 @@ def _replay(
     frozen = trace.freeze()
     metrics = compute_metrics(frozen, warmup_s=warmup_s)
     arrival = {c: _arrival(r.arrivals, frozen.t_s[0] + warmup_s) for c, r in reps.items()}
-    return LiveReplay(sc, frozen, metrics, arrival, tuple(notes))
+    return LiveReplay(sc, frozen, metrics, arrival, tuple(notes), bases)
 
 
 def _arrival(rows: Iterable[tuple[float, float, float]], t_from: float) -> dict[str, float | None]:

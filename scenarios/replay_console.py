@@ -12,7 +12,7 @@ from collections import Counter, deque
 
 import numpy as np
 
-from console.book import CommandBook
+from console.book import Basis, CommandBook
 from console.planning import rejected_ticks
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
@@ -197,6 +197,15 @@ class ConsoleReplay:
             None if last is None else np.asarray(last.q),
             self._now(obj, t, shadow=True),
         )
+
+    def basis(self, t: float) -> Basis | None:
+        """What the console's ghost rests on at ``t`` (None outside any group), as
+        :meth:`~console.agent.ConsoleAgent.basis` says it."""
+        obj, g = self.object_id, self.group
+        if obj is None or g is None:
+            return None
+        sole = g.group_kind is not GroupKind.MM_SS or g.primary == self.id
+        return self.book.basis(obj, t, sole=sole)
 
     def delays(self, row: DelayRow) -> tuple[float | None, float, float] | None:
         obj, g = self.object_id, self.group

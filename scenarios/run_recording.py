@@ -33,16 +33,19 @@ from mmteleop.messages import (
     Release,
     Released,
 )
-from mmteleop.recording import LinkPose, Recording
+from mmteleop.recording import (
+    ARM_SPACING_M,
+    GHOST_RGBA,
+    MEASURED_RGBA,
+    LinkPose,
+    Recording,
+)
 from robot_model.model import ArmModel, load_arm
 from scenarios.runner import VirtualRun
 from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace
 
-__all__ = ["ARM_SPACING_M", "GHOST_RGBA", "MEASURED_RGBA", "RecordingSummary", "write_run_mcap"]
+__all__ = ["RecordingSummary", "write_run_mcap"]
 
-ARM_SPACING_M = 1.2  # [m] arms stand side by side along y (as the consoles draw them)
-MEASURED_RGBA = (0.8, 0.8, 0.82, 1.0)
-GHOST_RGBA = (0.16, 0.47, 1.0, 0.6)
 _PERMISSION = (OperationRequest, Grant, Deny, Queued, Release, Released, Permission)
 
 

@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import csv
 import json
+import sqlite3
 from pathlib import Path
 from typing import Any
 
 from mmteleop.errors import ConfigError
-from server.live.sessionlog import COLUMNS, open_readonly
+from server.live.sessionlog import COLUMNS, SessionLogError, open_readonly
 
 FORMATS = ("csv", "parquet")
+"""Table formats (``mmteleop export --format mcap`` is :mod:`scenarios.live_recording`)."""
 
 
 def _samples(rows: list[tuple[Any, ...]]) -> tuple[list[str], list[list[Any]]]:
@@ -43,6 +45,8 @@ def export_log(log: str | Path, fmt: str = "csv", out_dir: str | Path | None = N
         srows = db.execute(
             "SELECT t, src, body FROM events WHERE dir = 'sample' ORDER BY id"
         ).fetchall()
+    except sqlite3.Error as err:
+        raise SessionLogError(f"{log}: cannot read the session log: {err}") from None
     finally:
         db.close()
     out = Path(out_dir) if out_dir is not None else log.parent
