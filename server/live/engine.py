@@ -32,8 +32,13 @@ What the engine adds around the protocol objects (without changing them):
 * e-stop: latched on every arm at once (the server hosts the arms: a local,
   undelayed safety channel), every socket told who pressed it; operation
   requests reaching ``S`` while latched are denied (``estopped``); only
-  :meth:`reset` clears it;
-* the roles each primary announces are remembered (observers may not command).
+  :meth:`reset` clears it (the latch and its reset rule: :mod:`server.live.estop`);
+* the roles each primary announces are remembered (observers may not command);
+* the ingress authority the guard asks about (who is primary, who may command,
+  grace after a switch or a release): :class:`~server.live.rights.Rights`, fed
+  from the tables, permissions and releases going by.
+
+The session state document is :func:`server.live.snapshot.session_snapshot`.
 """
 
 from __future__ import annotations
@@ -42,7 +47,6 @@ import contextlib
 import json
 import math
 import traceback
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -56,7 +60,6 @@ from mmteleop.messages import (
     DelayEcho,
     Deny,
     DenyReason,
-    GroupKind,
     GroupRoles,
     OperationRequest,
     Permission,
@@ -68,7 +71,9 @@ from mmteleop.parties import NODE_ID, Party
 from mmteleop.party_events import PartyEvents, PartyTimer
 from scenarios.config import Scenario
 from server.links import LinkTable
-from server.live.faults import EngineFailed, Estop, Failure, LagStats
+from server.live.estop import Estop, EstopLatch
+from server.live.faults import EngineFailed, Failure, LagStats
+from server.live.rights import Rights
 from server.live.sessionlog import SessionLog
 from server.node import MediationNode, NodeConfig
 from server.remote import RemoteSite
@@ -78,13 +83,6 @@ SERVER_ID = "server"
 
 Sink = Callable[[str], None]
 """Writes one text frame to a console's socket (non-blocking)."""
-
-
-class ResetRefused(MMTeleopError):
-    """Someone who neither pressed the latched e-stop nor supervises tried to reset it."""
-
-    status = 403
-    code = "not_presser"
 
 
 class _PlantStep(NamedTuple):
@@ -180,26 +178,29 @@ class LiveEngine:
         self.sinks: dict[str, Sink] = {}
         self.viewers: dict[int, Sink] = {}
         self.roles: dict[str, GroupRoles] = {}
-        self.estop: Estop | None = None
+        self.latch = EstopLatch()
         self.failure: Failure | None = None
-        self._pressers: set[str] = set()  # who pressed the latched e-stop
         self._connected_at: dict[str, float] = {}
         self.delivering: float | None = None  # t_due of the frame being handed to a sink
-        self.issued: dict[str, Permission] = {}  # system mode: the primary's latest, by object
+        self.rights = Rights(
+            self.node, self.remotes, self.links, emulate=emulate, arbiter=self.arbiter
+        )
         self.warmup_s = warmup_s
-        self.released_at: dict[str, float] = {}
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
         self._where = "pump"  # what the scheduler was doing (a failure says)
         self._node_log_seen = 0
         self._last_sample: dict[str, int] = {}
         self._lag_logged = -math.inf
-        self._tables: deque[Any] = deque([None], maxlen=2)  # the last two group tables
-        self._table_since = -math.inf  # when the newest of them became current
         for pid in self.parties:
             self.events.arm(pid)
         self.events.schedule(t0 + plant_step_s, _PlantStep())
 
     # -- scheduling ---------------------------------------------------------------------
+    @property
+    def estop(self) -> Estop | None:
+        """The latched e-stop, or None."""
+        return self.latch.latched
+
     @property
     def t(self) -> float:
         """The session time of the item being run, or of the last pump [s]."""
@@ -397,11 +398,9 @@ class LiveEngine:
         for t, event, detail in self.node.log[self._node_log_seen :]:
             self.log.append(t, "event", src=NODE_ID, kind=event, body={"detail": detail})
             if event == "released":
-                self.released_at[detail.split()[0]] = t
+                self.rights.note_released(detail.split()[0], t)
         self._node_log_seen = len(self.node.log)
-        if self.node.table is not self._tables[-1]:
-            self._tables.append(self.node.table)
-            self._table_since = t
+        self.rights.note_table(self.node.table, t)
 
     # -- consoles -----------------------------------------------------------------------------
     def ingress(self, console: str, dst: str, msg: BaseMessage, now: float) -> float | None:
@@ -419,9 +418,7 @@ class LiveEngine:
         if isinstance(msg, GroupRoles):
             self.roles[msg.group_id] = msg
         elif isinstance(msg, Permission):  # checked: the system mode's primary issued it
-            old = self.issued.get(msg.object_id)
-            if old is None or (msg.t_s, msg.serial) > (old.t_s, old.serial):
-                self.issued[msg.object_id] = msg
+            self.rights.note_permission(msg)
         times = self._transmit(console, dst, msg, text, now)
         self.pump(now)
         return min(times) if times else None
@@ -459,7 +456,7 @@ class LiveEngine:
         if self.node.table is not None and self.node.table is table:
             self._route(NODE_ID, [(console, self.node.table)], now)
         if self.estop is not None:
-            sink(json.dumps(self._estop_notice()))
+            sink(json.dumps(self.latch.notice()))
         self.pump(now)
         return replaced
 
@@ -507,38 +504,7 @@ class LiveEngine:
         else:
             self.viewers[key] = sink
 
-    # -- queries used by the guard ----------------------------------------------------------------
-    def is_primary_of(self, console: str, other: str | None, group_id: str | None = None,
-                      now: float | None = None) -> bool:  # fmt: skip
-        """Whether ``console`` is the primary of the MM/SS group of ``other`` (or ``group_id``).
-
-        The previous sub-task's table counts only for :meth:`grace_s` after the
-        switch (a primary relays the switch's answers after it), never longer.
-        """
-        now = self.t if now is None else now
-        tables = [self.node.table]
-        if self._tables[0] is not None and now - self._table_since <= self.grace_s(console):
-            tables.append(self._tables[0])
-        for table in {id(t): t for t in tables if t is not None}.values():
-            grp = table.group_of_console(console)
-            if grp is None or grp.group_kind is not GroupKind.MM_SS or grp.primary != console:
-                continue
-            if group_id is not None and grp.group_id != group_id:
-                continue
-            if other is None or other in grp.consoles:
-                return True
-        return False
-
-    def grace_s(self, console: str) -> float:
-        """How long after losing a right ``console`` may still act on it [s]: the node ->
-        console delay bound (capped at 5 s) plus 0.5 s, the time its notice may take."""
-        hi = self.links.spec(NODE_ID, console).bounds_s[1] if self.emulate else 0.0
-        return min(hi, 5.0) + 0.5
-
-    def system_mode(self, grp: Any) -> bool:
-        """Whether group ``grp`` is arbitrated by its primary (MM/SS system mode, §7)."""
-        return self.arbiter is ArbiterMode.PRIMARY and grp.group_kind is GroupKind.MM_SS
-
+    # -- the session's end ------------------------------------------------------------------
     def ended(self, now: float) -> bool:
         """Whether the session is past its scenario's ``duration_s``."""
         return now >= self.scenario.duration_s
@@ -549,45 +515,7 @@ class LiveEngine:
             f"duration_s); it is {now:.3f} s: nothing can be commanded any more"
         )
 
-    def may_command(self, console: str, object_id: str, now: float) -> bool:
-        """Whether ``console`` holds (or just held) a grant covering ``object_id``.
-
-        A release leaves the node ahead of its notice; commands sent before the
-        notice could arrive (within the node -> console delay bound) are left to
-        the arm, which refuses them on arrival with the reason.
-        """
-        table = self.node.table
-        if table is None:
-            return False
-        grp = table.group_of_console(console)
-        if grp is None or object_id not in grp.objects:
-            return False
-        if self.node.zeta()["o"].get(console):
-            return True
-        if self.system_mode(grp):  # the primary grants: its latest word, or the arm's
-            perm = self.issued.get(object_id)
-            if (perm is not None and perm.t_s >= table.t_start and console in perm.consoles) or (
-                console in self.remotes[object_id].permitted
-            ):
-                return True
-        t_rel = self.released_at.get(console)
-        if t_rel is None:
-            return False
-        return now - t_rel <= self.grace_s(console)
-
     # -- safety -----------------------------------------------------------------------------------
-    def _estop_notice(self) -> dict[str, Any]:
-        e = self.estop
-        assert e is not None
-        return {
-            "type": "notice",
-            "event": "estop",
-            "by": e.by,
-            "t": e.t,
-            "reason": e.reason,
-            "detail": f"e-stop latched by {e.by}: every arm holds; reset to restart",
-        }
-
     def _broadcast(self, frame: dict[str, Any]) -> None:
         text = json.dumps(frame)
         for sink in [*self.sinks.values(), *self.viewers.values()]:
@@ -596,41 +524,31 @@ class LiveEngine:
     def press_estop(self, by: str, now: float, reason: str = "") -> Estop:
         """Latch the e-stop on every arm; every console and viewer is told who pressed it."""
         self.pump(now)
-        if self.estop is None:
-            self.estop = Estop(by, now, reason)
-            self._pressers = set()
-        self._pressers.add(by)
+        estop = self.latch.press(by, now, reason)
         if self.failure is None:  # after a failure the arms already hold and are not stepped
             for g, r in self.remotes.items():
                 self._route(g, r.estop(by, now), now)
         self.log.append(
-            now, "event", src=by, kind="estop", body={"reason": reason, "latched_by": self.estop.by}
+            now, "event", src=by, kind="estop", body={"reason": reason, "latched_by": estop.by}
         )
         self.pump(now)
-        self._broadcast(self._estop_notice())
-        return self.estop
+        self._broadcast(self.latch.notice())
+        return estop
 
     def reset(self, by: str, now: float, *, supervisor: bool = False) -> None:
         """Clear a latched e-stop on every arm (a deliberate act: nothing moves by itself).
 
         Only a console that pressed this e-stop, or a supervisor, may reset it
-        (:class:`ResetRefused`, 403). The arms stay holding; motion restarts only
+        (:class:`~server.live.estop.ResetRefused`, 403). The arms stay holding; motion restarts only
         with new commands under a new grant.
         """
         self._check_alive()
-        if self.estop is None:
-            raise MMTeleopError("no e-stop is latched; nothing to reset")
-        if not supervisor and by not in self._pressers:
-            raise ResetRefused(
-                f"{by} may not reset the e-stop pressed by {', '.join(sorted(self._pressers))}: "
-                "only who pressed it, or a supervisor, resets it"
-            )
+        was = self.latch.check_reset(by, supervisor=supervisor)
         self.pump(now)
         self._check_alive()
-        was = self.estop
         for r in self.remotes.values():
             r.reset()
-        self.estop = None
+        self.latch.clear()
         self.log.append(now, "event", src=by, kind="reset", body={"estop_by": was.by})
         self.log.flush()
         self._broadcast(
@@ -642,44 +560,3 @@ class LiveEngine:
                 "detail": f"e-stop by {was.by} cleared by {by}",
             }
         )
-
-    # -- state for the API ------------------------------------------------------------
-    def snapshot(self, now: float) -> dict[str, Any]:
-        """Session state: parties, groups, ζ, queues, delays, schedule, arms, faults.
-
-        A read: it runs nothing and moves no clock. Everything is as of the last
-        processed item (``t_engine``); ``now`` is only reported.
-        """
-        node = self.node
-        arms = {}
-        for g, r in self.remotes.items():
-            latest = node.sigma[g].latest
-            arms[g] = {
-                "estop_by": r.estop_by,
-                "permitted": sorted(r.permitted),
-                "accepted": r.accepted,
-                "rejected": len(r.rejections),
-                "t_sim": r.plant.tick * r.plant.config.dt,
-                "latest": None if latest is None else latest.model_dump(mode="json"),
-            }
-        return {
-            "t": now,
-            "t_engine": self.t,
-            "consoles": self.console_ids,
-            "objects": list(self.remotes),
-            "node": NODE_ID,
-            "connected": sorted(self.sinks),
-            "subtask": node.subtask,
-            "groups": None if node.table is None else node.table.model_dump(mode="json"),
-            "roles": {k: v.model_dump(mode="json") for k, v in self.roles.items()},
-            "zeta": node.zeta(),
-            "queues": node.queues(),
-            "delays": node.delays.to_dict(),
-            "schedule": node.schedule.model_dump(mode="json"),
-            "arms": arms,
-            "estop": None if self.estop is None else self.estop.__dict__,
-            "failure": None if self.failure is None else self.failure.as_dict(),
-            "emulate_delays": self.emulate,
-            "counts": dict(self.counts),
-            "lag": self.lag.summary(),
-        }

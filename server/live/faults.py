@@ -1,13 +1,14 @@
-"""What the live engine keeps about its own health: lags, the e-stop latch, a failure.
+"""What the live engine keeps about its own health: lags and a failure.
 
 * :class:`LagStats`: how late the scheduler ran its items (processing time minus due
   time). The summary reports the recent window (p50/p99/max over the last
   ``window_s`` seconds of items) beside the maximum since serving started, so a
   start-up stall never hides a steady-state peak, nor the other way round.
-* :class:`Estop`: a latched emergency stop (who, when, why).
 * :class:`Failure`: the scheduler hit an error it cannot confine to one message;
   the engine stops scheduling, every arm holds, and :class:`EngineFailed` (503)
   answers every call that would need the engine to move.
+
+The e-stop latch is :mod:`server.live.estop`.
 """
 
 from __future__ import annotations
@@ -47,15 +48,6 @@ class Failure:
 
     def as_dict(self) -> dict[str, Any]:
         return {"t": self.t, "error": self.error, "where": self.where}
-
-
-@dataclass(frozen=True)
-class Estop:
-    """A latched emergency stop."""
-
-    by: str
-    t: float
-    reason: str = ""
 
 
 @dataclass

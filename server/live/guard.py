@@ -97,12 +97,13 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
         )
     if isinstance(msg, CommandSequence | OperationRequest) and engine.ended(now):
         raise IngressError(409, "session_ended", engine.ended_detail(now))
+    rights = engine.rights
     if isinstance(msg, CommandSequence):
         _check_commands(engine, console, dst, msg, now)
     elif isinstance(msg, OperationRequest):
         _check_request(engine, console, msg, now)
     elif isinstance(msg, Release):
-        if msg.console_id != console and not engine.is_primary_of(console, msg.console_id, now=now):
+        if msg.console_id != console and not rights.is_primary_of(console, msg.console_id, now):
             raise IngressError(
                 403,
                 "other_console",
@@ -117,7 +118,7 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
         _same(console, msg.console_id, "console_id")
     elif isinstance(msg, GroupRoles):
         _same(console, msg.primary, "primary")
-        if not engine.is_primary_of(console, None, group_id=msg.group_id, now=now):
+        if not rights.is_primary_of(console, None, now, group_id=msg.group_id):
             raise IngressError(
                 403,
                 "not_primary",
@@ -126,7 +127,7 @@ def check(engine: LiveEngine, console: str, dst: str, msg: BaseMessage, now: flo
     elif isinstance(msg, Permission):
         _check_permission(engine, console, dst, msg)
     elif isinstance(msg, RELAYED_ANSWERS):
-        if dst != msg.console_id or not engine.is_primary_of(console, msg.console_id, now=now):
+        if dst != msg.console_id or not rights.is_primary_of(console, msg.console_id, now):
             raise IngressError(
                 403,
                 "not_primary",
@@ -150,7 +151,7 @@ def _check_permission(engine: LiveEngine, console: str, dst: str, perm: Permissi
     """Only in the MM/SS system mode, only the group's primary, for its own object."""
     table = engine.node.table
     grp = table.group_of_console(console) if table is not None else None
-    if grp is None or not engine.system_mode(grp):
+    if grp is None or not engine.rights.system_mode(grp):
         raise IngressError(
             403,
             "forbidden_kind",
@@ -180,7 +181,9 @@ def _check_permission(engine: LiveEngine, console: str, dst: str, perm: Permissi
 
 
 def _check_request(engine: LiveEngine, console: str, req: OperationRequest, now: float) -> None:
-    if req.console_id != console and not engine.is_primary_of(console, req.console_id, now=now):
+    if req.console_id != console and not engine.rights.is_primary_of(
+        console, req.console_id, now=now
+    ):
         raise IngressError(
             403, "other_console", f"{console} may not request for {req.console_id}", "console_id"
         )
@@ -282,7 +285,7 @@ def _check_commands(
             "not_primary",
             f"{console} is not a primary; only the primary sends shared (fused) sequences",
         )
-    if not engine.may_command(console, seq.object_id, now):
+    if not engine.rights.may_command(console, seq.object_id, now):
         holders = engine.node.zeta()["o"]
         raise IngressError(
             403,

@@ -22,7 +22,7 @@ from mmteleop.parties import NODE_ID
 from server.live import guard
 from server.live.auth import Role
 from server.live.deps import OperatorDep, SafetyDep, StateDep
-from server.live.engine import ResetRefused
+from server.live.estop import ResetRefused
 from server.live.faults import EngineFailed
 from server.live.guard import IngressError
 from server.live.state import LiveState

@@ -7,13 +7,13 @@ from typing import Any
 from fastapi import APIRouter
 
 from server.live.deps import PrincipalDep, StateDep
+from server.live.snapshot import session_snapshot
 
 router = APIRouter(prefix="/session", tags=["session"])
 
 
 def _snap(state: StateDep) -> dict[str, Any]:
-    # A read runs nothing and moves no clock (the driver does both).
-    return state.engine.snapshot(state.now())
+    return session_snapshot(state.engine, state.now())
 
 
 @router.get("", summary="Everything about the session now")

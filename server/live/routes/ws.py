@@ -24,7 +24,7 @@ from mmteleop.messages import decode
 from mmteleop.wire import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
 from server.live import guard
 from server.live.auth import AuthError, Principal, RateLimiter, Role
-from server.live.engine import ResetRefused
+from server.live.estop import ResetRefused
 from server.live.faults import EngineFailed
 from server.live.guard import IngressError, log_reject
 from server.live.state import LiveState

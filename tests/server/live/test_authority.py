@@ -47,7 +47,7 @@ async def test_a_former_primarys_relay_rights_end_after_the_grace(live: Live) ->
     live.advance(10.1)
     grant = Grant(console_id="c3", group_id="G1", object_ids=["g1"], t_s=10.1, lease_s=3.0)
     guard.check(eng, "c1", "c3", grant, 10.1)  # within the grace: allowed
-    t = 10.0 + eng.grace_s("c1") + 0.1
+    t = 10.0 + eng.rights.grace_s("c1") + 0.1
     live.advance(t)
     with pytest.raises(IngressError, match="may relay a grant only") as exc:
         guard.check(eng, "c1", "c3", grant, t)

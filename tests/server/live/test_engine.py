@@ -11,7 +11,7 @@ from mmteleop.errors import MMTeleopError
 from mmteleop.messages import Command, CommandSequence, DelayProbe, OperationRequest, decode
 from mmteleop.vtime import VirtualClock
 from server.live.app import build_state
-from server.live.engine import ResetRefused
+from server.live.estop import ResetRefused
 from tests.server.live.conftest import Live, settings_for
 
 
@@ -204,5 +204,5 @@ def test_restart_on_the_same_log_resumes_safely(tmp_path: Path) -> None:
 async def test_no_permission_commands_are_refused_before_any_state_changes(live: Live) -> None:
     """Sanity of may_command: without a grant c2 may not command the arm."""
     live.advance(0.5)
-    assert not live.state.engine.may_command("c2", "g1", 0.5)
+    assert not live.state.engine.rights.may_command("c2", "g1", 0.5)
     assert isinstance(CommandSequence, type)
