@@ -99,13 +99,21 @@ def server(
     ),
     emulate: Annotated[bool, typer.Option(help="Apply the scenario's link delays.")] = True,
     lease: Annotated[float | None, typer.Option(help="Permission lease (s).")] = None,
+    foxglove: Annotated[
+        int | None,
+        typer.Option(help="Also serve the session live to Foxglove (read-only) on this port."),
+    ] = None,
+    foxglove_host: Annotated[
+        str, typer.Option(help="Bind address of the Foxglove stream (loopback by default).")
+    ] = "127.0.0.1",
 ) -> None:
     """Live mediation server + simulated arm(s); GET /health answers without a token."""
     from mmteleop.errors import MMTeleopError
     from server.live.cli import run_server
 
     try:
-        run_server(scenario, host, port, log, emulate=emulate, lease_s=lease)
+        run_server(scenario, host, port, log, emulate=emulate, lease_s=lease,
+                   foxglove_port=foxglove, foxglove_host=foxglove_host)  # fmt: skip
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")
         raise typer.Exit(2) from None

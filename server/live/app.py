@@ -5,7 +5,8 @@ The lifespan (no import-time globals) loads the scenario, opens the session log
 time, permissions start empty, each arm starts holding at its last logged
 state), creates or reuses the operator tokens, builds the
 :class:`~server.live.engine.LiveEngine` and, on a real-time clock, starts the one
-driver task that pumps it when its earliest item is due.
+driver task that pumps it when its earliest item is due. With ``foxglove_port`` set,
+every log row also goes to the live Foxglove stream (:mod:`server.live.foxglove_stream`).
 """
 
 from __future__ import annotations
@@ -153,6 +154,18 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
             clock = WallClock()
         state = build_state(settings, clock)
         app.state.live = state
+        stream = None
+        if settings.foxglove_port is not None:  # the live Foxglove stream: log rows, queued
+            from server.live.foxglove_stream import FoxgloveStream
+
+            try:
+                stream = FoxgloveStream(state.scenario, settings.foxglove_host,
+                                        settings.foxglove_port)  # fmt: skip
+            except ConfigError:
+                state.log.close()
+                raise
+            state.log.taps.append(stream.put)
+        app.state.foxglove = stream
         if on_ready is not None:
             on_ready(state.tokens.by_name(), state.log.resumed, state.engine.t0)
         if is_realtime(clock):
@@ -175,6 +188,8 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
             body = {"run": state.log.run, "failed": None if failure is None else failure.as_dict()}
             state.log.append(state.now(), "event", kind="stop", body=body)
             state.log.close()
+            if stream is not None:
+                stream.stop()
 
     app = FastAPI(
         title="mmteleop live mediation server",

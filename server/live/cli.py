@@ -21,11 +21,14 @@ from server.live.settings import Settings
 
 
 def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool = True,
-               lease_s: float | None = None) -> None:  # fmt: skip
-    """Serve ``scenario`` until interrupted."""
+               lease_s: float | None = None, foxglove_port: int | None = None,
+               foxglove_host: str = "127.0.0.1") -> None:  # fmt: skip
+    """Serve ``scenario`` until interrupted (and stream it to Foxglove on ``foxglove_port``)."""
     try:
         settings = Settings(scenario=scenario, host=host, port=port, log_path=log,
-                            emulate_delays=emulate, lease_s=lease_s)  # fmt: skip
+                            emulate_delays=emulate, lease_s=lease_s,
+                            foxglove_port=foxglove_port,
+                            foxglove_host=foxglove_host)  # fmt: skip
     except ValidationError as err:
         raise ConfigError(settings_error(err)) from None
 
@@ -35,6 +38,8 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
               file=sys.stderr)  # fmt: skip
         print(f"  API docs http://{host}:{port}/docs; tokens in {settings.resolved_token_file()}",
               file=sys.stderr)  # fmt: skip
+        if foxglove_port is not None:
+            print(f"  Foxglove (read-only): ws://{foxglove_host}:{foxglove_port}", file=sys.stderr)
         for name, tok in tokens.items():
             print(f"  {name}: {tok}", file=sys.stderr)
         sys.stderr.flush()
@@ -48,7 +53,8 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
 
 def settings_error(err: ValidationError) -> str:
     """A one-line message naming each bad setting (the CLI's options) and why."""
-    names = {"lease_s": "--lease", "port": "--port", "host": "--host", "log_path": "--log"}
+    names = {"lease_s": "--lease", "port": "--port", "host": "--host", "log_path": "--log",
+             "foxglove_port": "--foxglove", "foxglove_host": "--foxglove-host"}  # fmt: skip
     parts = []
     for e in err.errors(include_url=False):
         key = str(e["loc"][0]) if e["loc"] else "settings"

@@ -45,7 +45,7 @@ import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -130,6 +130,9 @@ class SessionLog:
         self._writer: _Writer | None = None
         self.flushed_seq = 0  # batches handed to the writer thread
         self.rows_written = 0
+        self.taps: list[Callable[[tuple[Any, ...]], None]] = []
+        """Called with ``(t, dir, src, dst, kind, body)`` of every appended row (on the
+        caller's thread: keep them cheap; the live Foxglove stream queues the row)."""
 
     # -- key/value ----------------------------------------------------------------
     def get(self, key: str) -> str | None:
@@ -157,6 +160,8 @@ class SessionLog:
         if isinstance(body, dict):
             body = json.dumps(body, allow_nan=False, default=str)
         self._batch.append((t, time.time(), self.run, dir, src, dst, kind, t_due, body))
+        for tap in self.taps:
+            tap((t, dir, src, dst, kind, body))
 
     @property
     def pending(self) -> int:

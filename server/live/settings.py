@@ -124,6 +124,16 @@ class Settings(BaseSettings):
         default=0.01, gt=0, description="Plants are stepped to the wall clock at least this often."
     )
     seed: int | None = Field(default=None, ge=0, description="Link seed; default the scenario's.")
+    foxglove_port: int | None = Field(
+        default=None,
+        ge=0,
+        le=65535,
+        description="Serve the session live to Foxglove (read-only WebSocket) on this port "
+        "(0: any free one); default: no stream.",
+    )
+    foxglove_host: str = Field(
+        default="127.0.0.1", description="Bind address of the Foxglove stream (loopback)."
+    )
 
     def resolved_token_file(self) -> Path:
         """The token file: ``token_file`` or ``<log>.tokens.json``."""
