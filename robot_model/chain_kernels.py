@@ -491,6 +491,22 @@ def rnea_kernel(
 
 
 @njit(cache=True)
+def rnea_into_kernel(
+    tab: FloatArray,
+    g: FloatArray,
+    q: FloatArray,
+    v: FloatArray,
+    a: FloatArray,
+    tau: FloatArray,
+    w: FloatArray,
+) -> None:  # pragma: no cover
+    """:func:`rnea_kernel` into ``tau``, with caller-owned scratch ``w`` (shape ``(nq, N_WORK)``):
+    nothing allocated, for a tick loop that calls it once per tick."""
+    _cos_sin(q, w)
+    _rnea_core(tab, g, v, a, tau, w)
+
+
+@njit(cache=True)
 def rnea_many_kernel(
     tab: FloatArray, g: FloatArray, q: FloatArray, v: FloatArray, a: FloatArray
 ) -> FloatArray:  # pragma: no cover

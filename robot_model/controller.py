@@ -156,3 +156,26 @@ def set_reference_kernel(
         x[2, i] = r[i]
         x[3, i] = s[i]
         x[4, i] = p[0, i] * (r[i] - x[0, i]) + p[1, i] * (s[i] - x[1, i]) + p[11, i] * x[8, i]
+
+
+@njit(cache=True)
+def observe_kernel(
+    q_m: FloatArray, v_m: FloatArray, x: FloatArray, p: FloatArray, dt: float
+) -> bool:  # pragma: no cover
+    """:func:`integrate_kernel` for an arm another engine integrates: the same controller
+    update (integral, reference ramp, next ``a_des``, 'stable') from the engine's new
+    joint state ``(q_m, v_m)`` instead of a semi-implicit Euler step of its own."""
+    stable = True
+    for i in range(x.shape[1]):
+        w = x[8, i] + (x[2, i] - x[0, i]) * dt
+        x[8, i] = w
+        q = q_m[i]
+        v = v_m[i]
+        x[0, i] = q
+        x[1, i] = v
+        r = x[2, i] + x[3, i] * dt
+        x[2, i] = r
+        x[4, i] = p[0, i] * (r - q) + p[1, i] * (x[3, i] - v) + p[11, i] * w
+        if abs(q - x[6, i]) > p[9, i] or abs(v) > p[10, i] or x[3, i] != 0.0:
+            stable = False
+    return stable

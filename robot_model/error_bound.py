@@ -29,6 +29,18 @@ physics estimate of the worst case, to compare measured errors with, not a proof
 
 :func:`mismatch_error_bound` returns the bound of the mean over joints of ``|e|``:
 the quantity the metrics score.
+
+The MuJoCo engine (``plant = "mujoco"``, :mod:`robot_model.mujoco_model`) integrates
+the same true rigid-body parameters, but its Coulomb friction is a dry-friction
+constraint: ``|F| <= c_t`` while a joint sticks, ``c_t sign(dq)`` while it slides,
+where the nominal model compensates ``c_n tanh(dq / eps)``. The friction gap is then
+not evaluated but bounded per joint, whatever ``dq``: for ``dq > 0``,
+``c_n tanh - c_t`` lies in ``(-c_t, c_n - c_t]``, and at ``dq = 0`` it is ``-F``, so
+``|f_n - f_t| <= |b_n - b_t| |dq| + max(c_n, c_t)`` (``b``: viscous). It enters as
+``|M_t^-1| (that gap)`` beside ``|M_t^-1 (rigid-body part)|``. The other engine
+differences (damping integrated implicitly: ``O(dt b / M)`` relative; soft joint
+limits and contacts) are not in the bound: the planned motion stays inside the
+limits and clear of the collidable pairs.
 """
 
 from __future__ import annotations
@@ -43,7 +55,7 @@ from mmteleop.checks import FloatArray
 from robot_model import controller as ctl
 from robot_model.dynamics import Dynamics, nominal_dynamics, true_dynamics
 from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from robot_model.plant import PlantConfig, PlantEngine
 
 __all__ = ["ErrorBound", "a_des_bound", "error_gain", "mismatch_error_bound"]
 
@@ -79,7 +91,13 @@ def a_des_bound(gains: ctl.Gains, dt: float, period_s: float, accel: float) -> f
 
 
 def _disturbance(
-    nom: Dynamics, true: Dynamics, q: FloatArray, v: FloatArray, acc: FloatArray
+    nom: Dynamics,
+    true: Dynamics,
+    q: FloatArray,
+    v: FloatArray,
+    acc: FloatArray,
+    *,
+    dry_friction: bool = False,
 ) -> FloatArray:
     dn, dt_ = nom.model.createData(), true.model.createData()
     m_n = pin.crba(nom.model, dn, q)
@@ -88,6 +106,11 @@ def _disturbance(
     m_t = np.triu(m_t) + np.triu(m_t, 1).T
     h_n = pin.rnea(nom.model, dn, q, v, np.zeros_like(q))
     h_t = pin.rnea(true.model, dt_, q, v, np.zeros_like(q))
+    if dry_friction:  # the MuJoCo engine: the friction gap bounded (module docstring)
+        rigid = np.linalg.solve(m_t, (m_n - m_t) @ acc + (h_n - h_t))
+        gap = np.abs(nom.viscous - true.viscous) * np.abs(v)
+        gap = gap + np.maximum(nom.coulomb, true.coulomb)
+        return np.abs(rigid) + np.abs(np.linalg.inv(m_t)) @ gap
     th = np.tanh(v / ctl.COULOMB_EPS)
     f_n = nom.viscous * v + nom.coulomb * th
     f_t = true.viscous * v + true.coulomb * th
@@ -129,7 +152,8 @@ def mismatch_error_bound(
     """The bound of the ghost's error when every command is known (module docstring).
 
     Args:
-        config: The arm as simulated (its true model is the one seeded by ``config``).
+        config: The arm as simulated (its true model is the one seeded by ``config``;
+            ``config.engine`` says whose friction law the arm has).
         speed: Joint speed bound of the planned motion [rad/s] (the consoles' planner
             keeps ``SPEED_FRAC`` of the velocity limits, ``console.planning``).
         accel: The planner's acceleration bound [rad/s^2] (``ACCEL_MAX`` there).
@@ -146,11 +170,12 @@ def mismatch_error_bound(
     rng = np.random.default_rng(seed)
     lim = arm.limits
     d_max = np.zeros(arm.nq)
+    dry = config.engine is PlantEngine.MUJOCO
     for _ in range(samples):
         q = rng.uniform(lim.lower, lim.upper)
         v = rng.uniform(-1.0, 1.0, arm.nq) * speed
         acc = rng.choice([-1.0, 1.0], arm.nq) * a_max
-        d_max = np.maximum(d_max, np.abs(_disturbance(nom, true, q, v, acc)))
+        d_max = np.maximum(d_max, np.abs(_disturbance(nom, true, q, v, acc, dry_friction=dry)))
     # Measurement noise: the worst response of the error dynamics after the horizon.
     a = np.asarray(ctl.error_transition(config.gains, config.dt))
     z = NOISE_SIGMAS * np.array([config.noise_q, config.noise_dq, 0.0])

@@ -38,7 +38,7 @@ import numpy.typing as npt
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.messages import RejectReason
-from robot_model.plant import Plant
+from robot_model.arm_plant import ArmPlant
 
 
 class ExecKind(StrEnum):
@@ -100,9 +100,9 @@ class SubmitResult:
 
 
 class Executor:
-    """Queues timestamped setpoints and applies them to a :class:`Plant` on time."""
+    """Queues timestamped setpoints and applies them to an arm (:class:`ArmPlant`) on time."""
 
-    def __init__(self, plant: Plant) -> None:
+    def __init__(self, plant: ArmPlant) -> None:
         self.plant = plant
         self.arm = plant.arm
         self._heap: list[tuple[int, int, float, int, Setpoint]] = []

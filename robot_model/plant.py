@@ -14,11 +14,20 @@ commanded position.
 
 Time is an integer tick count; ``t = tick * dt`` in the common time base. Nothing here
 reads a clock: callers step the plant to the time they want.
+
+:class:`ControlledArm` is the part every simulated arm shares -- the controller's
+state, setpoint ramps, the tick bookkeeping and the noisy measurement -- and
+:class:`Plant` adds the physics above. ``PlantConfig.engine`` chooses the physics of a
+remote site's arm: this plant (``"pinocchio"``, the default) or MuJoCo
+(:mod:`robot_model.mujoco_plant`); :mod:`robot_model.arm_plant` is the interface the
+remote site drives (docs/real_arm.md).
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -30,10 +39,20 @@ from robot_model import controller as ctl
 from robot_model.chain import Chain, chain_arrays
 from robot_model.chain_kernels import run_ticks_kernel
 from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
+from robot_model.joint_check import JointTable
 from robot_model.model import ArmModel, load_arm
 
 # Rows of the controller state a measurement reports, in Measurement's order.
 _MEASURED_ROWS = np.array([ctl.XQ, ctl.XV, ctl.XR, ctl.XS, ctl.XGOAL, ctl.XW])
+
+
+class PlantEngine(StrEnum):
+    """The physics that integrates a remote site's arm (docs/real_arm.md)."""
+
+    PINOCCHIO = "pinocchio"
+    """Featherstone's ABA on the perturbed Pinocchio model (numba kernels): this module."""
+    MUJOCO = "mujoco"
+    """The same URDF compiled into MuJoCo: :mod:`robot_model.mujoco_plant`."""
 
 
 @dataclass(frozen=True)
@@ -51,8 +70,16 @@ class PlantConfig:
     tol_q: float = 1e-3  # [rad] "completed and stable" joint error tolerance
     tol_v: float = 1e-2  # [rad/s] "completed and stable" joint speed tolerance
     seed: int = 0
+    engine: PlantEngine = PlantEngine.PINOCCHIO  # what integrates the arm at the remote site
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "engine", PlantEngine(self.engine))
+        except ValueError:
+            engines = ", ".join(e.value for e in PlantEngine)
+            raise ConfigError(
+                f"plant engine must be one of {engines}; got {self.engine!r}"
+            ) from None
         if not (1e-4 <= self.dt <= 1e-2):
             raise ConfigError(f"plant dt must be in [1e-4, 1e-2] s, got {self.dt!r}")
         if self.noise_q < 0 or self.noise_dq < 0:
@@ -136,53 +163,39 @@ def controller_params(
     return p
 
 
-class Plant:
-    """One simulated arm at the remote site.
+class ControlledArm(ABC):
+    """A simulated arm under the on-board controller (:mod:`robot_model.controller`).
 
-    ``fused=False`` forces the Pinocchio loop even where the fused numba kernel
-    applies (for comparisons and benchmarks); :attr:`fused` says which one runs.
+    It owns the controller's state (reference ramp, integral, torque), the tick
+    count and the seeded sensor noise; a subclass integrates the physics in
+    :meth:`_run_raw` (and mirrors :meth:`reset_state` into its engine in
+    :meth:`_state_set`). The nominal model is the console's: the controller's
+    inverse dynamics use it, whatever integrates the arm.
     """
 
     def __init__(
-        self,
-        config: PlantConfig | None = None,
-        q0: npt.ArrayLike | None = None,
-        *,
-        tick0: int = 0,
-        true: Dynamics | None = None,
-        fused: bool = True,
+        self, config: PlantConfig | None = None, *, tick0: int = 0, true: Dynamics | None = None
     ) -> None:
         self.config = cfg = config or PlantConfig()
         self.arm: ArmModel = load_arm(cfg.arm)
         self.nominal = nominal_dynamics(self.arm, gravity=cfg.gravity)
         self.true = true or true_dynamics(self.arm, cfg.mismatch, cfg.seed, gravity=cfg.gravity)
-        self._nom_data = self.nominal.model.createData()
-        self._true_data = self.true.model.createData()
-        self._chains: tuple[Chain, Chain] | None = None
-        if fused:
-            try:
-                self._chains = (chain_arrays(self.nominal.model), chain_arrays(self.true.model))
-            except ValueError:
-                self._chains = None  # not a serial revolute chain: the Pinocchio loop runs
         self._rng = np.random.default_rng([cfg.seed, 1])
-        n = self.arm.nq
         self._p = controller_params(cfg, self.arm, self.nominal, self.true)
-        self._x = np.zeros((ctl.N_X, n))
-        q_start = self.arm.home if q0 is None else self.arm.check_q(q0, "q0")
+        self._x = np.zeros((ctl.N_X, self.arm.nq))
         self.tick = tick0
         self.ramp_end_tick = tick0
         self._ramping = False
-        self.reset_state(q_start, np.zeros(n))
+
+    def _start(self, q0: npt.ArrayLike | None) -> None:
+        """Put the arm at ``q0`` (default: home) at rest, holding it (end of a constructor)."""
+        q_start = self.arm.home if q0 is None else self.arm.check_q(q0, "q0")
+        self.reset_state(q_start, np.zeros(self.arm.nq))
 
     # -- state ---------------------------------------------------------------
     @property
     def dt(self) -> float:
         return self.config.dt
-
-    @property
-    def fused(self) -> bool:
-        """Whether the tick loop runs in the fused numba kernel (else Pinocchio's)."""
-        return self._chains is not None
 
     @property
     def t(self) -> float:
@@ -235,6 +248,10 @@ class Plant:
             ctl.set_reference_kernel(x, self._p, np.array(ctrl.q_ref), np.array(ctrl.dq_ref))
             self.ramp_end_tick = ctrl.ramp_end_tick
             self._ramping = ctrl.ramp_end_tick > self.tick
+        self._state_set()
+
+    def _state_set(self) -> None:  # noqa: B027  (a hook: most engines need nothing)
+        """Hook: the arm's state was set by :meth:`reset_state` (an engine copies it)."""
 
     # -- commanding ----------------------------------------------------------
     def apply_setpoint(self, goal: npt.ArrayLike) -> int:
@@ -283,6 +300,75 @@ class Plant:
         self._ramping = False
         ctl.set_reference_kernel(x, self._p, x[ctl.XGOAL].copy(), np.zeros(self.arm.nq))
 
+    @abstractmethod
+    def _run_raw(self, n: int, stop_when_stable: bool) -> bool:
+        """Step ``n`` ticks inside one ramp segment; with ``stop_when_stable`` stop after
+        the first stable tick. Returns whether it stopped stable."""
+
+    def joint_table(self) -> JointTable:
+        """The joints the physics integrates (the model check, :mod:`robot_model.joint_check`)."""
+        return JointTable.of_arm(self.arm)
+
+    # -- sensing -------------------------------------------------------------
+    def measure(self) -> Measurement:
+        """A measured state sample at the current time."""
+        cfg, x = self.config, self._x
+        n = self.arm.nq
+        # One copy of the rows a sample reports; the returned arrays are read-only views.
+        rows = x[_MEASURED_ROWS]
+        if cfg.noise_q and cfg.noise_dq:
+            # One draw of 2n normals is the same stream as a draw of n for q, then n for dq.
+            scale = np.array([[cfg.noise_q], [cfg.noise_dq]])
+            rows[:2] += self._rng.standard_normal((2, n)) * scale
+        elif cfg.noise_q:
+            rows[0] += self._rng.normal(0.0, cfg.noise_q, n)
+        elif cfg.noise_dq:
+            rows[1] += self._rng.normal(0.0, cfg.noise_dq, n)
+        rows.setflags(write=False)
+        return Measurement(
+            t_m=self.t,
+            q=rows[0],
+            dq=rows[1],
+            q_ref=rows[2],
+            dq_ref=rows[3],
+            q_goal=rows[4],
+            t_ramp_end=self.ramp_end_tick * self.dt,
+            w=rows[5],
+        )
+
+
+class Plant(ControlledArm):
+    """One simulated arm at the remote site, integrated by the numba/Pinocchio dynamics.
+
+    ``fused=False`` forces the Pinocchio loop even where the fused numba kernel
+    applies (for comparisons and benchmarks); :attr:`fused` says which one runs.
+    """
+
+    def __init__(
+        self,
+        config: PlantConfig | None = None,
+        q0: npt.ArrayLike | None = None,
+        *,
+        tick0: int = 0,
+        true: Dynamics | None = None,
+        fused: bool = True,
+    ) -> None:
+        super().__init__(config, tick0=tick0, true=true)
+        self._nom_data = self.nominal.model.createData()
+        self._true_data = self.true.model.createData()
+        self._chains: tuple[Chain, Chain] | None = None
+        if fused:
+            try:
+                self._chains = (chain_arrays(self.nominal.model), chain_arrays(self.true.model))
+            except ValueError:
+                self._chains = None  # not a serial revolute chain: the Pinocchio loop runs
+        self._start(q0)
+
+    @property
+    def fused(self) -> bool:
+        """Whether the tick loop runs in the fused numba kernel (else Pinocchio's)."""
+        return self._chains is not None
+
     def _run_raw(self, n: int, stop_when_stable: bool) -> bool:
         # The hot loop: nominal RNEA + torque_kernel, true ABA + integrate_kernel per tick.
         x, p, dt = self._x, self._p, self.dt
@@ -314,30 +400,3 @@ class Plant:
                 return True
         self.tick += n
         return False
-
-    # -- sensing -------------------------------------------------------------
-    def measure(self) -> Measurement:
-        """A measured state sample at the current time."""
-        cfg, x = self.config, self._x
-        n = self.arm.nq
-        # One copy of the rows a sample reports; the returned arrays are read-only views.
-        rows = x[_MEASURED_ROWS]
-        if cfg.noise_q and cfg.noise_dq:
-            # One draw of 2n normals is the same stream as a draw of n for q, then n for dq.
-            scale = np.array([[cfg.noise_q], [cfg.noise_dq]])
-            rows[:2] += self._rng.standard_normal((2, n)) * scale
-        elif cfg.noise_q:
-            rows[0] += self._rng.normal(0.0, cfg.noise_q, n)
-        elif cfg.noise_dq:
-            rows[1] += self._rng.normal(0.0, cfg.noise_dq, n)
-        rows.setflags(write=False)
-        return Measurement(
-            t_m=self.t,
-            q=rows[0],
-            dq=rows[1],
-            q_ref=rows[2],
-            dq_ref=rows[3],
-            q_goal=rows[4],
-            t_ramp_end=self.ramp_end_tick * self.dt,
-            w=rows[5],
-        )

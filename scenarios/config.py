@@ -178,6 +178,7 @@ class Scenario(ConfigModel):
             noise_dq=obj.noise_dq,
             period_s=self.method.command_period_s,
             seed=derive_seed(self.seed, _PLANT_STREAM, self.object_ids.index(object_id)),
+            engine=obj.plant,
         )
 
     def behaviour_seed(self, console_id: str) -> int:

@@ -28,7 +28,7 @@ from mmteleop.messages import Assignment
 from robot_model.arms import available_arms
 from robot_model.controller import Gains
 from robot_model.dynamics import Mismatch
-from robot_model.plant import PlantConfig
+from robot_model.plant import PlantConfig, PlantEngine
 from scenarios.config_links import (
     NUMBER_TABLE,
     ConfigModel,
@@ -88,6 +88,9 @@ class ObjectConfig(ConfigModel):
     """Plant/model mismatch: fields of :class:`~robot_model.dynamics.Mismatch`, or "none"."""
     controller: Annotated[Gains, strict_table(Gains)] = Gains()
     """Joint controller gains: fields of :class:`~robot_model.controller.Gains`."""
+    plant: PlantEngine = PlantEngine.PINOCCHIO
+    """What integrates the arm at its remote site: ``"pinocchio"`` (default) or
+    ``"mujoco"`` (the URDF compiled into MuJoCo; README "Plant engines")."""
 
     @field_validator("arm")
     @classmethod

@@ -16,6 +16,12 @@ up to ``now``. It
   the node and every console (downlink), and reports each command that became
   completed-and-stable (``t'_E``) to its origin;
 * answers delay probes; latches an e-stop until reset.
+
+The arm is any :class:`~robot_model.arm_plant.ArmPlant`: the scenario's engine
+(``plant = "pinocchio"`` or ``"mujoco"``, built by :func:`~robot_model.arm_plant.make_plant`)
+or a real arm's driver passed in as ``plant`` (docs/real_arm.md). Either way its
+joints must be the console's model's (names, order, limits): the site refuses
+another arm at construction, naming the joints (:func:`~robot_model.joint_check.check_joints`).
 """
 
 from __future__ import annotations
@@ -41,9 +47,11 @@ from mmteleop.messages import (
     StateSample,
 )
 from mmteleop.parties import NODE_ID, Outgoing
+from robot_model.arm_plant import ArmPlant, make_plant
 from robot_model.executor import ExecKind, Executor, Setpoint
 from robot_model.executor import SetpointRefusal as ExecRejection
-from robot_model.plant import Plant, PlantConfig
+from robot_model.joint_check import check_joints
+from robot_model.plant import PlantConfig
 
 
 class Refusal(NamedTuple):
@@ -78,9 +86,15 @@ class RemoteSite:
         q0: npt.ArrayLike | None = None,
         t0: float = 0.0,
         audit: bool = False,
+        plant: ArmPlant | None = None,
     ) -> None:
         self.id = object_id
-        self.plant = Plant(plant_config, q0, tick0=round(t0 / plant_config.dt))
+        self.plant: ArmPlant = (
+            make_plant(plant_config, q0, tick0=round(t0 / plant_config.dt))
+            if plant is None
+            else plant
+        )
+        check_joints(self.plant.arm, self.plant.joint_table(), where=f"the arm of {object_id}")
         self.executor = Executor(self.plant)
         self.consoles = tuple(consoles)
         self.node_id = node_id
