@@ -1,8 +1,10 @@
-"""The console agents a scenario describes, built once for both runtimes.
+"""The parties a scenario describes, built once for both runtimes.
 
 The virtual-time runner, a scripted client and a browser console all build a
 console's agent from the scenario: the same settings, behaviours, seeds, weights,
-sequence starts and delay estimator, so a console behaves alike in all three.
+sequence starts and delay estimator, so a console behaves alike in all three. The
+runner and the live server build the node (:func:`build_node`) and each arm's remote
+site (:func:`build_remote`) here too.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from mmteleop.errors import ConfigError
 from mmteleop.estimators import make_estimator
 from robot_model.model import load_arm
 from scenarios.config import Scenario
+from server.node import MediationNode, NodeConfig
+from server.remote import RemoteSite
 
 BEHAVIOUR_SLACK_S = 60.0  # [s] behaviours are drawn this far past the scenario's end
 
@@ -39,13 +43,47 @@ def agent_settings(sc: Scenario, console_id: str, *, journal: bool = False) -> A
     )
 
 
+def _estimator(sc: Scenario) -> Any:
+    m = sc.method
+    policy = str(m.estimator)
+    return make_estimator(policy, m.window_s if policy != "running_max" else None)
+
+
+def build_node(sc: Scenario, *, lease_s: float | None = None) -> MediationNode:
+    """The mediation node of ``sc`` (``lease_s``: another permission lease [s])."""
+    m = sc.method
+    cfg = NodeConfig(
+        lease_s=lease_s or m.lease_s,
+        probe_period_s=m.probe_period_s,
+        arbitrate_mm_ss=m.arbiter is ArbiterMode.NODE,  # PRIMARY: the system mode
+    )
+    return MediationNode(
+        sc.console_ids, sc.object_ids, sc.schedule(), cfg, estimator=_estimator(sc)
+    )
+
+
+def build_remote(
+    sc: Scenario, object_id: str, *, q0: Any = None, t0: float = 0.0, audit: bool = False
+) -> RemoteSite:
+    """The remote site of arm ``object_id``: its plant from the scenario, starting at
+    ``q0`` (default: the arm's home) at session time ``t0`` [s]; ``audit`` keeps the
+    log of applied setpoints for the consistency oracle."""
+    return RemoteSite(
+        object_id,
+        sc.plant_config(object_id),
+        sc.console_ids,
+        sample_period_s=sc.method.sample_period_s,
+        q0=q0,
+        t0=t0,
+        audit=audit,
+    )
+
+
 def agent_kwargs(sc: Scenario, console_id: str, *, journal: bool = False) -> dict[str, Any]:
     """Everything :class:`~console.agent.ConsoleAgent` takes for ``console_id``, but
     the operator's intent."""
     if console_id not in sc.console_ids:
         raise ConfigError(f"unknown console {console_id!r}; consoles: {sc.console_ids}")
-    m = sc.method
-    policy = str(m.estimator)
     return {
         "console_id": console_id,
         "consoles": sc.console_ids,
@@ -53,7 +91,7 @@ def agent_kwargs(sc: Scenario, console_id: str, *, journal: bool = False) -> dic
         "settings": agent_settings(sc, console_id, journal=journal),
         "weights": {k.id: k.weight for k in sc.consoles},
         "sequence_starts": sorted(t for st in sc.subtasks for t in st.starts),
-        "estimator": make_estimator(policy, m.window_s if policy != "running_max" else None),
+        "estimator": _estimator(sc),
     }
 
 

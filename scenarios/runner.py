@@ -23,17 +23,13 @@ import numpy as np
 
 from console.agent import ConsoleAgent
 from console.book import GhostBasis
-from console.settings import ArbiterMode
-from mmteleop.estimators import make_estimator
 from mmteleop.messages import BaseMessage
 from mmteleop.parties import Party
 from mmteleop.party_events import PartyEvents, PartyTimer
-from scenarios.agents import build_agent
+from scenarios.agents import build_agent, build_node, build_remote
 from scenarios.config import Scenario
 from scenarios.trace import ConsoleSample, Trace
 from server.links import LinkTable
-from server.node import MediationNode, NodeConfig
-from server.remote import RemoteSite
 
 _EPS = 1e-9
 
@@ -91,21 +87,8 @@ class VirtualRun:
         m = sc.method
         console_ids = [c.id for c in sc.consoles]
         object_ids = [o.id for o in sc.objects]
-        policy = str(m.estimator)
-        estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
-        node_cfg = NodeConfig(
-            lease_s=m.lease_s,
-            probe_period_s=m.probe_period_s,
-            arbitrate_mm_ss=m.arbiter is ArbiterMode.NODE,
-        )
-        self.node = MediationNode(
-            console_ids, object_ids, sc.schedule(), node_cfg, estimator=estimator
-        )
-        plant_cfgs = {o.id: sc.plant_config(o.id) for o in sc.objects}
-        self.remotes = {
-            g: RemoteSite(g, cfg, console_ids, sample_period_s=m.sample_period_s, audit=audit)
-            for g, cfg in plant_cfgs.items()
-        }
+        self.node = build_node(sc)
+        self.remotes = {g: build_remote(sc, g, audit=audit) for g in object_ids}
         starts = sorted(t for st in sc.subtasks for t in st.starts)
         self.consoles: dict[str, ConsoleAgent] = {
             c.id: build_agent(sc, c.id, journal=audit) for c in sc.consoles

@@ -54,7 +54,6 @@ from typing import Any, NamedTuple
 from console.settings import ArbiterMode
 from mmteleop import wire
 from mmteleop.errors import MMTeleopError
-from mmteleop.estimators import make_estimator
 from mmteleop.messages import (
     BaseMessage,
     DelayEcho,
@@ -69,20 +68,17 @@ from mmteleop.messages import (
 )
 from mmteleop.parties import NODE_ID, Party
 from mmteleop.party_events import PartyEvents, PartyTimer
+from scenarios.agents import build_node, build_remote
 from scenarios.config import Scenario
 from server.links import LinkTable
 from server.live.estop import Estop, EstopLatch
 from server.live.faults import EngineFailed, Failure, LagStats
 from server.live.rights import Rights
 from server.live.sessionlog import SessionLog
-from server.node import MediationNode, NodeConfig
-from server.remote import RemoteSite
+from server.live.sockets import Sink, Sockets
 
 SERVER_ID = "server"
 """Who the server itself is in the log and in notices (e-stop on failure)."""
-
-Sink = Callable[[str], None]
-"""Writes one text frame to a console's socket (non-blocking)."""
 
 
 class _PlantStep(NamedTuple):
@@ -140,29 +136,12 @@ class LiveEngine:
         self.log = log
         self.emulate = emulate
         self.console_ids = sc.console_ids
-        policy = str(m.estimator)
-        estimator = make_estimator(policy, m.window_s if policy != "running_max" else None)
         self.arbiter = ArbiterMode(m.arbiter)
-        cfg = NodeConfig(
-            lease_s=lease_s or m.lease_s,
-            probe_period_s=m.probe_period_s,
-            arbitrate_mm_ss=m.arbiter is ArbiterMode.NODE,  # PRIMARY: the system mode
-        )
-        self.node = MediationNode(
-            sc.console_ids, sc.object_ids, sc.schedule(), cfg, estimator=estimator
-        )
+        self.node = build_node(sc, lease_s=lease_s)
         resume = resume or {}
-        self.remotes: dict[str, RemoteSite] = {}
-        for g in sc.object_ids:
-            q0 = resume.get(g, {}).get("q")
-            self.remotes[g] = RemoteSite(
-                g,
-                sc.plant_config(g),
-                sc.console_ids,
-                sample_period_s=m.sample_period_s,
-                q0=q0,
-                t0=t0,
-            )
+        self.remotes = {
+            g: build_remote(sc, g, q0=resume.get(g, {}).get("q"), t0=t0) for g in sc.object_ids
+        }
         self.parties: dict[str, Party] = {NODE_ID: self.node, **self.remotes}
         self.links = LinkTable.from_config(
             sc.link_config(), seed=sc.seed if seed is None else seed, t0_s=t0
@@ -175,18 +154,14 @@ class LiveEngine:
         self.max_queued = max_queued
         self.lag_warn_s = lag_warn_s
         self.lag = LagStats()
-        self.sinks: dict[str, Sink] = {}
-        self.viewers: dict[int, Sink] = {}
         self.roles: dict[str, GroupRoles] = {}
         self.latch = EstopLatch()
         self.failure: Failure | None = None
-        self._connected_at: dict[str, float] = {}
-        self.delivering: float | None = None  # t_due of the frame being handed to a sink
         self.rights = Rights(
             self.node, self.remotes, self.links, emulate=emulate, arbiter=self.arbiter
         )
-        self.warmup_s = warmup_s
         self.counts: dict[str, int] = {"in": 0, "out": 0, "dropped": 0, "lost": 0, "emitted": 0}
+        self.sockets = Sockets(log, self.counts, warmup_s)
         self._where = "pump"  # what the scheduler was doing (a failure says)
         self._node_log_seen = 0
         self._last_sample: dict[str, int] = {}
@@ -295,7 +270,7 @@ class LiveEngine:
                         body={**f.as_dict(), "held": held, "traceback": tb})  # fmt: skip
         with contextlib.suppress(Exception):  # the log itself may be what failed
             self.log.flush()
-        self._broadcast(self._failure_notice())
+        self.sockets.broadcast(self._failure_notice())
         return f
 
     def _failure_notice(self) -> dict[str, Any]:
@@ -309,7 +284,7 @@ class LiveEngine:
             raise EngineFailed(self.failure)
 
     def _deliver(self, d: _Delivery, t: float) -> None:
-        if d.dst == NODE_ID and isinstance(d.msg, DelayEcho) and self._warming(d.msg):
+        if d.dst == NODE_ID and isinstance(d.msg, DelayEcho) and self.sockets.warming(d.msg):
             self.log.append(t, "event", src=d.src, dst=d.dst, kind="warmup_echo_discarded",
                             body={"probe_id": d.msg.probe_id, "t_send": d.msg.t_send})  # fmt: skip
             return
@@ -339,39 +314,7 @@ class LiveEngine:
             self._route(d.dst, outs, t)
             self.events.arm(d.dst)
             return
-        sink = self.sinks.get(d.dst)
-        sample = isinstance(d.msg, StateSample)
-        if sink is None:
-            self.counts["dropped"] += 1
-            self.log.append(
-                t,
-                "drop",
-                src=d.src,
-                dst=d.dst,
-                kind=wire.kind_of(d.msg),
-                body=None if sample else d.text,
-                t_due=t,
-            )
-            return
-        self.counts["out"] += 1
-        self.log.append(
-            t,
-            "out",
-            src=d.src,
-            dst=d.dst,
-            kind=wire.kind_of(d.msg),
-            body=None if sample else d.text,
-            t_due=t,
-        )
-        self.delivering = t  # the socket's writer times the frame against it
-        try:
-            sink(wire.deliver(d.src, d.text, d.t_sent, t))
-        finally:
-            self.delivering = None
-
-    def _warming(self, echo: DelayEcho) -> bool:
-        t_conn = self._connected_at.get(echo.receiver)
-        return t_conn is not None and echo.t_send < t_conn + self.warmup_s
+        self.sockets.deliver(d.src, d.dst, d.msg, d.text, d.t_sent, t)
 
     def _route(self, src: str, outs: list[tuple[str, BaseMessage]], t: float) -> None:
         """Send what a hosted party returned, over the emulated links."""
@@ -443,10 +386,7 @@ class LiveEngine:
         a console that just (re)connected may still be busy, and a running-max
         estimate would keep that stall as link delay for the whole session.
         """
-        replaced = console in self.sinks
-        self.sinks[console] = sink
-        self._connected_at[console] = now
-        self.log.append(now, "event", src=console, kind="connect", body={"replaced": replaced})
+        replaced = self.sockets.attach(console, sink, now)
         if self.failure is not None:
             sink(json.dumps(self._failure_notice()))
             self.log.flush()
@@ -468,10 +408,8 @@ class LiveEngine:
         server hosts the arms), and the node releases its grant (node-arbitrated
         groups). Reconnecting gets the group table again; the agent re-requests.
         """
-        if self.sinks.get(console) != sink:  # bound methods compare equal, never identical
+        if not self.sockets.detach(console, sink, now):
             return
-        del self.sinks[console]
-        self.log.append(now, "event", src=console, kind="disconnect")
         if self.failure is None:
             self.pump(now)
             self._revoke(console, now)
@@ -497,13 +435,6 @@ class LiveEngine:
             self.log.append(now, "event", src=console, kind="vanished",
                             body={"dropped": dropped, "released": released})  # fmt: skip
 
-    def add_viewer(self, key: int, sink: Sink | None) -> None:
-        """Register (or with None, remove) an observer's socket for notices."""
-        if sink is None:
-            self.viewers.pop(key, None)
-        else:
-            self.viewers[key] = sink
-
     # -- the session's end ------------------------------------------------------------------
     def ended(self, now: float) -> bool:
         """Whether the session is past its scenario's ``duration_s``."""
@@ -516,11 +447,6 @@ class LiveEngine:
         )
 
     # -- safety -----------------------------------------------------------------------------------
-    def _broadcast(self, frame: dict[str, Any]) -> None:
-        text = json.dumps(frame)
-        for sink in [*self.sinks.values(), *self.viewers.values()]:
-            sink(text)
-
     def press_estop(self, by: str, now: float, reason: str = "") -> Estop:
         """Latch the e-stop on every arm; every console and viewer is told who pressed it."""
         self.pump(now)
@@ -532,7 +458,7 @@ class LiveEngine:
             now, "event", src=by, kind="estop", body={"reason": reason, "latched_by": estop.by}
         )
         self.pump(now)
-        self._broadcast(self.latch.notice())
+        self.sockets.broadcast(self.latch.notice())
         return estop
 
     def reset(self, by: str, now: float, *, supervisor: bool = False) -> None:
@@ -551,7 +477,7 @@ class LiveEngine:
         self.latch.clear()
         self.log.append(now, "event", src=by, kind="reset", body={"estop_by": was.by})
         self.log.flush()
-        self._broadcast(
+        self.sockets.broadcast(
             {
                 "type": "notice",
                 "event": "reset",

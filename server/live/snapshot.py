@@ -36,7 +36,7 @@ def session_snapshot(engine: LiveEngine, now: float) -> dict[str, Any]:
         "consoles": engine.console_ids,
         "objects": list(engine.remotes),
         "node": NODE_ID,
-        "connected": sorted(engine.sinks),
+        "connected": sorted(engine.sockets.sinks),
         "subtask": node.subtask,
         "groups": None if node.table is None else node.table.model_dump(mode="json"),
         "roles": {k: v.model_dump(mode="json") for k, v in engine.roles.items()},

@@ -105,7 +105,7 @@ async def request(
         console_id=console_id, group_id=grp.group_id, object_ids=objs, t_s=state.now()
     )
     mm_aux = grp.group_kind is GroupKind.MM_SS and grp.primary not in (None, console_id)
-    dst = grp.primary if mm_aux and grp.primary in state.engine.sinks else NODE_ID
+    dst = grp.primary if mm_aux and grp.primary in state.engine.sockets.sinks else NODE_ID
     return await _answer(state, _send(state, console_id, dst, req))
 
 

@@ -42,7 +42,7 @@ async def health(state: StateDep) -> Any:
         "estop": eng.estop is not None,
         "lag": eng.lag.summary(),
         "delivery": state.delivery.summary(),
-        "connected": sorted(eng.sinks),
+        "connected": sorted(eng.sockets.sinks),
         "failure": None if failure is None else failure.as_dict(),
     }
     if failure is not None:

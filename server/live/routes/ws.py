@@ -72,7 +72,7 @@ class Connection:
             self.closed = True
             self.outbox.put_nowait(None)
             return
-        self.outbox.put_nowait((text, self.state.engine.delivering, 0))
+        self.outbox.put_nowait((text, self.state.engine.sockets.delivering, 0))
 
     def send(self, frame: dict[str, Any]) -> None:
         self.sink(json.dumps(frame))
@@ -279,7 +279,7 @@ async def websocket(ws: WebSocket) -> None:
         if old is not None:
             old.close(4409)
     else:
-        state.engine.add_viewer(key, conn.sink)
+        state.engine.sockets.add_viewer(key, conn.sink)
     writer = asyncio.create_task(conn.writer())
     try:
         while not conn.closed:
@@ -304,7 +304,7 @@ async def websocket(ws: WebSocket) -> None:
             if state.closers.get(who.name) is conn:
                 del state.closers[who.name]
         else:
-            state.engine.add_viewer(key, None)
+            state.engine.sockets.add_viewer(key, None)
         conn.outbox.put_nowait(None)
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await asyncio.wait_for(writer, 1.0)

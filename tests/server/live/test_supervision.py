@@ -77,7 +77,7 @@ async def test_a_consoles_bad_message_is_confined_to_itself(live: Live) -> None:
     live.advance(3.2)  # S has probed c1 past the warm-up after its connect
     eng = live.state.engine
     probe = [json.loads(f)["msg"] for f in box if '"delay_probe"' in f][-1]
-    assert probe["t_send"] >= eng.warmup_s
+    assert probe["t_send"] >= eng.sockets.warmup_s
     echo = DelayEcho(sender="S", receiver="c1", probe_id=probe["probe_id"],
                      t_send=probe["t_send"], t_recv=-5.0, t_reply=-5.0)  # fmt: skip
     eng.ingress("c1", "S", echo, 3.2)
