@@ -242,9 +242,13 @@ class LiveEngine:
                 self.events.arm(item.party)
         else:
             self._where = "plant step"
-            for g, r in self.remotes.items():
-                self._route(g, r.run_to(t), t)
+            self.run_arms_to(t)
             self.events.schedule(t_due + self.plant_step_s, _PlantStep())
+
+    def run_arms_to(self, t: float) -> None:
+        """Step every arm to ``t`` and send what its remote site emits (samples, reports)."""
+        for g, r in self.remotes.items():
+            self._route(g, r.run_to(t), t)
 
     def fail(self, err: BaseException, where: str) -> Failure:
         """Stop scheduling for good: log why, hold every arm, tell every socket."""

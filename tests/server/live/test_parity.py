@@ -105,10 +105,8 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
         settle(t)
         if t < rec:
             continue
-        truth = {}
-        for g, r in eng.remotes.items():  # as the runner's record: run the arm to t
-            eng._route(g, r.run_to(t), t)
-            truth[g] = np.array(r.plant.q)
+        eng.run_arms_to(t)  # as the runner's record: run the arms to t
+        truth = {g: np.array(r.plant.q) for g, r in eng.remotes.items()}
         samples = {}
         for c, a in agents.items():
             obj = a.object_id
