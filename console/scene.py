@@ -8,8 +8,9 @@ drawing skips the update when the configuration did not move (viser sends every
 property change over the socket).
 
 Low-poly mode uses the collision meshes (about 2,300 triangles for the Panda
-instead of 135,000), no shadows, and flat shading: headless browsers and slow
-machines render it at full rate.
+instead of 135,000), no shadows, flat shading, and a hemisphere light instead of
+the environment map's image-based lighting: headless browsers (software WebGL) and
+slow machines render it at full rate.
 
 Colours (RGB) are fixed here so every console looks the same:
 measured = light grey (solid), predicted now = blue (translucent),
@@ -187,6 +188,26 @@ class ArmDrawing:
         self.updates += 1
         return True
 
+    @property
+    def q(self) -> FloatArray | None:
+        """The joint angles the drawing was last posed at [rad] (None: never posed)."""
+        return None if self._q is None else self._q.copy()
+
+    def scene_ee(self) -> FloatArray:
+        """End-effector position in the world [m] as the scene shows it: composed from
+        the poses the drawing's frames hold in viser (what the browser draws)."""
+        model = self.arm.model
+        frame = model.frames[self._fid]
+        m = pin.SE3(frame.placement)
+        j = int(frame.parentJoint)
+        while j > 0:
+            h = self.frames[j]
+            w, x, y, z = (float(v) for v in h.wxyz)
+            rot = pin.Quaternion(w, x, y, z).toRotationMatrix()
+            m = pin.SE3(rot, np.asarray(h.position, dtype=np.float64)) * m
+            j = int(model.parents[j])
+        return np.asarray(m.translation) + np.asarray(self.root.position, dtype=np.float64)
+
     def ee_world(self, q: FloatArray) -> pin.SE3:
         """End-effector pose in the world (base offset included) at ``q``."""
         pin.framesForwardKinematics(self.arm.model, self._data, np.asarray(q, dtype=np.float64))
@@ -248,6 +269,13 @@ def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) ->
         shadow_opacity=0.0 if low_poly else 0.125,
     )
     server.scene.configure_default_lights(enabled=True, cast_shadow=not low_poly)
+    if low_poly:
+        # No image-based lighting: sampling the environment map per pixel is most of a
+        # frame in software WebGL. A hemisphere light stands in for its fill.
+        server.scene.configure_environment_map(None)
+        server.scene.add_light_hemisphere(
+            "/fill", sky_color=(255, 255, 255), ground_color=(90, 90, 100), intensity=1.6
+        )
     centre = np.array([0.3, ARM_SPACING_M * (n_objects - 1) / 2, 0.4])
     server.initial_camera.look_at = tuple(centre)
     server.initial_camera.position = tuple(centre + np.array([1.1, 0.8 + 0.4 * n_objects, 0.45]))

@@ -50,6 +50,15 @@ def describe_answer(msg: object | None) -> str:
     return f"node: {type(msg).__name__}"
 
 
+def arm_label(obj: str, age_s: float, monitor: bool, basis: Basis, now: float, *, own: bool) -> str:
+    """An arm's label: ``g1: measured 2.1 s ago · ghost: all commands known up to +3.2 s``
+    (``own``: the console's group object, whose ghost says what it rests on)."""
+    text = f"{obj}{' (monitoring)' if monitor else ''}: measured {age_s:.1f} s ago"
+    if own and basis.kind is not GhostBasis.NONE:
+        text += f" · ghost: {basis.describe(now)}"
+    return text
+
+
 def seconds(v: float | None, digits: int = 2) -> str:
     """A delay for the panel: ``2.51 s``, or ``-`` while unknown."""
     return "-" if v is None or not np.isfinite(v) else f"{v:.{digits}f} s"

@@ -54,7 +54,7 @@ from console.scene import (
     base_of,
     setup_stage,
 )
-from console.status_view import known_ahead, panel_view
+from console.status_view import arm_label, known_ahead, panel_view
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
 from mmteleop.messages import GroupRole
@@ -188,6 +188,14 @@ class ConsoleApp:
         if self.viser is None:
             return f"http://{self.host}:{self.port}"
         return f"http://{self.host}:{self.viser.get_port()}"
+
+    def drawing(self, obj: str, kind: str) -> ArmDrawing:
+        """Object ``obj``'s drawing of ``kind``: measured, predicted, target or shared."""
+        return getattr(self._views[obj], kind)
+
+    def label(self, obj: str) -> str:
+        """The text of object ``obj``'s label in the scene."""
+        return str(self._views[obj].label.text)
 
     def stop(self) -> None:
         self._stop.set()
@@ -394,6 +402,9 @@ class ConsoleApp:
             self._panel_object(agent, obj)  # the group changed: back to its first object
         group_objs = set(agent.group.objects) if agent.group else set()
         basis = agent.basis(now)
+        # Labels change with the panel (4 Hz): a label's text is re-laid out in the
+        # browser on every change, and "measured 2.1 s ago" would change 10 times a second.
+        labels = time.monotonic() >= self._next_panel
         for o, v in self._views.items():
             s = agent.latest.get(o)
             if s is None:
@@ -422,12 +433,10 @@ class ConsoleApp:
             if show_shared and shared is not None:
                 k = int(np.clip(np.searchsorted(shared.t_e, now), 0, len(shared.t_e) - 1))
                 v.shared.set_q(shared.q[k])
-            monitor_txt = " (monitoring)" if monitor else ""
-            text = f"{o}{monitor_txt}: measured {now - s.t_m:.1f} s ago"
-            if o == agent.object_id and basis.kind is not GhostBasis.NONE:
-                text += f" · ghost: {basis.describe(now)}"
-            if v.label.text != text:
-                v.label.text = text
+            if labels:
+                text = arm_label(o, now - s.t_m, monitor, basis, now, own=o == agent.object_id)
+                if v.label.text != text:
+                    v.label.text = text
             if o == obj:
                 m = v.measured.ee_world(np.asarray(s.q))
                 self.ee_frame.position = np.array(m.translation)

@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import threading
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,13 +76,9 @@ def _consoles_thread(apps: list[ConsoleApp], ready: threading.Event,
         ready.set()
 
 
-@pytest.fixture(scope="module")
-def live_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSystem]:
-    """``mmteleop server`` on the hand-over scenario and consoles c1, c2 (low-poly, any port)."""
-    tmp = tmp_path_factory.mktemp("e2e")
-    server = ServerProcess(SCENARIO, tmp / "session.sqlite")
-    apps = [ConsoleApp(server.url, c, server.tokens[c], port=0, low_poly=True)
-            for c in ("c1", "c2")]  # fmt: skip
+@contextmanager
+def running_consoles(server: ServerProcess, apps: list[ConsoleApp]) -> Iterator[LiveSystem]:
+    """Run ``apps`` on one event loop in a thread until the block ends."""
     ready = threading.Event()
     box: dict[str, object] = {}
     th = threading.Thread(target=_consoles_thread, args=(apps, ready, box), daemon=True)
@@ -98,6 +95,19 @@ def live_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSystem
             for a in apps:
                 loop_.call_soon_threadsafe(a.stop)
         th.join(20)
+
+
+@pytest.fixture(scope="module")
+def live_system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveSystem]:
+    """``mmteleop server`` on the hand-over scenario and consoles c1, c2 (low-poly, any port)."""
+    tmp = tmp_path_factory.mktemp("e2e")
+    server = ServerProcess(SCENARIO, tmp / "session.sqlite")
+    apps = [ConsoleApp(server.url, c, server.tokens[c], port=0, low_poly=True)
+            for c in ("c1", "c2")]  # fmt: skip
+    try:
+        with running_consoles(server, apps) as live:
+            yield live
+    finally:
         server.stop()
 
 
