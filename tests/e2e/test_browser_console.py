@@ -125,7 +125,7 @@ def test_the_ghost_says_what_it_rests_on(pages: dict[str, Any], live_system: Liv
     from console.scene import GHOST_STYLE
 
     page = pages["c1"]
-    page.get_by_text("ghost: all commands known").first.wait_for(timeout=10_000)
+    page.get_by_text("rests on: all commands known").first.wait_for(timeout=10_000)
     page.get_by_text("ghost: commands known ahead").first.wait_for(timeout=5_000)
     view = live_system.apps["c1"]._views["g1"]
     assert view.predicted.visible and view.predicted.style == GHOST_STYLE["known"]
