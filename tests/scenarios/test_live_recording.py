@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import sqlite3
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +19,8 @@ import pytest
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from console.client import build_agent
 from mmteleop.cli import app
-from mmteleop.messages import OperationRequest, decode
+from mmteleop.messages import OperationRequest
 from mmteleop.recording import read_frame_ids, read_joint_states
 from scenarios.config import load_scenario
 from scenarios.live_recording import write_log_mcap
@@ -30,51 +28,27 @@ from scenarios.live_score import replay_log
 from server.live.engine import LiveEngine
 from server.live.log_channels import PERMISSION_KINDS
 from server.live.sessionlog import SessionLog, SessionLogError
-from tests.scenarios.test_live_score import _short_scenario
+from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 
 ESTOP_AT_S, ASK_AT_S, RESET_AT_S, DURATION_S = 6.0, 6.2, 6.5, 10.0
 
 
 def _session(folder: Path) -> tuple[Path, Path]:
-    scenario = _short_scenario(folder)
+    scenario = short_mmss_scenario(folder)
     sc = load_scenario(scenario)
     path = folder / "session.sqlite"
     log = SessionLog(path)
     log.set("scenario", sc.name)  # as the live app does
     eng = LiveEngine(sc, log)
-    agents = {c: build_agent(sc, c) for c in sc.console_ids}
-    boxes: dict[str, deque[str]] = {c: deque() for c in sc.console_ids}
-    for c in sc.console_ids:
-        eng.connect(c, boxes[c].append, 0.0)
+    consoles = InProcessConsoles(eng, sc)
 
     def ask(t: float) -> None:  # denied: the e-stop is latched
         req = OperationRequest(console_id="c2", group_id="G1", object_ids=["g1"], t_s=t)
         eng.ingress("c2", "S", req, t)
 
-    acts = [(ESTOP_AT_S, lambda t: eng.press_estop("c2", t, "test")), (ASK_AT_S, ask),
-            (RESET_AT_S, lambda t: eng.reset("c2", t))]  # fmt: skip
-    t = 0.0
-    while t < DURATION_S:
-        t = min(eng.next_due(), *(a.next_timer() for a in agents.values()),
-                *(at for at, _ in acts[:1]))  # fmt: skip
-        eng.pump(t)
-        if acts and t >= acts[0][0]:
-            acts.pop(0)[1](t)
-        busy = True
-        while busy:
-            busy = False
-            for c, a in agents.items():
-                while boxes[c]:
-                    busy = True
-                    frame = json.loads(boxes[c].popleft())
-                    if "msg" not in frame:
-                        continue  # a notice (the e-stop's) for the operator
-                    for dst, m in a.handle(decode(json.dumps(frame["msg"])), frame["src"], t):
-                        eng.ingress(c, dst, m, t)
-                if a.next_timer() <= t:
-                    busy = True
-                    for dst, m in a.on_timer(t):
-                        eng.ingress(c, dst, m, t)
+    acts = {ESTOP_AT_S: lambda t: eng.press_estop("c2", t, "test"), ASK_AT_S: ask,
+            RESET_AT_S: lambda t: eng.reset("c2", t)}  # fmt: skip
+    consoles.run(DURATION_S, at=acts, each=lambda t: acts[t](t))
     log.close()
     return path, scenario
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import shutil
 import sqlite3
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,17 +19,16 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from console.client import build_agent
 from mmteleop.checks import FloatArray
 from mmteleop.cli import app
 from mmteleop.errors import ConfigError
-from mmteleop.messages import decode
 from scenarios.config import load_scenario
 from scenarios.live_score import replay_log, score_log
 from scenarios.metrics import RunMetrics
 from server.live.engine import LiveEngine
 from server.live.sessionlog import SessionLog, SessionLogError
 from tests.server.live.conftest import SCENARIO
+from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 
 DURATION_S = 10.0
 GRID_S = 0.05  # the agents' predictions are recorded on the sample grid
@@ -47,60 +45,24 @@ class LiveRun:
     seen: Seen
 
 
-def _short_scenario(folder: Path) -> Path:
-    text = SCENARIO.read_text()
-    # Probes five times a second, so the margin rule has its few changes of each link
-    # (console.threshold.MIN_CHANGES) early in the shortened 5 s windows.
-    edits = [("duration_s = 20.0", "duration_s = 10.0"), ("t_end = 10.0", "t_end = 5.0"),
-             ("t_start = 10.0", "t_start = 5.0"), ("t_end = 20.0", "t_end = 10.0"),
-             ("[method]", "[method]\nprobe_period_s = 0.2")]  # fmt: skip
-    for old, new in edits:
-        text = text.replace(old, new)
-    path = folder / "live_short.toml"
-    path.write_text(text)
-    return path
-
-
 def _run(scenario_path: Path, log_path: Path, duration_s: float = DURATION_S) -> LiveRun:
     sc = load_scenario(scenario_path)
     log = SessionLog(log_path)
     log.set("scenario", sc.name)  # as the live app does
     eng = LiveEngine(sc, log)
-    agents = {c: build_agent(sc, c) for c in sc.console_ids}
-    boxes: dict[str, deque[str]] = {c: deque() for c in sc.console_ids}
+    consoles = InProcessConsoles(eng, sc)
     seen: Seen = {c: {} for c in sc.console_ids}
-    for c in sc.console_ids:
-        eng.connect(c, boxes[c].append, 0.0)
 
-    def settle(t: float) -> None:
-        busy = True
-        while busy:
-            busy = False
-            for c, a in agents.items():
-                while boxes[c]:
-                    busy = True
-                    frame = json.loads(boxes[c].popleft())
-                    msg = decode(json.dumps(frame["msg"]))
-                    for dst, m in a.handle(msg, frame["src"], t):
-                        eng.ingress(c, dst, m, t)
-                if a.next_timer() <= t:
-                    busy = True
-                    for dst, m in a.on_timer(t):
-                        eng.ingress(c, dst, m, t)
+    def record(t: float) -> None:
+        k = round(t / GRID_S)
+        for c, a in consoles.agents.items():
+            obj = a.object_id
+            last = a.latest.get(obj) if obj is not None else None
+            naive = None if last is None else np.asarray(last.q)
+            seen[c][k] = (a.predicted_now(t), a.predicted_now(t, shadow=True), naive)
 
-    t, rec = 0.0, 0.0
-    while t < duration_s:
-        t = min(eng.next_due(), rec, *(a.next_timer() for a in agents.values()))
-        eng.pump(t)
-        settle(t)
-        if t >= rec:
-            k = round(t / GRID_S)
-            for c, a in agents.items():
-                obj = a.object_id
-                last = a.latest.get(obj) if obj is not None else None
-                naive = None if last is None else np.asarray(last.q)
-                seen[c][k] = (a.predicted_now(t), a.predicted_now(t, shadow=True), naive)
-            rec = (k + 1) * GRID_S
+    n_rec = int(duration_s / GRID_S + 1e-9) + 1
+    consoles.run(duration_s, at=[k * GRID_S for k in range(n_rec)], each=record)
     log.close()
     return LiveRun(scenario_path, log_path, seen)
 
@@ -108,7 +70,7 @@ def _run(scenario_path: Path, log_path: Path, duration_s: float = DURATION_S) ->
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory: pytest.TempPathFactory) -> LiveRun:
     folder = tmp_path_factory.mktemp("live_score")
-    return _run(_short_scenario(folder), folder / "session.sqlite")
+    return _run(short_mmss_scenario(folder), folder / "session.sqlite")
 
 
 @pytest.fixture(scope="module")

@@ -21,8 +21,6 @@ only for bookkeeping, not for predicting or planning.
 
 from __future__ import annotations
 
-import json
-from collections import deque
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -30,15 +28,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from console.client import build_agent
-from mmteleop.messages import decode
 from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
 from scenarios.metrics import compute_metrics
 from scenarios.runner import VirtualRun
 from scenarios.trace import ConsoleSample, Trace
-from server.live import guard
 from server.live.engine import LiveEngine
 from server.live.sessionlog import SessionLog
+from tests.server.live.inprocess import InProcessConsoles
 
 pytestmark = pytest.mark.slow
 
@@ -57,8 +53,8 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
     """The live engine and agents under a virtual clock; records as VirtualRun does."""
     log = SessionLog(log_path)
     eng = LiveEngine(sc, log)
-    agents = {c: build_agent(sc, c) for c in sc.console_ids}
-    boxes: dict[str, deque[str]] = {c: deque() for c in sc.console_ids}
+    consoles = InProcessConsoles(eng, sc, checked=True)
+    agents = consoles.agents
     object_ids = list(sc.object_ids)
     trace = Trace(sc.name, sc.seed, sc.duration_s, list(sc.console_ids), object_ids)
     trace.set_periods(
@@ -67,44 +63,10 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
     )
     for a in agents.values():
         a.arrival_grid_s = RECORD_S
-    for c in sc.console_ids:
-        eng.connect(c, boxes[c].append, 0.0)
-    refused = 0
-
-    def send(c: str, outs: list[Any], t: float) -> None:
-        nonlocal refused
-        for dst, m in outs:
-            try:
-                guard.check(eng, c, dst, m, t)
-            except guard.IngressError:
-                refused += 1
-                continue
-            eng.ingress(c, dst, m, t)
-
-    def settle(t: float) -> None:
-        busy = True
-        while busy:
-            busy = False
-            for c, a in agents.items():
-                while boxes[c]:
-                    busy = True
-                    frame = json.loads(boxes[c].popleft())
-                    send(c, a.handle(decode(json.dumps(frame["msg"])), frame["src"], t), t)
-                if a.next_timer() <= t:
-                    busy = True
-                    send(c, a.on_timer(t), t)
-
     next_delay = 0.0
-    k = 0
-    while True:
-        rec = k * RECORD_S
-        if rec > sc.duration_s + 1e-9:
-            break
-        t = min(eng.next_due(), rec, *(a.next_timer() for a in agents.values()))
-        eng.pump(t)
-        settle(t)
-        if t < rec:
-            continue
+
+    def record(t: float) -> None:
+        nonlocal next_delay
         eng.run_arms_to(t)  # as the runner's record: run the arms to t
         truth = {g: np.array(r.plant.q) for g, r in eng.remotes.items()}
         samples = {}
@@ -123,7 +85,9 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
             next_delay = t + 1.0
             for c, a in agents.items():
                 _record_delays(trace, c, a, t)
-        k += 1
+
+    n_rec = int(sc.duration_s / RECORD_S + 1e-9) + 1
+    consoles.run(sc.duration_s, at=[k * RECORD_S for k in range(n_rec)], each=record)
     counts = {
         c: {k: a.counts[k] for k in ("sent", "fused", "rejected", "late")}
         for c, a in agents.items()
@@ -134,7 +98,7 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
         for aux, n in a.aux_late.items():
             trace.add_count(aux, "late", n)
     log.close()
-    return trace, counts, refused
+    return trace, counts, consoles.refused
 
 
 def _record_delays(trace: Trace, cid: str, c: Any, now: float) -> None:
