@@ -31,7 +31,7 @@ from scenarios.config import Scenario
 from scenarios.trace import ConsoleSample, Trace
 from server.links import LinkTable
 
-_EPS = 1e-9
+RECORD_TOL_S = 1e-9  # [s] a record time this close past the end still counts
 
 
 # Event payloads: named tuples, since one is made for every message and timer.
@@ -150,7 +150,7 @@ class VirtualRun:
         else:
             self._record(now)
             nxt = now + self._sample_dt
-            if nxt <= self.duration_s + _EPS:
+            if nxt <= self.duration_s + RECORD_TOL_S:
                 self.events.schedule(nxt, _Record())
 
     def _record(self, now: float) -> None:
