@@ -24,6 +24,10 @@ order and at the times it received it, the way
   setpoints; a primary's fused sequences replace its own setpoints;
 * rejections delivered to it: the rejected ticks are removed.
 
+A console is scored only while its socket is connected (the log's ``connect`` and
+``disconnect`` events): a console that has gone shows no ghost, and the arm drops
+a vanished console's queue, which no replay of what it received can know.
+
 A shadow predictor fed only the console's own sequences (never the shared ones)
 is the no-sharing baseline. On a fixed grid (default every 0.25 s, a multiple of
 the sample period, starting at the first sample stamp so grid times are sample
@@ -204,7 +208,7 @@ def replay_log(
             "SELECT id, t, run, dir, src, dst, kind, body FROM events WHERE "
             "(dir IN ('in', 'out', 'drop') AND kind IN ('state_sample', 'command_sequence', "
             "'group_table', 'released', 'grant', 'rejection', 'delay_row')) "
-            "OR dir = 'sample' OR (dir = 'event' AND kind = 'lost') "
+            "OR dir = 'sample' OR (dir = 'event' AND kind IN ('lost', 'connect', 'disconnect')) "
             "OR (dir = 'reject' AND body LIKE '%command_sequence%') ORDER BY id"
         ).fetchall()
         last_t = db.execute("SELECT MAX(t) FROM events").fetchone()[0]
@@ -245,6 +249,8 @@ def _replay(
         elif d == "event":
             if src in objects and dst in consoles and '"state_sample"' in (body or ""):
                 lost[(run, src, dst)].append(rid)
+            elif src in consoles and kind in ("connect", "disconnect"):
+                events.append((t, _EVENT, rid, src, kind, None, ""))
         elif d in ("out", "drop") and kind == "state_sample":
             if src in objects and dst in consoles:
                 delivered[(run, src, dst)].append((rid, t, d, body))
@@ -307,13 +313,22 @@ def _replay(
     )
     reps = {c: ConsoleReplay(c, plants, m.command_period_s) for c in consoles}
     bases: dict[str, list[tuple[float, Basis]]] = {c: [] for c in consoles}
+    connected: set[str] = set()  # a console's ghost is scored only while it is connected
     for t, _, k, cid, what, x, peer in events:
         if what == "record":
-            samples = {c: cs for c, r in reps.items() if (cs := r.sample(t)) is not None}
+            samples = {
+                c: cs for c, r in reps.items() if c in connected and (cs := r.sample(t)) is not None
+            }
             trace.add_sample(t, {o: q_true[o][k] for o in objects}, samples)
             for c, r in reps.items():
                 if (b := r.basis(t)) is not None:
                     bases[c].append((t, b))
+            continue
+        if what == "connect":
+            connected.add(cid)
+            continue
+        if what == "disconnect":
+            connected.discard(cid)
             continue
         rep = reps[cid]
         if what == "own":

@@ -45,7 +45,9 @@ class LiveRun:
     seen: Seen
 
 
-def _run(scenario_path: Path, log_path: Path, duration_s: float = DURATION_S) -> LiveRun:
+def _run(scenario_path: Path, log_path: Path, duration_s: float = DURATION_S,
+         leave: tuple[str, float] | None = None) -> LiveRun:  # fmt: skip
+    """``leave``: that console's socket closes at that time [s] (its agent goes on)."""
     sc = load_scenario(scenario_path)
     log = SessionLog(log_path)
     log.set("scenario", sc.name)  # as the live app does
@@ -61,8 +63,15 @@ def _run(scenario_path: Path, log_path: Path, duration_s: float = DURATION_S) ->
             naive = None if last is None else np.asarray(last.q)
             seen[c][k] = (a.predicted_now(t), a.predicted_now(t, shadow=True), naive)
 
+    def each(t: float) -> None:
+        if leave is not None and t == leave[1]:
+            eng.disconnect(leave[0], consoles.boxes[leave[0]].append, t)
+        else:
+            record(t)
+
     n_rec = int(duration_s / GRID_S + 1e-9) + 1
-    consoles.run(duration_s, at=[k * GRID_S for k in range(n_rec)], each=record)
+    stops = [k * GRID_S for k in range(n_rec)] + ([leave[1]] if leave is not None else [])
+    consoles.run(duration_s, at=stops, each=each)
     log.close()
     return LiveRun(scenario_path, log_path, seen)
 
@@ -124,6 +133,18 @@ def test_a_console_that_knows_every_command_predicts_well(tmp_path: Path) -> Non
     assert c1.naive_e_abs_mdeg > 10 * c1.e_abs_mdeg  # the arm moved; a stale view lags
     assert c1.sent > 0 and c1.fused == 0 and c1.rejected == 0
     assert metrics.console("c2").n_samples == 0  # in no group: nothing to predict
+
+
+def test_a_console_is_scored_only_while_connected(tmp_path: Path) -> None:
+    """c3's socket closes at 7.0 s: the arm drops its queue, and it has no ghost to
+    show any more, so none of its samples after 7.0 s are scored; c1 stays scored."""
+    leave_s = 7.0
+    run = _run(short_mmss_scenario(tmp_path), tmp_path / "leave.sqlite", leave=("c3", leave_s))
+    trace = replay_log(run.log, run.scenario).trace
+    after = trace.t_s > leave_s
+    assert after.sum() > 0 and np.isfinite(trace.console("c3").err_abs_rad[~after]).sum() > 0
+    assert not np.isfinite(trace.console("c3").err_abs_rad[after]).any()
+    assert np.isfinite(trace.console("c1").err_abs_rad[after]).all()
 
 
 def test_mm_ss_metrics(scored: RunMetrics) -> None:
