@@ -33,7 +33,7 @@ from console.feedback import Feedback
 from console.fusion_stream import FusionStream
 from console.group_view import GroupView
 from console.intent import IntentSource, ScriptedIntent
-from console.permission import PermEvent, Permission
+from console.permission import PermEvent, Permission, PermState
 from console.planner import Planner
 from console.primary import PrimaryDuties
 from console.sent_log import SentLog
@@ -220,9 +220,17 @@ class ConsoleAgent:
 
     def release(self, now: float) -> list[Outgoing]:
         """Give the permission back (or withdraw the request): nothing of this console
-        runs after ``tau_T`` from now."""
+        runs after ``tau_T`` from now. The primary of an MM/SS group whose auxiliaries
+        asked keeps the group's permission for them (it relays, docs/method.md)."""
         g = self.group
         if g is None or not (self.permission.holding or self.permission.pending):
+            return []
+        leaves = self.permission.state in (PermState.HOLDING, PermState.ASKED)
+        if leaves and self.view.leads_mm and self.primary.members_asked:
+            self.permission.handle(PermEvent.LEAVE, now)
+            self.planner.clear()
+            self.fusion.drop_own()
+            self.book.clear_from(now, now, own_only=True)  # the fused ticks sent still run
             return []
         self.permission.handle(PermEvent.RELEASE, now)
         self.planner.clear()
@@ -259,7 +267,8 @@ class ConsoleAgent:
         if isinstance(msg, Grant | Queued | Deny | Released):
             return self._on_answer(msg, now)
         if isinstance(msg, OperationRequest):
-            return self._route(self.primary.forward_request(msg, src, now), now)
+            out = self._ask_for_group(msg, src, now)
+            return out + self._route(self.primary.forward_request(msg, src, now), now)
         if isinstance(msg, Rejection):
             self.feedback.on_rejection(msg, now)
             return []
@@ -321,7 +330,7 @@ class ConsoleAgent:
         if g.primary == self.id and not seq.shared and self.settings.uses_method:
             self.fusion.take_aux(seq, src, now)
             if self._fuses():
-                out = self.fusion.send_ready(now)
+                out = self.fusion.send_ready(now, with_own=not self.permission.relaying)
                 self._next_wake = self._wake_time(now)
                 return out
         return []
@@ -343,12 +352,12 @@ class ConsoleAgent:
                 out += self.planner.plan(now)
                 out += self._release_when_done(now)
             if self._fuses():
-                out += self.fusion.send_ready(now)
+                out += self.fusion.send_ready(now, with_own=not self.permission.relaying)
         self._next_wake = self._wake_time(now)
         return out
 
     def _fuses(self) -> bool:
-        return self.view.leads_mm and self.settings.uses_method and self.holding
+        return self.view.leads_mm and self.settings.uses_method and self.permission.holds_group
 
     def _route(self, out: list[Outgoing], now: float) -> list[Outgoing]:
         """Messages of the local arbiter: this console's own answers are taken here."""
@@ -366,6 +375,10 @@ class ConsoleAgent:
     def _request(self, now: float) -> list[Outgoing]:
         """Ask for the group's permission if this console wants it and may ask now."""
         g = self.group
+        if g is not None and self.permission.relaying:
+            if self.intent.wants_control():  # the group's permission is held already
+                self.permission.handle(PermEvent.JOIN, now)
+            return []
         if g is None or not self.permission.may_ask(now):
             return []
         mm = self.view.mm
@@ -381,13 +394,34 @@ class ConsoleAgent:
         ):
             return []  # an SM operator at rest does not ask (it released when done)
         self.permission.handle(PermEvent.ASK, now)
+        return self._send_request(g, now)
+
+    def _send_request(self, g: Group, now: float) -> list[Outgoing]:
         req = OperationRequest(
             console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
         )
         if self.primary.arbiter is not None:  # system mode: the primary is its own node
             return self._arbitrate(ArbiterEvent.REQUEST, now, request=req)
+        mm = self.view.mm
         dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
         return [(dst, req)]
+
+    def _ask_for_group(self, req: OperationRequest, src: str, now: float) -> list[Outgoing]:
+        """The primary of an MM/SS group asks for its group when an auxiliary asks and
+        its own operator does not want control: the auxiliaries join the primary's
+        permission (Eqs. 17-19), so an idle primary must not keep them out. Sent before
+        the forwarded request, so that the auxiliary joins at once."""
+        g = self.group
+        if (
+            g is None
+            or not self.view.leads_mm
+            or self.intent.wants_control() is not False
+            or not self.primary.forwards(req, src)
+            or not self.permission.may_ask(now)
+        ):
+            return []
+        self.permission.handle(PermEvent.RELAY, now)
+        return self._send_request(g, now)
 
     def _release_when_done(self, now: float) -> list[Outgoing]:
         """SM groups (the paper's step 5): release once every sequence is complete and
@@ -409,9 +443,9 @@ class ConsoleAgent:
         if self.group is not None:
             if self.view.leads_mm:
                 times.append(self.primary.next_roles)
-            if not self.holding:
+            if not self.permission.holds_group:
                 times.append(now + REQUEST_POLL_S)
-            elif self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY):
+            elif self.holding and self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY):
                 for obj in self.commanded():
                     t = self.planner.next_send(obj, now)
                     if t is not None:

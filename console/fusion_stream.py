@@ -104,8 +104,18 @@ class FusionStream:
             return None
         return min(pending) * self._settings.command_period_s - reach
 
-    def send_ready(self, now: float) -> list[Outgoing]:
-        """Fuse and send every tick that is complete or at its deadline (Eq. 24)."""
+    def drop_own(self) -> None:
+        """The primary's operator stopped commanding: its buffered ticks are not sent."""
+        self._own.clear()
+
+    def send_ready(self, now: float, *, with_own: bool = True) -> list[Outgoing]:
+        """Fuse and send every tick that is complete or at its deadline (Eq. 24).
+
+        ``with_own``: whether the primary contributes a stream of its own. A primary that
+        relays for its auxiliaries (its operator does not want control) contributes
+        nothing: a tick is complete once every active auxiliary's is in, and Eq. 24
+        runs without the primary's term (docs/method.md, "Fusion").
+        """
         obj, g = self._view.object_id, self._view.group
         if obj is None or g is None or not (self._own or any(self._aux.values())):
             return []
@@ -125,7 +135,7 @@ class FusionStream:
         for c in active:
             wanted.update(self._aux[c])
         for k in sorted(wanted):
-            complete = k in self._own and all(k in self._aux[c] for c in active)
+            complete = (k in self._own or not with_own) and all(k in self._aux[c] for c in active)
             if complete or now >= k * period - reach - 1e-9:
                 ready.append(k)
             else:

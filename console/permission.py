@@ -6,14 +6,28 @@ pushes the next ask :data:`~console.settings.DENY_BACKOFF_S` further out. A gran
 makes it the holder until the node releases it, the console releases, or a new
 sub-task's table resets every permission (docs/method.md, "Permission"):
 
-============  ==========================================================
-state         meaning
-============  ==========================================================
-``FREE``      no permission, no request out: it may ask now
-``ASKED``     a request is out; it may ask again after the retry time
-``DENIED``    the last answer was a deny; it may ask after the back-off
-``HOLDING``   it holds the permission: it plans and commands
-============  ==========================================================
+===============  =======================================================
+state            meaning
+===============  =======================================================
+``FREE``         no permission, no request out: it may ask now
+``ASKED``        a request is out; it may ask again after the retry time
+``DENIED``       the last answer was a deny; it may ask after the back-off
+``HOLDING``      it holds the permission: it plans and commands
+``RELAY_ASKED``  an MM/SS primary asked for its group, whose auxiliaries
+                 want to move, while its own operator does not: it may ask
+                 again after the retry time
+``RELAYING``     such a primary holds the group's permission for its
+                 auxiliaries: it fuses and relays their commands (Eq. 24
+                 without the primary's term) and plans nothing of its own
+===============  =======================================================
+
+In an MM/SS group the primary's permission is the group's: auxiliaries join it
+and leave with it (Eqs. 17-19). An operator at the primary's console who does not
+want control (a person who has not pressed "Request control") must not stop the
+group, so the primary asks for the group when an auxiliary asks (``RELAY``), and
+an operator there who wants control, or gives it back, joins or leaves without a
+message (``JOIN``, ``LEAVE``): the group's permission is held either way
+(docs/method.md, "Requests and permission").
 
 Answers arrive over links and may cross each other, so every answer is taken in
 every state (a late grant still makes the console a holder, as it does at the
@@ -34,6 +48,8 @@ class PermState(StrEnum):
     ASKED = "asked"
     DENIED = "denied"
     HOLDING = "holding"
+    RELAY_ASKED = "relay_asked"
+    RELAYING = "relaying"
 
 
 class PermEvent(StrEnum):
@@ -50,30 +66,55 @@ class PermEvent(StrEnum):
     """The operator asks anew: any back-off ends."""
     TABLE = "table"
     """A new group table: every permission starts afresh."""
+    RELAY = "relay"
+    """An MM/SS primary whose operator does not want control asks for its group,
+    on behalf of an auxiliary that asked."""
+    JOIN = "join"
+    """The operator of a relaying primary wants control: the group's permission is
+    held already, it starts to plan."""
+    LEAVE = "leave"
+    """The operator of an MM/SS primary gives control back while its auxiliaries
+    want the group: the primary keeps (or keeps asking for) the group's permission."""
 
 
 F, A, D, H = PermState.FREE, PermState.ASKED, PermState.DENIED, PermState.HOLDING
+RA, R = PermState.RELAY_ASKED, PermState.RELAYING
 E = PermEvent
 
 TRANSITIONS: dict[tuple[PermState, PermEvent], PermState] = {
     (F, E.ASK): A,
     (A, E.ASK): A,
     (D, E.ASK): A,
-    **{(s, E.GRANT): H for s in PermState},
+    (RA, E.ASK): A,  # the operator now wants control: the request is theirs
+    **{(s, E.GRANT): H for s in (F, A, D, H)},
+    (RA, E.GRANT): R,
+    (R, E.GRANT): R,  # a renewal
     **{(s, E.QUEUED): s for s in PermState},  # still waiting (the retry time runs on)
     (F, E.DENY): D,
     (A, E.DENY): D,
     (D, E.DENY): D,
+    (RA, E.DENY): D,
     (H, E.DENY): H,  # a deny that crossed the grant: the grant stands
+    (R, E.DENY): R,
     **{(s, E.RELEASED): F for s in PermState},
     (A, E.RELEASE): F,
     (D, E.RELEASE): F,
     (H, E.RELEASE): F,
+    (RA, E.RELEASE): F,
+    (R, E.RELEASE): F,
     (F, E.RETRY): F,
     (A, E.RETRY): F,
     (D, E.RETRY): F,
+    (RA, E.RETRY): F,
     (H, E.RETRY): H,
+    (R, E.RETRY): R,
     **{(s, E.TABLE): F for s in PermState},
+    (F, E.RELAY): RA,
+    (D, E.RELAY): RA,
+    (RA, E.RELAY): RA,
+    (R, E.JOIN): H,
+    (H, E.LEAVE): R,
+    (A, E.LEAVE): RA,
 }
 
 
@@ -92,7 +133,7 @@ class Permission:
             raise ProtocolError(
                 f"permission: {event.value!r} in state {self.state.value!r}"
             ) from None
-        if event is PermEvent.ASK:
+        if event in (PermEvent.ASK, PermEvent.RELAY):
             self._since = now
         elif event is PermEvent.DENY and new is PermState.DENIED:
             self._since = now + DENY_BACKOFF_S
@@ -104,6 +145,16 @@ class Permission:
         return self.state is PermState.HOLDING
 
     @property
+    def relaying(self) -> bool:
+        """Whether it holds its group's permission for its auxiliaries only."""
+        return self.state is PermState.RELAYING
+
+    @property
+    def holds_group(self) -> bool:
+        """Whether it holds the permission, for its operator or for its group."""
+        return self.state in (PermState.HOLDING, PermState.RELAYING)
+
+    @property
     def pending(self) -> bool:
         """Whether a request is out or backing off (something to withdraw)."""
         return self.state in (PermState.ASKED, PermState.DENIED)
@@ -112,6 +163,6 @@ class Permission:
         """Whether the console may send a request at ``now``."""
         if self.state is PermState.FREE:
             return True
-        if self.state is PermState.HOLDING:
+        if self.state in (PermState.HOLDING, PermState.RELAYING):
             return False
         return now - self._since >= REQUEST_RETRY_S

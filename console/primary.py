@@ -4,7 +4,9 @@
   ``tau_T`` (Eqs. 20-22) and announces them every second when they change, and at
   least every five seconds.
 * Requests: an auxiliary asks the primary, which forwards the request to the node
-  (observers are refused) and relays the answer.
+  (observers are refused) and relays the answer. An auxiliary joins the primary's
+  permission, so a primary whose operator does not want control asks for the group
+  when an auxiliary asks, and relays (docs/method.md, "Requests and permission").
 * System mode (``arbiter = primary``, Eqs. 25-27): the primary arbitrates its group
   itself with a local :class:`~mmteleop.arbiter.GroupArbiter` and tells the object
   who may command.
@@ -56,10 +58,12 @@ class PrimaryDuties:
         self._perm_serial = 0
         self._last_roles_sent = -math.inf
         self.next_roles = 0.0
+        self.members_asked: set[str] = set()  # auxiliaries whose requests it forwarded
 
     def take_table(self) -> None:
         """A new group table: the system mode's arbiter, if this console arbitrates."""
         self.arbiter = None
+        self.members_asked = set()
         if self._settings.arbiter is ArbiterMode.PRIMARY and self._view.leads_mm:
             assert self._view.group is not None
             self.arbiter = GroupArbiter(self._view.group, self._settings.lease_s)
@@ -142,6 +146,20 @@ class PrimaryDuties:
         self._last_roles_sent = now
         return [(c, view.roles) for c in others]
 
+    def forwards(self, req: OperationRequest, src: str) -> bool:
+        """Whether :meth:`forward_request` passes ``req`` on (a group member's own
+        request to this primary, not an observer's)."""
+        g = self._view.group
+        roles = self._view.roles
+        return (
+            g is not None
+            and g.primary == self.me
+            and req.console_id == src
+            and src in g.consoles
+            and src != self.me
+            and not (roles is not None and roles.roles.get(src) is GroupRole.OBSERVER)
+        )
+
     def forward_request(self, req: OperationRequest, src: str, now: float) -> list[Outgoing]:
         """An auxiliary's request: refused for an observer, else to the node (or to the
         local arbiter in system mode)."""
@@ -149,6 +167,8 @@ class PrimaryDuties:
         roles = self._view.roles
         if g is None or g.primary != self.me or req.console_id != src:
             return []
+        if self.forwards(req, src):
+            self.members_asked.add(src)
         if roles is not None and roles.roles.get(src) is GroupRole.OBSERVER:
             deny = Deny(
                 console_id=src,

@@ -154,6 +154,9 @@ def panel_view(
     role = agent.role
     commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
     person = scripted is None
+    answer = describe_answer(agent.last_answer)
+    if agent.permission.relaying:  # an MM/SS primary whose operator has not asked
+        answer += " · relaying the auxiliaries' commands for the group (Request control to join)"
     return PanelView(
         console_id=agent.id,
         role=role.value,
@@ -163,7 +166,7 @@ def panel_view(
         may_release=person and (agent.holding or agent.want_control),
         may_send=person and agent.may_send and estop is None,
         may_edit=person and (commanding or agent.group is None),
-        answer=describe_answer(agent.last_answer),
+        answer=answer,
         status_md=status_markdown(
             agent, now, agent.basis(now), stats, loop_hz=loop_hz, scripted=scripted
         ),

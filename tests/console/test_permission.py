@@ -62,3 +62,31 @@ def test_holding_ends_free(end: PermEvent) -> None:
     p.handle(PermEvent.GRANT, 1.0)
     p.handle(end, 2.0)
     assert p.state is PermState.FREE and p.may_ask(2.0)
+
+
+def test_a_primary_relays_for_its_group_and_its_operator_joins_and_leaves() -> None:
+    """An MM/SS primary whose operator does not want control holds for its auxiliaries
+    (RELAYING), which is not HOLDING: it plans nothing of its own."""
+    p = Permission()
+    p.handle(PermEvent.RELAY, 0.0)
+    assert p.state is PermState.RELAY_ASKED and not p.pending
+    assert not p.may_ask(REQUEST_RETRY_S - 0.01) and p.may_ask(REQUEST_RETRY_S)
+    p.handle(PermEvent.GRANT, 1.0)
+    assert p.relaying and p.holds_group and not p.holding and not p.may_ask(100.0)
+    p.handle(PermEvent.DENY, 1.1)  # a deny that crossed the grant
+    assert p.relaying
+    p.handle(PermEvent.JOIN, 2.0)  # the operator wants control: already held
+    assert p.holding and p.holds_group
+    p.handle(PermEvent.LEAVE, 3.0)  # and gives it back: the group keeps it
+    assert p.relaying
+    p.handle(PermEvent.RELEASED, 4.0)
+    assert p.state is PermState.FREE
+
+
+def test_an_operator_who_asks_takes_over_a_relay_request() -> None:
+    p = Permission()
+    p.handle(PermEvent.RELAY, 0.0)
+    p.handle(PermEvent.RETRY, 1.0)  # "Request control" while the group's request is out
+    p.handle(PermEvent.ASK, 1.0)
+    p.handle(PermEvent.GRANT, 2.0)
+    assert p.holding
