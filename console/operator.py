@@ -223,8 +223,17 @@ class HumanAgent(ConsoleAgent):
         )
 
     def request_control(self, now: float) -> list[Outgoing]:
-        """The operator asks to operate its group (or, as a monitor, to operate at all)."""
+        """The operator asks to operate its group (or, as a monitor, to operate at all).
+
+        Asking moves nothing: the operator's target becomes the arm as the ghost shows
+        it now, so joining a group that is moving (or was moved since this console's
+        first sample) does not pull the arm back toward an old goal.
+        """
         self.human.want_control = True
+        q_now = self.predicted_now(now)
+        obj = self.object_id
+        if q_now is not None and obj in self.behaviours:
+            self.behaviours[obj].set_target(q_now, now)
         return self.ask(now)
 
     def release(self, now: float) -> list[Outgoing]:

@@ -81,3 +81,30 @@ def test_monitor_request_goes_to_the_node() -> None:
     out = agent.request_control(1.0)
     assert len(out) == 1 and out[0][0] == "S" and isinstance(out[0][1], OperationRequest)
     assert not agent.may_send
+
+
+def test_request_control_aims_at_the_arm_as_the_ghost_shows_it_now() -> None:
+    """The person's target is seeded from the first sample's goal; when the arm has
+    moved since (others commanded it), "Request control" must not pull it back: the
+    target from then on is the predicted-now state, the first goal only before."""
+    from mmteleop.messages import StateSample
+
+    sc = load_scenario(SCENARIO)
+    agent = human_agent(sc, "c1")
+    agent.handle(_table(), "S", 0.0)
+    obj = agent.object_id
+    assert obj is not None
+    home = np.array(agent.behaviours[obj].arm.home)
+
+    def sample(t: float, q: np.ndarray) -> StateSample:
+        z = [0.0] * len(q)
+        return StateSample(object_id=obj, t_m=t, q=q.tolist(), dq=z, q_ref=q.tolist(),
+                           dq_ref=z, q_goal=q.tolist(), w=z)  # fmt: skip
+
+    agent.handle(sample(0.5, home), obj, 1.0)  # seeds the target at home
+    moved = home + 0.3
+    agent.handle(sample(5.5, moved), obj, 6.0)  # the arm is elsewhere now, at rest
+    agent.request_control(6.0)
+    b = agent.behaviours[obj]
+    np.testing.assert_allclose(b.target(6.0), moved, atol=1e-6)
+    np.testing.assert_allclose(b.target(0.0), home)  # history before the request kept
