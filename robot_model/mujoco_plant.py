@@ -175,6 +175,23 @@ class MujocoPlant(ControlledArm):
         except ValueError as err:
             raise ConfigError(f"the MuJoCo plant needs a serial revolute chain: {err}") from None
         self._step = mj_step_function() if batched else None
+        d, x = self.mj_data, self._x
+        # The kernel's arguments but the tick count, once: each property read makes a view.
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        self._args = (
+            self._step,
+            model._address,
+            d._address,
+            self._nom_chain.table,
+            self._nom_chain.gravity,
+            x,
+            self._p,
+            self._qpos,
+            self._qvel,
+            self._ctrl,
+            cfg.dt,
+        )
+        self._warnings = [d.warning[w] for w in _UNSTABLE]  # live views of the counters
         self._start(q0)
         if self._step is not None:  # load the compiled loop now, not at the first message
             self._run_raw(0, False)
@@ -197,37 +214,23 @@ class MujocoPlant(ControlledArm):
         mujoco.mj_forward(self.mj_model, d)
 
     def _run_raw(self, n: int, stop_when_stable: bool) -> bool:
-        m, d, x, p, dt = self.mj_model, self.mj_data, self._x, self._p, self.dt
-        before = [int(d.warning[w].number) for w in _UNSTABLE]
-        chain = self._nom_chain
+        before = [w.number for w in self._warnings]
         if self._step is not None:
-            done, stable = run_mujoco_ticks_kernel(
-                self._step,
-                m._address,
-                d._address,
-                chain.table,
-                chain.gravity,
-                x,
-                p,
-                d.qpos,
-                d.qvel,
-                d.ctrl,
-                dt,
-                n,
-                stop_when_stable,
-            )
+            done, stable = run_mujoco_ticks_kernel(*self._args, n, stop_when_stable)
         else:
+            m, d, x, p, dt = self.mj_model, self.mj_data, self._x, self._p, self.dt
+            chain = self._nom_chain
             done, stable = n, False
             q, v, a = x[ctl.XQ], x[ctl.XV], x[ctl.XA]
             for i in range(n):
                 ctl.torque_kernel(rnea_kernel(chain.table, chain.gravity, q, v, a), x, p)
-                d.ctrl[:] = x[ctl.XCMD]
+                self._ctrl[:] = x[ctl.XCMD]
                 mujoco.mj_step(m, d)
-                if ctl.observe_kernel(d.qpos, d.qvel, x, p, dt) and stop_when_stable:
+                if ctl.observe_kernel(self._qpos, self._qvel, x, p, dt) and stop_when_stable:
                     done, stable = i + 1, True
                     break
         self.tick += done
-        if [int(d.warning[w].number) for w in _UNSTABLE] != before:
+        if [w.number for w in self._warnings] != before:
             raise SimulationError(
                 f"MuJoCo reported an unstable simulation before t = {self.t:.3f} s "
                 "(bad accelerations or velocities; it resets the state)"

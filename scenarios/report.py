@@ -15,6 +15,9 @@ output folder:
   counts and the error budget (:mod:`scenarios.budget`);
 - ``table_rule.csv``: groups 1-5 under the paper's threshold rule (Eq. 21 alone)
   beside ours (the margin rule, :mod:`console.threshold`);
+- ``table_plants.csv``: every paper group with its arm on the Pinocchio plant and in
+  MuJoCo, each console's error and model-mismatch term side by side
+  (:mod:`scenarios.report_plants`);
 - ``sweep_ratio.csv``, ``sweep_team.csv``, ``sweep_route.csv``;
 - ``runs/<label>/metrics.json|csv`` (and ``audit.json`` for audited runs);
 - ``fig5_delays.png`` ... ``fig9_group7_errors.png`` and the sweep figures.
@@ -39,6 +42,7 @@ from scenarios.jobs import RunJob, RunOutcome, run_job
 from scenarios.metrics_io import write_metrics
 from scenarios.paper_tables import PAPER_GROUPS
 from scenarios.report_config import ReportConfig
+from scenarios.report_plants import plant_jobs, plant_rows
 from scenarios.report_tables import (
     Row,
     all_sharing_label,
@@ -60,6 +64,7 @@ TABLE_FILES = (
     "table2.csv",
     "table_budget.csv",
     "table_rule.csv",
+    "table_plants.csv",
     "sweep_ratio.csv",
     "sweep_team.csv",
     "sweep_route.csv",
@@ -145,10 +150,12 @@ def variant(
 def build_jobs(config: ReportConfig) -> tuple[list[RunJob], list[SweepPoint]]:
     """The paper runs and the sweep points of ``config`` (jobs in report order)."""
     jobs = []
+    paper: dict[int, Scenario] = {}
     for g in PAPER_GROUPS:
         sc = load_scenario(resolve_scenario(paper_label(g)))
         if config.paper_duration_s is not None:
             sc = sc.with_duration(config.paper_duration_s)
+        paper[g] = sc
         jobs.append(
             RunJob(paper_label(g), sc, figures=g in FIGURE_GROUPS, params={"group": g}, audit=True)
         )
@@ -160,6 +167,8 @@ def build_jobs(config: ReportConfig) -> tuple[list[RunJob], list[SweepPoint]]:
         if g in TYPE2_GROUPS:
             ref: dict[str, float | int | str] = {"variant_of": g, "variant": "all-sharing"}
             jobs.append(RunJob(all_sharing_label(g), variant(sc, all_sharing=True), params=ref))
+    if config.plants:
+        jobs += plant_jobs(paper)
     d = config.sweep_duration_s
     points = [
         *ratio_sweep(config.ratios, duration_s=d),
@@ -205,6 +214,7 @@ def run_report(
     out.mkdir(parents=True, exist_ok=True)
     ex = executor if executor is not None else SerialExecutor()
     jobs, points = build_jobs(config)
+    plants = {int(j.params["plant_of"]): j.scenario for j in jobs if "plant_of" in j.params}
     outcomes = _run_all(jobs, ex, progress)
     files: list[Path] = []
     for label, o in outcomes.items():
@@ -217,6 +227,7 @@ def run_report(
         "table2.csv": paper_table_rows(outcomes, (6, 7)),
         "table_budget.csv": budget_rows(outcomes, PAPER_GROUPS),
         "table_rule.csv": rule_rows(outcomes, RULE_GROUPS),
+        "table_plants.csv": plant_rows(outcomes, plants),
         "sweep_ratio.csv": sweep_rows(outcomes, points, "ratio"),
         "sweep_team.csv": sweep_rows(outcomes, points, "team"),
         "sweep_route.csv": sweep_rows(outcomes, points, "route"),

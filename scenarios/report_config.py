@@ -21,6 +21,8 @@ class ReportConfig:
         team_sizes: ``(consoles, arms)`` of the team sweep.
         route_ratios: Delay ratios (> 1) of the routing sweep.
         mode: ``"full"``, ``"quick"`` or ``"custom"`` (printed in the report).
+        plants: Also run every paper group with its arm in MuJoCo, beside the Pinocchio
+            plant, at the paper runs' duration (:mod:`scenarios.report_plants`).
     """
 
     paper_duration_s: float | None = None
@@ -29,6 +31,7 @@ class ReportConfig:
     team_sizes: tuple[tuple[int, int], ...] = ((3, 1), (6, 1), (6, 2), (12, 2), (12, 4), (24, 4))
     route_ratios: tuple[float, ...] = (1.25, 2.0)
     mode: str = "full"
+    plants: bool = True
 
     def __post_init__(self) -> None:
         for name in ("paper_duration_s", "sweep_duration_s"):

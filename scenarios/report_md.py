@@ -31,6 +31,7 @@ from scenarios.report_md_tables import (
     rule_markdown,
     sweep_markdown,
 )
+from scenarios.report_plants import plants_markdown
 from scenarios.report_tables import Row
 from scenarios.sweeps import NODE_SPOKES_S
 
@@ -218,6 +219,13 @@ def write_report(
         rule_markdown(tables["table_rule.csv"]),
         "",
     ]
+    if tables.get("table_plants.csv"):
+        md += [
+            "## Plant engines: the arm in MuJoCo beside the Pinocchio plant",
+            "",
+            plants_markdown(tables["table_plants.csv"], config.paper_duration_s or 700.0),
+            "",
+        ]
     md += ["## Figures", ""]
     md += [f"![{p.stem}]({p.name})" for p in figs if p.name.startswith("fig")]
     md += [
