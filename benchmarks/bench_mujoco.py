@@ -64,7 +64,7 @@ def main() -> None:
         for e in PlantEngine:  # alternating: both see the same machine load
             wall, built = mission_s(scenarios[e], duration)
             best[e] = min(best[e], wall)
-            build[e] = built
+            build[e] = build[e] or built  # the first build: later ones reuse process caches
     plant = {e: plant_only_s(scenarios[e], duration) for e in PlantEngine}
     pin, mj = PlantEngine.PINOCCHIO, PlantEngine.MUJOCO
     ratio = best[mj] / best[pin]
