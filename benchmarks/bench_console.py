@@ -106,6 +106,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--raf-seconds", type=float, default=5.0, help="browser frame count window")
+    ap.add_argument(
+        "--no-msaa",
+        action="store_true",
+        help="chromium without WebGL multisampling (--webgl-antialiasing-mode=none; "
+        "not the browser tests' flags: viser's page asks for an antialiased canvas)",
+    )
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     server = ServerProcess(HERE / "two_arms.toml", tmp / "bench.sqlite")
@@ -131,7 +137,8 @@ def main() -> None:
         from playwright.sync_api import sync_playwright
 
         with sync_playwright() as pw:
-            b = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            flags = CHROMIUM_ARGS + (["--webgl-antialiasing-mode=none"] if args.no_msaa else [])
+            b = pw.chromium.launch(executable_path=str(CHROMIUM), args=flags)
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.add_init_script(COUNT_DRAWS_JS)
             page.goto(app.url)
@@ -168,7 +175,8 @@ def main() -> None:
     srv.stop()
     del v
     ut = np.array(timings) * 1e3
-    print("\nconsole benchmark (two arms, low-poly, chromium connected)")
+    msaa = ", WebGL without multisampling" if args.no_msaa else ""
+    print(f"\nconsole benchmark (two arms, low-poly, chromium connected{msaa})")
     print(
         f"  update loop rate        {frames / dt:6.1f} Hz   (target >= 30 Hz, set {app.rate_hz:g})"
     )

@@ -7,10 +7,12 @@ them). Meshes are converted once per (arm, kind) and shared by every drawing. A
 drawing skips the update when the configuration did not move (viser sends every
 property change over the socket).
 
-Low-poly mode uses the collision meshes (about 2,300 triangles for the Panda
-instead of 135,000), no shadows, flat shading, and a hemisphere light instead of
-the environment map's image-based lighting: headless browsers (software WebGL) and
-slow machines render it at full rate.
+Low-poly mode is for headless browsers (software WebGL) and slow machines, where a
+frame's cost is per pixel: the collision meshes (about 2,300 triangles for the Panda
+instead of 135,000), no shadows, viser's toon material (cheaper per pixel than its
+physically based one), one directional and a hemisphere light instead of the
+environment map's image-based lighting, a ground grid of 0.5 m lines instead of
+viser's grid plane, and the page drawn at half resolution (:data:`LOW_POLY_DPR`).
 
 Colours (RGB) are fixed here so every console looks the same:
 measured = light grey (solid), predicted now = blue (translucent),
@@ -53,6 +55,9 @@ GHOST_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
     "none": (HOLDING, 0.2),
 }
 """Colour and opacity of the ghost per :class:`~console.book.GhostBasis` value."""
+LOW_POLY_DPR = 0.5
+"""Pixel ratio of the low-poly page (viser's ``fixedDpr`` page parameter): a quarter of
+the pixels of a 1:1 canvas, and the frame's cost is per pixel in software WebGL."""
 ARM_SPACING_M = 1.2  # [m] objects are drawn side by side along y
 MOVE_TOL_RAD = 1e-5  # [rad] a drawing is re-posed only when some joint moved more
 
@@ -89,6 +94,39 @@ def mesh_parts(arm_name: str, kind: GeometryKind) -> tuple[MeshPart, ...]:
             MeshPart(obj.name, np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32))
         )
     return tuple(parts)
+
+
+@cache
+def joint_meshes(arm_name: str, kind: GeometryKind) -> tuple[tuple[int, MeshPart], ...]:
+    """The arm's geometry merged per parent joint, in the joint's frame (cached).
+
+    A joint's geometry objects move together (the Panda's link 7, hand and eight
+    finger boxes all hang on joint 7), so they are one mesh: one draw call per joint
+    instead of one per geometry object (17 -> 8 for the Panda).
+    """
+    geom = load_arm(arm_name).geometry(kind)
+    by_joint: dict[int, list[tuple[MeshPart, pin.SE3]]] = {}
+    for obj, part in zip(geom.geometryObjects, mesh_parts(arm_name, kind), strict=True):
+        by_joint.setdefault(int(obj.parentJoint), []).append((part, obj.placement))
+    out = []
+    for j, items in sorted(by_joint.items()):
+        verts, faces, n = [], [], 0
+        for part, pl in items:
+            rot = np.asarray(pl.rotation, dtype=np.float64)
+            verts.append(part.vertices.astype(np.float64) @ rot.T + np.asarray(pl.translation))
+            faces.append(part.faces + n)
+            n += len(part.vertices)
+        out.append(
+            (
+                j,
+                MeshPart(
+                    items[0][0].name,
+                    np.concatenate(verts).astype(np.float32),
+                    np.concatenate(faces).astype(np.uint32),
+                ),
+            )
+        )
+    return tuple(out)
 
 
 def _wxyz(rotation: FloatArray) -> FloatArray:
@@ -128,25 +166,26 @@ class ArmDrawing:
             for j in range(1, model.njoints)
         }
         self._pos = {j: np.zeros(3) for j in self.frames}
-        self.meshes = []
-        for obj, p in zip(self.geom.geometryObjects, mesh_parts(arm_name, kind), strict=True):
-            j = int(obj.parentJoint)
-            parent = self._paths[j]
-            pl = obj.placement
-            self.meshes.append(
-                server.scene.add_mesh_simple(
-                    f"{parent}/{p.name}",
-                    p.vertices,
-                    p.faces,
-                    color=color,
-                    opacity=opacity,
-                    flat_shading=low_poly,
-                    cast_shadow=not low_poly and opacity is None,
-                    receive_shadow=not low_poly,
-                    position=np.array(pl.translation),
-                    wxyz=_wxyz(pl.rotation),
-                )
+        self.meshes = [
+            server.scene.add_mesh_simple(
+                f"{self._paths[j]}/{p.name}",
+                p.vertices,
+                p.faces,
+                color=color,
+                opacity=opacity,
+                material="toon3" if low_poly else "standard",
+                flat_shading=low_poly,
+                cast_shadow=not low_poly and opacity is None,
+                receive_shadow=not low_poly,
             )
+            for j, p in joint_meshes(arm_name, kind)
+        ]
+        # A revolute joint's frame turns with its own angle only: it is re-sent when
+        # that angle moved (index into q per frame, None: not one angle).
+        self._qidx = {
+            j: int(model.joints[j].idx_q) if model.joints[j].nq == 1 else None for j in self.frames
+        }
+        self._sent: FloatArray | None = None  # q at which each frame was last sent
         self._fid = self.arm.model.getFrameId(self.arm.spec.ee_frame)
         self._q: FloatArray | None = None
         self.updates = 0  # re-posings sent (diagnostics)
@@ -178,13 +217,21 @@ class ArmDrawing:
         self._q = qa.copy()
         model = self.arm.model
         pin.forwardKinematics(model, self._data, qa)
+        sent = self._sent
         for j, h in self.frames.items():
+            i = self._qidx[j]
+            if sent is not None and i is not None and abs(qa[i] - sent[i]) < MOVE_TOL_RAD:
+                continue  # this joint did not move: its frame's pose stands
             m = self._data.liMi[j]
             t = np.array(m.translation)
             if not np.array_equal(t, self._pos[j]):
                 self._pos[j] = t
                 h.position = t
             h.wxyz = _wxyz(m.rotation)
+            if sent is not None and i is not None:
+                sent[i] = qa[i]
+        if sent is None:
+            self._sent = qa.copy()
         self.updates += 1
         return True
 
@@ -250,6 +297,38 @@ class Trail:
             self.handle.visible = True
 
 
+def add_line_grid(
+    server: viser.ViserServer,
+    name: str,
+    *,
+    width: float,
+    height: float,
+    position: tuple[float, float, float],
+    cell_size: float = 0.1,
+    section_size: float = 0.5,
+) -> viser.LineSegmentsHandle:
+    """A ground grid as one line-segments node (the cells faint, the sections darker).
+
+    viser's grid is a plane whose fragment shader draws the lines: every pixel it
+    covers is shaded, a large share of a software-rendered frame; lines cover a few.
+    """
+    x0, y0 = position[0] - width / 2, position[1] - height / 2
+    segs, cols = [], []
+    for axis, (n, length) in enumerate(((width, height), (height, width))):
+        for k in range(round(n / cell_size) + 1):
+            c = k * cell_size
+            section = abs(c / section_size - round(c / section_size)) < 1e-6
+            a = (x0 + c, y0) if axis == 0 else (x0, y0 + c)
+            b = (x0 + c, y0 + length) if axis == 0 else (x0 + length, y0 + c)
+            segs.append([[a[0], a[1], position[2]], [b[0], b[1], position[2]]])
+            cols.append((140, 140, 140) if section else (205, 205, 205))
+    pts = np.asarray(segs, dtype=np.float32)
+    colors = np.repeat(np.asarray(cols, dtype=np.uint8)[:, None, :], 2, axis=1)
+    return server.scene.add_line_segments(
+        name, pts, colors, thickness=1.0, thickness_units="screen"
+    )
+
+
 def base_of(index: int) -> tuple[float, float, float]:
     """Where object number ``index`` stands [m]."""
     return (0.0, ARM_SPACING_M * index, 0.0)
@@ -259,23 +338,33 @@ def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) ->
     """Ground grid, lights and a camera that frames every arm."""
     server.scene.set_up_direction("+z")
     width = max(3.0, ARM_SPACING_M * n_objects + 2.0)
-    server.scene.add_grid(
-        "/grid",
-        width=width,
-        height=3.0,
-        cell_size=0.1,
-        section_size=0.5,
-        position=(0.0, ARM_SPACING_M * (n_objects - 1) / 2, 0.0),
-        shadow_opacity=0.0 if low_poly else 0.125,
-    )
-    server.scene.configure_default_lights(enabled=True, cast_shadow=not low_poly)
+    middle = (0.0, ARM_SPACING_M * (n_objects - 1) / 2, 0.0)
     if low_poly:
-        # No image-based lighting: sampling the environment map per pixel is most of a
-        # frame in software WebGL. A hemisphere light stands in for its fill.
+        # Software WebGL pays per pixel: viser's grid plane shades every pixel it
+        # covers (a quarter of a frame), and every long line costs (the 0.1 m cells
+        # as lines cost as much as the plane): the 0.5 m sections only, as lines.
+        add_line_grid(server, "/grid", width=width, height=3.0, position=middle, cell_size=0.5)
+        # No image-based lighting (sampling the environment map per pixel was most of
+        # a frame), one directional light instead of viser's two, a hemisphere fill.
+        server.scene.configure_default_lights(enabled=False, cast_shadow=False)
         server.scene.configure_environment_map(None)
+        server.scene.add_light_directional(
+            "/sun", color=(255, 255, 255), intensity=2.0, position=(1.0, 0.5, 2.0)
+        )
         server.scene.add_light_hemisphere(
             "/fill", sky_color=(255, 255, 255), ground_color=(90, 90, 100), intensity=1.6
         )
+    else:
+        server.scene.add_grid(
+            "/grid",
+            width=width,
+            height=3.0,
+            cell_size=0.1,
+            section_size=0.5,
+            position=middle,
+            shadow_opacity=0.125,
+        )
+        server.scene.configure_default_lights(enabled=True, cast_shadow=True)
     centre = np.array([0.3, ARM_SPACING_M * (n_objects - 1) / 2, 0.4])
     server.initial_camera.look_at = tuple(centre)
     server.initial_camera.position = tuple(centre + np.array([1.1, 0.8 + 0.4 * n_objects, 0.45]))

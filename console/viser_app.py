@@ -44,6 +44,7 @@ from console.controls import ConsolePanel
 from console.operator import HumanAgent, HumanBehaviour, Plan
 from console.scene import (
     GHOST_STYLE,
+    LOW_POLY_DPR,
     MEASURED,
     MONITOR,
     PREDICTED,
@@ -184,10 +185,11 @@ class ConsoleApp:
 
     @property
     def url(self) -> str:
-        """The console's real URL (after :meth:`run` started it)."""
-        if self.viser is None:
-            return f"http://{self.host}:{self.port}"
-        return f"http://{self.host}:{self.viser.get_port()}"
+        """The console's real URL (after :meth:`run` started it); in low-poly mode it
+        asks the page to draw at :data:`~console.scene.LOW_POLY_DPR`."""
+        port = self.port if self.viser is None else self.viser.get_port()
+        query = f"/?fixedDpr={LOW_POLY_DPR:g}" if self.low_poly else ""
+        return f"http://{self.host}:{port}{query}"
 
     def drawing(self, obj: str, kind: str) -> ArmDrawing:
         """Object ``obj``'s drawing of ``kind``: measured, predicted, target or shared."""
