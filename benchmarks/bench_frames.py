@@ -149,13 +149,13 @@ def drawing(
         parts = scene.mesh_parts("panda", "collision")
         d.meshes = [
             srv.scene.add_mesh_simple(
-                f"{d._paths[int(obj.parentJoint)]}/{p.name}_part",
+                f"{d.paths[int(obj.parentJoint)]}/{p.name}_part",
                 p.vertices,
                 p.faces,
                 cast_shadow=False,
                 receive_shadow=False,
                 position=np.array(obj.placement.translation),
-                wxyz=scene._wxyz(obj.placement.rotation),
+                wxyz=scene.wxyz_of(obj.placement.rotation),
                 **kw,  # type: ignore[arg-type]
             )
             for obj, p in zip(d.geom.geometryObjects, parts, strict=True)
@@ -163,7 +163,7 @@ def drawing(
     else:
         d.meshes = [
             srv.scene.add_mesh_simple(
-                f"{d._paths[j]}/{p.name}_joint",
+                f"{d.paths[j]}/{p.name}_joint",
                 p.vertices,
                 p.faces,
                 cast_shadow=False,

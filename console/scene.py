@@ -129,7 +129,8 @@ def joint_meshes(arm_name: str, kind: GeometryKind) -> tuple[tuple[int, MeshPart
     return tuple(out)
 
 
-def _wxyz(rotation: FloatArray) -> FloatArray:
+def wxyz_of(rotation: FloatArray) -> FloatArray:
+    """A rotation matrix as the (w, x, y, z) quaternion viser takes."""
     x, y, z, w = pin.Quaternion(rotation).coeffs()
     return np.array([w, x, y, z])
 
@@ -158,17 +159,17 @@ class ArmDrawing:
         # relative placement: a revolute joint only changes its frame's rotation, so a
         # re-posing sends one message per joint.
         model = self.arm.model
-        self._paths = {0: f"/{name}"}
+        self.paths = {0: f"/{name}"}
         for j in range(1, model.njoints):
-            self._paths[j] = f"{self._paths[int(model.parents[j])]}/{model.names[j]}"
+            self.paths[j] = f"{self.paths[int(model.parents[j])]}/{model.names[j]}"
         self.frames = {
-            j: server.scene.add_frame(self._paths[j], show_axes=False)
+            j: server.scene.add_frame(self.paths[j], show_axes=False)
             for j in range(1, model.njoints)
         }
         self._pos = {j: np.zeros(3) for j in self.frames}
         self.meshes = [
             server.scene.add_mesh_simple(
-                f"{self._paths[j]}/{p.name}",
+                f"{self.paths[j]}/{p.name}",
                 p.vertices,
                 p.faces,
                 color=color,
@@ -227,7 +228,7 @@ class ArmDrawing:
             if not np.array_equal(t, self._pos[j]):
                 self._pos[j] = t
                 h.position = t
-            h.wxyz = _wxyz(m.rotation)
+            h.wxyz = wxyz_of(m.rotation)
             if sent is not None and i is not None:
                 sent[i] = qa[i]
         if sent is None:
