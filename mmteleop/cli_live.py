@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from mmteleop.cli_output import FormatOption, OutputFormat, err, out
+from mmteleop.cli_output import FormatOption, OutputFormat, err, out, print_metrics
 
 __all__ = ["console", "export", "score", "scripted", "server", "up"]
 
@@ -196,7 +196,6 @@ def score(
     received, against the measured states (sensor noise included); prints the metrics."""
     from mmteleop.errors import MMTeleopError
     from scenarios.live_score import replay_log, write_score
-    from scenarios.metrics_io import metrics_tables, metrics_text
 
     try:
         result = replay_log(log, scenario, record_period_s=period, warmup_s=warmup)
@@ -217,17 +216,10 @@ def score(
             err.print(f"[red]error:[/] {exc}")
             raise typer.Exit(2) from None
         err.print(f"wrote {mcap}")
+    print_metrics(result.metrics, result.arrival, fmt)
     if fmt is not OutputFormat.table:
         write_score(result, folder)
-        print(metrics_text(result.metrics, fmt.value))
         return
-    for table in metrics_tables(result.metrics):
-        out.print(table)
-    arrival = ", ".join(
-        f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
-        if v["E_arrival_abs_mdeg"] is not None
-    )  # fmt: skip
-    out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
     for note in result.notes:
         out.print(f"note: {note}")
     files = write_score(result, folder)

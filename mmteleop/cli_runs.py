@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.table import Table
 
-from mmteleop.cli_output import FormatOption, OutputFormat, err, out
+from mmteleop.cli_output import FormatOption, OutputFormat, err, out, print_metrics
 
 if TYPE_CHECKING:
     from rich.progress import Progress
@@ -148,7 +148,6 @@ def simulate(
 
     from mmteleop.errors import MMTeleopError
     from scenarios.config import load_scenario, resolve_scenario
-    from scenarios.metrics_io import metrics_tables, metrics_text
     from scenarios.simulate import simulate as run_simulation
 
     try:
@@ -161,16 +160,9 @@ def simulate(
         task = bar.add_task(f"{sc.name} (virtual s)", total=total)
         result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir, mcap=mcap,
                                 progress=lambda t: bar.update(task, completed=t))  # fmt: skip
+    print_metrics(result.metrics, result.arrival, fmt)
     if fmt is not OutputFormat.table:
-        print(metrics_text(result.metrics, fmt.value))
         return
-    for table in metrics_tables(result.metrics):
-        out.print(table)
-    arrival = ", ".join(
-        f"{c}: {v['E_arrival_abs_mdeg']:.2f}" for c, v in result.arrival.items()
-        if v["E_arrival_abs_mdeg"] is not None
-    )  # fmt: skip
-    out.print(f"paper-style |E| at measurement arrival \\[mdeg]: {arrival or '-'}")
     if result.audit is not None:
         bad = sum(c.mismatches for c in result.audit.consoles)
         out.print(f"consistency oracle: {bad} mismatched ticks; error budget: "
