@@ -15,11 +15,13 @@ what the arm moves in that time:
   measurement by more than ``v_max * (now - t_m)`` (plus one 50 ms command period).
 
 The poses are read from the viser scene nodes the browser draws (the frames'
-``position`` / ``wxyz``), and c1's page is saved as ``docs/img/demo_console.png``.
+``position`` / ``wxyz``), and c1's page is saved as a screenshot: in the test's own
+folder, or as the README's ``docs/img/demo_console.png`` with ``MMTELEOP_UPDATE_DOCS=1``.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import time
 from collections.abc import Iterator
@@ -78,7 +80,7 @@ def _snapshot(app: ConsoleApp) -> dict[str, Any] | None:
 
 
 def test_the_ghost_leads_the_measured_arm_while_scripts_move_it(
-    browser: Any, demo: LiveSystem
+    browser: Any, demo: LiveSystem, tmp_path: Path
 ) -> None:
     """c2 and c3 move the arm; c1's page shows the ghost ahead of the measured arm."""
     sc = load_scenario(resolve_scenario("default"))
@@ -114,8 +116,8 @@ def test_the_ghost_leads_the_measured_arm_while_scripts_move_it(
     # The arm's label reads seconds: "g1: measured 2.1 s ago · ghost: ..."
     label = str(demo.call(lambda: demo.apps["c1"].label("g1")))
     assert re.search(r"measured [1-9]\d*\.\d s ago", label), label
-    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+    shot = SCREENSHOT if os.environ.get("MMTELEOP_UPDATE_DOCS") else tmp_path / SCREENSHOT.name
     page.wait_for_timeout(300)
-    page.screenshot(path=str(SCREENSHOT))
-    assert SCREENSHOT.stat().st_size > 10_000
+    page.screenshot(path=str(shot))
+    assert shot.stat().st_size > 10_000
     page.close()
