@@ -44,6 +44,9 @@ class DelayUpkeep:
         )
         self._next_row = 0.0
         self._next_passive: dict[str, float] = {}
+        # bound() by destination, with the matrix revision it was derived at (it is
+        # asked many times per plan and fusion while no sample comes in).
+        self._bounds: dict[str, tuple[int, float | None]] = {}
 
     # -- measuring ------------------------------------------------------------------------
     def on_probe(self, msg: DelayProbe, src: str, now: float) -> Outgoing:
@@ -112,12 +115,20 @@ class DelayUpkeep:
         paper's rule, :func:`~console.threshold.delay_bound` under the margin rule
         (``None``: not measured, or too few changes seen to bound it yet)."""
         d = self.matrix
+        known = self._bounds.get(dst)
+        if known is not None and known[0] == d.revision:
+            return known[1]
+        rev = d.revision
         est = d.get(self.me, dst)
         if est is None or self._settings.threshold is ThresholdRule.PAPER:
-            return est
-        if d.drift_samples(self.me, dst) < MIN_CHANGES:
-            return None
-        return delay_bound(est, d.recent(self.me, dst), d.drift(self.me, dst))
+            out = est
+        elif d.drift_samples(self.me, dst) < MIN_CHANGES:
+            out = None
+        else:
+            out = delay_bound(est, d.recent(self.me, dst), d.drift(self.me, dst))
+        if d.revision == rev:  # reading it changed nothing
+            self._bounds[dst] = (rev, out)
+        return out
 
     def floor(self, obj: str, tau_u: float) -> float | None:
         """The threshold rule's lowest ``tau_T`` for the uplink to ``obj`` [s] (``None``:

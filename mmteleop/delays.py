@@ -146,6 +146,9 @@ class DelayMatrix:
         self._pairs: dict[tuple[str, str], _Pair] = {}
         self._kinds: dict[tuple[str, str], DelayKind] = {}  # memo of kind()
         self._now: float | None = None
+        # Moves on with every change of what the matrix answers (a sample, the time,
+        # a drift window moved): a reader may keep what it derived while it stands.
+        self.revision = 0
 
     def _role(self, party: str) -> str:
         if party in self.consoles:
@@ -187,7 +190,9 @@ class DelayMatrix:
         now = finite(now, "now", ProtocolError)
         if self._now is not None and now < self._now:
             raise ProtocolError(f"time went backwards: now={now!r} s after {self._now!r} s")
-        self._now = now
+        if now != self._now:
+            self._now = now
+            self.revision += 1
         return now
 
     def observe_delay(
@@ -211,6 +216,7 @@ class DelayMatrix:
                 "the clocks are not in sync; pass a clock-offset estimate"
             )
         now = self._tick(now)
+        self.revision += 1
         pair = self._pairs.get((src, dst))
         if pair is None:
             pair = self._pairs[(src, dst)] = _Pair(kind, self._estimator(), self._mean_samples)
@@ -235,6 +241,7 @@ class DelayMatrix:
             return 0.0
         if now is not None:
             now = self._tick(now)
+            self.revision += 1  # the drift window may have moved
         return pair.history.drift(now)
 
     def drift_samples(self, src: str, dst: str) -> int:

@@ -59,7 +59,7 @@ class PartyEvents(Generic[T]):
 
     def schedule(self, t: float, item: T | PartyTimer) -> None:
         """File ``item`` for time ``t`` [s] (a time already past runs next, late)."""
-        self.queue.schedule(t, item)
+        self.queue.push(t, item)
         if self.on_schedule is not None:
             self.on_schedule(t)
 
@@ -73,7 +73,9 @@ class PartyEvents(Generic[T]):
         t = self.parties[pid].next_timer()
         if t is None or not math.isfinite(t):
             return
-        t = max(t, self.clock.now)
+        now = self.clock.now
+        if t < now:
+            t = now
         if t < self._timer_at.get(pid, math.inf) - TIMER_TOL_S:
             self._timer_at[pid] = t
             self.schedule(t, PartyTimer(pid))

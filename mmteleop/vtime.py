@@ -121,6 +121,20 @@ class EventQueue(Generic[T]):
         self._pending[seq] = t
         return ScheduledEvent(t, seq, item)
 
+    def push(self, t: float, item: T) -> None:
+        """File ``item`` for time ``t`` [s] without making a handle (the runtimes'
+        hot path: an item filed this way cannot be cancelled).
+
+        Raises:
+            ProtocolError: ``t`` is not finite.
+        """
+        if type(t) is not float or not math.isfinite(t):
+            t = _finite_time(t, "event time")
+        seq = self._next_seq
+        self._next_seq = seq + 1
+        heapq.heappush(self._heap, (t, seq, item))
+        self._pending[seq] = t
+
     def cancel(self, event: ScheduledEvent[T]) -> None:
         """Withdraw a pending event.
 

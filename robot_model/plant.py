@@ -28,6 +28,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -115,9 +116,11 @@ class PlantConfig:
         )
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """One measured state sample of the arm (noisy q, dq; exact controller state)."""
+class Measurement(NamedTuple):
+    """One measured state sample of the arm (noisy q, dq; exact controller state).
+
+    Immutable; a named tuple because one is made for every sample of every arm.
+    """
 
     t_m: float  # [s] measurement time
     q: FloatArray  # [rad] measured joint angles (noisy)
@@ -181,6 +184,7 @@ class ControlledArm(ABC):
         self.nominal = nominal_dynamics(self.arm, gravity=cfg.gravity)
         self.true = true or true_dynamics(self.arm, cfg.mismatch, cfg.seed, gravity=cfg.gravity)
         self._rng = np.random.default_rng([cfg.seed, 1])
+        self._noise_scale = np.array([[cfg.noise_q], [cfg.noise_dq]])  # (2, 1) [rad, rad/s]
         self._p = controller_params(cfg, self.arm, self.nominal, self.true)
         self._x = np.zeros((ctl.N_X, self.arm.nq))
         self.tick = tick0
@@ -315,11 +319,12 @@ class ControlledArm(ABC):
         cfg, x = self.config, self._x
         n = self.arm.nq
         # One copy of the rows a sample reports; the returned arrays are read-only views.
-        rows = x[_MEASURED_ROWS]
+        rows = x.take(_MEASURED_ROWS, axis=0)
         if cfg.noise_q and cfg.noise_dq:
             # One draw of 2n normals is the same stream as a draw of n for q, then n for dq.
-            scale = np.array([[cfg.noise_q], [cfg.noise_dq]])
-            rows[:2] += self._rng.standard_normal((2, n)) * scale
+            z = self._rng.standard_normal((2, n))
+            z *= self._noise_scale
+            rows[:2] += z
         elif cfg.noise_q:
             rows[0] += self._rng.normal(0.0, cfg.noise_q, n)
         elif cfg.noise_dq:

@@ -121,20 +121,28 @@ class VirtualRun:
 
     # -- plumbing ---------------------------------------------------------------------
     def _send(self, src: str, outs: list[tuple[str, BaseMessage]], now: float) -> None:
-        stats, parties, link = self.stats, self.parties, self.links.link
+        if not outs:
+            return
+        stats, parties, link, by_kind = (
+            self.stats,
+            self.parties,
+            self.links.link,
+            self.stats.by_kind,
+        )
+        schedule, sent = self.events.schedule, self.sent
         for dst, msg in outs:
             if dst not in parties:
                 continue
             times = link(src, dst).transmit(now)
             stats.messages += 1
             kind = getattr(msg, "kind", type(msg).__name__)
-            stats.by_kind[kind] = stats.by_kind.get(kind, 0) + 1
-            if self.sent is not None:
-                self.sent.append((now, src, dst, msg))
+            by_kind[kind] = by_kind.get(kind, 0) + 1
+            if sent is not None:
+                sent.append((now, src, dst, msg))
             if not times:
                 stats.lost += 1
             for t in times:
-                self.events.schedule(max(t, now), _Deliver(dst, src, msg))
+                schedule(t if t > now else now, _Deliver(dst, src, msg))
 
     def _handle(self, t_due: float, now: float, ev: _Deliver | _Record | PartyTimer) -> None:
         if isinstance(ev, _Deliver):

@@ -270,7 +270,8 @@ class Link:
 
         Empty if the message is lost, two entries if it is duplicated.
         """
-        t_send_s = self._check_time(t_send_s)
+        if type(t_send_s) is not float or not math.isfinite(t_send_s):
+            t_send_s = self._check_time(t_send_s)
         self.sent += 1
         # Each effect has its own generator, so skipping the draw of an effect that
         # cannot happen (probability 0) leaves every other stream unchanged.

@@ -466,3 +466,27 @@ def test_prober_warms_up_faster_until_every_peer_answered() -> None:
     assert pr.next_due_s == pytest.approx(1.6)  # back to the normal period
     with pytest.raises(ConfigError, match="warmup_period_s"):
         DelayProber("c1", ["c2"], 1.0, warmup_answers=1, warmup_period_s=2.0)
+
+
+def test_revision_moves_with_every_change_and_not_with_reads() -> None:
+    """A reader may keep what it derived from the matrix while ``revision`` stands:
+    a sample, a later time or a drift window moved on changes it; a read does not."""
+    d = DelayMatrix(["c1"], ["g1"], estimator=lambda: SlidingWindowMax(1.0))
+    r0 = d.revision
+    d.observe_delay("c1", "g1", 0.5, now=1.0, sent_at=0.5)
+    r1 = d.revision
+    assert r1 != r0
+    for read in (
+        lambda: d.get("c1", "g1"),
+        lambda: d.drift("c1", "g1"),
+        lambda: d.recent("c1", "g1"),
+        lambda: d.drift_samples("c1", "g1"),
+        lambda: d.get("c1", "g1", now=1.0),  # the same time: nothing moves
+    ):
+        read()
+        assert d.revision == r1
+    d.get("c1", "g1", now=3.0)  # the window ages out: the estimate may change
+    r2 = d.revision
+    assert r2 != r1
+    d.drift("c1", "g1", now=3.0)  # the drift window may have moved
+    assert d.revision != r2

@@ -112,3 +112,18 @@ def test_schedule_refuses_infinite_time() -> None:
     """An event cannot be scheduled at infinity."""
     with pytest.raises(ProtocolError, match="event time must be a finite time"):
         EventQueue[int]().schedule(math.inf, 1)
+
+
+def test_push_orders_with_scheduled_items_and_refuses_non_finite_times() -> None:
+    """push (no handle) files items like schedule: by time, ties in filing order; a
+    NaN or infinite time is refused and files nothing; an int time is a float time."""
+    q = EventQueue[str]()
+    q.push(2.0, "b")
+    q.schedule(1.0, "a")
+    q.push(2, "c")
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ProtocolError, match="finite"):
+            q.push(bad, "x")
+    assert len(q) == 3
+    assert [(e.time_s, e.item) for e in q.pop_due(5.0)] == [(1.0, "a"), (2.0, "b"), (2.0, "c")]
+    assert isinstance(q.scheduled_count, int) and q.scheduled_count == 3
