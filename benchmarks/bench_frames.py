@@ -76,6 +76,7 @@ class Variant:
     viewport: tuple[int, int] = (1280, 800)
     ghosts: bool = True  # the predicted and target ghosts are drawn at all
     browser_args: tuple[str, ...] = ()  # chromium flags beside the tests' ones
+    cell_m: float | None = None  # meshes coarsened on this grid (scene.coarsen)
 
 
 REF = Variant()
@@ -87,6 +88,7 @@ NOW = replace(
     own_light=True,
     material="toon3",
     dpr=scene.LOW_POLY_DPR,
+    cell_m=scene.LOW_POLY_CELL_M,
 )
 """What ``console/scene.py`` draws in low-poly mode now (the page at ``fixedDpr``)."""
 EMPTY = replace(REF, arms=False, grid="none", labels=False, axes=False, trail=False)
@@ -127,6 +129,9 @@ VARIANTS: dict[str, Variant] = {
     "now_no_msaa": replace(NOW, browser_args=NO_MSAA),
     "now_no_grid": replace(NOW, grid="none"),
     "now_grid_plane": replace(NOW, grid="shader"),
+    "now_full_mesh": replace(NOW, cell_m=None),  # the collision meshes as they are
+    "now_cell_0.02": replace(NOW, cell_m=0.02),
+    "now_cell_0.04": replace(NOW, cell_m=0.04),
 }
 
 
@@ -170,7 +175,7 @@ def drawing(
                 receive_shadow=False,
                 **kw,  # type: ignore[arg-type]
             )
-            for j, p in scene.joint_meshes("panda", "collision")
+            for j, p in scene.joint_meshes("panda", "collision", v.cell_m)
         ]
     return d
 

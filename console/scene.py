@@ -8,11 +8,12 @@ drawing skips the update when the configuration did not move (viser sends every
 property change over the socket).
 
 Low-poly mode is for headless browsers (software WebGL) and slow machines, where a
-frame's cost is per pixel: the collision meshes (about 2,300 triangles for the Panda
-instead of 135,000), no shadows, viser's toon material (cheaper per pixel than its
-physically based one), one directional and a hemisphere light instead of the
-environment map's image-based lighting, a ground grid of 0.5 m lines instead of
-viser's grid plane, and the page drawn at half resolution (:data:`LOW_POLY_DPR`).
+frame's cost is per triangle and per pixel: the collision meshes, coarsened (about 800
+triangles for the Panda instead of 135,000; :data:`LOW_POLY_CELL_M`), no shadows,
+viser's toon material (cheaper per pixel than its physically based one), one
+directional and a hemisphere light instead of the environment map's image-based
+lighting, a ground grid of 0.5 m lines instead of viser's grid plane, and the page
+drawn at half resolution (:data:`LOW_POLY_DPR`).
 
 Colours (RGB) are fixed here so every console looks the same:
 measured = light grey (solid), predicted now = blue (translucent),
@@ -59,6 +60,13 @@ LOW_POLY_DPR = 0.5
 """Pixel ratio of the low-poly page (viser's ``fixedDpr`` page parameter): a quarter of
 the pixels of a 1:1 canvas, and the frame's cost is per pixel in software WebGL."""
 ARM_SPACING_M = 1.2  # [m] objects are drawn side by side along y
+LOW_POLY_CELL_M = 0.03
+"""[m] Grid the low-poly meshes are coarsened on (:func:`coarsen`): the Panda's collision
+meshes from 2,396 to 798 triangles, their outline unchanged to the eye at the console's
+distance. SwiftShader pays per triangle (about 7 us each with multisampling, 12,000
+small triangles alone hold a page at 20 frames/s), so with five arms drawn this is the
+largest share of a low-poly frame (``benchmarks/bench_ceiling.py``, ``bench_frames.py``)."""
+COARSEN_MIN_FACES = 50  # parts with fewer faces are not coarsened (:func:`joint_meshes`)
 MOVE_TOL_RAD = 1e-5  # [rad] a drawing is re-posed only when some joint moved more
 
 
@@ -96,9 +104,34 @@ def mesh_parts(arm_name: str, kind: GeometryKind) -> tuple[MeshPart, ...]:
     return tuple(parts)
 
 
+def coarsen(part: MeshPart, cell_m: float) -> MeshPart:
+    """``part`` with its vertices clustered on a grid of ``cell_m`` (vertex clustering):
+    the vertices of a cell become their mean, faces that collapse are dropped. Fewer
+    triangles for software WebGL, whose cost per frame grows with the triangles drawn."""
+    v = part.vertices.astype(np.float64)
+    key = np.floor((v - v.min(axis=0)) / cell_m).astype(np.int64)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    n = int(inv.max()) + 1
+    verts = np.zeros((n, 3))
+    np.add.at(verts, inv, v)
+    verts /= np.bincount(inv, minlength=n)[:, None]
+    faces = inv[part.faces]
+    keep = (
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    )
+    faces = faces[keep]
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    faces = faces[np.sort(first)]
+    return MeshPart(part.name, verts.astype(np.float32), faces.astype(np.uint32))
+
+
 @cache
-def joint_meshes(arm_name: str, kind: GeometryKind) -> tuple[tuple[int, MeshPart], ...]:
-    """The arm's geometry merged per parent joint, in the joint's frame (cached).
+def joint_meshes(
+    arm_name: str, kind: GeometryKind, cell_m: float | None = None
+) -> tuple[tuple[int, MeshPart], ...]:
+    """The arm's geometry merged per parent joint, in the joint's frame (cached);
+    ``cell_m``: coarsened on that grid (:func:`coarsen`).
 
     A joint's geometry objects move together (the Panda's link 7, hand and eight
     finger boxes all hang on joint 7), so they are one mesh: one draw call per joint
@@ -107,6 +140,8 @@ def joint_meshes(arm_name: str, kind: GeometryKind) -> tuple[tuple[int, MeshPart
     geom = load_arm(arm_name).geometry(kind)
     by_joint: dict[int, list[tuple[MeshPart, pin.SE3]]] = {}
     for obj, part in zip(geom.geometryObjects, mesh_parts(arm_name, kind), strict=True):
+        if cell_m is not None and len(part.faces) > COARSEN_MIN_FACES:
+            part = coarsen(part, cell_m)  # (small parts, the fingers' boxes, stay whole)
         by_joint.setdefault(int(obj.parentJoint), []).append((part, obj.placement))
     out = []
     for j, items in sorted(by_joint.items()):
@@ -116,16 +151,12 @@ def joint_meshes(arm_name: str, kind: GeometryKind) -> tuple[tuple[int, MeshPart
             verts.append(part.vertices.astype(np.float64) @ rot.T + np.asarray(pl.translation))
             faces.append(part.faces + n)
             n += len(part.vertices)
-        out.append(
-            (
-                j,
-                MeshPart(
-                    items[0][0].name,
-                    np.concatenate(verts).astype(np.float32),
-                    np.concatenate(faces).astype(np.uint32),
-                ),
-            )
+        merged = MeshPart(
+            items[0][0].name,
+            np.concatenate(verts).astype(np.float32),
+            np.concatenate(faces).astype(np.uint32),
         )
+        out.append((j, merged))
     return tuple(out)
 
 
@@ -179,7 +210,7 @@ class ArmDrawing:
                 cast_shadow=not low_poly and opacity is None,
                 receive_shadow=not low_poly,
             )
-            for j, p in joint_meshes(arm_name, kind)
+            for j, p in joint_meshes(arm_name, kind, LOW_POLY_CELL_M if low_poly else None)
         ]
         # A revolute joint's frame turns with its own angle only: it is re-sent when
         # that angle moved (index into q per frame, None: not one angle).
