@@ -39,9 +39,11 @@ FLAG_SETS: dict[str, list[str]] = {
     "disable_gpu": [*BASE, "--disable-gpu"],
     "gpu_process": BASE,
     "gpu_process_angle": [*BASE, "--use-gl=angle"],
+    "sw_compositing": [*BASE, "--disable-gpu-compositing"],
 }
-"""Chromium flags: the browser tests' ones with ``--disable-gpu`` (software compositing)
-or without it (SwiftShader inside the GPU process, as on a GPU-less user's machine)."""
+"""Chromium flags: the browser tests' ones with ``--disable-gpu``, without it (SwiftShader
+then composites the page too, in the GPU process), and without it but with software
+compositing (``--disable-gpu-compositing``)."""
 
 PAGE = """<!doctype html><html><head><style>
 html, body { margin: 0; height: 100%; overflow: hidden; background: #fff; }

@@ -77,6 +77,7 @@ class Variant:
     ghosts: bool = True  # the predicted and target ghosts are drawn at all
     browser_args: tuple[str, ...] = ()  # chromium flags beside the tests' ones
     cell_m: float | None = None  # meshes coarsened on this grid (scene.coarsen)
+    bg_pass: bool = True  # viser's idle background quad drawn (scene.hide_idle_background)
 
 
 REF = Variant()
@@ -89,6 +90,7 @@ NOW = replace(
     material="toon3",
     dpr=scene.LOW_POLY_DPR,
     cell_m=scene.LOW_POLY_CELL_M,
+    bg_pass=False,
 )
 """What ``console/scene.py`` draws in low-poly mode now (the page at ``fixedDpr``)."""
 EMPTY = replace(REF, arms=False, grid="none", labels=False, axes=False, trail=False)
@@ -130,6 +132,7 @@ VARIANTS: dict[str, Variant] = {
     "now_no_grid": replace(NOW, grid="none"),
     "now_grid_plane": replace(NOW, grid="shader"),
     "now_full_mesh": replace(NOW, cell_m=None),  # the collision meshes as they are
+    "now_bg_pass": replace(NOW, bg_pass=True),  # viser's full-screen background quad
     "now_cell_0.02": replace(NOW, cell_m=0.02),
     "now_cell_0.04": replace(NOW, cell_m=0.04),
 }
@@ -183,6 +186,12 @@ def drawing(
 def build(srv: viser.ViserServer, v: Variant) -> tuple[list[ArmDrawing], threading.Event]:
     """The scene of variant ``v`` and a thread re-posing its moving drawings."""
     srv.scene.set_up_direction("+z")
+    # one GUI element in every variant (the same page layout): the console's page
+    # script that hides viser's idle background quad, or an empty one
+    if v.bg_pass:
+        srv.gui.add_html('<img src="data:," alt="" style="display:none">', order=1e9)
+    else:
+        scene.hide_idle_background(srv)
     if v.grid in ("lines", "sections"):
         cell = 0.1 if v.grid == "lines" else 0.5
         scene.add_line_grid(

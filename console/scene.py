@@ -29,6 +29,7 @@ hold.
 
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass
 from functools import cache
 
@@ -366,6 +367,40 @@ def base_of(index: int) -> tuple[float, float, float]:
     return (0.0, ARM_SPACING_M * index, 0.0)
 
 
+HIDE_IDLE_BACKGROUND_JS = """(() => {
+  if (window.__mmteleopIdleBackground) return;
+  window.__mmteleopIdleBackground = true;
+  const tick = () => {
+    const scene = window.__viserMutable ? window.__viserMutable.scene : null;
+    if (!scene) return;
+    for (const o of scene.children) {
+      const u = o.material ? o.material.uniforms : null;
+      if (u && u.depthMap !== undefined && u.enabled !== undefined) o.visible = !!u.enabled.value;
+    }
+  };
+  tick();
+  setInterval(tick, 1000);
+})()"""
+"""Page script: hides viser's background-image quad while no background image is set.
+
+viser draws a full-screen quad in every frame whose fragment shader discards every
+pixel when no image is set (and writes depth, so no early depth test skips it): no
+pixel changes, but software WebGL runs the shader over the whole canvas. The script
+finds that mesh (a direct child of the scene with the ``enabled`` and ``depthMap``
+uniforms) through the scene viser exposes on ``window.__viserMutable`` and shows it
+exactly when its image is enabled; checked once a second, and it does nothing if a
+later viser no longer exposes the scene."""
+
+
+def hide_idle_background(server: viser.ViserServer) -> viser.GuiHtmlHandle:
+    """Run :data:`HIDE_IDLE_BACKGROUND_JS` in every page (viser runs no page scripts of
+    its own: an HTML element's image that fails to load runs it from ``onerror``)."""
+    js = html.escape(HIDE_IDLE_BACKGROUND_JS, quote=True)
+    return server.gui.add_html(
+        f'<img src="data:," alt="" style="display:none" onerror="{js}">', order=1e9
+    )
+
+
 def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) -> None:
     """Ground grid, lights and a camera that frames every arm."""
     server.scene.set_up_direction("+z")
@@ -386,6 +421,7 @@ def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) ->
         server.scene.add_light_hemisphere(
             "/fill", sky_color=(255, 255, 255), ground_color=(90, 90, 100), intensity=1.6
         )
+        hide_idle_background(server)  # a full-screen pass that draws nothing
     else:
         server.scene.add_grid(
             "/grid",

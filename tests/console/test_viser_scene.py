@@ -30,6 +30,47 @@ def test_low_poly_meshes_are_small(panda: ArmModel) -> None:
     assert 0 < sum(len(p.faces) for p in parts) < 5000
 
 
+def test_coarsened_meshes_keep_their_outline(panda: ArmModel) -> None:
+    """Coarsening (low-poly arms) cuts the triangles to about a third and moves no
+    bound of a joint's mesh by more than the grid cell; the fingers' boxes stay whole."""
+    from console.scene import LOW_POLY_CELL_M, joint_meshes
+
+    full = joint_meshes("panda", "collision")
+    coarse = joint_meshes("panda", "collision", LOW_POLY_CELL_M)
+    n_full = sum(len(p.faces) for _, p in full)
+    n_coarse = sum(len(p.faces) for _, p in coarse)
+    assert n_coarse < 0.4 * n_full
+    for (j, a), (k, b) in zip(full, coarse, strict=True):
+        assert j == k and len(b.faces) > 0 and b.faces.max() < len(b.vertices)
+        used = b.vertices[np.unique(b.faces)]
+        assert np.abs(used.min(axis=0) - a.vertices.min(axis=0)).max() < LOW_POLY_CELL_M
+        assert np.abs(used.max(axis=0) - a.vertices.max(axis=0)).max() < LOW_POLY_CELL_M
+    fingers = [p for p in mesh_parts("panda", "collision") if len(p.faces) <= 12]
+    assert fingers  # (the hand's joint keeps them: 8 boxes of 12 faces)
+    assert len(coarse[-1][1].faces) >= 12 * len(fingers)
+
+
+def test_low_poly_page_hides_the_idle_background_pass(
+    server: viser.ViserServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The low-poly stage carries the page script that hides viser's idle background
+    quad, in an element whose image fails to load (its ``onerror`` runs the script)."""
+    import html
+
+    from console import scene
+
+    handle = scene.hide_idle_background(server)
+    assert "onerror=" in handle.content
+    assert html.escape(scene.HIDE_IDLE_BACKGROUND_JS, quote=True) in handle.content
+    handle.remove()
+    calls: list[object] = []
+    monkeypatch.setattr(scene, "hide_idle_background", calls.append)
+    setup_stage(server, 1, low_poly=False)
+    assert not calls
+    setup_stage(server, 1, low_poly=True)
+    assert calls == [server]
+
+
 def test_drawing_skips_unchanged_configurations(server: viser.ViserServer, panda: ArmModel) -> None:
     """Posing twice at the same q sends nothing the second time."""
     setup_stage(server, 1, low_poly=True)

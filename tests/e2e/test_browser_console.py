@@ -60,6 +60,16 @@ def test_console_page_loads_with_webgl_and_gui(pages: dict[str, Any]) -> None:
         assert page.get_by_role("button", name=name, exact=True).count() == 1, name
     assert page.get_by_role("slider").count() == 7
     page.get_by_text("Console c1").wait_for()
+    # the low-poly page hides viser's idle background quad (console.scene's page script)
+    page.wait_for_function(
+        """() => {
+          const s = window.__viserMutable && window.__viserMutable.scene;
+          const bg = s && s.children.find((o) => o.material && o.material.uniforms
+                                               && o.material.uniforms.depthMap !== undefined);
+          return window.__mmteleopIdleBackground === true && bg !== undefined && !bg.visible;
+        }""",
+        timeout=10_000,
+    )
 
 
 def test_request_control_is_granted(pages: dict[str, Any], live_system: LiveSystem) -> None:
