@@ -393,10 +393,20 @@ class ConsoleApp:
 
     # -- one frame -------------------------------------------------------------------------
     def update(self) -> None:
-        """Pose every drawing from the agent's state now; refresh panel, trails, plots."""
+        """Pose every drawing from the agent's state now; refresh panel, trails, plots.
+
+        The frame's messages go out as one atomic batch (viser's ``atomic``): the browser
+        applies them in one frame, and the socket's sender is woken once per frame
+        instead of once per message (a pose is one message per joint and drawing).
+        """
         agent, panel = self.client.human, self.panel
         if agent is None or panel is None or not self.client.connected:
             return
+        assert self.viser is not None
+        with self.viser.atomic():
+            self._update(agent, panel)
+
+    def _update(self, agent: HumanAgent, panel: ConsolePanel) -> None:
         now = self.client.now()
         t0 = time.perf_counter()
         obj = self.commanded_object(agent)
