@@ -23,6 +23,10 @@ ARTIFACTS = HERE.parents[1] / "artifacts"
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",
+    # Software compositing, as chromium does on a machine without a usable GPU (it does
+    # not composite with SwiftShader); without this flag SwiftShader composites the
+    # whole page in the GPU process: the console drew 5.8 vs 13.4 frames/s, a trivial
+    # WebGL page 20-26 vs 60 (benchmarks/bench_ceiling.py).
     "--disable-gpu",
     "--disable-quic",
     "--no-first-run",
