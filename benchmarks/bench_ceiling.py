@@ -20,7 +20,7 @@ Each flag set (``--flags``, see :data:`FLAG_SETS`) gets its own chromium, one at
 time; every page runs ``--repeats`` times, interleaved over the flag sets, and the
 median is printed with CPU seconds per second of chromium's processes.
 
-Run: ``.venv/bin/python benchmarks/bench_ceiling.py [--seconds 5] [--repeats 2]``
+Run: ``.venv/bin/python -m benchmarks.bench_ceiling [--seconds 5] [--repeats 2]``
 """
 
 from __future__ import annotations

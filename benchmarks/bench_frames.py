@@ -21,7 +21,7 @@ attributes, ``*_no_msaa`` adds a chromium flag: diagnoses, viser does not offer 
 see :data:`VARIANTS`. Each variant runs ``--repeats`` times, interleaved, so a
 change in the machine's load falls on all of them alike.
 
-Run: ``.venv/bin/python benchmarks/bench_frames.py [--seconds 5] [--repeats 2]``
+Run: ``.venv/bin/python -m benchmarks.bench_frames [--seconds 5] [--repeats 2]``
 """
 
 from __future__ import annotations
@@ -135,6 +135,7 @@ VARIANTS: dict[str, Variant] = {
     "now_bg_pass": replace(NOW, bg_pass=True),  # viser's full-screen background quad
     "now_cell_0.02": replace(NOW, cell_m=0.02),
     "now_cell_0.04": replace(NOW, cell_m=0.04),
+    "now_no_ghosts": replace(NOW, ghosts=False),
 }
 
 
