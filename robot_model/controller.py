@@ -101,7 +101,10 @@ def ramp_ticks(
     r: FloatArray, goal: FloatArray, vmax: FloatArray, period_ticks: int, dt: float
 ) -> int:
     """Ticks a ramp from ``r`` to ``goal`` takes: the period, stretched to respect ``vmax``."""
-    need = float((np.abs(goal - r) / vmax).max()) / dt
+    # Per joint |goal - r| / vmax, in Python floats: the same IEEE operations as numpy's,
+    # without the cost of a reduction over a few joints.
+    rows = zip(goal.tolist(), r.tolist(), vmax.tolist(), strict=True)
+    need = max(abs(g - x) / v for g, x, v in rows) / dt
     return max(period_ticks, math.ceil(need - 1e-9))
 
 

@@ -8,6 +8,7 @@ plant's perturbed "true" model) works on a copy from :meth:`ArmModel.copy_model`
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Literal
@@ -82,8 +83,8 @@ class ArmModel:
         arr = np.asarray(q, dtype=np.float64)
         if arr.shape != (self.nq,):
             raise ConfigError(f"{what} must have {self.nq} joint values, got shape {arr.shape}")
-        if not np.isfinite(arr).all():
-            raise ConfigError(f"{what} has non-finite values: {arr.tolist()}")
+        if not all(map(math.isfinite, arr.tolist())):  # (cheaper than numpy's reduction
+            raise ConfigError(f"{what} has non-finite values: {arr.tolist()}")  # for a few)
         return arr
 
     def fk(self, q: npt.ArrayLike) -> list[LinkPose]:

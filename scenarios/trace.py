@@ -56,14 +56,17 @@ def _delay(value: object, name: str) -> float:
 def _vector(value: object, name: str) -> FloatArray | None:
     if value is None:
         return None
-    try:
-        arr = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{name} must be a joint vector of numbers, got {value!r}") from exc
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value.copy()  # the runner's predictions: one copy, no conversion
+    else:
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{name} must be a joint vector of numbers, got {value!r}") from exc
     if arr.ndim != 1 or arr.size == 0:
         raise ConfigError(f"{name} must be a non-empty 1-D joint vector, got shape {arr.shape}")
-    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():  # sum: the cheap test
-        raise ConfigError(f"{name} must be finite, got {arr!r}")
+    if not all(map(math.isfinite, arr.tolist())):  # (a joint vector: numpy's reductions
+        raise ConfigError(f"{name} must be finite, got {arr!r}")  # cost more than it)
     return freeze(arr)
 
 
@@ -102,8 +105,11 @@ class ConsoleSample:
     q_noshare: FloatArray | None = None
 
     def __post_init__(self) -> None:
+        put = object.__setattr__
         for name in SIGNALS:
-            object.__setattr__(self, name, _vector(getattr(self, name), name))
+            value = getattr(self, name)
+            if value is not None:
+                put(self, name, _vector(value, name))
         if self.object_id is None:
             given = [n for n in SIGNALS if getattr(self, n) is not None]
             if given:

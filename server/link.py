@@ -63,6 +63,9 @@ def _choices(enum: type[StrEnum]) -> str:
     return ", ".join(repr(m.value) for m in enum)
 
 
+_NONE, _UNIFORM, _RANDOM_WALK = DelayDist.NONE, DelayDist.UNIFORM, DelayDist.RANDOM_WALK
+
+
 @dataclass(frozen=True)
 class LinkSpec:
     """Delay, loss and duplication of one directed link.
@@ -204,6 +207,8 @@ class Link:
         self._dup_delay_rng = np.random.default_rng(dup_delay_ss)
         self._walk_rng = np.random.default_rng(walk_ss)
         self._lo, self._hi = lo, hi = spec.bounds_s
+        self._dist = spec.dist
+        self._walk_period_s = spec.walk_period_s
         self._walk: list[float] = [min(max(spec.base_s, lo), hi)]
         self.sent = 0
         self.lost = 0
@@ -219,17 +224,18 @@ class Link:
         return t_s
 
     def _draw(self, rng: np.random.Generator, t_s: float) -> float:
+        dist = self._dist  # (the spec's, kept: an enum member lookup costs per message)
+        if dist is _RANDOM_WALK:
+            return self._walk_at(t_s)
         spec = self.spec
-        if spec.dist is DelayDist.NONE:
+        if dist is _NONE:
             return spec.base_s
-        if spec.dist is DelayDist.UNIFORM:
+        if dist is _UNIFORM:
             return float(rng.uniform(self._lo, self._hi))
-        if spec.dist is DelayDist.GAUSSIAN:
-            while True:  # acceptance >= 1/2 since base_s >= 0
-                d = float(rng.normal(spec.base_s, spec.fluct_s))
-                if d >= 0.0:
-                    return d
-        return self._walk_at(t_s)
+        while True:  # gaussian; acceptance >= 1/2 since base_s >= 0
+            d = float(rng.normal(spec.base_s, spec.fluct_s))
+            if d >= 0.0:
+                return d
 
     def _walk_value(self, k: int) -> float:
         if k < len(self._walk):
@@ -249,13 +255,19 @@ class Link:
         return self._walk[k]
 
     def _walk_at(self, t_s: float) -> float:
-        x = max(t_s - self.t0_s, 0.0) / self.spec.walk_period_s
+        x = max(t_s - self.t0_s, 0.0) / self._walk_period_s
         k = math.floor(x)
         frac = x - k
-        a = self._walk_value(k)
+        walk = self._walk
+        if k + 1 < len(walk):  # the common case: both steps drawn already
+            a, b = walk[k], walk[k + 1]
+        else:
+            a = self._walk_value(k)
+            if frac == 0.0:
+                return a
+            b = self._walk_value(k + 1)
         if frac == 0.0:
             return a
-        b = self._walk_value(k + 1)
         return min(max(a + (b - a) * frac, self._lo), self._hi)
 
     def delay_at(self, t_send_s: float) -> float:

@@ -87,3 +87,13 @@ def test_geometry_kind_is_validated(panda: ArmModel) -> None:
     """An unknown geometry kind is refused with the valid choices."""
     with pytest.raises(ConfigError, match="'visual' or 'collision'"):
         panda.geometry("shiny")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_check_q_refuses_non_finite_values(panda: ArmModel, bad: float) -> None:
+    """Any non-finite joint value is refused, naming the vector."""
+    q = np.array(panda.home, dtype=np.float64)
+    q[-1] = bad
+    with pytest.raises(ConfigError, match="setpoint has non-finite values"):
+        panda.check_q(q, "setpoint")
+    assert panda.check_q(panda.home).shape == (panda.nq,)

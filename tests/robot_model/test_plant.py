@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
 from mmteleop.messages import RejectReason
@@ -272,3 +276,19 @@ def test_bad_mismatch_is_refused() -> None:
     """A mismatch spread outside [0, 1) is refused."""
     with pytest.raises(ConfigError, match=r"mismatch.mass must be in \[0, 1\)"):
         Mismatch(mass=1.5)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    r=hnp.arrays(np.float64, 7, elements=st.floats(-3.0, 3.0)),
+    goal=hnp.arrays(np.float64, 7, elements=st.floats(-3.0, 3.0)),
+    vmax=hnp.arrays(np.float64, 7, elements=st.floats(0.1, 3.0)),
+)
+def test_ramp_ticks_is_numpys_formula(r: np.ndarray, goal: np.ndarray, vmax: np.ndarray) -> None:
+    """The ramp length from Python floats equals numpy's per-joint max exactly (the
+    plant's ramps, and so every run, must not change with how it is computed)."""
+    from robot_model.controller import ramp_ticks
+
+    dt, period = 1e-3, 50
+    want = max(period, math.ceil(float((np.abs(goal - r) / vmax).max()) / dt - 1e-9))
+    assert ramp_ticks(r, goal, vmax, period, dt) == want

@@ -510,3 +510,19 @@ def test_scaling_errors_scales_metrics(err: np.ndarray, k: float) -> None:
     for name in ("e_signed_mdeg", "e_abs_mdeg", "e_p_mdeg"):
         a, b = getattr(one, name), getattr(scaled, name)
         assert b == pytest.approx(k * a, rel=1e-9, abs=1e-9), name
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("as_array", [True, False])
+def test_console_sample_refuses_non_finite_vectors(bad: float, as_array: bool) -> None:
+    """A NaN or infinite angle is refused whether it comes as a float64 array (the
+    runner's predictions, checked without numpy's reduction) or as a list; the
+    stored vector is a read-only copy."""
+    q = [0.1, 0.2, bad, 0.4]
+    with pytest.raises(ConfigError, match="q_hat must be finite"):
+        ConsoleSample("g1", np.array(q) if as_array else q, None, None)
+    ok = np.array([0.1, 0.2, 0.3])
+    s = ConsoleSample("g1", ok, None, None)
+    assert s.q_hat is not None and s.q_hat is not ok and not s.q_hat.flags.writeable
+    ok[0] = 9.0
+    assert s.q_hat[0] == 0.1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -314,3 +316,18 @@ def test_nonfinite_send_time_is_refused() -> None:
 def test_spec_round_trips_through_dict() -> None:
     """to_dict and from_mapping are inverses."""
     assert LinkSpec.from_mapping(WALK.to_dict()) == WALK
+
+
+def test_random_walk_interpolates_between_steps_as_specified() -> None:
+    """Between two steps of the walk the delay is their linear interpolation, on a
+    step it is the step's value, whether or not the next steps were drawn yet."""
+    spec = LinkSpec(base_s=1.0, fluct_s=0.3, dist=DelayDist.RANDOM_WALK, walk_period_s=0.1)
+    ahead, fresh = Link(spec, seed=3), Link(spec, seed=3)
+    ahead.delay_at(500.0)  # draws far ahead: the fast path is taken below
+    for t in (0.0, 0.05, 0.1, 0.37, 12.34, 99.99, 102.4):
+        x = t / 0.1
+        k = math.floor(x)
+        a, b = ahead.delay_at(k * 0.1), ahead.delay_at((k + 1) * 0.1)
+        want = a if x == k else min(max(a + (b - a) * (x - k), 0.7), 1.3)
+        assert ahead.delay_at(t) == pytest.approx(want, abs=1e-12)
+        assert fresh.delay_at(t) == ahead.delay_at(t)  # steps drawn late or early alike
