@@ -46,25 +46,31 @@ class DriftHistory:
         """Add a sample of ``delay_s`` [s] learned at ``now``, sent at ``sent_at``."""
         # A sender at ``sent_at`` relied on the freshest sample it knew then; this one
         # shows what that sample was short by.
-        i = bisect.bisect_right(self._known_t, sent_at) - 1
+        known_t, fresh, changes = self._known_t, self._fresh, self._changes
+        i = bisect.bisect_right(known_t, sent_at) - 1
         if i >= 0:
-            change = delay_s - self._fresh[i][1]
-            self._changes.append((now, change * change))
+            change = delay_s - fresh[i][1]
+            changes.append((now, change * change))
             self._sum_sq += change * change
-        last = self._fresh[-1] if self._fresh else None
+        sample = (sent_at, delay_s)
         by_sent = self._by_sent
-        bisect.insort(by_sent, (sent_at, delay_s))
+        if not by_sent or sample >= by_sent[-1]:
+            by_sent.append(sample)  # the common case: sent after every sample known
+        else:
+            bisect.insort(by_sent, sample)
         self._recent_known = False
         if len(by_sent) > 256:
             del by_sent[: bisect.bisect_left(by_sent, (by_sent[-1][0] - RECENT_S, -math.inf))]
-        self._known_t.append(now)
-        self._fresh.append((sent_at, delay_s) if last is None or sent_at >= last[0] else last)
-        self._evict(now)
-        if len(self._known_t) > 1024:
-            cut = bisect.bisect_left(self._known_t, now - 2 * DRIFT_WINDOW_S)
+        known_t.append(now)
+        fresh.append(sample if not fresh or sent_at >= fresh[-1][0] else fresh[-1])
+        horizon = now - DRIFT_WINDOW_S
+        if changes and changes[0][0] < horizon:
+            self._evict(now)
+        if len(known_t) > 1024:
+            cut = bisect.bisect_left(known_t, now - 2 * DRIFT_WINDOW_S)
             if cut:
-                del self._known_t[:cut]
-                del self._fresh[:cut]
+                del known_t[:cut]
+                del fresh[:cut]
 
     def _evict(self, now: float) -> None:
         horizon = now - DRIFT_WINDOW_S

@@ -334,8 +334,12 @@ class FastPredictor:
         return float(self.schedule.ticks[-1]) * self.dt if len(self.schedule) else None
 
     # -- internals -----------------------------------------------------------
-    def _z_of(self, m: Measurement) -> FloatArray:
-        return np.stack([m.q - m.q_ref, m.dq - m.dq_ref, m.w])
+    @staticmethod
+    def _z_into(z: FloatArray, m: Measurement) -> None:
+        """The deviation state of ``m`` (q - q_ref, dq - dq_ref, w) into the (3, nq) ``z``."""
+        np.subtract(m.q, m.q_ref, out=z[0])
+        np.subtract(m.dq, m.dq_ref, out=z[1])
+        z[2] = m.w
 
     def _rebuild(self, m: Measurement) -> None:
         k = self.tick_of(m.t_m)
@@ -344,7 +348,7 @@ class FastPredictor:
         seg.n = 1
         ramp_end = self.tick_of(m.t_ramp_end)
         seg.tick[0] = k
-        seg.z[0] = self._z_of(m)
+        self._z_into(seg.z[0], m)
         seg.r[0], seg.s[0], seg.goal[0] = m.q_ref, m.dq_ref, m.q_goal
         seg.ramp_end[0] = ramp_end
         seg.ramping[0] = ramp_end > k
