@@ -52,7 +52,8 @@ class VirtualClock:
         Raises:
             ProtocolError: ``t`` is before ``now`` or not finite.
         """
-        t = _finite_time(t, "advance_to time")
+        if type(t) is not float or not math.isfinite(t):
+            t = _finite_time(t, "advance_to time")
         if t < self._now:
             raise ProtocolError(
                 f"virtual clock cannot go backwards: now is {self._now!r} s, asked for {t!r} s"

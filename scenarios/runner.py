@@ -145,12 +145,14 @@ class VirtualRun:
                 schedule(t if t > now else now, _Deliver(dst, src, msg))
 
     def _handle(self, t_due: float, now: float, ev: _Deliver | _Record | PartyTimer) -> None:
-        if isinstance(ev, _Deliver):
-            party = self.parties[ev.dst]
+        if type(ev) is _Deliver:
+            dst, src, msg = ev
             if self.log is not None:
-                self.log.append((now, ev.src, ev.dst, getattr(ev.msg, "kind", "")))
-            self._send(ev.dst, party.handle(ev.msg, ev.src, now), now)
-            self.events.arm(ev.dst)
+                self.log.append((now, src, dst, getattr(msg, "kind", "")))
+            outs = self.parties[dst].handle(msg, src, now)
+            if outs:
+                self._send(dst, outs, now)
+            self.events.arm(dst)
         elif isinstance(ev, PartyTimer):
             if self.events.fire(ev, t_due):
                 self._send(ev.party, self.parties[ev.party].on_timer(now), now)
