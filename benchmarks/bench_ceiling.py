@@ -26,13 +26,11 @@ Run: ``.venv/bin/python -m benchmarks.bench_ceiling [--seconds 5] [--repeats 2]`
 from __future__ import annotations
 
 import argparse
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_console import CHROMIUM, CHROMIUM_ARGS
+from benchmarks.bench_console import CHROMIUM, CHROMIUM_ARGS, chromium_cpu
 
 BASE = [a for a in CHROMIUM_ARGS if a != "--disable-gpu"]
 FLAG_SETS: dict[str, list[str]] = {
@@ -136,42 +134,6 @@ PAGES: dict[str, dict[str, bool | int]] = {
     "tris_4x3000": _page(draws=4, tris=3000),
     "tris_40x300_noaa": _page(draws=40, tris=300, aa=False),
 }
-
-
-def _ppid(pid: int) -> int:
-    try:
-        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
-    except (OSError, IndexError, ValueError):
-        return 0
-
-
-def _ours(pid: int) -> bool:
-    me = os.getpid()
-    while pid > 1:
-        pid = _ppid(pid)
-        if pid == me:
-            return True
-    return False
-
-
-def chromium_cpu() -> dict[str, float]:
-    """CPU seconds so far of this process's chromium processes, by kind."""
-    out: dict[str, float] = {}
-    tick = os.sysconf("SC_CLK_TCK")
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or not _ours(int(pid)):
-            continue
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
-            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if not cmd or not cmd[0].endswith(b"/chromium"):
-            continue
-        kind = next((a[7:].decode() for a in cmd if a.startswith(b"--type=")), "browser")
-        if kind in ("gpu-process", "renderer", "browser"):
-            out[f"{kind}:{pid}"] = (int(stat[11]) + int(stat[12])) / tick
-    return out
 
 
 def measure(browser: object, cfg: dict[str, bool | int], seconds: float) -> dict[str, float]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import tempfile
 import threading
 import time
@@ -79,6 +80,45 @@ CHROMIUM_ARGS = [
     "--use-angle=swiftshader",  # WebGL in software: no GPU here
     "--enable-unsafe-swiftshader",
 ]
+
+
+def _ppid(pid: int) -> int:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def _ours(pid: int) -> bool:
+    """Whether ``pid`` descends from this process (our chromium, not another's)."""
+    me = os.getpid()
+    while pid > 1:
+        pid = _ppid(pid)
+        if pid == me:
+            return True
+    return False
+
+
+def chromium_cpu() -> dict[str, float]:
+    """CPU seconds so far of this process's chromium processes, keyed ``kind:pid``
+    (kind: ``browser``, ``renderer`` or ``gpu-process``; chromium rewrites its title,
+    so its command line is one string with spaces, not NUL-separated)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or not _ours(int(pid)):
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
+            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if not cmd or not cmd[0].endswith(b"/chromium"):
+            continue
+        kind = next((a[7:].decode() for a in cmd if a.startswith(b"--type=")), "browser")
+        if kind in ("gpu-process", "renderer", "browser"):
+            out[f"{kind}:{pid}"] = (int(stat[11]) + int(stat[12])) / tick
+    return out
 
 
 async def drive(

@@ -32,13 +32,18 @@ import os
 import threading
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import viser
 
-from benchmarks.bench_console import CHROMIUM, CHROMIUM_ARGS, COUNT_DRAWS_JS, RAF_JS
+from benchmarks.bench_console import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    COUNT_DRAWS_JS,
+    RAF_JS,
+    chromium_cpu,
+)
 from console import scene
 from console.scene import ArmDrawing, Trail, base_of
 
@@ -256,44 +261,6 @@ def build(srv: viser.ViserServer, v: Variant) -> tuple[list[ArmDrawing], threadi
     return moving, stop
 
 
-def _ppid(pid: int) -> int:
-    try:
-        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
-    except (OSError, IndexError, ValueError):
-        return 0
-
-
-def _ours(pid: int) -> bool:
-    """Whether ``pid`` descends from this process (our chromium, not another's)."""
-    me = os.getpid()
-    while pid > 1:
-        pid = _ppid(pid)
-        if pid == me:
-            return True
-    return False
-
-
-def _chromium_cpu() -> dict[str, float]:
-    """CPU seconds so far of this process's chromium's renderers and GPU process."""
-    out: dict[str, float] = {}
-    tick = os.sysconf("SC_CLK_TCK")
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or not _ours(int(pid)):
-            continue
-        try:
-            # chromium rewrites its title: one string with spaces, not NUL-separated
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
-            stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if not cmd or not cmd[0].endswith(b"/chromium"):
-            continue
-        kind = next((a[7:].decode() for a in cmd if a.startswith(b"--type=")), "browser")
-        if kind == "gpu-process" or kind == "renderer":
-            out[f"{kind}:{pid}"] = (int(stat[11]) + int(stat[12])) / tick
-    return out
-
-
 def _own_cpu() -> float:
     t = os.times()
     return t.user + t.system
@@ -318,9 +285,9 @@ def measure(browser: object, name: str, v: Variant, seconds: float) -> dict[str,
         page.goto(url)
         page.wait_for_function("window.__draws > 20", timeout=60_000)
         time.sleep(4.0)  # warm-up: shaders compiled, adaptive DPR settled
-        c0, p0, t0 = _chromium_cpu(), _own_cpu(), time.perf_counter()
+        c0, p0, t0 = chromium_cpu(), _own_cpu(), time.perf_counter()
         _, drawn, draws, ms = page.evaluate(RAF_JS, seconds * 1e3)
-        c1, p1, dt = _chromium_cpu(), _own_cpu(), time.perf_counter() - t0
+        c1, p1, dt = chromium_cpu(), _own_cpu(), time.perf_counter() - t0
     finally:
         page.close()
         stop.set()
