@@ -225,20 +225,22 @@ class CommandBook:
         """Shared (fused) commands of ``sender`` for ``ticks``: they replace whatever is
         held at those ticks; a tick already shared is kept (a duplicate)."""
         b = self._objects[obj]
-        held = b.held
+        held, period = b.held, self.period
+        shared = Held.SHARED  # (an enum member lookup costs per tick)
         rows: list[tuple[Hashable, Hashable, float, FloatArray]] = []
         taken: list[tuple[int, FloatArray]] = []
         for k, q in zip(ticks, qs, strict=True):
-            if held.get(k) is Held.SHARED:
+            if held.get(k) is shared:
                 continue
-            rows.append((_own(k), _fused(k), k * self.period, q))
+            rows.append((_own(k), _fused(k), k * period, q))
             taken.append((k, q))
         if not rows:
             return
         b.pred.replace_setpoints(rows)
+        shared_by = b.shared_by
         for k, _ in taken:
-            held[k] = Held.SHARED
-            b.shared_by[k] = sender
+            held[k] = shared
+            shared_by[k] = sender
         if self.journal is not None:
             self.journal.extend(JournalEntry(now, obj, k, Held.SHARED, q, sender) for k, q in taken)
 
