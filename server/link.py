@@ -258,16 +258,11 @@ class Link:
         x = max(t_s - self.t0_s, 0.0) / self._walk_period_s
         k = math.floor(x)
         frac = x - k
-        walk = self._walk
-        if k + 1 < len(walk):  # the common case: both steps drawn already
-            a, b = walk[k], walk[k + 1]
-        else:
-            a = self._walk_value(k)
-            if frac == 0.0:
-                return a
-            b = self._walk_value(k + 1)
+        walk = self._walk  # (steps drawn already are read directly: the common case)
+        a = walk[k] if k < len(walk) else self._walk_value(k)
         if frac == 0.0:
             return a
+        b = walk[k + 1] if k + 1 < len(walk) else self._walk_value(k + 1)
         return min(max(a + (b - a) * frac, self._lo), self._hi)
 
     def delay_at(self, t_send_s: float) -> float:
