@@ -32,11 +32,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from console.planning import measurement_of
 from mmteleop.checks import FloatArray
 from mmteleop.messages import StateSample
 from robot_model.plant import PlantConfig
 from robot_model.predictor import FastPredictor
+from robot_model.samples import measurement_of
 
 __all__ = ["Basis", "CommandBook", "GhostBasis", "Held", "JournalEntry"]
 

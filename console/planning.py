@@ -3,55 +3,21 @@
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from mmteleop.checks import FloatArray, readonly
+from mmteleop.checks import FloatArray
 from mmteleop.messages import Command, StateSample
-from robot_model.plant import Measurement, PlantConfig
+from robot_model.plant import PlantConfig
 from robot_model.predictor import FastPredictor
+from robot_model.samples import measurement_of
 
 
 def make_command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
     return Command(index=index, q=q.tolist(), t_e=t_e, t_s=t_s)
-
-
-# One state sample goes to every console of the group (and the node), the last one a
-# loop delay after the first: its conversion is kept for the latest samples (20 s of
-# 20 Hz samples of several arms), keyed by identity (the entry holds the sample, so
-# its id cannot be reused while cached).
-_CONVERTED: dict[int, tuple[StateSample, Measurement]] = {}
-_CONVERTED_MAX = 2048
-_CONVERTED_LOCK = threading.Lock()
-
-
-def measurement_of(s: StateSample) -> Measurement:
-    """The predictor's view of a state sample (read-only arrays, shared between callers)."""
-    with _CONVERTED_LOCK:
-        hit = _CONVERTED.get(id(s))
-    if hit is not None and hit[0] is s:
-        return hit[1]
-    w = s.w if s.w is not None else [0.0] * len(s.q)
-    rows = readonly([s.q, s.dq, s.q_ref, s.dq_ref, s.q_goal, w])  # one conversion, row views
-    m = Measurement(
-        t_m=s.t_m,
-        q=rows[0],
-        dq=rows[1],
-        q_ref=rows[2],
-        dq_ref=rows[3],
-        q_goal=rows[4],
-        t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
-        w=rows[5],
-    )
-    with _CONVERTED_LOCK:
-        if len(_CONVERTED) >= _CONVERTED_MAX:
-            del _CONVERTED[next(iter(_CONVERTED))]
-        _CONVERTED[id(s)] = (s, m)
-    return m
 
 
 SPEED_FRAC = 0.5  # planned setpoints move at most at this fraction of the velocity limits

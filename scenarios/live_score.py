@@ -15,7 +15,7 @@ order and at the times it received it, the way
 * group tables delivered to it (its group and object; every queued setpoint after
   a sub-task switch is forgotten), and ``Released`` answers about itself (the same);
 * state samples delivered to it: the predictor re-anchors on each
-  (:func:`~console.planning.measurement_of`), the naive baseline is the last one;
+  (:func:`~robot_model.samples.measurement_of`), the naive baseline is the last one;
 * shared (fused) command sequences from its group's primary: they replace its own
   setpoints of the same ticks (``("own", k)`` -> ``("fused", k)``);
 * its own command sequences, from their ``in`` rows (or refused-input rows: the

@@ -52,6 +52,7 @@ from robot_model.executor import ExecKind, Executor, Setpoint
 from robot_model.executor import SetpointRefusal as ExecRejection
 from robot_model.joint_check import check_joints
 from robot_model.plant import PlantConfig
+from robot_model.samples import sample_of
 
 
 class Refusal(NamedTuple):
@@ -147,20 +148,12 @@ class RemoteSite:
 
     def sample(self) -> StateSample:
         """The measured state now (noisy q, dq; exact controller state)."""
-        m = self.plant.measure()
         last = self.executor.active
-        return StateSample(
-            object_id=self.id,
-            t_m=m.t_m,
-            q=m.q.tolist(),
-            dq=m.dq.tolist(),
-            q_ref=m.q_ref.tolist(),
-            dq_ref=m.dq_ref.tolist(),
-            q_goal=m.q_goal.tolist(),
-            t_ramp_end=m.t_ramp_end,
-            w=m.w.tolist(),
-            last_seq_id=last.seq_id if last else None,
-            last_index=last.index if last else None,
+        return sample_of(
+            self.id,
+            self.plant.measure(),
+            last.seq_id if last else None,
+            last.index if last else None,
         )
 
     # -- messages -----------------------------------------------------------------
