@@ -67,6 +67,7 @@ class Variant:
     grid: str = "shader"  # viser's grid plane, "lines" (line segments), "none"
     labels: bool = True
     axes: bool = True  # the end-effector frame's axes
+    axes_lines: bool = False  # ... as line segments (scene.add_marker), else viser's frame
     trail: bool = True
     default_lights: bool = True  # viser's two directional lights
     hemisphere: bool = True
@@ -96,6 +97,7 @@ NOW = replace(
     dpr=scene.LOW_POLY_DPR,
     cell_m=scene.LOW_POLY_CELL_M,
     bg_pass=False,
+    axes_lines=True,
 )
 """What ``console/scene.py`` draws in low-poly mode now (the page at ``fixedDpr``)."""
 EMPTY = replace(REF, arms=False, grid="none", labels=False, axes=False, trail=False)
@@ -141,6 +143,9 @@ VARIANTS: dict[str, Variant] = {
     "now_cell_0.02": replace(NOW, cell_m=0.02),
     "now_cell_0.04": replace(NOW, cell_m=0.04),
     "now_no_ghosts": replace(NOW, ghosts=False),
+    "now_frame_axes": replace(NOW, axes_lines=False),  # viser's frame: cylinders, a sphere
+    "now_no_axes": replace(NOW, axes=False),
+    "now_no_decorations": replace(NOW, grid="none", labels=False, axes=False, trail=False),
 }
 
 
@@ -241,7 +246,11 @@ def build(srv: viser.ViserServer, v: Variant) -> tuple[list[ArmDrawing], threadi
         Trail(srv, "/g0_trail", scene.PREDICTED).set(
             moving[0].ee_path(home + np.linspace(0, 0.5, 30)[:, None])
         )
-    ee = srv.scene.add_frame("/ee", axes_length=0.1, axes_radius=0.004, show_axes=v.axes)
+    ee = (
+        scene.add_marker(srv, "/ee", length=0.1, low_poly=v.axes_lines)
+        if v.axes
+        else srv.scene.add_frame("/ee", show_axes=False)
+    )
     dot = srv.scene.add_icosphere("/dot", radius=0.005, color=(0, 0, 0), position=(0, 0, 0))
     stop = threading.Event()
 

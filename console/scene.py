@@ -362,6 +362,30 @@ def add_line_grid(
     )
 
 
+AXIS_COLORS = ((204, 0, 0), (0, 204, 0), (0, 0, 204))  # x, y, z as viser draws a frame's axes
+
+
+def add_marker(
+    server: viser.ViserServer, name: str, *, length: float, low_poly: bool
+) -> viser.FrameHandle | viser.LineSegmentsHandle:
+    """A point marked by the world's x, y, z axes (red, green, blue), ``length`` [m] each.
+
+    viser's frame draws its axes as cylinders around a sphere of 960 triangles, which
+    software WebGL pays for as much as a coarsened arm; in low-poly mode the axes are three
+    line segments (one draw call, a few triangles): 31.1 vs 30.0 frames/s for the same
+    scene, interleaved (``benchmarks/bench_frames.py``, variant ``now_frame_axes``).
+    """
+    if not low_poly:
+        return server.scene.add_frame(name, axes_length=length, axes_radius=0.004)
+    pts = np.zeros((3, 2, 3), dtype=np.float32)
+    for i in range(3):
+        pts[i, 1, i] = length
+    colors = np.repeat(np.asarray(AXIS_COLORS, dtype=np.uint8)[:, None, :], 2, axis=1)
+    return server.scene.add_line_segments(
+        name, pts, colors, thickness=3.0, thickness_units="screen"
+    )
+
+
 def base_of(index: int) -> tuple[float, float, float]:
     """Where object number ``index`` stands [m]."""
     return (0.0, ARM_SPACING_M * index, 0.0)

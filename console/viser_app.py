@@ -52,6 +52,7 @@ from console.scene import (
     TARGET,
     ArmDrawing,
     Trail,
+    add_marker,
     base_of,
     setup_stage,
 )
@@ -270,7 +271,7 @@ class ConsoleApp:
                 d.visible = False
         first = sc.object_ids[0]
         main = self._views[first]
-        self.ee_frame = srv.scene.add_frame("/ee_measured", axes_length=0.1, axes_radius=0.004)
+        self.ee_marker = add_marker(srv, "/ee_measured", length=0.1, low_poly=self.low_poly)
         self.panel = ConsolePanel(
             srv,
             self.console_id,
@@ -451,7 +452,7 @@ class ConsoleApp:
                     v.label.text = text
             if o == obj:
                 m = v.measured.ee_world(np.asarray(s.q))
-                self.ee_frame.position = np.array(m.translation)
+                self.ee_marker.position = np.array(m.translation)
         if obj is not None:
             v = self._views[obj]
             if not self._seeded and obj in agent.latest:

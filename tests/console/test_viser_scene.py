@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import viser
 
-from console.scene import ArmDrawing, Trail, mesh_parts, setup_stage
+from console.scene import AXIS_COLORS, ArmDrawing, Trail, add_marker, mesh_parts, setup_stage
 from robot_model.model import ArmModel
 from tests.server.live.conftest import auth, open_live
 
@@ -69,6 +69,23 @@ def test_low_poly_page_hides_the_idle_background_pass(
     assert not calls
     setup_stage(server, 1, low_poly=True)
     assert calls == [server]
+
+
+def test_low_poly_marker_is_three_axis_lines(server: viser.ViserServer) -> None:
+    """The end-effector marker in low-poly mode is three segments from the point along
+    the world's x, y, z, coloured as viser colours a frame's axes: one line node, not
+    viser's frame (cylinders around a 960-triangle sphere, costly in software WebGL)."""
+    m = add_marker(server, "/marker_lp", length=0.1, low_poly=True)
+    assert isinstance(m, viser.LineSegmentsHandle)
+    pts = np.asarray(m.points)
+    assert pts.shape == (3, 2, 3)
+    assert np.array_equal(pts[:, 0], np.zeros((3, 3)))
+    assert np.allclose(pts[:, 1], 0.1 * np.eye(3))
+    assert [tuple(c) for c in np.asarray(m.colors)[:, 0]] == list(AXIS_COLORS)
+    m.position = (0.1, 0.2, 0.3)  # moved as the arm's end effector moves
+    assert np.allclose(m.position, (0.1, 0.2, 0.3))
+    full = add_marker(server, "/marker_full", length=0.1, low_poly=False)
+    assert isinstance(full, viser.FrameHandle) and full.show_axes
 
 
 def test_drawing_skips_unchanged_configurations(server: viser.ViserServer, panda: ArmModel) -> None:
