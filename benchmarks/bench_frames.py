@@ -35,6 +35,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 import viser
 
 from benchmarks.bench_console import (
@@ -46,6 +47,7 @@ from benchmarks.bench_console import (
 )
 from console import scene
 from console.scene import ArmDrawing, Trail, base_of
+from mmteleop.checks import FloatArray
 
 CONTEXT_JS = """(attrs) => {
   const get = HTMLCanvasElement.prototype.getContext;
@@ -84,6 +86,8 @@ class Variant:
     browser_args: tuple[str, ...] = ()  # chromium flags beside the tests' ones
     cell_m: float | None = None  # meshes coarsened on this grid (scene.coarsen)
     bg_pass: bool = True  # viser's idle background quad drawn (scene.hide_idle_background)
+    skinned: bool = False  # each arm one skinned mesh (one draw call), its joints as bones
+    gizmo: bool = False  # the target's transform gizmo (the console shows it while in control)
 
 
 REF = Variant()
@@ -98,6 +102,7 @@ NOW = replace(
     cell_m=scene.LOW_POLY_CELL_M,
     bg_pass=False,
     axes_lines=True,
+    gizmo=True,
 )
 """What ``console/scene.py`` draws in low-poly mode now (the page at ``fixedDpr``)."""
 EMPTY = replace(REF, arms=False, grid="none", labels=False, axes=False, trail=False)
@@ -146,7 +151,65 @@ VARIANTS: dict[str, Variant] = {
     "now_frame_axes": replace(NOW, axes_lines=False),  # viser's frame: cylinders, a sphere
     "now_no_axes": replace(NOW, axes=False),
     "now_no_decorations": replace(NOW, grid="none", labels=False, axes=False, trail=False),
+    "now_no_gizmo": replace(NOW, gizmo=False),
+    "now_no_labels": replace(NOW, labels=False),
+    "now_no_trail": replace(NOW, trail=False),
+    "now_opaque_ghosts": replace(NOW, ghost_opacity=None),
+    "now_cell_0.05": replace(NOW, cell_m=0.05),
+    "now_dpr_0.4": replace(NOW, dpr=0.4),
+    "now_skinned": replace(NOW, skinned=True),  # 11 draw calls a frame instead of 46
 }
+
+
+class SkinnedArm(ArmDrawing):
+    """An arm drawn as one skinned mesh: each joint's mesh is bound to a bone, posed at
+    the joint's placement in the arm's base frame (viser's bones are flat children of
+    the mesh's parent), so the whole arm is one draw call."""
+
+    def __init__(self, srv: viser.ViserServer, v: Variant, name: str, **kw: object) -> None:
+        super().__init__(srv, name, "panda", low_poly=True, **kw)  # type: ignore[arg-type]
+        for m in self.meshes:
+            m.remove()
+        model = self.arm.model
+        pin.forwardKinematics(model, self._data, np.asarray(self.arm.home, dtype=np.float64))
+        parts = scene.joint_meshes("panda", "collision", v.cell_m)
+        self._joints = [j for j, _ in parts]
+        verts, faces, weights, n = [], [], [], 0
+        for b, (j, p) in enumerate(parts):
+            pose = self._data.oMi[j]
+            verts.append(p.vertices @ np.asarray(pose.rotation).T + np.asarray(pose.translation))
+            faces.append(p.faces + n)
+            w = np.zeros((len(p.vertices), len(parts)), dtype=np.float32)
+            w[:, b] = 1.0
+            weights.append(w)
+            n += len(p.vertices)
+        color, opacity = self.style
+        self.skin = srv.scene.add_mesh_skinned(
+            f"/{name}/skin",
+            np.concatenate(verts).astype(np.float32),
+            np.concatenate(faces).astype(np.uint32),
+            bone_wxyzs=np.array([scene.wxyz_of(self._data.oMi[j].rotation) for j in self._joints]),
+            bone_positions=np.array([self._data.oMi[j].translation for j in self._joints]),
+            skin_weights=np.concatenate(weights),
+            color=color,
+            opacity=opacity,
+            material="toon3",
+            flat_shading=True,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.meshes = []
+
+    def set_q(self, q: FloatArray) -> bool:
+        qa = np.asarray(q, dtype=np.float64)
+        pin.forwardKinematics(self.arm.model, self._data, qa)
+        self._q = qa.copy()
+        for bone, j in zip(self.skin.bones, self._joints, strict=True):
+            pose = self._data.oMi[j]
+            bone.wxyz = scene.wxyz_of(pose.rotation)
+            bone.position = np.array(pose.translation)
+        self.updates += 1
+        return True
 
 
 def drawing(
@@ -158,7 +221,10 @@ def drawing(
     opacity: float | None = None,
 ) -> ArmDrawing:
     """An arm drawn as variant ``v`` says: the console's frames and posing, the meshes
-    one per geometry object (the previous commit) or one per joint, in ``v.material``."""
+    one per geometry object (the previous commit) or one per joint, in ``v.material``
+    (or one skinned mesh, :class:`SkinnedArm`)."""
+    if v.skinned:
+        return SkinnedArm(srv, v, name, base=base, color=color, opacity=opacity)
     d = ArmDrawing(srv, name, "panda", base=base, color=color, opacity=opacity, low_poly=True)
     for m in d.meshes:
         m.remove()
@@ -251,6 +317,11 @@ def build(srv: viser.ViserServer, v: Variant) -> tuple[list[ArmDrawing], threadi
         if v.axes
         else srv.scene.add_frame("/ee", show_axes=False)
     )
+    if v.gizmo:  # as the console's panel adds it (console/controls.py)
+        srv.scene.add_transform_controls(
+            "/target_gizmo", scale=0.2, depth_test=False, disable_sliders=True,
+            position=(0.4, 0.0, 0.5),
+        )  # fmt: skip
     dot = srv.scene.add_icosphere("/dot", radius=0.005, color=(0, 0, 0), position=(0, 0, 0))
     stop = threading.Event()
 
