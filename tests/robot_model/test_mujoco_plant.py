@@ -24,7 +24,7 @@ from robot_model.executor import ExecKind, Executor
 from robot_model.joint_check import ModelMismatchError
 from robot_model.model import load_arm
 from robot_model.mujoco_model import compile_arm, joint_table
-from robot_model.mujoco_plant import MujocoPlant
+from robot_model.mujoco_plant import MujocoPlant, SimulationError
 from robot_model.plant import Plant, PlantConfig, PlantEngine
 
 
@@ -220,3 +220,20 @@ def test_make_plant_builds_the_configured_engine_and_refuses_an_unknown_one() ->
     assert isinstance(make_plant(quiet()), MujocoPlant)
     with pytest.raises(ConfigError, match="pinocchio, mujoco; got 'bullet'"):
         PlantConfig(engine="bullet")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("batched", [True, False], ids=["numba_loop", "python_loop"])
+def test_an_unstable_simulation_raises_simulation_error_naming_the_time(batched: bool) -> None:
+    """A state MuJoCo calls unstable (joint speeds of 1e11 rad/s, above its mjMAXVAL of
+    1e10) makes either loop raise SimulationError naming the time reached; the ticks
+    run are counted, and the next run, from the state MuJoCo reset to, is finite and
+    does not raise again (the warning counters are compared per run)."""
+    p = MujocoPlant(quiet(), batched=batched)
+    assert p.batched is batched
+    p.run(10)
+    p.reset_state(p.q, np.full(p.arm.nq, 1e11))
+    with pytest.raises(SimulationError, match=r"unstable simulation before t = 0\.015 s"):
+        p.run(5)
+    assert p.tick == 15
+    p.run(5)
+    assert p.tick == 20 and np.isfinite(p.q).all() and np.isfinite(p.dq).all()

@@ -7,11 +7,13 @@ import json
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 
 from mmteleop.clock import WallClock
+from robot_model.mujoco_plant import MujocoPlant
 from server.live.app import create_app
-from tests.server.live.conftest import Live, auth, open_live, settings_for
+from tests.server.live.conftest import SCENARIO, Live, auth, open_live, settings_for
 
 READS = [
     "/session/delays",
@@ -67,6 +69,29 @@ async def test_a_failing_item_stops_the_scheduler_and_every_arm_holds(live: Live
     assert r.status_code == 503
     assert (await live.http.get("/session", headers=auth("c2"))).status_code == 200
     assert eng.pump(5.0) == 0  # nothing runs any more
+
+
+async def test_an_unstable_mujoco_arm_stops_the_scheduler_and_is_held(tmp_path: Path) -> None:
+    """The live engine over a MuJoCo arm (``plant = "mujoco"``) whose simulation goes
+    unstable: MuJoCo's SimulationError is the failure (logged with where, /health 503),
+    and the arm is e-stopped with its queue dropped; the server keeps answering reads."""
+    text = SCENARIO.read_text().replace("gravity = true", 'gravity = true\nplant = "mujoco"', 1)
+    scenario = tmp_path / "live_mujoco.toml"
+    scenario.write_text(text)
+    async with open_live(tmp_path, scenario=str(scenario)) as lv:
+        lv.advance(0.5)
+        eng = lv.state.engine
+        remote = eng.remotes["g1"]
+        assert isinstance(remote.plant, MujocoPlant)
+        remote.plant.reset_state(remote.plant.q, np.full(7, 1e11))  # beyond mjMAXVAL
+        lv.advance(0.6)
+        assert eng.failure is not None and eng.failure.where == "plant step"
+        assert eng.failure.error.startswith("SimulationError: MuJoCo reported an unstable")
+        assert remote.estop_by == "server" and not remote.executor.pending
+        (row,) = [r.json() for r in eng.log.rows("dir = 'event' AND kind = 'failure'")]
+        assert row["held"] == ["g1"]
+        assert (await lv.http.get("/health")).status_code == 503
+        assert (await lv.http.get("/session", headers=auth("c2"))).status_code == 200
 
 
 async def test_a_consoles_bad_message_is_confined_to_itself(live: Live) -> None:
