@@ -156,10 +156,14 @@ def simulate(
         err.print(f"[red]error:[/] {exc}")
         raise typer.Exit(2) from None
     total = duration if duration is not None else sc.duration_s
-    with Progress(console=err, transient=True) as bar:
-        task = bar.add_task(f"{sc.name} (virtual s)", total=total)
-        result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir, mcap=mcap,
-                                progress=lambda t: bar.update(task, completed=t))  # fmt: skip
+    try:
+        with Progress(console=err, transient=True) as bar:
+            task = bar.add_task(f"{sc.name} (virtual s)", total=total)
+            result = run_simulation(sc, duration_s=duration, seed=seed, out=out_dir, mcap=mcap,
+                                    progress=lambda t: bar.update(task, completed=t))  # fmt: skip
+    except MMTeleopError as exc:  # e.g. a MuJoCo arm's simulation went unstable
+        err.print(f"[red]error:[/] {sc.name}: {exc}")
+        raise typer.Exit(1) from None
     print_metrics(result.metrics, result.arrival, fmt)
     if fmt is not OutputFormat.table:
         return

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -223,11 +224,14 @@ def test_make_plant_builds_the_configured_engine_and_refuses_an_unknown_one() ->
 
 
 @pytest.mark.parametrize("batched", [True, False], ids=["numba_loop", "python_loop"])
-def test_an_unstable_simulation_raises_simulation_error_naming_the_time(batched: bool) -> None:
+def test_an_unstable_simulation_raises_simulation_error_naming_the_time(
+    batched: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A state MuJoCo calls unstable (joint speeds of 1e11 rad/s, above its mjMAXVAL of
     1e10) makes either loop raise SimulationError naming the time reached; the ticks
     run are counted, and the next run, from the state MuJoCo reset to, is finite and
     does not raise again (the warning counters are compared per run)."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     p = MujocoPlant(quiet(), batched=batched)
     assert p.batched is batched
     p.run(10)

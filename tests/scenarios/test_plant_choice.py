@@ -6,6 +6,7 @@ Bounds come from the physics (robot_model/error_bound.py), never from a run's ou
 from __future__ import annotations
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,3 +74,32 @@ def test_on_a_mujoco_arm_the_known_command_error_stays_inside_the_mismatch_bound
         assert model.peak_mdeg is not None and model.peak_mdeg <= bound.mean_mdeg, (
             f"{c.console}: {model.peak_mdeg:.1f} mdeg > bound {bound.mean_mdeg:.1f}"
         )
+
+
+def test_a_mujoco_arm_going_unstable_ends_simulate_with_a_named_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``mmteleop simulate`` over a MuJoCo arm whose simulation blows up at its first
+    setpoint (joint speeds beyond MuJoCo's 1e10 limit): one error line naming the
+    scenario and MuJoCo's complaint, exit code 1, no traceback."""
+    from typer.testing import CliRunner
+
+    from mmteleop.cli import app
+
+    apply = MujocoPlant.apply_setpoint
+
+    def blow_up(self: MujocoPlant, goal: object) -> int:
+        tick = apply(self, goal)  # type: ignore[arg-type]
+        self.mj_data.qvel[:] = 1e11
+        return tick
+
+    monkeypatch.setattr(MujocoPlant, "apply_setpoint", blow_up)
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
+    path = tmp_path / "g1_mujoco.toml"
+    text = builtin_scenarios()["paper/group1"].read_text()
+    path.write_text(text.replace("[[objects]]\n", '[[objects]]\nplant = "mujoco"\n', 1))
+    res = CliRunner().invoke(app, ["simulate", str(path), "--duration", "30",
+                                   "--out", str(tmp_path / "out")])  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert "error:" in res.output and "unstable simulation before t =" in res.output
+    assert "Traceback" not in res.output

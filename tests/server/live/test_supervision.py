@@ -71,13 +71,16 @@ async def test_a_failing_item_stops_the_scheduler_and_every_arm_holds(live: Live
     assert eng.pump(5.0) == 0  # nothing runs any more
 
 
-async def test_an_unstable_mujoco_arm_stops_the_scheduler_and_is_held(tmp_path: Path) -> None:
+async def test_an_unstable_mujoco_arm_stops_the_scheduler_and_is_held(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The live engine over a MuJoCo arm (``plant = "mujoco"``) whose simulation goes
     unstable: MuJoCo's SimulationError is the failure (logged with where, /health 503),
     and the arm is e-stopped with its queue dropped; the server keeps answering reads."""
     text = SCENARIO.read_text().replace("gravity = true", 'gravity = true\nplant = "mujoco"', 1)
     scenario = tmp_path / "live_mujoco.toml"
     scenario.write_text(text)
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     async with open_live(tmp_path, scenario=str(scenario)) as lv:
         lv.advance(0.5)
         eng = lv.state.engine
