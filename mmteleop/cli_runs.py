@@ -3,6 +3,7 @@ reproduce the paper's report."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -57,6 +58,9 @@ def report(
     executor: str = typer.Option("local", help="Where runs execute: local, serial or ray."),
     ray_address: str | None = typer.Option(None, help="Ray cluster address (default: local Ray)."),
     quick: bool = typer.Option(False, "--quick", help="Short runs, small sweeps (~2 min)."),
+    mujoco: bool = typer.Option(
+        True, help="Also run each paper group on a MuJoCo arm (table_plants.csv; 7 more runs)."
+    ),
     fmt: FormatOption = OutputFormat.table,
 ) -> None:
     """Reproduce the paper's Tables 1-2 side by side with it, plus figures and sweeps."""
@@ -66,8 +70,11 @@ def report(
     from scenarios.report_config import ReportConfig
 
     try:
-        config = (ReportConfig.quick() if quick else ReportConfig.full()).with_durations(
-            duration, sweep_duration
+        config = replace(
+            (ReportConfig.quick() if quick else ReportConfig.full()).with_durations(
+                duration, sweep_duration
+            ),
+            plants=mujoco,
         )
         ex = make_executor(executor, workers, ray_address=ray_address)
         out.print(f"running the report ({config.mode}) on the {ex.name} executor ...")

@@ -328,3 +328,29 @@ def test_no_build_up_at_all_counts_as_bounded(serial_outcomes: list[RunOutcome])
     assert f.verdict == "holds" and f.evidence.startswith("No error build-up at all")
     loud = [{"estimator": "running_max", "R_set": 1.5, "n_peaks": 2, "n_peaks_unsettled": 1}]
     assert check_buildups(calm, loud).verdict != "holds"
+
+
+@pytest.mark.parametrize(("flag", "plants"), [([], True), (["--no-mujoco"], False)])
+def test_no_mujoco_leaves_out_the_plant_runs(
+    flag: list[str], plants: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``report --no-mujoco`` runs no paper group on a MuJoCo arm (the default runs all
+    seven beside the Pinocchio ones); everything else is the same."""
+    import scenarios.report as report_module
+
+    seen: list[ReportConfig] = []
+
+    def capture(config: ReportConfig, *args: object, **kw: object) -> None:
+        seen.append(config)
+        raise SystemExit(0)  # nothing is run
+
+    monkeypatch.setattr(report_module, "run_report", capture)
+    res = CliRunner().invoke(app, ["report", "--quick", "--out", str(tmp_path), *flag])
+    assert res.exit_code == 0, res.output
+    (config,) = seen
+    assert config.plants is plants
+    jobs, _ = report_module.build_jobs(config)
+    mujoco = [j.label for j in jobs if "plant_of" in j.params]
+    assert len(mujoco) == (7 if plants else 0)
+    others, _ = report_module.build_jobs(dataclasses.replace(config, plants=True))
+    assert len(others) - len(jobs) == 7 - len(mujoco)
