@@ -38,7 +38,7 @@ from robot_model.plant import PlantConfig
 from robot_model.predictor import FastPredictor
 from robot_model.samples import measurement_of
 
-__all__ = ["Basis", "CommandBook", "GhostBasis", "Held", "JournalEntry"]
+__all__ = ["Basis", "CommandBook", "GhostBasis", "Held", "JournalEntry", "scan_held"]
 
 BASIS_LOOKAHEAD_S = 60.0  # [s] how far past now known commands are counted
 
@@ -295,25 +295,48 @@ class CommandBook:
         m = None if b is None else b.pred.last_measurement
         if b is None or m is None:
             return Basis(GhostBasis.NONE)
-        period, held = self.period, b.held
+        period = self.period
         k = math.floor(m.t_m / period + 1e-9) + 1  # first tick after the measurement
         k_now = math.floor(now / period + 1e-9)
         k_end = k_now + math.ceil(BASIS_LOOKAHEAD_S / period)
-        last_known: int | None = None
-        gap: int | None = None
-        while k <= k_end:
-            h = held.get(k)
-            if h is None or h is Held.GUESS:
-                if h is None and sole:
-                    k += 1
-                    continue
-                gap = k
-                break
-            last_known = k
-            k += 1
+        last_known, gap, guessed = scan_held(b.held, k, k_end, k_now, sole=sole)
         until = None if last_known is None else last_known * period
-        if sole or gap is None or gap > k_now:
+        if gap is None:
             return Basis(GhostBasis.KNOWN, until)
-        guessed = any(held.get(j) is Held.GUESS for j in range(gap, k_now + 1))
         kind = GhostBasis.OWN_PLAN if guessed else GhostBasis.HOLD
         return Basis(kind, until, gap * period)
+
+
+def scan_held(
+    held: dict[int, Held], k: int, k_end: int, k_now: int, *, sole: bool
+) -> tuple[int | None, int | None, bool]:
+    """Ticks ``k..k_end`` of ``held`` as the ghost's basis: ``(last_known, gap, guessed)``.
+
+    A gap is a guessed tick (an own setpoint standing in for a fused command), or an
+    empty tick unless the console is the object's ``sole`` commander (then nothing runs
+    there, and it knows that). ``last_known`` is the last known tick before the first
+    gap (``None``: none); ``gap`` is that first gap when it matters, i.e. the console is
+    not the sole commander and the gap is at or before ``k_now`` (else ``None``);
+    ``guessed`` says whether a guessed tick lies in ``gap..k_now``.
+
+    The scan covers the loop delay and the plan ahead (several hundred ticks), four
+    times a second per console; it stops one tick past the last tick held.
+    """
+    if held:  # nothing is held past the last key: one empty tick after it settles the scan
+        k_end = min(k_end, max(max(held) + 1, k))
+    guess = Held.GUESS
+    last_known: int | None = None
+    first: int | None = None
+    while k <= k_end:  # a plain loop: `is` tests beat any hashing of the enum members
+        h = held.get(k)
+        if h is None or h is guess:
+            if h is None and sole:
+                k += 1
+                continue
+            first = k
+            break
+        last_known = k
+        k += 1
+    if sole or first is None or first > k_now:
+        return last_known, None, False
+    return last_known, first, any(held.get(j) is guess for j in range(first, k_now + 1))

@@ -6,8 +6,10 @@ from functools import cache
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from console.book import CommandBook, GhostBasis, Held
+from console.book import CommandBook, GhostBasis, Held, scan_held
 from mmteleop.messages import StateSample
 from robot_model.model import load_arm
 from robot_model.plant import PlantConfig
@@ -141,3 +143,40 @@ def test_a_refused_own_setpoint_leaves_the_primarys_command_at_its_tick() -> Non
     b.forget("g1", ticks, 2.0)
     assert [b.held("g1", k) for k in ticks] == [Held.SHARED] * 2 + [None] * 2
     np.testing.assert_allclose(goal_at(b, 100), home() + 0.02)
+
+
+def scan_by_the_rule(
+    held: dict[int, Held], k: int, k_end: int, k_now: int, sole: bool
+) -> tuple[int | None, int | None, bool]:
+    """The basis rule tick by tick, as the docstring of ``scan_held`` states it."""
+    last_known = gap = None
+    for j in range(k, k_end + 1):
+        h = held.get(j)
+        if h is Held.GUESS or (h is None and not sole):
+            gap = j
+            break
+        if h is not None:
+            last_known = j
+    if sole or gap is None or gap > k_now:
+        return last_known, None, False
+    return last_known, gap, any(held.get(j) is Held.GUESS for j in range(gap, k_now + 1))
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    held=st.dictionaries(st.integers(0, 80), st.sampled_from(list(Held)), max_size=60),
+    k=st.integers(0, 60),
+    ahead=st.integers(-5, 40),
+    back=st.integers(0, 40),
+    sole=st.booleans(),
+)
+def test_scan_held_follows_the_rule_tick_by_tick(
+    held: dict[int, Held], k: int, ahead: int, back: int, sole: bool
+) -> None:
+    """The byte-search scan gives what a tick-by-tick walk of the rule gives, for any
+    book: gaps, guesses, empty ticks before, inside and past what is held."""
+    k_now = k + back
+    k_end = k_now + ahead
+    assert scan_held(held, k, k_end, k_now, sole=sole) == scan_by_the_rule(
+        held, k, k_end, k_now, sole
+    )
