@@ -131,6 +131,12 @@ class Measurement(NamedTuple):
     t_ramp_end: float  # [s] end of the active ramp (<= t_m when holding)
     w: FloatArray  # [rad s] controller integral state at t_m
 
+    @classmethod
+    def of_rows(cls, t_m: float, rows: FloatArray, t_ramp_end: float) -> Measurement:
+        """A measurement whose arrays are the rows of one ``(6, nq)`` block, in the
+        order q, dq, q_ref, dq_ref, q_goal, w (views: the block is not copied)."""
+        return cls(t_m, rows[0], rows[1], rows[2], rows[3], rows[4], t_ramp_end, rows[5])
+
 
 @dataclass(frozen=True)
 class ControllerState:
@@ -330,16 +336,7 @@ class ControlledArm(ABC):
         elif cfg.noise_dq:
             rows[1] += self._rng.normal(0.0, cfg.noise_dq, n)
         rows.setflags(write=False)
-        return Measurement(
-            t_m=self.t,
-            q=rows[0],
-            dq=rows[1],
-            q_ref=rows[2],
-            dq_ref=rows[3],
-            q_goal=rows[4],
-            t_ramp_end=self.ramp_end_tick * self.dt,
-            w=rows[5],
-        )
+        return Measurement.of_rows(self.t, rows, self.ramp_end_tick * self.dt)
 
 
 class Plant(ControlledArm):

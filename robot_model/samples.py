@@ -61,15 +61,6 @@ def measurement_of(s: StateSample) -> Measurement:
         return hit[1]
     w = s.w if s.w is not None else [0.0] * len(s.q)
     rows = readonly([s.q, s.dq, s.q_ref, s.dq_ref, s.q_goal, w])  # one conversion, row views
-    m = Measurement(
-        t_m=s.t_m,
-        q=rows[0],
-        dq=rows[1],
-        q_ref=rows[2],
-        dq_ref=rows[3],
-        q_goal=rows[4],
-        t_ramp_end=s.t_ramp_end if s.t_ramp_end is not None else s.t_m,
-        w=rows[5],
-    )
+    m = Measurement.of_rows(s.t_m, rows, s.t_ramp_end if s.t_ramp_end is not None else s.t_m)
     _remember(s, m)
     return m
