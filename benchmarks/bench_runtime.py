@@ -5,13 +5,19 @@ Prints events per second, and for each paper scenario the wall time of the full
 as the baseline: 1 kHz steps of every arm for the mission's duration).
 Target on this 2-core machine: <= 15 s per 700 s mission.
 
+First it prints the interpreter and the host's speed at the time: the pure-Python
+probe of ``scripts/pyspeed.py`` (the protocol's share of a mission scales with it, the
+plant's with the plant-only baseline).
+
 Run: ``.venv/bin/python benchmarks/bench_runtime.py [--quick]``
 """
 
 from __future__ import annotations
 
+import runpy
 import sys
 import time
+from pathlib import Path
 
 from robot_model.plant import Plant
 from scenarios.config import builtin_scenarios, load_scenario
@@ -26,8 +32,16 @@ def plant_only_s(run: VirtualRun) -> float:
     return time.perf_counter() - t0
 
 
+def python_probe_s() -> float:
+    """scripts/pyspeed.py's timing of a fixed pure-Python workload in this interpreter."""
+    probe = runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "pyspeed.py"))
+    return float(probe["probe"]())
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
+    print(f"python {sys.version.split()[0]} ({sys.base_prefix})")
+    print(f"pure-Python probe (scripts/pyspeed.py): {python_probe_s():.3f} s")
     names = [n for n in sorted(builtin_scenarios()) if n.startswith("paper/")]
     if quick:
         names = names[:1]
@@ -47,6 +61,7 @@ def main() -> None:
             f"{name:<14} {run.duration_s:>9.0f} {wall:>7.1f} {run.stats.events / wall:>9.0f} "
             f"{base:>12.1f} {base / wall:>10.0%} {ok:>8}"
         )
+    print(f"pure-Python probe at the end: {python_probe_s():.3f} s")
 
 
 if __name__ == "__main__":

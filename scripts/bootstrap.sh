@@ -4,21 +4,53 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
-PY="${PYTHON:-python3}"
 
-if ! "$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)'; then
-  echo "mmteleop needs Python >= 3.11 (found: $("$PY" --version 2>&1))" >&2
-  exit 1
-fi
+# candidates, pick_python: which Python builds the venv (README, Set-up).
+# shellcheck source=scripts/python_choice.sh
+source "$ROOT/scripts/python_choice.sh"
+
+make_venv() {  # make_venv PY: a venv in .venv with an up-to-date pip
+  "$1" -m venv "$VENV" 2>/dev/null && return 0
+  rm -rf "$VENV"
+  # Debian's pythons need the venv module from a separate package.
+  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+    local v
+    v="$("$1" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')"
+    apt-get update -qq && apt-get install -y -qq "python$v-venv" >/dev/null 2>&1 \
+      && "$1" -m venv "$VENV" && return 0
+    rm -rf "$VENV"
+  fi
+  return 1
+}
+
 if [ ! -x "$VENV/bin/python" ]; then
-  echo "[bootstrap] creating venv in .venv"
-  if ! "$PY" -m venv "$VENV" 2>/dev/null; then
-    # Debian's python3 needs the venv module from a separate package.
-    if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
-      apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null
-      "$PY" -m venv "$VENV"
+  if [ -n "${PYTHON:-}" ]; then
+    if ! "$PYTHON" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)'; then
+      echo "mmteleop needs Python >= 3.11 (PYTHON=$PYTHON is $("$PYTHON" --version 2>&1))" >&2
+      exit 1
+    fi
+    PY="$PYTHON"
+    FIRST="$PYTHON"
+  else
+    CHOICES="$(candidates)"
+    if [ -z "$CHOICES" ]; then
+      echo "mmteleop needs Python >= 3.11 (found: $(python3 --version 2>&1))" >&2
+      exit 1
+    fi
+    PY="$(echo "$CHOICES" | pick_python)"
+    FIRST="$(echo "$CHOICES" | head -1 | cut -d' ' -f2-)"
+    if [ "$(echo "$CHOICES" | wc -l)" -gt 1 ]; then
+      echo "[bootstrap] interpreters (scripts/pyspeed.py, s):"
+      echo "$CHOICES" | sed 's/^/[bootstrap]   /'
+    fi
+  fi
+  echo "[bootstrap] creating venv in .venv with $PY ($("$PY" --version 2>&1))"
+  if ! make_venv "$PY"; then
+    if [ "$PY" != "$FIRST" ] && make_venv "$FIRST"; then
+      echo "[bootstrap] $PY could not make a venv; using $FIRST" >&2
     else
-      echo "could not create a venv: install python3-venv" >&2; exit 1
+      echo "could not create a venv with $PY: install its venv module (python3-venv)" >&2
+      exit 1
     fi
   fi
   "$VENV/bin/python" -m pip install -q --upgrade pip
