@@ -14,6 +14,9 @@ Debian chromium shows the console. Prints, measured in this run:
 * the Python time of one scene update (``ConsoleApp.update``) [ms], mean and p95,
   and of one arm re-posing (``ArmDrawing.set_q``) as the baseline it is made of.
 
+It also prints the interpreter and the pure-Python probe of ``scripts/pyspeed.py``
+(the host's speed at the time, as in ``bench_runtime``).
+
 Run: ``.venv/bin/python benchmarks/bench_console.py [--seconds 20]``
 """
 
@@ -22,6 +25,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import runpy
+import sys
 import tempfile
 import threading
 import time
@@ -221,6 +226,8 @@ def main() -> None:
     ut = np.array(timings) * 1e3
     msaa = ", WebGL without multisampling" if args.no_msaa else ""
     print(f"\nconsole benchmark (two arms, low-poly, chromium connected{msaa})")
+    probe = runpy.run_path(str(HERE.parent / "scripts" / "pyspeed.py"))["probe"]()
+    print(f"  python {sys.version.split()[0]}, pure-Python probe {probe:.3f} s (pyspeed.py)")
     print(
         f"  update loop rate        {frames / dt:6.1f} Hz   (target >= 30 Hz, set {app.rate_hz:g})"
     )
