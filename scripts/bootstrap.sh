@@ -48,6 +48,7 @@ if [ ! -x "$VENV/bin/python" ]; then
   if ! make_venv "$PY"; then
     if [ "$PY" != "$FIRST" ] && make_venv "$FIRST"; then
       echo "[bootstrap] $PY could not make a venv; using $FIRST" >&2
+      PY="$FIRST"
     else
       echo "could not create a venv with $PY: install its venv module (python3-venv)" >&2
       exit 1
@@ -69,15 +70,31 @@ needs_install() {  # unless pyproject is unchanged and every wanted extra is ins
   done
   return 1
 }
+install() {  # the project and its dependencies into .venv, quietly; the log on failure
+  local log
+  log="$(mktemp)"
+  if "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]" >"$log" 2>&1 \
+    && "$VENV/bin/python" -c "import mmteleop, pinocchio" >>"$log" 2>&1; then
+    rm -f "$log"
+    return 0
+  fi
+  grep -v "^WARNING: Location" "$log" >&2
+  rm -f "$log"
+  return 1
+}
 if needs_install; then
   echo "[bootstrap] installing mmteleop[$EXTRAS] and its dependencies into .venv"
-  LOG="$(mktemp)"
-  if ! "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]" >"$LOG" 2>&1; then
-    grep -v "^WARNING: Location" "$LOG" >&2
-    echo "[bootstrap] pip install failed" >&2
-    exit 1
+  if ! install; then
+    # A venv this run made with a faster interpreter than PATH's: PATH's gets a try.
+    if [ -n "${FIRST:-}" ] && [ "${PY:-}" != "$FIRST" ]; then
+      echo "[bootstrap] pip install failed with $PY; trying $FIRST" >&2
+      rm -rf "$VENV"
+      make_venv "$FIRST" && "$VENV/bin/python" -m pip install -q --upgrade pip && install \
+        || { echo "[bootstrap] pip install failed" >&2; exit 1; }
+    else
+      echo "[bootstrap] pip install failed" >&2
+      exit 1
+    fi
   fi
-  rm -f "$LOG"
-  "$VENV/bin/python" -c "import mmteleop, pinocchio" >/dev/null
   echo "$WANT" > "$STAMP"
 fi
