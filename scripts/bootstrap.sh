@@ -9,18 +9,18 @@ VENV="$ROOT/.venv"
 # shellcheck source=scripts/python_choice.sh
 source "$ROOT/scripts/python_choice.sh"
 
-make_venv() {  # make_venv PY: a venv in .venv with an up-to-date pip
-  "$1" -m venv "$VENV" 2>/dev/null && return 0
+make_venv() {  # make_venv PY: a new venv in .venv (any old one goes) with an up-to-date pip
   rm -rf "$VENV"
-  # Debian's pythons need the venv module from a separate package.
-  if command -v apt-get >/dev/null && [ "$(id -u)" = 0 ]; then
+  if ! "$1" -m venv "$VENV" 2>/dev/null; then
+    rm -rf "$VENV"
+    # Debian's pythons need the venv module from a separate package.
+    command -v apt-get >/dev/null && [ "$(id -u)" = 0 ] || return 1
     local v
     v="$("$1" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')"
     apt-get update -qq && apt-get install -y -qq "python$v-venv" >/dev/null 2>&1 \
-      && "$1" -m venv "$VENV" && return 0
-    rm -rf "$VENV"
+      && "$1" -m venv "$VENV" || { rm -rf "$VENV"; return 1; }
   fi
-  return 1
+  "$VENV/bin/python" -m pip install -q --upgrade pip
 }
 
 if [ ! -x "$VENV/bin/python" ]; then
@@ -54,7 +54,6 @@ if [ ! -x "$VENV/bin/python" ]; then
       exit 1
     fi
   fi
-  "$VENV/bin/python" -m pip install -q --upgrade pip
 fi
 # Extras to install (scripts/test adds "ray" so the Ray executor is tested too).
 EXTRAS="${MMTELEOP_EXTRAS:-dev}"
@@ -70,7 +69,7 @@ needs_install() {  # unless pyproject is unchanged and every wanted extra is ins
   done
   return 1
 }
-install() {  # the project and its dependencies into .venv, quietly; the log on failure
+install_project() {  # the project and its dependencies into .venv, quietly; the log on failure
   local log
   log="$(mktemp)"
   if "$VENV/bin/python" -m pip install -q -e "$ROOT[$EXTRAS]" >"$log" 2>&1 \
@@ -84,12 +83,11 @@ install() {  # the project and its dependencies into .venv, quietly; the log on 
 }
 if needs_install; then
   echo "[bootstrap] installing mmteleop[$EXTRAS] and its dependencies into .venv"
-  if ! install; then
+  if ! install_project; then
     # A venv this run made with a faster interpreter than PATH's: PATH's gets a try.
     if [ -n "${FIRST:-}" ] && [ "${PY:-}" != "$FIRST" ]; then
       echo "[bootstrap] pip install failed with $PY; trying $FIRST" >&2
-      rm -rf "$VENV"
-      make_venv "$FIRST" && "$VENV/bin/python" -m pip install -q --upgrade pip && install \
+      make_venv "$FIRST" && install_project \
         || { echo "[bootstrap] pip install failed" >&2; exit 1; }
     else
       echo "[bootstrap] pip install failed" >&2
