@@ -2,7 +2,7 @@
 
 The virtual runtime spends about 90 % of a mission in the protocol's Python (dict and
 attribute look-ups, small objects, float arithmetic, method calls, a heap), so two
-builds of the same CPython version can differ by a quarter in mission time: a build
+builds of the same CPython version can differ by a fifth in mission time: a build
 without profile-guided optimisation and with a shared libpython runs it slower than a
 distribution's optimised one.
 

@@ -2,8 +2,8 @@
 # Needs ROOT (the checkout). Standard tools only: it runs before any venv exists.
 # The interpreters to choose from: every CPython >= 3.11 on PATH or in /usr/bin, as
 # "seconds path" lines, PATH's python3 first, timed by scripts/pyspeed.py. Builds of one
-# version differ: a distribution's optimised build runs the protocol's Python about a
-# quarter faster than one built without profile-guided optimisation (README, Set-up).
+# version differ: a distribution's optimised build runs a mission about a fifth faster
+# than one built without profile-guided optimisation (README, "Which Python").
 candidates() {
   local seen="" c exe t
   for c in python3 /usr/bin/python3 python3.13 python3.12 python3.11 \
