@@ -5,14 +5,18 @@ line per problem, ``<source>: <dotted.key[2].path>: <what is wrong> (got <value>
 Validators that know a deeper key than pydantic's location raise
 :class:`KeyPathError` with the extra path parts.
 
-``[links]`` has three parts:
+``[links]`` has four parts:
 
 - ``default``: the :class:`~server.links.LinkSpec` of every pair not listed;
 - ``node``: if given, the spec of every console <-> ``S`` and object <-> ``S`` pair
   that ``pairs`` does not list (both directions);
 - ``pairs``: specs per pair, keyed ``"a->b"`` (one direction) or ``"a<->b"`` (both).
   A ``"a->b"`` entry wins over the same direction of an ``"a<->b"`` entry; the
-  same pair given twice by ``<->`` entries is an error.
+  same pair given twice by ``<->`` entries is an error;
+- ``outages``: windows ``[t0_s, t1_s)`` in which links are dark (mode ``drop`` or
+  ``hold``, :class:`~server.link.Outage`), each for one ``link`` (``"a->b"`` or
+  ``"a<->b"``) or for every link to and from one ``party``. A pair spec may also list
+  its own ``outages``. Two windows on one directed link must not overlap.
 
 :meth:`LinksConfig.link_config` turns the table into the exact input of
 :meth:`server.links.LinkTable.from_config`.
@@ -36,10 +40,11 @@ from pydantic import (
     Strict,
     ValidationError,
     field_validator,
+    model_validator,
 )
 
 from mmteleop.parties import NODE_ID
-from server.link import LinkSpec
+from server.link import LinkSpec, Outage, OutageMode, overlap, overlap_message
 
 """Party id of the mediation node."""
 
@@ -186,7 +191,47 @@ def derive_seed(seed: int, stream: int, index: int) -> int:
     return int(np.random.SeedSequence(seed, spawn_key=(stream, index)).generate_state(1)[0])
 
 
-LinkSpecTable = Annotated[LinkSpec, strict_table(LinkSpec)]
+_OUTAGE_KEYS = ("t0_s", "t1_s", "mode")
+
+
+def _check_outage_item(parts: list[str | int], item: object) -> None:
+    """A window table, strictly: known keys, numbers for the times, a known mode."""
+    if not isinstance(item, Mapping):
+        raise KeyPathError(parts, "must be a table with t0_s, t1_s and mode", item)
+    for key, value in item.items():
+        if key not in _OUTAGE_KEYS:
+            raise KeyPathError(
+                [*parts, key], f"unknown key; valid keys are {', '.join(_OUTAGE_KEYS)}"
+            )
+        if key != "mode" and not _is_number(value):
+            raise KeyPathError([*parts, key], "must be a finite number", value)
+    for key in ("t0_s", "t1_s"):
+        if key not in item:
+            raise KeyPathError([*parts, key], "required key is missing")
+
+
+def _link_outages(value: object) -> object:
+    """The ``outages`` of a link spec table, checked with their key paths."""
+    if not isinstance(value, Mapping) or "outages" not in value:
+        return value
+    raw = value["outages"]
+    if not isinstance(raw, list | tuple):
+        raise KeyPathError(["outages"], "must be a list of windows {t0_s, t1_s, mode}", raw)
+    items = []
+    for i, item in enumerate(raw):
+        _check_outage_item(["outages", i], item)
+        try:
+            items.append(Outage(**item))
+        except ValueError as err:
+            raise KeyPathError(["outages", i], str(err)) from None
+    clash = overlap(items)
+    if clash is not None:
+        a, b = clash
+        raise KeyPathError(["outages", b], overlap_message(items[b], items[a], f"outages[{a}]"))
+    return value
+
+
+LinkSpecTable = Annotated[LinkSpec, strict_table(LinkSpec), BeforeValidator(_link_outages)]
 """A link's settings: the fields of :class:`server.links.LinkSpec`."""
 
 
@@ -244,8 +289,49 @@ def parse_pair_key(key: str) -> tuple[str, str, bool]:
     return src, dst, arrow == "<->"
 
 
+class OutageConfig(ConfigModel):
+    """One ``[[links.outages]]`` entry: a dark window of one link or of one party's links."""
+
+    link: str | None = None
+    """``"a->b"`` (one direction) or ``"a<->b"`` (both)."""
+    party: PartyName | None = None
+    """Every link to and from this party (consoles, objects and ``S``)."""
+    t0_s: NonNegative
+    """Start of the window [s] (send time)."""
+    t1_s: NonNegative
+    """End of the window [s]: the link is up again from here."""
+    mode: OutageMode = OutageMode.DROP
+    """``drop``: nothing gets through; ``hold``: messages wait and arrive in order after."""
+
+    @model_validator(mode="after")
+    def _check(self) -> OutageConfig:
+        if (self.link is None) == (self.party is None):
+            raise ValueError("give exactly one of link ('a->b' or 'a<->b') and party")
+        if self.link is not None:
+            try:
+                parse_pair_key(self.link)
+            except ValueError as err:
+                raise KeyPathError(["link"], str(err), self.link) from None
+        if not self.t1_s > self.t0_s:
+            raise KeyPathError(["t1_s"], f"must be after t0_s = {self.t0_s}", self.t1_s)
+        return self
+
+    @property
+    def window(self) -> Outage:
+        """The window as the link model takes it."""
+        return Outage(self.t0_s, self.t1_s, self.mode)
+
+    def pairs(self, parties: Iterable[str]) -> list[tuple[str, str]]:
+        """The directed pairs it darkens, given every party (``S`` included)."""
+        if self.link is not None:
+            src, dst, both = parse_pair_key(self.link)
+            return [(src, dst), (dst, src)] if both else [(src, dst)]
+        p = str(self.party)
+        return [pair for other in parties if other != p for pair in ((p, other), (other, p))]
+
+
 class LinksConfig(ConfigModel):
-    """The ``[links]`` table: default spec, node default, and per-pair specs."""
+    """The ``[links]`` table: default spec, node default, per-pair specs and outages."""
 
     default: LinkSpecTable = LinkSpec()
     """Spec of every pair not listed (default: no delay)."""
@@ -253,6 +339,9 @@ class LinksConfig(ConfigModel):
     """Spec of every console/object <-> S pair not listed in ``pairs``."""
     pairs: dict[str, LinkSpecTable] = {}
     """Specs keyed ``"a->b"`` or ``"a<->b"``."""
+
+    outages: list[OutageConfig] = []
+    """Dark windows of links or of parties (module docstring)."""
 
     @field_validator("pairs")
     @classmethod
@@ -285,6 +374,42 @@ class LinksConfig(ConfigModel):
                         ["pairs", key],
                         f"unknown party {party!r}; known parties are {', '.join(known)}",
                     )
+        for i, out in enumerate(self.outages):
+            named = [out.party] if out.party is not None else parse_pair_key(str(out.link))[:2]
+            for party in named:
+                if party not in known:
+                    raise KeyPathError(
+                        ["outages", i, "party" if out.party is not None else "link"],
+                        f"unknown party {party!r}; known parties are {', '.join(known)}",
+                        party,
+                    )
+        self.dark_specs(parties)
+
+    def dark_specs(self, parties: Iterable[str]) -> dict[tuple[str, str], LinkSpec]:
+        """Per directed pair with an outage, its spec with every window it gets.
+
+        Raises:
+            KeyPathError: two windows overlap on one directed link (at ``outages[i]``).
+        """
+        everyone = [*parties, NODE_ID]
+        out: dict[tuple[str, str], LinkSpec] = {}
+        source: dict[tuple[str, str], list[tuple[Outage, str]]] = {}
+        for (src, dst), spec in self.directed().items():
+            source[(src, dst)] = [(o, f'pairs."{src}->{dst}".outages') for o in spec.outages]
+        for i, entry in enumerate(self.outages):
+            window = entry.window
+            for pair in entry.pairs(everyone):
+                known = source.setdefault(pair, [])
+                for other, name in known:
+                    if window.t0_s < other.t1_s and other.t0_s < window.t1_s:
+                        raise KeyPathError(
+                            ["outages", i],
+                            f"on link {pair[0]}->{pair[1]}: {overlap_message(window, other, name)}",
+                        )
+                known.append((window, f"outages[{i}]"))
+                spec = out.get(pair) or self.spec_of(*pair)
+                out[pair] = spec.with_outages((window,))
+        return out
 
     def directed(self) -> dict[tuple[str, str], LinkSpec]:
         """Per directed pair, the spec ``pairs`` gives it (``<->`` expanded)."""
@@ -307,12 +432,15 @@ class LinksConfig(ConfigModel):
             parties: consoles and objects; each gets ``node`` links to and from ``S``
                 unless ``pairs`` lists them.
         """
+        parties = list(parties)
         links = {f"{src}->{dst}": spec.to_dict() for (src, dst), spec in self.directed().items()}
         if self.node is not None:
             node = self.node.to_dict()
             for party in parties:
                 links.setdefault(f"{party}->{NODE_ID}", dict(node))
                 links.setdefault(f"{NODE_ID}->{party}", dict(node))
+        for (src, dst), spec in self.dark_specs(parties).items():
+            links[f"{src}->{dst}"] = spec.to_dict()
         return {"default": self.default.to_dict(), "links": links}
 
     def spec_of(self, src: str, dst: str) -> LinkSpec:

@@ -28,11 +28,21 @@ Delay models (``lo = max(0, base_s - fluct_s)``, ``hi = base_s + fluct_s``):
 
 A duplicate copy's delay is a second, independent draw of the delay model (for
 ``none`` and ``random_walk`` it equals the first: both copies arrive together).
+
+Outages: a spec may list windows ``[t0_s, t1_s)`` of send time in which the link is
+dark (:class:`Outage`). Mode ``drop``: a message sent in the window is lost. Mode
+``hold``: it waits and is delivered once, in send order, a delay after the link
+returns (``t1_s`` plus the delay drawn for it), as a TCP connection would; a message
+sent after the window never overtakes the held burst. The seeded draws of loss,
+duplication and delay are made as if the link were up, so adding an outage changes
+no draw outside it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
@@ -59,6 +69,105 @@ class DelayDist(StrEnum):
     """Bounded random walk in time inside ``[max(0, base_s - fluct_s), base_s + fluct_s]``."""
 
 
+class OutageMode(StrEnum):
+    """What a dark link does with a message sent in the window."""
+
+    DROP = "drop"
+    """Nothing gets through: the message is lost."""
+    HOLD = "hold"
+    """The message waits and arrives, in order, when the link returns (as TCP would)."""
+
+
+@dataclass(frozen=True)
+class Outage:
+    """A window ``[t0_s, t1_s)`` of send time in which a link is dark.
+
+    Attributes:
+        t0_s: start of the window [s], >= 0.
+        t1_s: end of the window [s], > ``t0_s`` (the link is up again at ``t1_s``).
+        mode: see :class:`OutageMode`.
+    """
+
+    t0_s: float
+    t1_s: float
+    mode: OutageMode = OutageMode.DROP
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "mode", OutageMode(self.mode))
+        except ValueError:
+            raise ConfigError(
+                f"mode={self.mode!r} is not an outage mode; choose one of {_choices(OutageMode)}"
+            ) from None
+        for name in ("t0_s", "t1_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not self.t1_s > self.t0_s:
+            raise ConfigError(f"t1_s must be after t0_s={self.t0_s!r}, got {self.t1_s!r}")
+
+    @classmethod
+    def of(cls, item: object, where: str) -> Outage:
+        """An outage from itself or a table ``{t0_s, t1_s, mode}``; errors name ``where``."""
+        if isinstance(item, Outage):
+            return item
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"{where} must be a table with t0_s, t1_s and mode, got {item!r}")
+        valid = [f.name for f in fields(cls)]
+        for key in item:
+            if key not in valid:
+                raise ConfigError(
+                    f"{where}: unknown key {key!r}; valid keys are {', '.join(valid)}"
+                )
+        for key in ("t0_s", "t1_s"):
+            if key not in item:
+                raise ConfigError(f"{where}.{key}: required key is missing")
+        try:
+            return cls(**item)
+        except ConfigError as err:
+            raise ConfigError(f"{where}.{err}") from None
+
+    def to_dict(self) -> dict[str, float | str]:
+        """The window as a plain table (inverse of :meth:`of`)."""
+        return {"t0_s": self.t0_s, "t1_s": self.t1_s, "mode": self.mode.value}
+
+
+def check_outages(outages: object, where: str = "outages") -> tuple[Outage, ...]:
+    """Outages sorted by start; overlapping windows are refused (which mode would win?).
+
+    Raises:
+        ConfigError: not a list, a bad window, or two windows that overlap; names the index.
+    """
+    if isinstance(outages, Mapping) or not isinstance(outages, list | tuple):
+        raise ConfigError(f"{where} must be a list of windows, got {outages!r}")
+    items = [Outage.of(item, f"{where}[{i}]") for i, item in enumerate(outages)]
+    clash = overlap(items)
+    if clash is not None:
+        a, b = clash
+        raise ConfigError(f"{where}[{b}]: {overlap_message(items[b], items[a], f'{where}[{a}]')}")
+    return tuple(sorted(items, key=lambda o: o.t0_s))
+
+
+def overlap(items: list[Outage] | tuple[Outage, ...]) -> tuple[int, int] | None:
+    """Indices ``(a, b)`` of two windows that overlap (``b`` starts inside ``a``), or None."""
+    order = sorted(range(len(items)), key=lambda i: items[i].t0_s)
+    for a, b in itertools.pairwise(order):
+        if items[b].t0_s < items[a].t1_s:
+            return a, b
+    return None
+
+
+def overlap_message(this: Outage, other: Outage, other_name: str) -> str:
+    """What is wrong with window ``this``, which overlaps ``other``."""
+    return (
+        f"[{this.t0_s}, {this.t1_s}) overlaps {other_name} = [{other.t0_s}, {other.t1_s}) "
+        "on the same link; which mode would hold? give each link's windows without overlap"
+    )
+
+
 def _choices(enum: type[StrEnum]) -> str:
     return ", ".join(repr(m.value) for m in enum)
 
@@ -79,6 +188,7 @@ class LinkSpec:
         duplicate: probability in [0, 1] that a delivered message arrives twice.
         walk_step_s: largest step of the random walk [s], >= 0.
         walk_period_s: time between random-walk steps [s], > 0.
+        outages: windows in which the link is dark (:class:`Outage`), sorted, disjoint.
     """
 
     base_s: float = 0.0
@@ -88,8 +198,10 @@ class LinkSpec:
     duplicate: float = 0.0
     walk_step_s: float = 0.05
     walk_period_s: float = 0.05
+    outages: tuple[Outage, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "outages", check_outages(self.outages))
         try:
             object.__setattr__(self, "dist", DelayDist(self.dist))
         except ValueError:
@@ -143,11 +255,20 @@ class LinkSpec:
         except ConfigError as err:
             raise ConfigError(f"{where}.{err}") from None
 
-    def to_dict(self) -> dict[str, float | str]:
+    def to_dict(self) -> dict[str, Any]:
         """The spec as a plain table (inverse of :meth:`from_mapping`)."""
-        out: dict[str, float | str] = asdict(self)
+        out: dict[str, Any] = asdict(self)
         out["dist"] = self.dist.value
+        if self.outages:
+            out["outages"] = [o.to_dict() for o in self.outages]
+        else:
+            del out["outages"]
         return out
+
+    def with_outages(self, extra: tuple[Outage, ...], where: str = "outages") -> LinkSpec:
+        """This spec with ``extra`` windows added (refused if any two overlap)."""
+        merged = check_outages([*self.outages, *extra], where)
+        return dataclasses.replace(self, outages=merged)
 
     @property
     def bounds_s(self) -> tuple[float, float]:
@@ -213,6 +334,9 @@ class Link:
         self.sent = 0
         self.lost = 0
         self.duplicated = 0
+        self.dark = 0  # messages sent while the link was dark (dropped or held)
+        self._outages = spec.outages
+        self._held_until = -math.inf  # the last delivery of a held burst [s]
 
     def __repr__(self) -> str:
         return f"Link({self.name!r}, {self.spec!r})"
@@ -286,6 +410,8 @@ class Link:
         lost = spec.loss > 0.0 and self._loss_rng.random() < spec.loss
         dup = spec.duplicate > 0.0 and self._dup_rng.random() < spec.duplicate
         first = t_send_s + self._draw(self._delay_rng, t_send_s)
+        if self._outages:
+            return self._through_outages(t_send_s, first, lost, dup)
         if lost:
             self.lost += 1
             return []
@@ -294,3 +420,38 @@ class Link:
         self.duplicated += 1
         second = t_send_s + self._draw(self._dup_delay_rng, t_send_s)
         return sorted((first, second))
+
+    def _through_outages(self, t_send_s: float, first: float, lost: bool, dup: bool) -> list[float]:
+        """:meth:`transmit` on a link with outages (the draws are made as if it were up)."""
+        second = t_send_s + self._draw(self._dup_delay_rng, t_send_s) if dup and not lost else None
+        window = self._dark_at(t_send_s)
+        if window is not None:
+            self.dark += 1
+            if window.mode is OutageMode.DROP:
+                return []
+            # Held: once, in order, a delay after the link returns (TCP-like).
+            t = max(first - t_send_s + window.t1_s, self._held_until)
+            self._held_until = t
+            return [t]
+        if lost:
+            self.lost += 1
+            return []
+        # Sent after a held burst: never delivered before it.
+        first = max(first, self._held_until)
+        if second is None:
+            return [first]
+        self.duplicated += 1
+        return sorted((first, max(second, self._held_until)))
+
+    def _dark_at(self, t_s: float) -> Outage | None:
+        """The outage window containing send time ``t_s``, if any."""
+        for o in self._outages:
+            if o.t0_s <= t_s < o.t1_s:
+                return o
+            if o.t0_s > t_s:
+                break
+        return None
+
+    def is_dark(self, t_s: float) -> bool:
+        """Whether the link is dark at ``t_s`` [s]."""
+        return self._dark_at(t_s) is not None
