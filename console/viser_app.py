@@ -42,6 +42,7 @@ from console.book import GhostBasis
 from console.client_ui import OperatorClient
 from console.controls import ConsolePanel
 from console.operator import HumanAgent, HumanBehaviour, Plan
+from console.page_gate import PageGate, env_allowed, gated_viser_server
 from console.scene import (
     GHOST_STYLE,
     LOW_POLY_DPR,
@@ -145,6 +146,9 @@ class ConsoleApp:
         rate_hz: update loop rate [Hz].
         scripted: the scenario's scripted behaviour operates the console; the page
             only watches it (``mmteleop up --scripted``).
+        allowed_origins: origins / hosts the page may also be used from (a proxy's),
+            besides the bind address and ``MMTELEOP_CONSOLE_ORIGINS``
+            (:class:`console.page_gate.PageGate`, docs/security.md "Console pages").
     """
 
     def __init__(
@@ -159,8 +163,11 @@ class ConsoleApp:
         rate_hz: float = 32.0,
         allow_remote: bool = False,
         scripted: bool = False,
+        allowed_origins: tuple[str, ...] = (),
     ) -> None:
         check_bind(host, allow_remote)
+        # Only the operator's browser may drive the page: Host, Origin, session key.
+        self.gate = PageGate(host, (*env_allowed(), *allowed_origins))
         self.client = OperatorClient(server_url, console_id, token, scripted=scripted)
         self.console_id = console_id
         self.host = host
@@ -186,11 +193,24 @@ class ConsoleApp:
 
     @property
     def url(self) -> str:
-        """The console's real URL (after :meth:`run` started it); in low-poly mode it
-        asks the page to draw at :data:`~console.scene.LOW_POLY_DPR`."""
+        """The console's real URL (after :meth:`run` started it), with its session key
+        (``?key=``: the page turns it into a cookie, docs/security.md "Console pages");
+        in low-poly mode it asks the page to draw at :data:`~console.scene.LOW_POLY_DPR`."""
+        return self._url(with_key=True)
+
+    @property
+    def public_url(self) -> str:
+        """The console's URL without the key (what the overview page may list)."""
+        return self._url(with_key=False)
+
+    def _url(self, *, with_key: bool) -> str:
         port = self.port if self.viser is None else self.viser.get_port()
-        query = f"/?fixedDpr={LOW_POLY_DPR:g}" if self.low_poly else ""
-        return f"http://{self.host}:{port}{query}"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        query = {"fixedDpr": f"{LOW_POLY_DPR:g}"} if self.low_poly else {}
+        if with_key:
+            query |= self.gate.url_query()
+        q = "&".join(f"{k}={v}" for k, v in query.items())
+        return f"http://{host}:{port}/" + (f"?{q}" if q else "")
 
     def drawing(self, obj: str, kind: str) -> ArmDrawing:
         """Object ``obj``'s drawing of ``kind``: measured, predicted, target or shared."""
@@ -216,7 +236,7 @@ class ConsoleApp:
             self.started.set()
             with contextlib.suppress(Exception):
                 await self.client.post(
-                    "/overview/consoles", {"console_id": self.console_id, "url": self.url}
+                    "/overview/consoles", {"console_id": self.console_id, "url": self.public_url}
                 )
             await self._loop()
         finally:
@@ -231,8 +251,12 @@ class ConsoleApp:
         agent = self.client.human
         sc = self.client.scenario
         assert agent is not None and sc is not None
-        srv = viser.ViserServer(
-            host=self.host, port=self.port, label=f"mmteleop {self.console_id}", verbose=False
+        srv: viser.ViserServer = gated_viser_server(
+            self.gate,
+            host=self.host,
+            port=self.port,
+            label=f"mmteleop {self.console_id}",
+            verbose=False,
         )
         self.viser = srv
         setup_stage(srv, len(sc.object_ids), low_poly=self.low_poly)

@@ -1,0 +1,344 @@
+"""The console page's gate: only the operator's own browser may open its WebSocket.
+
+Why and how: docs/security.md, section "Console pages". In short, a console page is
+served by viser, which checks neither ``Origin`` nor ``Host`` and has no secret, so
+any web page the operator visits could open the console's WebSocket (cross-site
+WebSocket hijacking, or DNS rebinding with a ``Host`` of its own) and drive the arm.
+The gate runs first in the handshake of every HTTP request and WebSocket upgrade on
+the console's port, before viser sees the request:
+
+1. ``Host`` must be one this console serves (:func:`allowed_netlocs`: the bind
+   address and the loopback names for a loopback bind, plus a configured list);
+2. an ``Origin``, when the client sends one (browsers always do on a WebSocket),
+   must be ``http://`` or ``https://`` one of those, or a configured origin;
+3. the WebSocket upgrade must carry the session secret in the console's cookie
+   (compared in constant time). The printed URL carries the secret as ``?key=``;
+   the gate answers that request with ``303`` to the same URL without the key and
+   sets the cookie (``HttpOnly; SameSite=Strict; Path=/``), so the secret leaves the
+   address bar and no script, on any origin, can read it.
+
+A refused request gets an HTTP error (403 foreign ``Host``/``Origin``, 401 no or a
+wrong secret) instead of the upgrade: no scene and no GUI id is ever sent to it.
+
+:class:`PageGate` only decides (no I/O, no clock); :func:`gated_viser_server` wires
+it into the viser server's handshake.
+"""
+
+from __future__ import annotations
+
+import hmac
+import inspect
+import ipaddress
+import os
+import secrets
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+from urllib.parse import parse_qsl, urlencode, urlsplit
+
+from mmteleop.errors import ConfigError
+
+KEY_PARAM = "key"  # the printed URL's query parameter that carries the secret
+COOKIE_PREFIX = "mmteleop_console_"  # + port: cookies are per host, not per port
+ORIGINS_ENV = "MMTELEOP_CONSOLE_ORIGINS"  # extra allowed origins / hosts, comma-separated
+WILDCARD_BINDS = ("", "0.0.0.0", "::")
+
+
+@dataclass(frozen=True)
+class Answer:
+    """The gate's own answer to a request (instead of viser's)."""
+
+    status: int
+    reason: str
+    headers: tuple[tuple[str, str], ...]
+    body: bytes
+
+
+def _netloc(host: str, port: int | None) -> str:
+    """``host:port`` as a ``Host`` header spells it (IPv6 in brackets), lower case."""
+    h = host.strip().lower()
+    if ":" in h and not h.startswith("["):
+        h = f"[{h}]"
+    return h if port is None else f"{h}:{port}"
+
+
+def _is_loopback(host: str) -> bool:
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def parse_allowed(entries: Iterable[str]) -> tuple[frozenset[str], frozenset[str]]:
+    """Configured extras -> (allowed ``Host`` values, allowed ``Origin`` values).
+
+    An entry is an origin (``https://console.example.org``, ``http://10.0.0.5:8081``):
+    that origin and its ``host[:port]`` as ``Host``; or a bare ``host[:port]``: that
+    ``Host`` and both its ``http://`` and ``https://`` origins.
+
+    Raises:
+        ConfigError: an entry with a path, query, credentials or no host (named).
+    """
+    hosts: set[str] = set()
+    origins: set[str] = set()
+    for raw in entries:
+        entry = raw.strip()
+        if not entry:
+            continue
+        has_scheme = "://" in entry
+        u = urlsplit(entry if has_scheme else f"http://{entry}")
+        bad = (
+            u.scheme not in ("http", "https")
+            or not u.hostname
+            or u.path not in ("", "/")
+            or u.query
+            or u.fragment
+            or u.username is not None
+            or any(c.isspace() for c in entry)
+        )
+        try:
+            port = u.port
+        except ValueError:
+            bad = True
+        if bad:
+            raise ConfigError(
+                f"allowed console origin {raw!r} is not an origin (http[s]://host[:port]) "
+                "or a host[:port]"
+            )
+        netloc = _netloc(u.hostname or "", port)
+        hosts.add(netloc)
+        schemes = (u.scheme,) if has_scheme else ("http", "https")
+        origins.update(f"{s}://{netloc}" for s in schemes)
+    return frozenset(hosts), frozenset(origins)
+
+
+def env_allowed(environ: Mapping[str, str] | None = None) -> tuple[str, ...]:
+    """The extras in ``MMTELEOP_CONSOLE_ORIGINS`` (comma-separated)."""
+    env = os.environ if environ is None else environ
+    return tuple(x.strip() for x in env.get(ORIGINS_ENV, "").split(",") if x.strip())
+
+
+def allowed_netlocs(bind_host: str, port: int) -> frozenset[str]:
+    """The ``Host`` values a console bound to ``bind_host``:``port`` answers to.
+
+    A loopback bind: the bind address and ``127.0.0.1``, ``localhost``, ``[::1]``.
+    A wildcard bind (``0.0.0.0``, ``::``) also serves loopback, so the same, plus
+    the wildcard itself as printed; its other addresses must be configured. Any
+    other bind: that address only.
+    """
+    out = {_netloc(bind_host, port)}
+    if _is_loopback(bind_host) or bind_host in WILDCARD_BINDS:
+        out |= {_netloc(h, port) for h in ("127.0.0.1", "localhost", "::1")}
+    return frozenset(out)
+
+
+def _header(headers: Mapping[str, str] | Iterable[tuple[str, str]], name: str) -> list[str]:
+    items = headers.items() if isinstance(headers, Mapping) else headers
+    return [v for k, v in items if k.lower() == name]
+
+
+def cookie_values(cookie_headers: Iterable[str], name: str) -> list[str]:
+    """Every value of cookie ``name`` in ``Cookie`` headers (lenient, never raises)."""
+    out = []
+    for header in cookie_headers:
+        for part in header.split(";"):
+            k, sep, v = part.strip().partition("=")
+            if sep and k.strip() == name:
+                out.append(v.strip().strip('"'))
+    return out
+
+
+def _text(status: int, reason: str, msg: str, extra: tuple[tuple[str, str], ...] = ()) -> Answer:
+    headers = (
+        ("Content-Type", "text/plain; charset=utf-8"),
+        ("Cache-Control", "no-store"),
+        *extra,
+    )
+    return Answer(status, reason, headers, (msg + "\n").encode())
+
+
+@dataclass
+class PageGate:
+    """Decides who may load a console page and open its WebSocket (module doc).
+
+    Args:
+        bind_host: the console's bind address (the printed URL's host).
+        allowed: extra origins / hosts (:func:`parse_allowed`), e.g. a proxy's.
+        secret: the session secret (default: 32 random bytes, URL-safe).
+    """
+
+    bind_host: str
+    allowed: tuple[str, ...] = ()
+    secret: str = field(default_factory=lambda: secrets.token_urlsafe(32))
+    refused: int = 0  # requests refused so far (for tests and the log)
+
+    def __post_init__(self) -> None:
+        if len(self.secret) < 16:
+            raise ConfigError("the console page secret must be at least 16 characters")
+        self._extra_hosts, self._extra_origins = parse_allowed(self.allowed)
+
+    def cookie_name(self, port: int) -> str:
+        return f"{COOKIE_PREFIX}{port}"
+
+    def url_query(self) -> dict[str, str]:
+        """What the printed URL's query adds: the secret."""
+        return {KEY_PARAM: self.secret}
+
+    def hosts(self, port: int) -> frozenset[str]:
+        return allowed_netlocs(self.bind_host, port) | self._extra_hosts
+
+    def origins(self, port: int) -> frozenset[str]:
+        own = {f"http://{h}" for h in allowed_netlocs(self.bind_host, port)}
+        return frozenset(own) | self._extra_origins
+
+    def _matches(self, given: str) -> bool:
+        return hmac.compare_digest(given.encode(), self.secret.encode())
+
+    def check(
+        self, path: str, headers: Mapping[str, str] | Iterable[tuple[str, str]], port: int
+    ) -> Answer | None:
+        """The gate's answer to a GET of ``path`` on ``port``, or None: pass to viser.
+
+        ``headers`` are the request's (any case; repeated ones as pairs).
+        """
+        answer = self._check(path, list(headers.items() if isinstance(headers, Mapping)
+                                         else headers), port)  # fmt: skip
+        if answer is not None and answer.status >= 400:
+            self.refused += 1
+        return answer
+
+    def _check(self, path: str, headers: list[tuple[str, str]], port: int) -> Answer | None:
+        host = _header(headers, "host")
+        if len(host) != 1 or host[0].strip().lower() not in self.hosts(port):
+            shown = host[0] if len(host) == 1 else f"{len(host)} Host headers"
+            return _text(
+                403,
+                "Forbidden",
+                f"Host {shown!r} is not one this console serves; add it to "
+                f"{ORIGINS_ENV} (or --console-origin) if it is a proxy's",
+            )
+        origin = _header(headers, "origin")
+        if len(origin) > 1 or (origin and origin[0].strip().lower() not in self.origins(port)):
+            return _text(
+                403,
+                "Forbidden",
+                f"Origin {origin[0] if origin else ''!r} may not use this console; add it to "
+                f"{ORIGINS_ENV} (or --console-origin) if it is a proxy's",
+            )
+        upgrade = any(v.strip().lower() == "websocket" for v in _header(headers, "upgrade"))
+        name = self.cookie_name(port)
+        has_cookie = any(self._matches(v) for v in cookie_values(_header(headers, "cookie"), name))
+        if upgrade:
+            if has_cookie:
+                return None
+            return _text(
+                401, "Unauthorized", "this console's WebSocket needs its session key: "
+                "open the URL that mmteleop printed",
+            )  # fmt: skip
+        split = urlsplit(path)
+        query = parse_qsl(split.query, keep_blank_values=True)
+        keys = [v for k, v in query if k == KEY_PARAM]
+        if keys:
+            if len(keys) != 1 or not self._matches(keys[0]):
+                return _text(
+                    401, "Unauthorized", "wrong session key: open the URL that mmteleop "
+                    "printed for this console (a restarted console has a new one)",
+                )  # fmt: skip
+            rest = urlencode([(k, v) for k, v in query if k != KEY_PARAM])
+            location = (split.path or "/") + (f"?{rest}" if rest else "")
+            cookie = f"{name}={self.secret}; HttpOnly; SameSite=Strict; Path=/"
+            return _text(
+                303,
+                "See Other",
+                "the session key is set; continue to the console",
+                (
+                    ("Location", location),
+                    ("Set-Cookie", cookie),
+                    ("Referrer-Policy", "no-referrer"),
+                ),
+            )
+        if split.path in ("", "/", "/index.html") and not has_cookie:
+            return _text(
+                401, "Unauthorized", "this console page needs its session key: open the URL "
+                "that mmteleop printed (it ends in ?key=...)",
+            )  # fmt: skip
+        return None  # viser's own static files (the page, once the cookie is set)
+
+
+# -- the seam into viser -------------------------------------------------------------------
+_install_lock = threading.Lock()
+
+
+@contextmanager
+def _gating_websockets_serve(gate: PageGate) -> Iterator[list[int]]:
+    """While the block runs, viser's ``websockets.asyncio.server.serve`` calls get the
+    gate in front of their ``process_request``; yields the count of gated calls.
+
+    Only calls whose handler is viser's own (``viser.infra``) are gated; any other
+    caller in the process passes through unchanged. Constructions are serialized.
+    """
+    import websockets.asyncio.server as wss
+    from websockets.datastructures import Headers
+    from websockets.http11 import Request, Response
+
+    real = wss.serve
+    calls: list[int] = []
+
+    def respond(a: Answer) -> Response:
+        return Response(a.status, a.reason, Headers(list(a.headers)), a.body)
+
+    def serve(handler: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        if not getattr(handler, "__module__", "").startswith("viser."):
+            return real(handler, *args, **kwargs)
+        inner = kwargs.get("process_request")
+
+        async def process_request(connection: Any, request: Request) -> Response | None:
+            port = int(connection.local_address[1])
+            answer = gate.check(request.path, list(request.headers.raw_items()), port)
+            if answer is not None:
+                return respond(answer)
+            if inner is None:
+                return None
+            out = inner(connection, request)
+            return await out if inspect.isawaitable(out) else out
+
+        kwargs["process_request"] = process_request
+        calls.append(1)
+        return real(handler, *args, **kwargs)
+
+    with _install_lock:
+        wss.serve = serve  # type: ignore[assignment,misc]
+        try:
+            yield calls
+        finally:
+            wss.serve = real  # type: ignore[misc]
+
+
+def gated_viser_server(gate: PageGate, **kwargs: Any) -> Any:
+    """A :class:`viser.ViserServer` (``kwargs``) whose every request passes ``gate`` first.
+
+    viser has no hook for its handshake; it builds its server with
+    ``websockets.asyncio.server.serve(..., process_request=...)`` (its static files)
+    inside ``ViserServer()``, so the gate is put in front of that ``process_request``
+    for the construction's duration (docs/security.md, "Console pages").
+
+    Raises:
+        ConfigError: viser started its server without passing through the gate (a
+            viser version that serves differently): the page is not served ungated.
+    """
+    import viser
+
+    with _gating_websockets_serve(gate) as calls:
+        srv = viser.ViserServer(**kwargs)
+    if not calls:
+        srv.stop()
+        raise ConfigError(
+            f"viser {viser.__version__} did not start its server through "
+            "websockets.asyncio.server.serve: the console page cannot be gated, so it is "
+            "not served (see docs/security.md, 'Console pages')"
+        )
+    return srv
