@@ -305,7 +305,7 @@ class ConsolePanel:
         _set(
             self.estop_md,
             "content",
-            f"e-stop: **latched** ({v.estop})" if v.estop else "e-stop: released",
+            f"e-stop: **latched**, {v.estop}" if v.estop else "e-stop: released",
         )
         _set(self.request_btn, "disabled", not v.may_request)
         _set(self.release_btn, "disabled", not v.may_release)

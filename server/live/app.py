@@ -76,6 +76,10 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
         max_horizon_s=settings.max_horizon_s,
         max_queued=settings.max_queued,
     )
+    if log.resumed:
+        events = [(r.kind or "", r.src or "", r.t, r.json() or {})
+                  for r in log.rows("dir = 'event' AND kind IN ('estop', 'reset')")]  # fmt: skip
+        engine.restore_estop(events, t0)
     token_file = settings.resolved_token_file()
     reuse = None
     if log.resumed:  # same session: keep the tokens the launcher already has

@@ -300,7 +300,7 @@ class LiveEngine:
                     group_id=d.msg.group_id,
                     reason=DenyReason.ESTOPPED,
                     t_s=t,
-                    detail=f"e-stop latched by {self.estop.by}; reset first",
+                    detail=f"e-stop latched by {self.latch.describe()}; reset first",
                 )
                 self._route(NODE_ID, [(d.src, deny)], t)
                 return
@@ -452,41 +452,66 @@ class LiveEngine:
 
     # -- safety -----------------------------------------------------------------------------------
     def press_estop(self, by: str, now: float, reason: str = "") -> Estop:
-        """Latch the e-stop on every arm; every console and viewer is told who pressed it."""
+        """Latch ``by``'s own press on every arm; every console and viewer is told who pressed.
+
+        A repeated press by the same party (a duplicated frame, a second click) changes
+        nothing but is logged; the rules: :mod:`server.live.estop`.
+        """
         self.pump(now)
         estop = self.latch.press(by, now, reason)
         if self.failure is None:  # after a failure the arms already hold and are not stepped
             for g, r in self.remotes.items():
                 self._route(g, r.estop(by, now), now)
-        self.log.append(
-            now, "event", src=by, kind="estop", body={"reason": reason, "latched_by": estop.by}
-        )
+        self.log.append(now, "event", src=by, kind="estop",
+                        body={"reason": reason, "latched_by": self.latch.pressers[0],
+                              "standing": self.latch.pressers})  # fmt: skip
         self.pump(now)
         self.sockets.broadcast(self.latch.notice())
         return estop
 
-    def reset(self, by: str, now: float, *, supervisor: bool = False) -> None:
-        """Clear a latched e-stop on every arm (a deliberate act: nothing moves by itself).
+    def restore_estop(self, events: list[tuple[str, str, float, dict[str, Any]]],
+                      now: float) -> None:  # fmt: skip
+        """On resume: the presses standing in the log latch again, and every arm holds."""
+        self.latch.replay(events)
+        if self.latch.latched is None:
+            return
+        for g, r in self.remotes.items():
+            self._route(g, r.estop(self.latch.pressers[0], now), now)
+        self.log.append(now, "event", src=SERVER_ID, kind="estop_restored",
+                        body={"standing": self.latch.pressers})  # fmt: skip
 
-        Only a console that pressed this e-stop, or a supervisor, may reset it
-        (:class:`~server.live.estop.ResetRefused`, 403). The arms stay holding; motion restarts only
+    def reset(self, by: str, now: float, *, supervisor: bool = False) -> list[Estop]:
+        """Clear ``by``'s own e-stop press (a supervisor's clears all); the presses cleared.
+
+        A console without a standing press of its own may not reset
+        (:class:`~server.live.estop.ResetRefused`, 403); with no press standing,
+        :class:`~server.live.estop.NothingLatched` (409). The arms stay stopped while
+        any press stands; once none does they keep holding, and motion restarts only
         with new commands under a new grant.
         """
         self._check_alive()
-        was = self.latch.check_reset(by, supervisor=supervisor)
         self.pump(now)
         self._check_alive()
-        for r in self.remotes.values():
-            r.reset()
-        self.latch.clear()
-        self.log.append(now, "event", src=by, kind="reset", body={"estop_by": was.by})
+        cleared = self.latch.reset(by, supervisor=supervisor)
+        standing = self.latch.pressers
+        if not standing:
+            for r in self.remotes.values():
+                r.reset()
+        names = ", ".join(e.by for e in cleared)
+        self.log.append(now, "event", src=by, kind="reset",
+                        body={"estop_by": cleared[0].by, "cleared": [e.by for e in cleared],
+                              "standing": standing})  # fmt: skip
         self.log.flush()
+        still = f"; still pressed by {self.latch.describe()}" if standing else "; released"
         self.sockets.broadcast(
             {
                 "type": "notice",
                 "event": "reset",
                 "by": by,
                 "t": now,
-                "detail": f"e-stop by {was.by} cleared by {by}",
+                "cleared": [e.by for e in cleared],
+                "pressers": standing,
+                "detail": f"e-stop press of {names} cleared by {by}{still}",
             }
         )
+        return cleared

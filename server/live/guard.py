@@ -268,7 +268,8 @@ def _check_commands(
                 f"commands[{i}].t_e",
             )
     if engine.estop is not None:
-        raise IngressError(409, "estopped", f"e-stop latched by {engine.estop.by}; reset first")
+        who = engine.latch.describe()
+        raise IngressError(409, "estopped", f"e-stop latched by {who}; reset first")
     grp = engine.node.table.group_of_console(console) if engine.node.table else None
     if grp is not None and grp.group_kind is GroupKind.MM_SS:
         roles = engine.roles.get(grp.group_id)

@@ -55,7 +55,13 @@ class ServerProcess:
             stderr=self._err,
             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
         )
-        self._wait_up()
+        try:
+            self._wait_up()
+        except BaseException:
+            self.proc.kill()  # a server that never came up leaves nothing running
+            self.proc.wait(10)
+            self._err.close()
+            raise
         self.tokens = {k: v["token"] for k, v in json.loads(self.token_file.read_text()).items()}
 
     @property

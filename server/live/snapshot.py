@@ -29,7 +29,7 @@ def session_snapshot(engine: LiveEngine, now: float) -> dict[str, Any]:
             "t_sim": r.plant.tick * r.plant.config.dt,
             "latest": None if latest is None else latest.model_dump(mode="json"),
         }
-    estop, failure = engine.estop, engine.failure
+    failure = engine.failure
     return {
         "t": now,
         "t_engine": engine.t,
@@ -45,7 +45,7 @@ def session_snapshot(engine: LiveEngine, now: float) -> dict[str, Any]:
         "delays": node.delays.to_dict(),
         "schedule": node.schedule.model_dump(mode="json"),
         "arms": arms,
-        "estop": None if estop is None else estop.__dict__,
+        "estop": engine.latch.as_dict(),
         "failure": None if failure is None else failure.as_dict(),
         "emulate_delays": engine.emulate,
         "counts": dict(engine.counts),

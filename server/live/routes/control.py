@@ -141,7 +141,11 @@ class EstopBody(BaseModel):
 async def estop(state: StateDep, who: SafetyDep, body: EstopBody | None = None) -> dict[str, Any]:
     """Every arm holds and refuses commands; every console is told who pressed it."""
     e = state.engine.press_estop(who.name, state.now(), body.reason if body else "")
-    return await _answer(state, {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name})
+    return await _answer(
+        state,
+        {"latched": True, "by": e.by, "t": e.t, "pressed_by": who.name,
+         "pressers": state.engine.latch.pressers},
+    )  # fmt: skip
 
 
 @safety.post(
@@ -162,4 +166,6 @@ async def reset(state: StateDep, who: SafetyDep) -> dict[str, Any]:
         raise IngressError(403, err.code, str(err)) from None
     except MMTeleopError as err:
         raise IngressError(409, "not_estopped", str(err)) from None
-    return await _answer(state, {"latched": False, "by": who.name, "t": state.now()})
+    standing = state.engine.latch.pressers
+    return await _answer(state, {"latched": bool(standing), "pressers": standing, "by": who.name,
+                                 "t": state.now()})  # fmt: skip

@@ -40,6 +40,33 @@ async def test_only_the_presser_or_a_supervisor_resets_an_estop(tmp_path: Path) 
         assert r.status_code == 403
 
 
+async def test_a_second_presser_cannot_clear_the_first_press(tmp_path: Path) -> None:
+    """c1 and c2 press; c2's reset clears only c2's press: the arms stay stopped for c1."""
+    async with open_live(tmp_path, supervisors=["boss"], tokens={"boss": "tok-boss",
+                         "c1": "tok-c1", "c2": "tok-c2", "c3": "tok-c3"}) as lv:  # fmt: skip
+        lv.advance(0.5)
+        eng = lv.state.engine
+        assert (await lv.http.post("/safety/estop", headers=auth("c1"))).status_code == 200
+        r = await lv.http.post("/safety/reset", headers=auth("c2"))
+        assert r.status_code == 403 and r.json()["code"] == "not_presser"
+        assert (await lv.http.post("/safety/estop", headers=auth("c2"))).status_code == 200
+        r = await lv.http.post("/safety/reset", headers=auth("c2"))
+        assert r.status_code == 200 and r.json()["latched"] is True
+        assert r.json()["pressers"] == ["c1"]
+        health = (await lv.http.get("/health")).json()
+        assert health["estop"] is True and health["estop_by"] == ["c1"]
+        assert all(rm.estop_by is not None for rm in eng.remotes.values())
+        lv.advance(1.0)
+        assert eng.estop is not None and eng.estop.by == "c1"
+        assert (await lv.http.post("/safety/reset", headers=auth("c1"))).status_code == 200
+        assert eng.estop is None and all(rm.estop_by is None for rm in eng.remotes.values())
+        assert (await lv.http.get("/health")).json()["estop"] is False
+        for c in ("c1", "c2"):
+            assert (await lv.http.post("/safety/estop", headers=auth(c))).status_code == 200
+        r = await lv.http.post("/safety/reset", headers={"Authorization": "Bearer tok-boss"})
+        assert r.status_code == 200 and r.json()["latched"] is False and eng.estop is None
+
+
 async def test_a_former_primarys_relay_rights_end_after_the_grace(live: Live) -> None:
     """c1 is primary in sub-task 0 (to 10 s); right after the switch it may still relay
     (its answers may be in flight); past the grace it may not, though the sub-task runs."""

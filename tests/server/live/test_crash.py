@@ -68,3 +68,29 @@ def test_kill9_loses_nothing_acknowledged_and_restart_resumes(tmp_path: Path) ->
             assert s["arms"]["g1"]["permitted"] == []
     finally:
         srv2.stop()
+
+
+def test_a_crash_never_releases_a_standing_estop(tmp_path: Path) -> None:
+    """c1 and c2 press, c2 resets, kill -9: the resumed server still holds c1's press."""
+    log = tmp_path / "estop.sqlite"
+    srv = ServerProcess(SCENARIO, log)
+    try:
+        for who in ("c1", "c2"):
+            r = httpx.post(srv.url + "/safety/estop", headers=srv.headers(who), timeout=5)
+            assert r.status_code == 200
+        r = httpx.post(srv.url + "/safety/reset", headers=srv.headers("c2"), timeout=5)
+        assert r.status_code == 200
+    finally:
+        srv.kill9()
+    srv2 = ServerProcess(SCENARIO, log)
+    try:
+        health = httpx.get(srv2.url + "/health", timeout=5).json()
+        assert health["estop"] is True and health["estop_by"] == ["c1"]
+        s = httpx.get(srv2.url + "/session", headers=srv2.headers("c3"), timeout=5).json()
+        assert s["arms"]["g1"]["estop_by"] is not None
+        r = httpx.post(srv2.url + "/safety/reset", headers=srv2.headers("c2"), timeout=5)
+        assert r.status_code == 403 and r.json()["code"] == "not_presser"
+        r = httpx.post(srv2.url + "/safety/reset", headers=srv2.headers("c1"), timeout=5)
+        assert r.status_code == 200 and r.json()["latched"] is False
+    finally:
+        srv2.stop()

@@ -184,3 +184,22 @@ def test_resetting_someone_elses_estop_is_refused(srv: ServerProcess) -> None:
     assert r.status_code == 403 and r.json()["code"] == "not_presser"
     assert post(srv.url + "/safety/reset", headers=srv.headers("c3"), timeout=5).status_code == 200
     assert os.path.exists(srv.log)
+
+
+def test_a_second_presser_cannot_release_the_first_press(srv: ServerProcess) -> None:
+    """c1 presses; c2 presses and resets: 200, but the arms stay stopped until c1 resets."""
+
+    def post(path: str, who: str) -> httpx.Response:
+        return httpx.post(srv.url + path, headers=srv.headers(who), timeout=5)
+
+    assert post("/safety/estop", "c1").status_code == 200
+    assert post("/safety/reset", "c2").json()["code"] == "not_presser"
+    assert post("/safety/estop", "c2").status_code == 200
+    r = post("/safety/reset", "c2")
+    assert r.status_code == 200 and r.json()["latched"] is True
+    health = httpx.get(srv.url + "/health", timeout=5).json()
+    assert health["estop"] is True and health["estop_by"] == ["c1"]
+    r = httpx.get(srv.url + "/session", headers=srv.headers("c3"), timeout=5)
+    assert r.json()["estop"]["pressers"] == ["c1"]
+    assert post("/safety/reset", "c1").status_code == 200
+    assert httpx.get(srv.url + "/health", timeout=5).json()["estop"] is False
