@@ -223,15 +223,17 @@ def run_up(
 
 def run_one_console(
     url: str, operator: str, token: str, *, host: str, port: int, low_poly: bool,
-    allow_remote: bool = False,
+    allow_remote: bool = False, allowed_origins: tuple[str, ...] = (),
 ) -> int:  # fmt: skip
     """``mmteleop console``: one console joining a server elsewhere, until Ctrl-C.
 
     On the operator's own machine (loopback, the default) this is the normal
     multi-site set-up; a non-loopback ``host`` needs ``allow_remote``.
+    ``allowed_origins`` (``--console-origin``): where else the page may be used
+    from, e.g. a proxy (docs/security.md, "Console pages").
     """
     app = ConsoleApp(url, operator, token, host=host, port=port, low_poly=low_poly,
-                     allow_remote=allow_remote)  # fmt: skip
+                     allow_remote=allow_remote, allowed_origins=allowed_origins)  # fmt: skip
 
     async def main() -> None:
         task = asyncio.create_task(app.run())

@@ -112,8 +112,10 @@ def is_loopback(host: str) -> bool:
 def check_bind(host: str, allow_remote: bool) -> None:
     """Refuse to serve a console page beyond loopback unless explicitly allowed.
 
-    The page holds the operator's authority (its token) and has no login of its
-    own: whoever reaches it commands the arm. The normal multi-site set-up runs
+    The page holds the operator's authority (its token). Only a browser that opened
+    the printed URL (its session key, :mod:`console.page_gate`) may drive it, but over
+    plain HTTP beyond this machine the key can be read on the way. The normal
+    multi-site set-up runs
     ``mmteleop console`` on each operator's own machine, on loopback, joining the
     server over the network. ``allow_remote`` binds anyway, with a warning.
     """
@@ -122,12 +124,12 @@ def check_bind(host: str, allow_remote: bool) -> None:
     if not allow_remote:
         raise ConfigError(
             f"the console would serve on {host!r}, beyond this machine: its page holds the "
-            "operator's authority and has no login of its own. Run `mmteleop console` on the "
+            "operator's authority and its key would travel in clear. Run `mmteleop console` on the "
             "operator's own machine (loopback), or pass --allow-remote to bind anyway"
         )
     print(
-        f"WARNING: console bound to {host}: anyone who reaches this page operates with its "
-        "token; keep it on a trusted network",
+        f"WARNING: console bound to {host}: its page's key travels in clear over HTTP, and "
+        "whoever reads it operates with the console's token; keep it on a trusted network",
         file=sys.stderr,
         flush=True,
     )

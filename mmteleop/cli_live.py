@@ -71,9 +71,18 @@ def console(
         bool,
         typer.Option(
             "--allow-remote",
-            help="Allow a non-loopback --host (the page has no login; a warning is printed).",
+            help="Allow a non-loopback --host (the page's key travels in clear over HTTP; "
+            "a warning is printed).",
         ),
     ] = False,
+    console_origin: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--console-origin",
+            help="Also allow the page from this origin or host[:port], e.g. a proxy's "
+            "https://console.example.org (repeatable; also MMTELEOP_CONSOLE_ORIGINS).",
+        ),
+    ] = None,
 ) -> None:
     """One operator's browser console (viser) joining a server elsewhere."""
     from console.launch import run_one_console
@@ -83,8 +92,8 @@ def console(
     try:
         tok = resolve_token(operator, token, token_file)
         raise typer.Exit(run_one_console(server_url, operator, tok, host=host, port=port,
-                                         low_poly=low_poly,
-                                         allow_remote=allow_remote))  # fmt: skip
+                                         low_poly=low_poly, allow_remote=allow_remote,
+                                         allowed_origins=tuple(console_origin or ())))  # fmt: skip
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")
         raise typer.Exit(2) from None

@@ -20,7 +20,7 @@ def test_loopback_binds_quietly(host: str, capsys: pytest.CaptureFixture[str]) -
 def test_beyond_loopback_is_refused_without_the_flag(host: str) -> None:
     with pytest.raises(ConfigError, match="--allow-remote"):
         check_bind(host, allow_remote=False)
-    with pytest.raises(ConfigError, match="no login of its own"):
+    with pytest.raises(ConfigError, match="its key would travel in clear"):
         ConsoleApp("http://127.0.0.1:8000", "c1", "tok", host=host)
 
 

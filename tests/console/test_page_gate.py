@@ -277,3 +277,28 @@ def test_a_viser_that_bypasses_the_seam_is_not_served(monkeypatch: pytest.Monkey
     with pytest.raises(ConfigError, match="cannot be gated"):
         gated_viser_server(PageGate("127.0.0.1"), host="127.0.0.1", port=0)
     assert stopped == [1]
+
+
+# -- configuration through the console and its command ---------------------------------------
+def test_the_console_takes_origins_from_its_option_and_the_environment(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from console.viser_app import ConsoleApp
+
+    monkeypatch.setenv("MMTELEOP_CONSOLE_ORIGINS", "https://proxy.example.org")
+    app = ConsoleApp("http://127.0.0.1:9", "c1", "t", port=0, allowed_origins=("10.0.0.5:81",))
+    assert {"proxy.example.org", "10.0.0.5:81", "127.0.0.1:8081"} <= app.gate.hosts(8081)
+    assert f"?key={app.gate.secret}" in app.url and "key=" not in app.public_url
+
+
+def test_a_bad_console_origin_option_is_named_by_the_command() -> None:
+    from typer.testing import CliRunner
+
+    from mmteleop.cli import app as cli_app
+
+    res = CliRunner().invoke(
+        cli_app,
+        ["console", "--operator", "c1", "--token", "t", "--console-origin", "https://x.org/p"],
+    )
+    assert res.exit_code == 2
+    assert "https://x.org/p" in res.output and "not an origin" in res.output
