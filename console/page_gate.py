@@ -326,13 +326,17 @@ def gated_viser_server(gate: PageGate, **kwargs: Any) -> Any:
     inside ``ViserServer()``, so the gate is put in front of that ``process_request``
     for the construction's duration (docs/security.md, "Console pages").
 
+    viser's own banner (its address without the key, which only leads to a 401) is
+    swallowed: the caller prints the URL that works (``ConsoleApp.url``).
+
     Raises:
         ConfigError: viser started its server without passing through the gate (a
             viser version that serves differently): the page is not served ungated.
     """
+    import rich
     import viser
 
-    with _gating_websockets_serve(gate) as calls:
+    with _gating_websockets_serve(gate) as calls, rich.get_console().capture():
         srv = viser.ViserServer(**kwargs)
     if not calls:
         srv.stop()

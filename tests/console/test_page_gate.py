@@ -302,3 +302,13 @@ def test_a_bad_console_origin_option_is_named_by_the_command() -> None:
     )
     assert res.exit_code == 2
     assert "https://x.org/p" in res.output and "not an origin" in res.output
+
+
+def test_viser_banner_without_the_key_is_not_printed(capsys: pytest.CaptureFixture[str]) -> None:
+    """viser prints its bare address, which only leads to a 401; the console prints its URL."""
+    srv = gated_viser_server(PageGate("127.0.0.1"), host="127.0.0.1", port=0, verbose=False)
+    try:
+        out = capsys.readouterr().out
+        assert f"127.0.0.1:{srv.get_port()}" not in out, out
+    finally:
+        srv.stop()
