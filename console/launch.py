@@ -7,6 +7,13 @@ console of the scenario in this process (ports 8081, 8082, ...; viser moves on
 when a port is busy, the printed URLs are the real ones). Ctrl-C stops the
 consoles, then the server.
 
+``up`` owns its server (docs/security.md, "``up`` and its processes"): it refuses
+a server port that is already taken, hands its child a fresh nonce and trusts
+``/health`` and the token file only once the child has proved it knows that nonce
+(:func:`wait_own_server`, :mod:`mmteleop.ownership`), so no token goes to a server
+it did not start. SIGINT, SIGTERM and SIGHUP all stop the consoles, then the
+server; if ``up`` itself is killed, the child sees its parent pipe close and stops.
+
 ``up --scripted c2,c3`` has the scenario's scripted behaviours operate the named
 consoles (:func:`parse_scripted` checks the names) while their pages stay open to
 watch; the other consoles wait for a person. The overview page's token is a
@@ -20,6 +27,8 @@ import asyncio
 import contextlib
 import json
 import os
+import signal
+import socket
 import subprocess
 import sys
 import time
@@ -30,7 +39,17 @@ import httpx
 
 from console.viser_app import ConsoleApp, check_bind
 from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.ownership import (
+    NONCE_ENV,
+    PARENT_FD_ENV,
+    health_proof,
+    new_challenge,
+    new_nonce,
+    proof_matches,
+    tokens_digest,
+)
 from scenarios.config import load_scenario, resolve_scenario
+from server.live.auth import token_hash
 
 SUPERVISOR = "supervisor"  # the overview page's token: reads, e-stops, never commands
 CONSOLE_PORT = 8081
@@ -57,32 +76,162 @@ def parse_scripted(
     return [c for c in consoles if c in wanted]
 
 
-def wait_healthy(
-    url: str, timeout_s: float = 60.0, proc: subprocess.Popen[bytes] | None = None
-) -> dict[str, object]:
-    """Poll ``GET /health`` until the server answers (or the child died / time is up)."""
+def check_port_free(host: str, port: int) -> None:
+    """Refuse to start when ``host:port`` is taken (bound the way uvicorn binds it).
+
+    Raises:
+        MMTeleopError: the port is in use (or the address cannot be bound), or is 0.
+    """
+    if port == 0:
+        raise MMTeleopError("up needs a fixed --port (0 would hide which port its server got)")
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as err:
+        raise MMTeleopError(f"--host {host!r}: {err}") from None
+    for family, kind, proto, _, addr in infos:
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(addr)
+            except OSError as err:
+                raise MMTeleopError(
+                    f"the server port {host}:{port} is taken ({err.strerror}); another server "
+                    f"holds it: stop it or give up another --port. Nothing was started."
+                ) from None
+
+
+def wait_own_server(
+    url: str,
+    nonce: str,
+    token_file: Path,
+    proc: subprocess.Popen[bytes],
+    timeout_s: float = 60.0,
+) -> dict[str, str]:
+    """The tokens, once the server on ``url`` proved it is ``proc``, started with ``nonce``.
+
+    Polls ``GET /health?challenge=C`` with a fresh challenge each time; the answer's
+    ``proof`` must be the HMAC of C and the digest of the tokens in ``token_file``
+    (:func:`mmteleop.ownership.health_proof`). A server that answers without it is
+    not ours: nothing is sent to it, and ``up`` fails once its own child has exited
+    (it could not bind) or the time is up.
+
+    Raises:
+        MMTeleopError: the child exited, or no proof within ``timeout_s``; the message
+            says whether a foreign server was answering on the port.
+    """
     end = time.monotonic() + timeout_s
+    foreign = ""
     while time.monotonic() < end:
-        if proc is not None and proc.poll() is not None:
-            raise MMTeleopError(f"the server exited with code {proc.returncode}")
-        with contextlib.suppress(httpx.HTTPError):
-            r = httpx.get(f"{url}/health", timeout=1.0)
-            if r.status_code == 200:
-                return dict(r.json())
-        time.sleep(0.2)
-    raise MMTeleopError(f"{url}/health did not answer within {timeout_s:g} s")
-
-
-def read_tokens(path: Path, timeout_s: float = 10.0) -> dict[str, str]:
-    """Party -> token from the server's token file (written when the server is ready)."""
-    end = time.monotonic() + timeout_s
-    while True:
+        if proc.poll() is not None:
+            why = f"the server exited with code {proc.returncode}"
+            if foreign:
+                why += f"; {foreign}"
+            raise MMTeleopError(why + ". No token was sent anywhere.")
+        challenge = new_challenge()
         try:
-            return {k: str(v["token"]) for k, v in json.loads(path.read_text()).items()}
-        except (OSError, ValueError, KeyError, TypeError):
-            if time.monotonic() > end:
-                raise MMTeleopError(f"no token file at {path}") from None
-            time.sleep(0.1)
+            r = httpx.get(f"{url}/health", params={"challenge": challenge}, timeout=1.0)
+        except httpx.HTTPError:
+            time.sleep(0.2)
+            continue
+        got = _proof_of(r)
+        tokens = TokenFile(token_file).read()
+        if tokens is not None and got is not None:
+            digest = tokens_digest({n: token_hash(t) for n, t in tokens.items()})
+            if proof_matches(health_proof(nonce, challenge, digest), got):
+                return tokens
+        if got is None:
+            foreign = (f"another server answers on {url} (HTTP {r.status_code}, no proof: "
+                       f"it is not the one up started)")  # fmt: skip
+        elif tokens is not None:
+            foreign = (f"the proof on {url} does not match the token file {token_file} "
+                       f"(a foreign server, or a token file it did not write)")  # fmt: skip
+        time.sleep(0.2)
+    raise MMTeleopError(
+        f"{url}: no proof from the server up started within {timeout_s:g} s"
+        + (f"; {foreign}" if foreign else "")
+        + ". No token was sent anywhere."
+    )
+
+
+def _proof_of(r: httpx.Response) -> str | None:
+    """The ``proof`` of a ``/health`` answer, or None (not JSON, no proof)."""
+    try:
+        body = r.json()
+    except ValueError:
+        return None
+    got = body.get("proof") if isinstance(body, dict) else None
+    return got if isinstance(got, str) else None
+
+
+class TokenFile:
+    """The server's token file: party -> token, or None while it is missing or partial."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def read(self) -> dict[str, str] | None:
+        try:
+            return {k: str(v["token"]) for k, v in json.loads(self.path.read_text()).items()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return None
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+"""What stops ``up``: Ctrl-C, ``kill``, and the terminal (or session) going away."""
+
+
+class StopSignals:
+    """SIGINT, SIGTERM and SIGHUP stop ``up`` cleanly, once, terminal or not.
+
+    Outside the event loop the first one raises KeyboardInterrupt; inside it
+    (:meth:`on_loop`) it cancels the main task, so the consoles stop through their
+    ``finally``. Later ones are ignored while the clean-up runs (the server child
+    stops on its own anyway once ``up`` is gone, :mod:`mmteleop.ownership`).
+    """
+
+    def __init__(self) -> None:
+        self.fired: list[int] = []
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, _frame: object) -> None:
+        if self.fired:
+            return
+        self.fired.append(signum)
+        raise KeyboardInterrupt
+
+    def install(self) -> None:
+        """Our handler for each signal (again after an event loop put back its own)."""
+        for sig in STOP_SIGNALS:
+            old = signal.signal(sig, self._handler)
+            self._old.setdefault(sig, old)
+
+    def restore(self) -> None:
+        """The handlers from before :meth:`install`."""
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def on_loop(self, task: asyncio.Task[Any]) -> None:
+        """While the running loop runs: each signal cancels ``task`` (the first one)."""
+        loop = asyncio.get_running_loop()
+
+        def cancel(sig: int) -> None:
+            if not self.fired:
+                self.fired.append(sig)
+                task.cancel()
+
+        for sig in STOP_SIGNALS:
+            loop.add_signal_handler(sig, cancel, sig)
+
+
+def stop_server(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
+    """SIGTERM the server child, SIGKILL it if it hangs, and reap it."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5.0)
 
 
 async def run_consoles(
@@ -176,7 +325,10 @@ def run_up(
     if not resume:
         for suffix in ("", "-wal", "-shm", ".tokens.json"):
             Path(str(log) + suffix).unlink(missing_ok=True)
+    check_port_free(host, port)
+    nonce = new_nonce()
     env = dict(os.environ, MMTELEOP_SUPERVISORS=json.dumps([SUPERVISOR]))
+    env[NONCE_ENV] = nonce  # in the environment: argv is readable by every local user
     cmd = [
         sys.executable,
         "-m",
@@ -192,32 +344,55 @@ def run_up(
     ] + ([] if emulate else ["--no-emulate"])
     url = f"http://{host}:{port}"
     print(f"starting the mediation server for {sc.name} on {url} ...", flush=True)
-    proc = subprocess.Popen(cmd, env=env)
+    stops = StopSignals()
+    stops.install()
+    watch_r, watch_w = os.pipe()  # the child's EOF on watch_r: up is gone
+    env[PARENT_FD_ENV] = str(watch_r)
     try:
-        wait_healthy(url, proc=proc)
-        tokens = read_tokens(token_file)
-        asyncio.run(
-            run_consoles(
-                url,
-                tokens,
-                list(sc.console_ids),
-                host=console_host,
-                first_port=CONSOLE_PORT,
-                low_poly=low_poly,
-                supervisor=tokens.get(SUPERVISOR),
-                allow_remote=allow_remote_consoles,
-                scripted=auto,
-            )
-        )
-    except KeyboardInterrupt:
-        print("\nstopping ...", flush=True)
+        try:
+            proc = subprocess.Popen(cmd, env=env, pass_fds=(watch_r,))
+        finally:
+            os.close(watch_r)
+        try:
+            return _serve(proc, url, nonce, token_file, sc.console_ids, console_host,
+                          low_poly, allow_remote_consoles, auto, stops)  # fmt: skip
+        finally:
+            stop_server(proc)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        os.close(watch_w)
+        stops.restore()
+
+
+def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path,
+           consoles: list[str] | tuple[str, ...], console_host: str, low_poly: bool,
+           allow_remote_consoles: bool, auto: list[str],
+           stops: StopSignals) -> int:  # fmt: skip
+    """``up`` once its child runs: the proof, then the consoles until a stop signal."""
+
+    async def main(tokens: dict[str, str]) -> None:
+        task = asyncio.current_task()
+        assert task is not None
+        stops.on_loop(task)
+        await run_consoles(
+            url,
+            tokens,
+            list(consoles),
+            host=console_host,
+            first_port=CONSOLE_PORT,
+            low_poly=low_poly,
+            supervisor=tokens.get(SUPERVISOR),
+            allow_remote=allow_remote_consoles,
+            scripted=auto,
+        )
+
+    try:
+        tokens = wait_own_server(url, nonce, token_file, proc)
+        try:
+            asyncio.run(main(tokens))
+        finally:
+            stops.install()  # the loop's close put the default handlers back
+    except (KeyboardInterrupt, asyncio.CancelledError):
+        print("\nstopping ...", flush=True)
     return 0
 
 

@@ -16,6 +16,7 @@ from pydantic import ValidationError
 
 from console.client import ClientStats, ScriptedClient
 from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.ownership import parent_fd, watch_parent
 from server.live.app import create_app
 from server.live.settings import Settings
 
@@ -23,7 +24,17 @@ from server.live.settings import Settings
 def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool = True,
                lease_s: float | None = None, foxglove_port: int | None = None,
                foxglove_host: str = "127.0.0.1") -> None:  # fmt: skip
-    """Serve ``scenario`` until interrupted (and stream it to Foxglove on ``foxglove_port``)."""
+    """Serve ``scenario`` until interrupted (and stream it to Foxglove on ``foxglove_port``).
+
+    Started by ``mmteleop up`` (a parent pipe in ``MMTELEOP_PARENT_FD``), it also stops
+    as on SIGTERM when ``up`` is gone, however ``up`` ended (:mod:`mmteleop.ownership`).
+    """
+    try:
+        watched = parent_fd()
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if watched is not None:
+        watch_parent(watched, lambda: os.kill(os.getpid(), signal.SIGTERM))
     try:
         settings = Settings(scenario=scenario, host=host, port=port, log_path=log,
                             emulate_delays=emulate, lease_s=lease_s,

@@ -135,6 +135,14 @@ class Settings(BaseSettings):
         default="127.0.0.1", description="Bind address of the Foxglove stream (loopback)."
     )
 
+    launch_nonce: str | None = Field(
+        default=None,
+        min_length=32,
+        repr=False,
+        description="Secret of the launcher (``mmteleop up`` sets it in the environment): "
+        "GET /health?challenge=C then proves this server is its child (mmteleop/ownership.py).",
+    )
+
     def resolved_token_file(self) -> Path:
         """The token file: ``token_file`` or ``<log>.tokens.json``."""
         return self.token_file or self.log_path.with_name(self.log_path.name + ".tokens.json")

@@ -8,6 +8,7 @@ import pytest
 
 from console.viser_app import ConsoleApp, check_bind
 from mmteleop.errors import ConfigError
+from server.live.process import free_port
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "localhost", "::1", "127.0.0.2"])
@@ -38,7 +39,7 @@ def test_up_keeps_the_consoles_on_loopback(monkeypatch: pytest.MonkeyPatch, tmp_
     class Stop(Exception):
         pass
 
-    def fake_popen(cmd: list[str], env: dict[str, str]) -> object:
+    def fake_popen(cmd: list[str], env: dict[str, str], **_: object) -> object:
         seen["server_host"] = cmd[cmd.index("--host") + 1]
         raise Stop
 
@@ -51,6 +52,6 @@ def test_up_keeps_the_consoles_on_loopback(monkeypatch: pytest.MonkeyPatch, tmp_
 
     monkeypatch.setattr(launch, "check_bind", spy)
     with pytest.raises(Stop):
-        launch.run_up("default", host="0.0.0.0", port=8000, low_poly=True,
+        launch.run_up("default", host="0.0.0.0", port=free_port(), low_poly=True,
                       log=tmp_path / "up.sqlite")  # fmt: skip
     assert seen == {"server_host": "0.0.0.0", "console_host": "127.0.0.1"}
