@@ -147,9 +147,11 @@ class OperatorClient(ScriptedClient):
         return data
 
     async def health(self) -> dict[str, Any] | None:
-        """``GET /health`` (no token), or None if the server does not answer."""
+        """``GET /health`` (with the token: charged to it, not to the token-less pool of
+        the address), or None if the server does not answer."""
+        headers = {"Authorization": f"Bearer {self.token}"}
         try:
-            async with httpx.AsyncClient(base_url=self.url, timeout=2.0) as http:
+            async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=2.0) as http:
                 r = await http.get("/health")
             return dict(r.json()) if r.status_code == 200 else None
         except (httpx.HTTPError, ValueError):

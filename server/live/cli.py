@@ -18,6 +18,7 @@ from console.client import ClientStats, ScriptedClient
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.ownership import parent_fd, watch_parent
 from server.live.app import create_app
+from server.live.door import door_protocol, limits_of
 from server.live.settings import Settings
 
 
@@ -56,7 +57,9 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
         sys.stderr.flush()
 
     app = create_app(settings, on_ready=ready)
+    # http: uvicorn's httptools protocol with read deadlines and connection pools (door.py)
     config = uvicorn.Config(app, host=host, port=port, ws_max_size=settings.ws_max_size,
+                            http=door_protocol(limits_of(settings)),
                             ws_per_message_deflate=settings.ws_compression,
                             log_level="warning", lifespan="on")  # fmt: skip
     uvicorn.Server(config).run()

@@ -75,24 +75,69 @@ class Gate:
         now = state.now()
         limits = state.limits
         addr = client_address(scope)
-        if scope["method"] == "OPTIONS" or is_public(scope["path"]):
-            if not limits.anon[addr].allow(now):
-                limits.count("rate_limited")
-                await _refuse(send, scope, receive, 429, "rate_limited",
-                              f"{addr} is over {limits.anon.rate_per_s:g} requests per second",
-                              {"Retry-After": "1"})  # fmt: skip
-                return
-            await self.app(scope, receive, send)
-            return
         headers = {k.decode("latin-1"): v.decode("latin-1") for k, v in scope["headers"]}
-        p = await self._authenticate(state, scope, receive, send, headers, addr, now)
+        if scope["method"] == "OPTIONS" or is_public(scope["path"]):
+            await self._public(state, scope, receive, send, headers, addr, now)
+            return
+        # What is refused before its body is read closes the connection (not drained).
+        early = _closing(send) if _has_body(headers) else send
+        p = await self._authenticate(state, scope, receive, early, headers, addr, now)
         if p is None:
             return
-        body = await self._read_body(state, scope, receive, send, headers, p, now)
-        if body is None:
+        if not limits.inflight.enter(p.name):
+            await self._busy(state, scope, receive, early, p.name)
             return
-        scope.setdefault("state", {})["principal"] = p
-        await self.app(scope, _replay(body, receive), send)
+        try:
+            body = await self._read_body(state, scope, receive, send, headers, p, now)
+            if body is None:
+                return
+            scope.setdefault("state", {})["principal"] = p
+            await self.app(scope, _replay(body, receive), send)
+        finally:
+            limits.inflight.leave(p.name)
+
+    async def _public(self, state: Any, scope: Scope, receive: Receive, send: Send,
+                      headers: dict[str, str], addr: str, now: float) -> None:  # fmt: skip
+        """A public path: charged to the token it presents, else to an anonymous bucket.
+
+        Token-less ``/health`` has a bucket of its own per address, so a flood of
+        the other public paths (the page, the docs) cannot use it up; with a valid
+        token every public path is charged to that token alone.
+        """
+        limits = state.limits
+        try:
+            p: Principal | None = state.tokens.check(bearer(headers.get("authorization")))
+        except AuthError:
+            p = None  # a public path needs no token: a bad one is the same as none
+        if p is not None:
+            bucket, who, key = limits.rest[p.name], p.name, p.name
+        elif scope["path"] == "/health":
+            bucket, who, key = limits.health[addr], addr, ANON_POOL
+        else:
+            bucket, who, key = limits.anon[addr], addr, ANON_POOL
+        if not bucket.allow(now):
+            limits.count("rate_limited")
+            await _refuse(send, scope, receive, 429, "rate_limited",
+                          f"{who} is over {bucket.rate_per_s:g} requests per second",
+                          {"Retry-After": "1"})  # fmt: skip
+            return
+        if scope["path"] == "/health":  # cheap, and what consoles and `up` wait on
+            await self.app(scope, receive, send)
+            return
+        if not limits.inflight.enter(key):
+            await self._busy(state, scope, receive, send, who)
+            return
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            limits.inflight.leave(key)
+
+    async def _busy(self, state: Any, scope: Scope, receive: Receive, send: Send,
+                    who: str) -> None:  # fmt: skip
+        state.limits.count("too_many_inflight")
+        await _refuse(send, scope, receive, 429, "too_many_inflight",
+                      f"{who} has {state.limits.inflight.bound} requests being served; "
+                      "wait for their answers", {"Retry-After": "1"})  # fmt: skip
 
     async def _authenticate(self, state: Any, scope: Scope, receive: Receive, send: Send,
                             headers: dict[str, str], addr: str,
@@ -160,6 +205,51 @@ class Gate:
                           {"Retry-After": "1"})  # fmt: skip
             return None
         return body
+
+
+ANON_POOL = "(anonymous)"
+"""The in-flight pool of every token-less request (not a token name: those are ids)."""
+
+
+class Inflight:
+    """Requests being served per key (a token name, or :data:`ANON_POOL`), each bounded."""
+
+    def __init__(self, bound: int) -> None:
+        self.bound = bound
+        self.held: dict[str, int] = {}
+
+    def enter(self, key: str) -> bool:
+        """Count one more request of ``key``; False (nothing counted) if it is at its bound."""
+        n = self.held.get(key, 0)
+        if n >= self.bound:
+            return False
+        self.held[key] = n + 1
+        return True
+
+    def leave(self, key: str) -> None:
+        n = self.held.get(key, 1) - 1
+        if n > 0:
+            self.held[key] = n
+        else:
+            self.held.pop(key, None)
+
+
+def _has_body(headers: dict[str, str]) -> bool:
+    length = headers.get("content-length", "0").strip()
+    return "transfer-encoding" in headers or length not in ("", "0")
+
+
+def _closing(send: Send) -> Send:
+    """A ``send`` that adds ``connection: close`` to an answer (the body is left unread)."""
+
+    async def closing(msg: Message) -> None:
+        if msg["type"] == "http.response.start":
+            names = {k.lower() for k, _ in msg.get("headers", [])}
+            if b"connection" not in names:
+                msg = {**msg, "headers": [*msg.get("headers", []), (b"connection", b"close")]}
+        await send(msg)
+
+    return closing
 
 
 def _replay(body: bytes, receive: Receive) -> Receive:

@@ -84,6 +84,39 @@ class Settings(BaseSettings):
         default=20.0, gt=0, description="Requests per second to public paths per client address."
     )
     anon_burst: int = Field(default=40, ge=1, description="Burst of public-path requests.")
+    health_rate_per_s: float = Field(
+        default=200.0,
+        gt=0,
+        description="Token-less GET /health per second per client address (its own bucket: "
+        "a flood of other public paths does not use it up).",
+    )
+    health_burst: int = Field(default=400, ge=1, description="Burst of token-less /health.")
+    header_timeout_s: float = Field(
+        default=10.0,
+        gt=0,
+        le=3600,
+        description="Time for a request's headers, from the connection's opening or the "
+        "request's first byte [s]; then 408 and closed.",
+    )
+    body_timeout_s: float = Field(
+        default=20.0,
+        gt=0,
+        le=3600,
+        description="Time for a request's whole body, from its headers [s]; then 408 and closed.",
+    )
+    max_connections_per_token: int = Field(
+        default=32, ge=1, description="Open HTTP connections presenting one bearer token."
+    )
+    max_anon_connections: int = Field(
+        default=128,
+        ge=1,
+        description="Open HTTP connections presenting no token, all clients together.",
+    )
+    max_inflight_per_token: int = Field(
+        default=8,
+        ge=1,
+        description="Requests of one token (or of all token-less clients) being served at once.",
+    )
     ws_max_size: int = Field(
         default=1 << 20, ge=1024, description="Hard WebSocket frame limit [bytes] (closes)."
     )

@@ -12,6 +12,7 @@ from scenarios.config import Scenario
 from server.live.auth import LimiterTable, Principal, RateLimiter, TokenStore
 from server.live.engine import LiveEngine
 from server.live.faults import LagStats
+from server.live.gate import Inflight
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 
@@ -25,6 +26,8 @@ class Limits:
         self.bytes = LimiterTable(s.ingress_bytes_per_s, s.ingress_bytes_burst)  # by token
         self.auth_fail = LimiterTable(s.auth_fail_per_s, s.auth_fail_burst)  # by address
         self.anon = LimiterTable(s.anon_rate_per_s, s.anon_burst)  # by address
+        self.health = LimiterTable(s.health_rate_per_s, s.health_burst)  # by address, token-less
+        self.inflight = Inflight(s.max_inflight_per_token)  # by token, token-less ones pooled
         self.reject_bytes: dict[str, int] = {}  # by token: refused bytes stored this run
         self.refused: dict[str, int] = {}  # by code: refusals at the door (not logged each)
 
