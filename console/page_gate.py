@@ -26,6 +26,7 @@ it into the viser server's handshake.
 
 from __future__ import annotations
 
+import functools
 import hmac
 import inspect
 import ipaddress
@@ -122,6 +123,7 @@ def env_allowed(environ: Mapping[str, str] | None = None) -> tuple[str, ...]:
     return tuple(x.strip() for x in env.get(ORIGINS_ENV, "").split(",") if x.strip())
 
 
+@functools.lru_cache(maxsize=64)
 def allowed_netlocs(bind_host: str, port: int) -> frozenset[str]:
     """The ``Host`` values a console bound to ``bind_host``:``port`` answers to.
 
@@ -130,10 +132,12 @@ def allowed_netlocs(bind_host: str, port: int) -> frozenset[str]:
     the wildcard itself as printed; its other addresses must be configured. Any
     other bind: that address only.
     """
-    out = {_netloc(bind_host, port)}
+    names = {bind_host}
     if _is_loopback(bind_host) or bind_host in WILDCARD_BINDS:
-        out |= {_netloc(h, port) for h in ("127.0.0.1", "localhost", "::1")}
-    return frozenset(out)
+        names |= {"127.0.0.1", "localhost", "::1"}
+    # On port 80 browsers leave the port out of Host and Origin.
+    ports: tuple[int | None, ...] = (port, None) if port == 80 else (port,)
+    return frozenset(_netloc(h, p) for h in names for p in ports)
 
 
 def _header(headers: Mapping[str, str] | Iterable[tuple[str, str]], name: str) -> list[str]:

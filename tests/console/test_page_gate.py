@@ -136,6 +136,7 @@ def test_allowed_hosts_follow_the_bind_address() -> None:
     assert allowed_netlocs("192.168.1.5", 9000) == {"192.168.1.5:9000"}
     assert "[fd00::5]:9000" in allowed_netlocs("fd00::5", 9000)
     assert {"0.0.0.0:9000", "127.0.0.1:9000"} <= allowed_netlocs("0.0.0.0", 9000)
+    assert {"127.0.0.1:80", "127.0.0.1"} <= allowed_netlocs("127.0.0.1", 80)  # default port
 
 
 def test_configured_proxy_origins_and_hosts() -> None:
