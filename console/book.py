@@ -19,7 +19,7 @@ The book feeds each object's :class:`~robot_model.predictor.FastPredictor` and i
 no-sharing shadow (own plan only, the baseline of the metrics), answers what the
 ghost rests on (:meth:`CommandBook.basis`), and, when asked to, journals every
 change with the time it was made, for the consistency oracle of the virtual
-runtime (:mod:`scenarios.audit`).
+runtime (:mod:`scenarios.oracle`).
 """
 
 from __future__ import annotations

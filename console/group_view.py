@@ -4,7 +4,7 @@ The node's :class:`~mmteleop.messages.GroupTable` says which group the console i
 in; in an MM/SS group the primary announces the roles and ``tau_T``
 (:class:`~mmteleop.messages.GroupRoles`, Eqs. 20-22). The view also keeps the last
 few sub-task windows with their primaries: a shared command counts only if it came
-from the primary of the window it runs in (docs/method.md, "Shared intent").
+from the primary of the window it runs in (docs/method.md, "Shared prediction and the ghost").
 """
 
 from __future__ import annotations

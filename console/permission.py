@@ -4,7 +4,7 @@ A console without permission asks (the node, or an auxiliary's primary); it asks
 again if no answer came within :data:`~console.settings.REQUEST_RETRY_S`, and a deny
 pushes the next ask :data:`~console.settings.DENY_BACKOFF_S` further out. A grant
 makes it the holder until the node releases it, the console releases, or a new
-sub-task's table resets every permission (docs/method.md, "Permission"):
+sub-task's table resets every permission (docs/method.md, "Requests and permission"):
 
 ===============  =======================================================
 state            meaning

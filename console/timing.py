@@ -10,7 +10,7 @@
   the primary when the primary sends its own (Eq. 23).
 * The reach: how long before ``t_e`` a tick must at least be on its way.
 
-See docs/method.md, "Timing".
+See docs/method.md, "Roles and execution times inside an MM/SS group".
 """
 
 from __future__ import annotations

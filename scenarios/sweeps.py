@@ -105,7 +105,7 @@ def mission_table(
         links: ``[links.pairs]`` entries.
         method: ``[method]`` entries over the paper's (``k_p = "auto"``, direct
             sharing, the primary as arbiter with one arm, the node with several).
-        node_s: Default console/object <-> node delay [s].
+        node_s: Default delay of a console or an object to the node [s].
 
     Raises:
         ConfigError: No arm, an arm without consoles, or a bad duration.

@@ -1,7 +1,7 @@
 """The layer rule, read from the imports: a module imports only its own layer or below,
 and no two modules import each other (directly or round a loop).
 
-The layers (README "Layout and layers", docs/architecture.md), lowest first; a module's layer
+The layers (docs/architecture.md, "Layers"), lowest first; a module's layer
 is that of the longest prefix listed:
 
 1. shared pieces: messages, errors, clock, scheduler, delay upkeep, arbiter, grouping;

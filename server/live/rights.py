@@ -1,7 +1,7 @@
 """Who may command or relay right now: the live server's authority book.
 
 The sans-IO parties decide permissions (the node's arbiters, or an MM/SS group's
-primary in the system mode; see docs/method.md, "Permission"). The live server
+primary in the system mode; see docs/method.md, "Requests and permission"). The live server
 must also refuse, *on ingress*, what a console may not send at all
 (:mod:`server.live.guard`). :class:`Rights` answers those questions from what the
 engine has seen go by:
