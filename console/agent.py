@@ -23,6 +23,7 @@ The agent routes messages between them and keeps the order of what they send.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 
@@ -65,6 +66,7 @@ from mmteleop.messages import (
     StateSample,
 )
 from mmteleop.parties import NODE_ID, Outgoing
+from mmteleop.redundancy import repeat
 from robot_model.plant import PlantConfig
 
 __all__ = ["ConsoleAgent"]
@@ -103,6 +105,8 @@ class ConsoleAgent:
         self.counts: Counter[str] = Counter()
         self.latest: dict[str, StateSample] = {}  # the newest sample of every object
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
+        self.duplicates: Counter[str] = Counter()  # copies ignored, by kind
+        self._table_resend = False  # a reconnect: the next copy of the table is news
         self.releases = 0
         self.view = GroupView(console_id)
         self.links = DelayUpkeep(
@@ -206,6 +210,9 @@ class ConsoleAgent:
     def ask(self, now: float) -> list[Outgoing]:
         """Ask for permission now (any back-off ends); a monitor asks the node anyway,
         which answers why not."""
+        return repeat(self._ask(now), self.settings.copies)
+
+    def _ask(self, now: float) -> list[Outgoing]:
         self.permission.handle(PermEvent.RETRY, now)
         self._next_wake = min(self._next_wake, now)
         if self.group is None:
@@ -222,6 +229,9 @@ class ConsoleAgent:
         """Give the permission back (or withdraw the request): nothing of this console
         runs after ``tau_T`` from now. The primary of an MM/SS group whose auxiliaries
         asked keeps the group's permission for them (it relays, docs/method.md)."""
+        return repeat(self._release(now), self.settings.copies)
+
+    def _release(self, now: float) -> list[Outgoing]:
         g = self.group
         if g is None or not (self.permission.holding or self.permission.pending):
             return []
@@ -242,7 +252,15 @@ class ConsoleAgent:
         self._next_wake = min(self._next_wake, now)
 
     # -- messages ---------------------------------------------------------------------
+    def expect_table_resend(self) -> None:
+        """The connection was re-made: the table the server re-sends is news (the node
+        revoked what this console held), not a duplicate."""
+        self._table_resend = True
+
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
+        return repeat(self._handle(msg, src, now), self.settings.copies)
+
+    def _handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         arb = self.primary.arbiter
         if arb is not None:
             arb.touch(src, now)
@@ -259,6 +277,10 @@ class ConsoleAgent:
             self.links.on_echo(msg, src, now)
             return []
         if isinstance(msg, GroupTable):
+            if msg == self.table and not self._table_resend:
+                self.duplicates["group_table"] += 1  # a copy: it must change nothing
+                return []
+            self._table_resend = False
             self._on_table(msg, now)
             return []
         if isinstance(msg, GroupRoles):
@@ -302,6 +324,13 @@ class ConsoleAgent:
             return []  # an answer about an earlier sub-task, relayed late
         if msg.console_id != self.id:  # the primary relays answers to its auxiliaries
             return [(msg.console_id, msg)]
+        last = self.last_answer
+        if last is not None and (msg == last or msg.t_s < getattr(last, "t_s", -math.inf)):
+            # A copy, or an answer overtaken by a newer one: it must change nothing (a
+            # late copy of a Released would end a grant given since, of a Grant revive
+            # a permission given back).
+            self.duplicates[msg.kind] += 1
+            return []
         self.last_answer = msg
         if isinstance(msg, Grant):
             self.permission.handle(PermEvent.GRANT, now)
@@ -337,6 +366,9 @@ class ConsoleAgent:
 
     # -- timers -----------------------------------------------------------------------
     def on_timer(self, now: float) -> list[Outgoing]:
+        return repeat(self._on_timer(now), self.settings.copies)
+
+    def _on_timer(self, now: float) -> list[Outgoing]:
         out = self.links.poll(now)
         arb = self.primary.arbiter
         if arb is not None:

@@ -225,6 +225,7 @@ class ScriptedClient:
         await self.warm_up()
         while not self._stop.is_set():
             t_start = time.monotonic()
+            self.agent.expect_table_resend()  # the server re-sends the table on connect
             try:
                 await self._session(end)
             except RETRYABLE as err:

@@ -7,7 +7,7 @@ refusals and stability reports, and what the console's bookkeeping does with the
   error, scored by the runtime).
 * Shared commands (a primary's fused stream) replace the console's own stand-ins,
   but only the primary's commands for its own window count (docs/method.md,
-  "Shared intent").
+  "Shared prediction and the ghost").
 * A refusal makes the console forget the refused ticks; a late one is also a sample
   of the uplink delay, and a late or too-fast one re-anchors the next chunks.
 * A stability report (``t'_E``) tells the planner its sequence is done.
@@ -15,7 +15,7 @@ refusals and stability reports, and what the console's bookkeeping does with the
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Mapping
 
 import numpy as np
@@ -32,6 +32,7 @@ from mmteleop.messages import CommandSequence, ExecutionReport, Rejection, Rejec
 from robot_model.plant import PlantConfig
 
 ARRIVAL_GRID_TOL = 1e-6  # [grid steps] a sample time this close to the grid is on it
+SEEN_MEMORY = 4096  # refusals and reports remembered to ignore their copies
 
 
 class Feedback:
@@ -68,6 +69,19 @@ class Feedback:
         # Keep arrivals only for samples taken on this grid [s] (None: every sample);
         # a scorer that reads a coarser grid spares the predictions it would drop.
         self.arrival_grid_s: float | None = None
+        # Refusals and reports taken, to ignore their copies (bounded: the oldest go).
+        self._seen: OrderedDict[tuple[object, ...], None] = OrderedDict()
+        self.duplicates: Counter[str] = Counter()
+
+    def _copy(self, key: tuple[object, ...], kind: str) -> bool:
+        """Whether ``key`` was taken already (a duplicate); else remember it."""
+        if key in self._seen:
+            self.duplicates[kind] += 1
+            return True
+        self._seen[key] = None
+        if len(self._seen) > SEEN_MEMORY:
+            self._seen.popitem(last=False)
+        return False
 
     def on_sample(self, s: StateSample, now: float, *, record: bool = True) -> None:
         """A state sample (``record=False``: a grant's snapshot of another group's
@@ -120,7 +134,13 @@ class Feedback:
             self._book.share(obj, ticks, np.asarray(qs, dtype=np.float64), now, sender)
 
     def on_rejection(self, rej: Rejection, now: float) -> None:
-        """A refusal of one of this console's setpoints (or of a whole sequence)."""
+        """A refusal of one of this console's setpoints (or of a whole sequence).
+
+        A copy (same refuser, sequence, index, reason and time) changes nothing: it
+        would count twice and re-anchor the next chunk again."""
+        key = ("rej", rej.rejected_by, rej.seq_id, rej.index, rej.reason, rej.t_s)
+        if self._copy(key, "rejection"):
+            return
         self._counts["rejected"] += 1
         late = rej.reason is RejectReason.LATE
         if late:
@@ -137,6 +157,8 @@ class Feedback:
             self._book.forget(obj, self._sent.ticks_of(rej.seq_id, rej.index), now)
 
     def on_report(self, rep: ExecutionReport) -> None:
-        """The arm stamped a setpoint complete and stable (``t'_E``)."""
+        """The arm stamped a setpoint complete and stable (``t'_E``); a copy is ignored."""
+        if self._copy(("rep", rep.object_id, rep.seq_id, rep.index), "execution_report"):
+            return
         self._counts["stable"] += 1
         self._planner.stamp_stable(rep.object_id, rep.seq_id, rep.index)

@@ -13,7 +13,7 @@ consoles. Auxiliary setpoints for a tick already sent are late.
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
+from collections import Counter, OrderedDict, defaultdict
 from collections.abc import Mapping
 
 import numpy as np
@@ -28,6 +28,8 @@ from console.timing import Timing
 from mmteleop.checks import FloatArray
 from mmteleop.messages import Command, CommandSequence
 from mmteleop.parties import Outgoing
+
+TAKEN_MEMORY = 256  # auxiliary sequences whose indices are remembered (copies ignored)
 
 
 class FusionStream:
@@ -58,6 +60,9 @@ class FusionStream:
         self._own: dict[int, FloatArray] = {}
         self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
         self._aux_seen: dict[str, float] = {}
+        # (origin, seq_id) -> (index, t_e) taken, to ignore copies (the oldest go).
+        self._taken: OrderedDict[tuple[str, str], set[tuple[int, float]]] = OrderedDict()
+        self.duplicates = 0  # auxiliary setpoints received again and ignored
         self._sent_tick: int | None = None  # the latest tick sent
         self._fused_no = 0
         self._fq: FloatArray | None = None  # the last fused setpoint sent, and its rate
@@ -87,7 +92,17 @@ class FusionStream:
         """An auxiliary's setpoints (Eq. 23: auxiliary commands go to the primary)."""
         period = self._settings.command_period_s
         self._aux_seen[src] = now
+        taken = self._taken.get((src, seq.seq_id))
+        if taken is None:
+            taken = self._taken[(src, seq.seq_id)] = set()
+            if len(self._taken) > TAKEN_MEMORY:
+                self._taken.popitem(last=False)
         for c in seq.commands:
+            key = (c.index, c.t_e)
+            if key in taken:  # a copy: neither a new setpoint nor a late one
+                self.duplicates += 1
+                continue
+            taken.add(key)
             k = round(c.t_e / period)
             if self._sent_tick is not None and k <= self._sent_tick:
                 self.late[src] += 1

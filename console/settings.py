@@ -64,6 +64,7 @@ class AgentSettings:
     lease_s: float = 10.0  # [s] leases the primary grants in system mode
     threshold: ThresholdRule = ThresholdRule.MARGIN  # how tau_T is chosen (console.threshold)
     journal: bool = False  # keep the command book's journal (audit of a virtual run)
+    copies: int = 1  # critical messages are sent this many times (mmteleop.redundancy)
 
     def __post_init__(self) -> None:
         for name, enum in (
@@ -78,6 +79,8 @@ class AgentSettings:
                 raise ConfigError(
                     f"{name} must be one of {choices}, got {getattr(self, name)!r}"
                 ) from None
+        if isinstance(self.copies, bool) or not isinstance(self.copies, int) or self.copies < 1:
+            raise ConfigError(f"copies must be an integer >= 1, got {self.copies!r}")
         if self.share_route is ShareRoute.FASTEST:
             object.__setattr__(self, "share_route", ShareRoute.DIRECT)
         if self.k_p is not None and not self.k_p > 1.0:

@@ -149,6 +149,10 @@ class MethodConfig(ConfigModel):
     threshold: ThresholdRule = ThresholdRule.MARGIN
     """How ``tau_T`` is chosen: ``"margin"`` (default: never below an honest bound of
     the uplink delay) or ``"paper"`` (Eq. 21 alone); see docs/method.md."""
+    copies: Annotated[StrictInt, Field(ge=1, le=10)] = 1
+    """Every critical message (commands, requests, answers, permissions, tables,
+    refusals, reports) is sent this many times; 3 rides out 5 % loss (docs/method.md,
+    "Real links")."""
 
     @model_validator(mode="after")
     def _periods(self) -> MethodConfig:

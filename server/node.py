@@ -58,6 +58,7 @@ from mmteleop.messages import (
 )
 from mmteleop.parties import NODE_ID, Outgoing
 from mmteleop.probes import DelayProber
+from mmteleop.redundancy import check_copies, repeat
 from server.stateset import StateSet
 
 
@@ -68,8 +69,10 @@ class NodeConfig:
     lease_s: float = 10.0  # [s] permission lease from the holder's last message
     probe_period_s: float = 1.0  # [s] delay probes to every console
     arbitrate_mm_ss: bool = True  # False: MM/SS groups are arbitrated by their primary (§7)
+    copies: int = 1  # critical messages are sent this many times (mmteleop.redundancy)
 
     def __post_init__(self) -> None:
+        check_copies(self.copies)
         if not self.lease_s > 0 or not self.probe_period_s > 0:
             raise ConfigError(
                 "lease_s and probe_period_s must be > 0, got "
@@ -107,6 +110,10 @@ class MediationNode:
         self._boundary_index = 0
         self._next_boundary = self._boundaries[0] if self._boundaries else math.inf
         self.log: list[tuple[float, str, str]] = []  # (t, event, detail) for tests and the log
+        # Per sender and console, the newest request or release taken (by its send time
+        # t_s): a copy or an overtaken one changes nothing (docs/method.md, "Real links").
+        self._said: dict[tuple[str, str], OperationRequest | Release] = {}
+        self.duplicates = 0
 
     # -- queries ------------------------------------------------------------
     def zeta(self) -> dict[str, dict[str, int]]:
@@ -129,6 +136,9 @@ class MediationNode:
 
     # -- timers ----------------------------------------------------------------
     def on_timer(self, now: float) -> list[Outgoing]:
+        return repeat(self._on_timer(now), self.config.copies)
+
+    def _on_timer(self, now: float) -> list[Outgoing]:
         out: list[Outgoing] = []
         while now >= self._next_boundary:
             out += self._switch(now)
@@ -183,8 +193,25 @@ class MediationNode:
     # -- messages --------------------------------------------------------------
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         """One message from ``src`` at ``now``; returns what to send."""
+        return repeat(self._handle(msg, src, now), self.config.copies)
+
+    def _is_copy(self, msg: OperationRequest | Release, src: str) -> bool:
+        """Whether ``msg`` is a copy of, or older than, the last request or release
+        ``src`` sent for its console (copies come over the same link); else it
+        becomes that."""
+        key = (src, msg.console_id)
+        last = self._said.get(key)
+        if last is not None and (msg == last or msg.t_s < last.t_s):
+            self.duplicates += 1
+            return True
+        self._said[key] = msg
+        return False
+
+    def _handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         for arb in self.arbiters.values():
             arb.touch(src, now)
+        if isinstance(msg, OperationRequest | Release) and self._is_copy(msg, src):
+            return []
         if isinstance(msg, OperationRequest):
             return self._on_request(msg, src, now)
         if isinstance(msg, Release):

@@ -47,6 +47,7 @@ from mmteleop.messages import (
     StateSample,
 )
 from mmteleop.parties import NODE_ID, Outgoing
+from mmteleop.redundancy import check_copies, repeat
 from robot_model.arm_plant import ArmPlant, make_plant
 from robot_model.executor import ExecKind, Executor, Setpoint
 from robot_model.executor import SetpointRefusal as ExecRejection
@@ -88,8 +89,10 @@ class RemoteSite:
         t0: float = 0.0,
         audit: bool = False,
         plant: ArmPlant | None = None,
+        copies: int = 1,
     ) -> None:
         self.id = object_id
+        self.copies = check_copies(copies)  # critical messages go this many times
         self.plant: ArmPlant = (
             make_plant(plant_config, q0, tick0=round(t0 / plant_config.dt))
             if plant is None
@@ -135,7 +138,7 @@ class RemoteSite:
                     t_E_stable=ev.t,
                 )
                 out.append((ev.origin, rep))
-        return out
+        return repeat(out, self.copies)
 
     def on_timer(self, now: float) -> list[Outgoing]:
         out = self.run_to(now)
@@ -160,9 +163,9 @@ class RemoteSite:
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         out = self.run_to(now)
         if isinstance(msg, CommandSequence):
-            return out + self._on_commands(msg, src, now)
+            return out + repeat(self._on_commands(msg, src, now), self.copies)
         if isinstance(msg, Permission):
-            return out + self._on_permission(msg, now)
+            return out + repeat(self._on_permission(msg, now), self.copies)
         if isinstance(msg, DelayProbe):
             return [*out, (src, DelayEcho.answer(msg, t_recv=now, t_reply=now))]
         return out  # anything else is not for the arm; ignore
@@ -259,7 +262,7 @@ class RemoteSite:
             return out
         self.permitted.discard(console)
         drop = self.executor.drop(lambda sp: sp.origin == console, RejectReason.NO_PERMISSION, now)
-        return out + [self._dropped(r, now) for r in drop]
+        return out + repeat([self._dropped(r, now) for r in drop], self.copies)
 
     def _dropped(self, r: ExecRejection, now: float) -> Outgoing:
         """A queued setpoint dropped (permission ended, e-stop): tell its origin."""
@@ -273,9 +276,8 @@ class RemoteSite:
         """Latch an e-stop: drop the queue, hold the arm, refuse commands until reset."""
         out = self.run_to(now)
         self.estop_by = by
-        for r in self.executor.hold(now):
-            out.append(self._dropped(r, now))
-        return out
+        dropped = [self._dropped(r, now) for r in self.executor.hold(now)]
+        return out + repeat(dropped, self.copies)
 
     def reset(self) -> None:
         """Clear a latched e-stop."""

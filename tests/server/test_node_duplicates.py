@@ -1,0 +1,49 @@
+"""Copies of requests and releases change nothing at the node (docs/method.md, "Real links")."""
+
+from __future__ import annotations
+
+from mmteleop.messages import Grant, OperationRequest, Release
+from server.node import MediationNode, NodeConfig
+from tests.server.test_node import CONSOLES, OBJECTS, fig2_schedule
+
+
+def _node() -> MediationNode:
+    node = MediationNode(CONSOLES, OBJECTS, fig2_schedule(), NodeConfig(lease_s=5.0))
+    node.on_timer(0.0)
+    return node
+
+
+def _request(t: float) -> OperationRequest:
+    return OperationRequest(console_id="c1", group_id="G1", object_ids=["g1", "g2"], t_s=t)
+
+
+def _release(t: float) -> Release:
+    return Release(console_id="c1", group_id="G1", t_s=t)
+
+
+def _group_of_c1(node: MediationNode) -> str:
+    assert node.table is not None
+    grp = node.table.group_of_console("c1")
+    assert grp is not None
+    return grp.group_id
+
+
+def test_a_late_copy_of_a_request_does_not_grant_again_after_the_release() -> None:
+    """Request, release; the request's copy arrives after: no grant, nothing held."""
+    node = _node()
+    assert _group_of_c1(node) == "G1"
+    assert any(isinstance(m, Grant) for _, m in node.handle(_request(1.0), "c1", 1.1))
+    node.handle(_release(2.0), "c1", 2.1)
+    out = node.handle(_request(1.0), "c1", 2.5)  # the copy
+    assert not any(isinstance(m, Grant) for _, m in out)
+    assert node.zeta()["o"]["c1"] == 0 and node.duplicates == 1
+
+
+def test_a_late_copy_of_a_release_does_not_end_a_newer_grant() -> None:
+    """Request, release, request again (granted); the release's copy arrives: still held."""
+    node = _node()
+    node.handle(_request(1.0), "c1", 1.1)
+    node.handle(_release(2.0), "c1", 2.1)
+    node.handle(_request(3.0), "c1", 3.1)
+    out = node.handle(_release(2.0), "c1", 3.5)
+    assert out == [] and node.zeta()["o"]["c1"] == 1
