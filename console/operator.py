@@ -61,6 +61,9 @@ class HumanBehaviour:
         self._t: list[float] = [-math.inf]
         self._q: list[FloatArray] = [np.clip(np.array(arm.home), self.lower, self.upper)]
         self.seeded = False
+        # Bumped whenever the target changes (seed, send, request, grant): the GUI shows
+        # the target again when it changed by other means than its own "Send".
+        self.revision = 0
 
     def clip(self, q: Sequence[float] | FloatArray) -> FloatArray:
         """``q`` inside the joint limits (with margin); refuses wrong sizes / NaN."""
@@ -72,6 +75,7 @@ class HumanBehaviour:
         if not self.seeded:
             self._q[0] = self.clip(q)
             self.seeded = True
+            self.revision += 1
 
     def set_target(self, q: Sequence[float] | FloatArray, t_from: float) -> FloatArray:
         """Aim at ``q`` from time ``t_from`` [s] on; returns the clipped target."""
@@ -84,6 +88,7 @@ class HumanBehaviour:
         if len(self._t) > 64:  # old steps are never asked for again
             del self._t[1:-32], self._q[1:-32]
         self.seeded = True
+        self.revision += 1
         return qa
 
     @property
@@ -158,6 +163,7 @@ class HumanAgent(ConsoleAgent):
         self.shared: dict[str, SharedIntent] = {}
         self.errors: deque[tuple[float, float, float]] = deque(maxlen=4000)  # t_m, signed, abs
         self.answers: deque[tuple[float, BaseMessage]] = deque(maxlen=50)
+        self._sent_since_request = False
 
     @property
     def want_control(self) -> bool:
@@ -172,7 +178,10 @@ class HumanAgent(ConsoleAgent):
     def handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         n_before = len(self.arrivals)
         answer_before = self.last_answer
+        held_before = self.holding
         out = super().handle(msg, src, now)
+        if self.holding and not held_before and self.want_control:
+            self._hold_where_it_is(now)
         if isinstance(msg, StateSample):
             b = self.behaviours.get(msg.object_id)
             if b is not None:
@@ -230,11 +239,20 @@ class HumanAgent(ConsoleAgent):
         first sample) does not pull the arm back toward an old goal.
         """
         self.human.want_control = True
+        self._sent_since_request = False
+        self._hold_where_it_is(now)
+        return self.ask(now)
+
+    def _hold_where_it_is(self, now: float) -> None:
+        """The operator's target becomes the arm as the ghost shows it ``now`` (on
+        "Request control", and again on the grant unless the operator sent since: the
+        previous holder may have moved the arm while the request waited)."""
+        if self.script is not None or self._sent_since_request:
+            return
         q_now = self.predicted_now(now)
         obj = self.object_id
         if q_now is not None and obj in self.behaviours:
             self.behaviours[obj].set_target(q_now, now)
-        return self.ask(now)
 
     def release(self, now: float) -> list[Outgoing]:
         """The operator gives the permission back (or withdraws its request)."""
@@ -249,6 +267,7 @@ class HumanAgent(ConsoleAgent):
         if obj is None or obj not in self.behaviours:
             raise ConfigError(f"{self.id} has no object to command (role {self.role.value})")
         qa = self.behaviours[obj].set_target(q, now)
+        self._sent_since_request = True
         self.wake(now)
         return qa
 

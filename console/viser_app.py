@@ -191,7 +191,7 @@ class ConsoleApp:
         self._health_task: asyncio.Task[None] | None = None
         self._stop = asyncio.Event()
         self._target_seen = -1
-        self._seeded = False
+        self._behaviour_seen: tuple[str | None, int] = (None, -1)  # object, its revision shown
 
     @property
     def url(self) -> str:
@@ -339,6 +339,7 @@ class ConsoleApp:
             for trail in (old.trail, old.plan_trail, old.shared_trail):
                 trail.set(None)
         panel.select(obj, arm, q, ee_world=v.measured.ee_world, base=v.measured.base)
+        self._behaviour_seen = (obj, b.revision)
         self._plan = None
         self._target_seen = -1
 
@@ -382,7 +383,9 @@ class ConsoleApp:
         obj = self.commanded_object(a) or next(iter(a.objects))
         s = a.latest.get(obj)
         if s is not None and self.panel is not None:
-            self.panel.set_target(np.asarray(s.q))
+            # Clipped as "Send" clips (console.operator.HumanBehaviour.clip): the sliders
+            # show exactly what "Send" would send.
+            self.panel.set_target(a.behaviours[obj].clip(np.asarray(s.q)))
 
     async def _safety(self, path: str) -> None:
         body = {"reason": "pressed in the console"} if path.endswith("estop") else None
@@ -481,9 +484,12 @@ class ConsoleApp:
                 self.ee_marker.position = np.array(m.translation)
         if obj is not None:
             v = self._views[obj]
-            if not self._seeded and obj in agent.latest:
-                panel.set_target(np.asarray(agent.latest[obj].q_goal))
-                self._seeded = True
+            held = agent.behaviours.get(obj)
+            if held is not None and self._behaviour_seen != (obj, held.revision):
+                # The target changed outside the panel (first sample, "Request control",
+                # the grant, a send clipped to the limits): show the target it holds.
+                self._behaviour_seen = (obj, held.revision)
+                panel.set_target(held.current)
             if panel.target_version != self._target_seen:
                 self._target_seen = panel.target_version
                 v.target.set_q(panel.target)
