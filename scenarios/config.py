@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
+from importlib.resources import files
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -42,8 +43,9 @@ from scenarios.config_links import (
 from scenarios.config_tables import ConsoleConfig, MethodConfig, ObjectConfig, SubtaskConfig
 from server.links import LinkTable
 
-SCENARIO_DIR = Path(__file__).resolve().parent
-"""Folder of the scenario files shipped with the package."""
+SCENARIO_DIR = Path(str(files("scenarios")))
+"""Folder of the scenario files shipped with the package (package data, found with
+:mod:`importlib.resources`; a wheel installs it as a folder)."""
 
 _PLANT_STREAM, _BEHAVIOUR_STREAM = 1, 2  # seed streams derived from the scenario seed
 

@@ -1,6 +1,8 @@
 """``/``: the supervisor's overview page; ``/overview/consoles``: where the consoles are.
 
-The page (``static/overview.html`` with its script and style) is the only thing
+The page (``static/overview.html`` with its script and style, package data of
+:mod:`server.live` found with :mod:`importlib.resources`, so it is served from an
+installed wheel as from the checkout) is the only thing
 served without a token: it holds no data. It asks for a token (kept in the
 browser's session storage, or taken from the URL *fragment* ``#token=...``, which
 browsers never send to a server) and polls ``GET /session`` and
@@ -12,17 +14,26 @@ they start, so the page links to every console wherever it runs.
 
 from __future__ import annotations
 
-from pathlib import Path
+from functools import cache
+from importlib.resources import files
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
 from server.live.deps import OperatorDep, PrincipalDep
 
-STATIC = Path(__file__).resolve().parents[3] / "static"
+STATIC = files("server.live") / "static"
+"""The page's files: package data (``[tool.setuptools.package-data]``)."""
 _FILES = {"overview.js": "text/javascript", "overview.css": "text/css"}
+
+
+@cache
+def _read(name: str) -> bytes:
+    """One of the page's files (read once; a few KiB each)."""
+    return (STATIC / name).read_bytes()
+
 
 router = APIRouter(tags=["overview"])
 
@@ -35,17 +46,17 @@ def _consoles(request: Request) -> dict[str, dict[str, Any]]:
 
 
 @router.get("/", include_in_schema=False)
-async def page() -> FileResponse:
+async def page() -> Response:
     """The overview page (static; its data needs a token)."""
-    return FileResponse(STATIC / "overview.html", media_type="text/html")
+    return Response(_read("overview.html"), media_type="text/html")
 
 
 @router.get("/static/{name}", include_in_schema=False)
-async def asset(name: str) -> FileResponse:
+async def asset(name: str) -> Response:
     """The page's script and style."""
     if name not in _FILES:
         raise HTTPException(404, f"no static file {name!r}")
-    return FileResponse(STATIC / name, media_type=_FILES[name])
+    return Response(_read(name), media_type=_FILES[name])
 
 
 class ConsoleLink(BaseModel):
