@@ -45,6 +45,8 @@ KEY_PARAM = "key"  # the printed URL's query parameter that carries the secret
 COOKIE_PREFIX = "mmteleop_console_"  # + port: cookies are per host, not per port
 ORIGINS_ENV = "MMTELEOP_CONSOLE_ORIGINS"  # extra allowed origins / hosts, comma-separated
 WILDCARD_BINDS = ("", "0.0.0.0", "::")
+# On viser's own responses: no other page may frame the console (clickjacking).
+NO_FRAMING = (("X-Frame-Options", "DENY"), ("Content-Security-Policy", "frame-ancestors 'none'"))
 
 
 @dataclass(frozen=True)
@@ -308,7 +310,12 @@ def _gating_websockets_serve(gate: PageGate) -> Iterator[list[int]]:
             if inner is None:
                 return None
             out = inner(connection, request)
-            return await out if inspect.isawaitable(out) else out
+            if inspect.isawaitable(out):
+                out = await out
+            if isinstance(out, Response):  # viser's page: never inside another site's frame
+                for k, v in NO_FRAMING:
+                    out.headers[k] = v
+            return out
 
         kwargs["process_request"] = process_request
         calls.append(1)

@@ -259,6 +259,8 @@ def test_the_printed_url_sets_the_cookie_and_the_page_loads(
         assert http.get(f"http://127.0.0.1:{port}/").status_code == 401
         r = http.get(f"http://127.0.0.1:{port}/?{KEY_PARAM}={gate.secret}", follow_redirects=True)
         assert r.status_code == 200 and b"<html" in r.content
+        assert r.headers["X-Frame-Options"] == "DENY"  # no other site may frame it
+        assert r.headers["Content-Security-Policy"] == "frame-ancestors 'none'"
         assert str(r.url) == f"http://127.0.0.1:{port}/"
         assert http.cookies.get(gate.cookie_name(port)) == gate.secret
 
