@@ -29,6 +29,27 @@ function roleOf(s, c) {
   return [r && r.roles[c] ? r.roles[c] : "observer", g.group_id];
 }
 
+// The node's delay matrices (mmteleop.delays.DelayMatrix.to_dict) as one map of
+// directed pairs "src>dst" [s]. T_c and T_u are indexed [src][dst]; T_d is indexed
+// [console][object] but is the object -> console direction (Eq. 6), so its cell is
+// "object>console". The vectors: T'_u (console -> node), object->node (object ->
+// node), T'_d (node -> console), node->object (node -> object).
+function delayCells(delays, node) {
+  const val = {};
+  for (const [kind, m] of Object.entries(delays || {})) {
+    if (!m || typeof m !== "object") continue;
+    for (const [a, row] of Object.entries(m)) {
+      if (row && typeof row === "object") {
+        for (const [b, v] of Object.entries(row)) val[kind === "T_d" ? b + ">" + a : a + ">" + b] = v;
+      } else if (typeof row === "number") {
+        if (kind === "object->node" || kind === "T'_u") val[a + ">" + node] = row;
+        else val[node + ">" + a] = row;
+      }
+    }
+  }
+  return val;
+}
+
 function render(s, links, health) {
   $("scenario").textContent = health ? health.scenario : "";
   $("clock").textContent = `t = ${fmt(s.t, 1)} s · sub-task ${s.subtask ?? "–"}`;
@@ -67,17 +88,7 @@ function render(s, links, health) {
     `<p>δ<sub>${esc(g)}</sub>: ${q.length ? q.map((r) => esc(typeof r === "string" ? r : r.console_id || JSON.stringify(r))).join(" → ") : "empty"}</p>`).join("");
   // delay heat map: rows = sources, columns = destinations, all kinds merged
   const parties = [...s.consoles, ...s.objects, s.node];
-  const val = {};
-  for (const [kind, m] of Object.entries(s.delays)) {
-    if (!m || typeof m !== "object") continue;
-    for (const [a, row] of Object.entries(m)) {
-      if (row && typeof row === "object") for (const [b, v] of Object.entries(row)) val[a + ">" + b] = v;
-      else if (typeof row === "number") {
-        if (kind.startsWith("object->node") || kind === "T'_u") val[a + ">" + s.node] = row;
-        else val[s.node + ">" + a] = row;
-      }
-    }
-  }
+  const val = delayCells(s.delays, s.node);
   const vmax = Math.max(1e-3, ...Object.values(val).filter((v) => typeof v === "number"));
   const cell = (a, b) => {
     const v = val[a + ">" + b];
@@ -113,9 +124,12 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
-$("login").addEventListener("submit", (ev) => {
-  ev.preventDefault();
-  sessionStorage.setItem("mmteleop-token", $("token").value.trim());
-  poll();
-});
-if (token()) poll(); else $("login").hidden = false;
+if (typeof module !== "undefined") module.exports = { delayCells };  // tests (node)
+if (typeof document !== "undefined") {
+  $("login").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    sessionStorage.setItem("mmteleop-token", $("token").value.trim());
+    poll();
+  });
+  if (token()) poll(); else $("login").hidden = false;
+}
