@@ -10,6 +10,16 @@ Eq. 13), plus node <-> object. A console's own row ``T_i = [T_c^i, T_u^i, tau_i]
 (Eq. 14) is a :class:`ConsoleRow`. Probing is :mod:`mmteleop.probes`.
 
 Times passed as ``now`` must not go backwards. Everything here is sans-IO.
+
+**A held burst is not a delay** (docs/method.md, "Real links"). A link that goes dark
+and then delivers what it held (TCP after an outage) hands over messages sent up to
+the whole outage ago; read as delays, one such burst would stay in a running maximum
+(Eq. 13) for the rest of the session. So, per pair, a sample whose message arrived
+(send time plus delay) more than :data:`DARK_GAP_S` after the previous arrival marks
+the pair as having been dark: every sample of a message sent before that arrival
+minus the smallest delay the pair has shown was in flight through the dark spell,
+and is counted as ``held`` instead of entering the estimate. Samples without a send
+time cannot be placed and are taken as they come.
 """
 
 from __future__ import annotations
@@ -32,7 +42,11 @@ from mmteleop.estimators import (
 )
 from mmteleop.probes import ProbeResult
 
-__all__ = ["ConsoleRow", "DelayKind", "DelayMatrix", "DelayStat"]
+__all__ = ["DARK_GAP_S", "ConsoleRow", "DelayKind", "DelayMatrix", "DelayStat"]
+
+DARK_GAP_S = 5.0
+"""[s] a pair with no arrival for this long was dark (probes come every second and
+state samples faster; five losses in a row at 20 % loss happen once in 3 000)."""
 
 
 class DelayKind(StrEnum):
@@ -98,6 +112,10 @@ class _Pair:
         self.samples = 0
         self.clamped = 0
         self.history = DriftHistory()
+        self.last_arrival = -math.inf  # [s] latest send time + delay of a sample
+        self.min_s = math.inf  # [s] the smallest delay seen
+        self.held_before = -math.inf  # [s] messages sent before this went through a dark spell
+        self.held = 0  # samples not taken: held through a dark spell
 
 
 _STATISTICS = ("estimate", "mean", "last")
@@ -223,12 +241,33 @@ class DelayMatrix:
         if delay_s < 0:
             pair.clamped += 1
             delay_s = 0.0
+        if sent_at is not None and self._held(pair, delay_s, sent_at):
+            estimate = pair.estimator.estimate(now)
+            return delay_s if estimate is None else estimate
         pair.samples += 1
         pair.recent.append(delay_s)
         estimate = pair.estimator.update(delay_s, now)
         if sent_at is not None:
             pair.history.record(delay_s, now, sent_at)
         return estimate
+
+    @staticmethod
+    def _held(pair: _Pair, delay_s: float, sent_at: float) -> bool:
+        """Whether the sample's message was held through a dark spell (module docstring)."""
+        arrival = sent_at + delay_s
+        if arrival - pair.last_arrival > DARK_GAP_S and math.isfinite(pair.min_s):
+            pair.held_before = max(pair.held_before, arrival - pair.min_s)
+        pair.last_arrival = max(pair.last_arrival, arrival)
+        if sent_at < pair.held_before - 1e-9:
+            pair.held += 1
+            return True
+        pair.min_s = min(pair.min_s, delay_s)
+        return False
+
+    def held(self, src: str, dst: str) -> int:
+        """Samples of ``src -> dst`` not taken: held through a dark spell."""
+        pair = self._pair(src, dst)
+        return 0 if pair is None else pair.held
 
     def drift(self, src: str, dst: str, now: float | None = None) -> float:
         """The typical change of the delay of ``src -> dst`` over one information age
