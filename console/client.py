@@ -47,7 +47,7 @@ from console.agent import ConsoleAgent
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, decode, encode
 from mmteleop.timesync import OffsetEstimator
-from mmteleop.wire import kind_of
+from mmteleop.wire import PROTOCOL_VERSION, kind_of, version_mismatch
 from scenarios.agents import build_agent
 from scenarios.config import Scenario, parse_scenario
 from scenarios.warmup import warm_up
@@ -280,11 +280,18 @@ class ScriptedClient:
         except InvalidURI as err:
             raise ClientError(f"bad server URL {self.url!r}: {err}") from None
         try:
-            await ws.send(json.dumps({"type": "auth", "token": self.token}))
+            auth = {"type": "auth", "token": self.token, "version": PROTOCOL_VERSION}
+            await ws.send(json.dumps(auth))
             hello = json.loads(await asyncio.wait_for(ws.recv(), 10.0))
             if hello.get("type") != "welcome":
                 self._stop.set()
+                if hello.get("type") == "error" and hello.get("detail"):
+                    raise ClientError(f"{self.url} refused the connection: {hello['detail']}")
                 raise ClientError(f"server refused the connection: {hello}")
+            theirs = hello.get("protocol_version", 1)  # a server before the field: 1
+            if theirs != PROTOCOL_VERSION:
+                self._stop.set()
+                raise ClientError(f"{self.url}: {version_mismatch(PROTOCOL_VERSION, theirs)}")
             self.stats.connects += 1
             unix_t0 = (hello.get("time_base") or {}).get("unix_t0")
             self._server_unix_t0 = float(unix_t0) if isinstance(unix_t0, int | float) else None

@@ -139,10 +139,16 @@ def scripted(
     duration: Annotated[float | None, typer.Option(help="Stop at this session time (s).")] = None,
 ) -> None:
     """Headless scripted operator over the network (same behaviours as in virtual time)."""
+    from mmteleop.errors import MMTeleopError
     from server.live.cli import resolve_token, run_scripted
 
-    tok = resolve_token(operator, token, token_file)
-    raise typer.Exit(run_scripted(server_url, operator, tok, behaviour, duration))
+    try:
+        tok = resolve_token(operator, token, token_file)
+        code = run_scripted(server_url, operator, tok, behaviour, duration)
+    except MMTeleopError as exc:  # refused (token, protocol version, certificate): one line
+        err.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        raise typer.Exit(2) from None
+    raise typer.Exit(code)
 
 
 def export(

@@ -11,6 +11,13 @@ Direction client -> server:
   and reply stamps (NTP-style, :mod:`mmteleop.timesync`).
 - ``estop`` / ``reset``: latch or clear the emergency stop on every arm.
 
+The protocol has a version (:data:`PROTOCOL_VERSION`): the ``auth`` frame carries
+the client's and the ``welcome`` frame the server's. A server refuses a client of
+another version at the door (an ``error`` frame with code ``protocol_version``
+naming both versions, then close code 4426), before it accepts any other frame;
+a client refuses a ``welcome`` of another version the same way. A client that
+sends no version speaks version 1, the protocol before the field existed.
+
 Direction server -> client: ``welcome`` (after auth), ``deliver`` (a message from
 party ``src``, after the link's emulated delay), ``ack``, ``error`` (what was
 refused and why; the connection stays open), ``sync_reply`` and ``notice``
@@ -25,6 +32,20 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
 from mmteleop.messages.base import BaseMessage, PartyId
 
+PROTOCOL_VERSION = 1
+"""Version of this frame protocol and the message models it carries (their ``version``);
+raised whenever a change makes old and new parties misunderstand each other."""
+PROTOCOL_CLOSE = 4426
+"""WebSocket close code after a protocol-version refusal (as HTTP 426 Upgrade Required)."""
+
+
+def version_mismatch(client: int, server: int) -> str:
+    """The one line both sides print when their protocol versions differ."""
+    return (
+        f"protocol version mismatch: the client speaks version {client}, "
+        f"the server version {server}; install the same mmteleop release on both"
+    )
+
 
 class _Frame(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -36,6 +57,8 @@ class AuthFrame(_Frame):
     type: Literal["auth"] = "auth"
     token: str | None = Field(default=None, max_length=256, description="Operator token.")
     ticket: str | None = Field(default=None, max_length=256, description="Ticket from REST.")
+    version: int = Field(default=1, ge=0, le=1_000_000,
+                         description="The client's protocol version (absent: 1).")  # fmt: skip
 
 
 class SendFrame(_Frame):
@@ -80,7 +103,14 @@ def kind_of(msg: BaseMessage) -> str:
 
 def welcome(console: str, role: str, now: float, info: dict[str, Any]) -> dict[str, Any]:
     """Server -> client after a good ``auth``."""
-    return {"type": "welcome", "console_id": console, "role": role, "t": now, **info}
+    return {
+        "type": "welcome",
+        "console_id": console,
+        "role": role,
+        "t": now,
+        "protocol_version": PROTOCOL_VERSION,
+        **info,
+    }
 
 
 def deliver(src: str, msg_json: str, t_sent: float, t_due: float) -> str:

@@ -29,14 +29,15 @@ class ServerProcess:
     """``python -m mmteleop.cli server SCENARIO --port P --log LOG`` until stopped."""
 
     def __init__(self, scenario: Path, log: Path, *extra: str, port: int | None = None,
-                 env: dict[str, str] | None = None) -> None:  # fmt: skip
+                 env: dict[str, str] | None = None,
+                 program: list[str] | None = None) -> None:  # fmt: skip
+        """``program``: the command that runs ``mmteleop`` (default: this interpreter's
+        ``-m mmteleop.cli``)."""
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = log
         cmd = [
-            sys.executable,
-            "-m",
-            "mmteleop.cli",
+            *(program or [sys.executable, "-m", "mmteleop.cli"]),
             "server",
             str(scenario),
             "--host",

@@ -5,7 +5,9 @@ ticket, never the URL); an ``Origin`` header must be on the allowlist. Every fra
 after that is size-checked, rate-limited, validated by the shared message models
 and the ingress guard; a refused frame gets an ``error`` frame naming the problem
 and changes nothing. Close codes: 4401 not authenticated, 4403 forbidden origin,
-4409 replaced by a newer connection of the same console, 4429 too slow a reader.
+4409 replaced by a newer connection of the same console, 4426 another protocol
+version (:data:`mmteleop.wire.PROTOCOL_VERSION`, checked in the ``auth`` frame before
+the token), 4429 too slow a reader.
 """
 
 from __future__ import annotations
@@ -223,6 +225,13 @@ async def _authenticate(state: LiveState, ws: WebSocket) -> Principal | None:
     try:
         if not isinstance(frame, AuthFrame):
             raise AuthError(401, "auth_required", f"first frame must be 'auth', got {frame.type!r}")
+        if frame.version != wire.PROTOCOL_VERSION:
+            state.limits.count("protocol_version")
+            detail = wire.version_mismatch(frame.version, wire.PROTOCOL_VERSION)
+            with contextlib.suppress(Exception):
+                await ws.send_text(json.dumps(wire.error("protocol_version", detail, status=426)))
+                await ws.close(wire.PROTOCOL_CLOSE, "protocol version mismatch")
+            return None
         if frame.ticket:
             return state.tokens.redeem(frame.ticket, state.now())
         return state.tokens.check(frame.token)
