@@ -14,6 +14,7 @@ from scenarios.report_tables import Row
 __all__ = [
     "budget_markdown",
     "md_cell",
+    "md_escape",
     "md_pair",
     "md_table",
     "paper_markdown",
@@ -38,10 +39,19 @@ def md_pair(paper: Any, ours: Any, digits: int = 2) -> str:
     return f"{md_cell(paper, digits)} / {md_cell(ours, digits)}"
 
 
+def md_escape(text: str) -> str:
+    """A cell's text with its pipes escaped (``|E|`` would split a GFM table's cell)."""
+    return text.replace("\\|", "|").replace("|", "\\|")
+
+
 def md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A Markdown table."""
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    """A Markdown (GFM) table; pipes in the cells are escaped (:func:`md_escape`)."""
+
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(md_escape(str(c)) for c in cells) + " |"
+
+    lines = [line(header), "|" + "---|" * len(header)]
+    lines += [line(r) for r in rows]
     return "\n".join(lines)
 
 
