@@ -10,7 +10,7 @@ from __future__ import annotations
 import typer
 from rich.table import Table
 
-from mmteleop.cli_live import console, export, score, scripted, server, up
+from mmteleop.cli_live import console, export, score, scripted, server, token_app, up
 from mmteleop.cli_output import out
 from mmteleop.cli_runs import explain, report, simulate
 
@@ -46,6 +46,7 @@ def arms() -> None:
 
 for _command in (up, console, report, simulate, explain, server, scripted, export, score):
     app.command()(_command)
+app.add_typer(token_app, name="token")
 
 
 def main() -> None:

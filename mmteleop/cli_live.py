@@ -10,7 +10,18 @@ import typer
 
 from mmteleop.cli_output import FormatOption, OutputFormat, err, out, print_metrics
 
-__all__ = ["console", "export", "score", "scripted", "server", "up"]
+__all__ = ["console", "export", "score", "scripted", "server", "token_app", "up"]
+
+CaFileOption = Annotated[
+    Path | None,
+    typer.Option("--ca-file", help="Trust only this CA bundle for an https:// server "
+                 "(else the system's trust store; or MMTELEOP_CA_FILE)."),
+]  # fmt: skip
+PinOption = Annotated[
+    str | None,
+    typer.Option("--pin-sha256", help="Accept only the server certificate with this SHA-256 "
+                 "fingerprint (hex; or MMTELEOP_PIN_SHA256)."),
+]  # fmt: skip
 
 
 def up(
@@ -239,3 +250,82 @@ def score(
         out.print(f"note: {note}")
     files = write_score(result, folder)
     out.print("wrote " + ", ".join(str(f) for f in files))
+
+
+token_app = typer.Typer(
+    help="Revoke or reissue a party's token while the session runs (a supervisor's token).",
+    no_args_is_help=True,
+)
+
+
+def _token_action(action: str, name: str, server_url: str, token: str | None,
+                  token_file: Path | None, supervisor: str, ca_file: Path | None,
+                  pin: str | None) -> None:  # fmt: skip
+    import json
+
+    import httpx
+
+    from mmteleop.errors import MMTeleopError
+    from mmteleop.tls import Trust, tls_failure
+    from server.live.cli import resolve_token
+
+    try:
+        tok = resolve_token(supervisor, token, token_file)
+        verify = Trust.of(ca_file, pin).for_url(server_url)
+        try:
+            r = httpx.post(f"{server_url.rstrip('/')}/tokens/{name}/{action}",
+                           headers={"Authorization": f"Bearer {tok}"}, timeout=10.0,
+                           verify=verify if verify is not None else True)  # fmt: skip
+        except httpx.HTTPError as exc:
+            why = tls_failure(exc) or f"{type(exc).__name__}: {exc}"
+            raise MMTeleopError(f"{server_url}: {why}") from None
+        if r.status_code != 200:
+            try:
+                detail = r.json().get("detail", r.text)
+            except ValueError:
+                detail = r.text
+            raise MMTeleopError(f"{server_url} refused: {r.status_code} {detail}")
+    except MMTeleopError as exc:
+        err.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        raise typer.Exit(2) from None
+    print(json.dumps(r.json()))
+
+
+@token_app.command("revoke")
+def token_revoke(
+    name: Annotated[str, typer.Argument(help="Party whose token to revoke, e.g. c2.")],
+    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    token: Annotated[str | None, typer.Option(help="Supervisor token (or MMTELEOP_TOKEN).")] = (
+        None
+    ),
+    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
+    supervisor: Annotated[str, typer.Option("--as", help="Supervisor name in the token file.")] = (
+        "supervisor"
+    ),
+    ca_file: CaFileOption = None,
+    pin_sha256: PinOption = None,
+) -> None:
+    """The token is refused from now on and the party's sockets close."""
+    _token_action("revoke", name, server_url, token, token_file, supervisor, ca_file, pin_sha256)
+
+
+@token_app.command("reissue")
+def token_reissue(
+    name: Annotated[str, typer.Argument(help="Party to issue a new token, e.g. c2.")],
+    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
+        "http://127.0.0.1:8000"
+    ),
+    token: Annotated[str | None, typer.Option(help="Supervisor token (or MMTELEOP_TOKEN).")] = (
+        None
+    ),
+    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
+    supervisor: Annotated[str, typer.Option("--as", help="Supervisor name in the token file.")] = (
+        "supervisor"
+    ),
+    ca_file: CaFileOption = None,
+    pin_sha256: PinOption = None,
+) -> None:
+    """A new token for the party (printed once as JSON); the old one is revoked."""
+    _token_action("reissue", name, server_url, token, token_file, supervisor, ca_file, pin_sha256)

@@ -37,7 +37,7 @@ from server.live.faults import EngineFailed
 from server.live.gate import Gate
 from server.live.guard import IngressError
 from server.live.responses import AUTHENTICATED, COMMANDING, PUBLIC
-from server.live.routes import auth, control, health, overview, session, timesync, ws
+from server.live.routes import auth, control, health, overview, session, timesync, tokens, ws
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 from server.live.state import LiveState
@@ -204,7 +204,7 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         "WebSocket /ws: first frame {'type': 'auth', 'token' | 'ticket': ...}.",
     )
     app.include_router(health.router, responses=PUBLIC)
-    for r in (session.router, auth.router, timesync.router, overview.router):
+    for r in (session.router, auth.router, timesync.router, overview.router, tokens.router):
         app.include_router(r, responses=AUTHENTICATED)
     for r in (control.router, control.safety):
         app.include_router(r, responses={**AUTHENTICATED, **COMMANDING})

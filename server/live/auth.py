@@ -11,6 +11,12 @@ Rules
   never travels in a URL, so it is never in an access log.
 - Missing or unknown token: 401. A valid token acting beyond its rights (an
   observer commanding, a console acting for another): 403 with the reason.
+- A supervisor may revoke a party's token while the session runs, and reissue
+  one (:meth:`TokenStore.revoke`, :meth:`TokenStore.reissue`; ``POST
+  /tokens/{name}/revoke`` and ``/reissue``): the old token and its tickets are
+  refused from then on, and the party's sockets close (code 4401). A revoked
+  party has no token until one is reissued (or the server restarts, which issues
+  it a new one; the revoked token stays unknown).
 """
 
 from __future__ import annotations
@@ -99,6 +105,30 @@ class TokenStore:
         self._by_hash = {token_hash(t): p for t, p in tokens.items()}
         self.tokens = dict(tokens)
         self._tickets: dict[str, tuple[Principal, float]] = {}
+        self.parties = {p.name: p for p in tokens.values()}  # revoked ones too
+
+    def revoke(self, name: str) -> Principal:
+        """Refuse ``name``'s token and its tickets from now on; the party's principal.
+
+        Raises:
+            AuthError: 404 if ``name`` is no party of this session.
+        """
+        p = self.parties.get(name)
+        if p is None:
+            raise AuthError(404, "unknown_party",
+                            f"no party {name!r}; parties: {', '.join(self.parties)}")  # fmt: skip
+        self.tokens = {t: q for t, q in self.tokens.items() if q.name != name}
+        self._by_hash = {h: q for h, q in self._by_hash.items() if q.name != name}
+        self._tickets = {k: v for k, v in self._tickets.items() if v[0].name != name}
+        return p
+
+    def reissue(self, name: str) -> str:
+        """A new token for ``name`` (its old one, if any, revoked)."""
+        p = self.revoke(name)
+        tok = secrets.token_urlsafe(24)
+        self.tokens[tok] = p
+        self._by_hash[token_hash(tok)] = p
+        return tok
 
     @classmethod
     def create(

@@ -47,6 +47,7 @@ class LiveState:
     engine: LiveEngine
     tokens: TokenStore
     closers: dict[str, Any] = field(default_factory=dict)  # console -> its live Connection
+    sockets: dict[str, set[Any]] = field(default_factory=dict)  # token name -> Connections
     limits: Limits = field(init=False)
     delivery: LagStats = field(default_factory=LagStats)  # written to a socket - t_due
     driver: asyncio.Task[None] | None = None

@@ -273,6 +273,7 @@ async def websocket(ws: WebSocket) -> None:
     if who is None:
         return
     conn = Connection(state, ws, who)
+    state.sockets.setdefault(who.name, set()).add(conn)  # closed if the token is revoked
     key = id(conn)
     now = state.now()
     info = {
@@ -308,6 +309,7 @@ async def websocket(ws: WebSocket) -> None:
         pass
     finally:
         conn.closed = True
+        state.sockets.get(who.name, set()).discard(conn)
         if who.role is Role.OPERATOR:
             state.engine.disconnect(who.name, conn.sink, state.now())
             if state.closers.get(who.name) is conn:
