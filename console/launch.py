@@ -12,7 +12,8 @@ a server port that is already taken, hands its child a fresh nonce and trusts
 ``/health`` and the token file only once the child has proved it knows that nonce
 (:func:`wait_own_server`, :mod:`mmteleop.ownership`), so no token goes to a server
 it did not start. SIGINT, SIGTERM and SIGHUP all stop the consoles, then the
-server; if ``up`` itself is killed, the child sees its parent pipe close and stops.
+server; if ``up`` itself is killed, the child sees its parent pipe close and stops;
+if the child dies, ``up`` stops too (:func:`child_exit`).
 
 ``up --scripted c2,c3`` has the scenario's scripted behaviours operate the named
 consoles (:func:`parse_scripted` checks the names) while their pages stay open to
@@ -223,6 +224,23 @@ class StopSignals:
             loop.add_signal_handler(sig, cancel, sig)
 
 
+async def child_exit(proc: subprocess.Popen[bytes], every_s: float = 0.5) -> None:
+    """Return never; raise once the server child has exited.
+
+    ``up`` then stops: its consoles would otherwise reconnect, tokens and all, to
+    whatever takes the port next.
+
+    Raises:
+        MMTeleopError: the child's exit code.
+    """
+    while proc.poll() is None:
+        await asyncio.sleep(every_s)
+    raise MMTeleopError(
+        f"the server exited with code {proc.returncode}; up stops (its consoles would "
+        "otherwise reconnect to whatever takes the port next)"
+    )
+
+
 def stop_server(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
     """SIGTERM the server child, SIGKILL it if it hangs, and reap it."""
     if proc.poll() is None:
@@ -373,7 +391,7 @@ def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path
         task = asyncio.current_task()
         assert task is not None
         stops.on_loop(task)
-        await run_consoles(
+        running = asyncio.create_task(run_consoles(
             url,
             tokens,
             list(consoles),
@@ -383,7 +401,16 @@ def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path
             supervisor=tokens.get(SUPERVISOR),
             allow_remote=allow_remote_consoles,
             scripted=auto,
-        )
+        ))  # fmt: skip
+        watch = asyncio.create_task(child_exit(proc))
+        try:
+            done, _ = await asyncio.wait({running, watch}, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                t.result()
+        finally:
+            for t in (running, watch):
+                t.cancel()
+            await asyncio.gather(running, watch, return_exceptions=True)
 
     try:
         tokens = wait_own_server(url, nonce, token_file, proc)

@@ -160,11 +160,14 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         app.state.live = state
         stream = None
         if settings.foxglove_port is not None:  # the live Foxglove stream: log rows, queued
+            from server.live.foxglove_front import OriginPolicy
             from server.live.foxglove_stream import FoxgloveStream
 
             try:
+                policy = OriginPolicy.of(settings.foxglove_origins,
+                                         settings.foxglove_allow_no_origin)  # fmt: skip
                 stream = FoxgloveStream(state.scenario, settings.foxglove_host,
-                                        settings.foxglove_port)  # fmt: skip
+                                        settings.foxglove_port, policy)  # fmt: skip
             except ConfigError:
                 state.log.close()
                 raise

@@ -17,9 +17,16 @@ behind by more than :data:`QUEUE_ROWS` rows, new rows are dropped and counted
 
 The server is read-only: it advertises channels and nothing else (no client
 publishing, parameters or services), and binds to ``127.0.0.1`` unless told
-otherwise. What is not in the stream: the consoles' predicted-now ghosts and their
-errors. The consoles compute those in their own processes and never send them to
-the server; ``mmteleop export LOG --format mcap`` rebuilds them from the log
+otherwise. Who may read it: the port is a front
+(:class:`~server.live.foxglove_front.FoxgloveFront`) that refuses a handshake
+whose ``Origin`` is not on the allow-list (``foxglove_origins``: loopback pages and
+https://app.foxglove.dev by default) before anything reaches the SDK's server,
+which listens behind it on another loopback port and speaks only TLS with a
+certificate that only the front trusts (docs/security.md, "Foxglove stream").
+
+What is not in the stream: the consoles' predicted-now ghosts and their errors.
+The consoles compute those in their own processes and never send them to the
+server; ``mmteleop export LOG --format mcap`` rebuilds them from the log
 afterwards (docs/architecture.md, "Recordings").
 """
 
@@ -34,6 +41,7 @@ import foxglove
 from mmteleop.errors import ConfigError
 from mmteleop.recording import Channels
 from scenarios.config import Scenario
+from server.live.foxglove_front import FoxgloveFront, OriginPolicy, ephemeral_tls
 from server.live.log_channels import LogChannels
 
 __all__ = ["QUEUE_ROWS", "FoxgloveStream", "LogRowTuple"]
@@ -52,22 +60,35 @@ class FoxgloveStream:
         scenario: The session's scenario (its arms and parties).
         host: Bind address (loopback by default).
         port: TCP port (0: any free port; see :attr:`port`).
+        policy: Which browser origins may connect (default: loopback pages and
+            Foxglove's web app, :data:`~server.live.settings.FOXGLOVE_ORIGINS`).
 
     Raises:
         ConfigError: The WebSocket server cannot start (e.g. the port is in use).
     """
 
-    def __init__(self, scenario: Scenario, host: str = "127.0.0.1", port: int = 8765) -> None:
+    def __init__(self, scenario: Scenario, host: str = "127.0.0.1", port: int = 8765,
+                 policy: OriginPolicy | None = None) -> None:  # fmt: skip
+        if policy is None:
+            from server.live.settings import FOXGLOVE_ORIGINS
+
+            policy = OriginPolicy.of(FOXGLOVE_ORIGINS)
         self.context = foxglove.Context()
         self.channels = Channels(self.context)
         self._rows = LogChannels(scenario, self.channels)
-        try:
+        cert, key = ephemeral_tls("127.0.0.1")
+        try:  # the SDK's server, behind the front: loopback, TLS only
             self.server = foxglove.start_server(
-                name=f"mmteleop {scenario.name}", host=host, port=port, context=self.context,
-                capabilities=[],
+                name=f"mmteleop {scenario.name}", host="127.0.0.1", port=0, context=self.context,
+                capabilities=[], tls_cert=cert, tls_key=key,
             )  # fmt: skip
         except Exception as err:  # the SDK raises its own error types
             raise ConfigError(f"--foxglove {host}:{port}: cannot start the server: {err}") from None
+        try:
+            self.front = FoxgloveFront(host, port, int(self.server.port), cert, policy)
+        except ConfigError:
+            self.server.stop()
+            raise
         self.dropped = 0
         self.failed = 0
         self._queue: queue.Queue[LogRowTuple | None] = queue.Queue(QUEUE_ROWS)
@@ -76,8 +97,8 @@ class FoxgloveStream:
 
     @property
     def port(self) -> int:
-        """The port the WebSocket server listens on."""
-        return int(self.server.port)
+        """The port clients connect to (the front's)."""
+        return self.front.port
 
     def put(self, row: LogRowTuple) -> None:
         """Queue one log row (cheap: called on the event loop for every row)."""
@@ -101,4 +122,5 @@ class FoxgloveStream:
         with contextlib.suppress(queue.Full):
             self._queue.put(None, timeout=5.0)
         self._thread.join(10.0)
+        self.front.stop()
         self.server.stop()

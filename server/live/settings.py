@@ -13,6 +13,15 @@ DEFAULT_ORIGINS = [
 """The server's own page and the per-operator consoles (8081...) on loopback."""
 
 
+FOXGLOVE_ORIGINS = [
+    "http://127.0.0.1:*",
+    "http://localhost:*",
+    "http://[::1]:*",
+    "https://app.foxglove.dev",
+]
+"""Who may open the Foxglove stream from a browser: loopback pages and Foxglove's web app."""
+
+
 class Settings(BaseSettings):
     """Everything the live server is configured with.
 
@@ -168,6 +177,16 @@ class Settings(BaseSettings):
         default="127.0.0.1", description="Bind address of the Foxglove stream (loopback)."
     )
 
+    foxglove_origins: list[str] = Field(
+        default_factory=lambda: list(FOXGLOVE_ORIGINS),
+        description="Browser origins allowed on the Foxglove stream; 'scheme://host:*' allows "
+        "any port (docs/security.md, 'Foxglove stream').",
+    )
+    foxglove_allow_no_origin: bool = Field(
+        default=True,
+        description="Accept a Foxglove connection without an Origin header (a native client; "
+        "browsers always send one).",
+    )
     launch_nonce: str | None = Field(
         default=None,
         min_length=32,

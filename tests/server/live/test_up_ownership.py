@@ -249,3 +249,25 @@ def test_a_killed_up_takes_its_server_down(tmp_path: Path) -> None:
         assert port_free(port)
     finally:
         reap([proc.pid, *kids])
+
+
+def test_up_stops_when_its_server_dies(tmp_path: Path) -> None:
+    """A dead child stops ``up`` (exit 2) instead of leaving its consoles to reconnect,
+    tokens and all, to whatever takes the port next."""
+    port = free_port()
+    proc, out = start_up(tmp_path, port)
+    kids: list[int] = []
+    try:
+        wait_ready(proc, out)
+        kids = children(proc.pid)
+        assert kids, "up has no server child"
+        for k in kids:
+            os.kill(k, signal.SIGKILL)
+        try:
+            code = proc.wait(30)
+        except subprocess.TimeoutExpired:
+            pytest.fail("up runs on after its server died")
+        text = " ".join(out.read_text().split())
+        assert code == 2 and "the server exited with code -9; up stops" in text, text
+    finally:
+        reap([proc.pid, *kids])
