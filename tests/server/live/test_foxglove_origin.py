@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import websockets
 from websockets.exceptions import InvalidStatus
+from websockets.typing import Subprotocol
 
 from mmteleop.errors import ConfigError
 from server.live.foxglove_front import OriginPolicy
@@ -26,7 +27,7 @@ from server.live.process import ServerProcess, free_port
 from server.live.settings import FOXGLOVE_ORIGINS
 from tests.server.live.conftest import SCENARIO
 
-SUBPROTOCOL = "foxglove.sdk.v1"
+SUBPROTOCOL = Subprotocol("foxglove.sdk.v1")
 
 
 async def _handshake(port: int, origin: str | None) -> dict[str, object]:
@@ -160,3 +161,80 @@ def test_the_default_policy_in_one_place() -> None:
     assert p.allows("http://localhost:1") and p.allows("https://app.foxglove.dev")
     assert not p.allows("http://localhost:1x") and not p.allows("https://app.foxglove.dev:444")
     assert p.allows(None) and not OriginPolicy.of(FOXGLOVE_ORIGINS, False).allows(None)
+
+
+PAGE = """<!doctype html><meta charset="utf-8"><title>page</title><script>
+const r = window.result = {opened: false, messages: 0, errored: false, closed: false, op: null};
+const ws = new WebSocket("ws://127.0.0.1:%d/", ["foxglove.sdk.v1"]);
+ws.onopen = () => { r.opened = true; };
+ws.onmessage = (e) => {
+  r.messages += 1;
+  if (r.op === null && typeof e.data === "string") r.op = JSON.parse(e.data).op;
+};
+ws.onerror = () => { r.errored = true; };
+ws.onclose = () => { r.closed = true; };
+</script>"""
+
+
+@pytest.fixture
+def pages(default: Streaming) -> Iterator[dict[str, str]]:
+    """The same page, which opens the stream, served from a foreign origin
+    (``http://evil.example:P``, mapped to 127.0.0.2) and from a loopback one."""
+    import http.server
+    import threading
+
+    body = (PAGE % default.fox).encode()
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *_: object) -> None:
+            pass
+
+    servers = [http.server.ThreadingHTTPServer((ip, 0), Handler)
+               for ip in ("127.0.0.2", "127.0.0.1")]  # fmt: skip
+    for s in servers:
+        threading.Thread(target=s.serve_forever, daemon=True).start()
+    try:
+        yield {"foreign": f"http://evil.example:{servers[0].server_address[1]}/",
+               "loopback": f"http://127.0.0.1:{servers[1].server_address[1]}/"}  # fmt: skip
+    finally:
+        for s in servers:
+            s.shutdown()
+            s.server_close()
+
+
+@pytest.mark.browser
+def test_in_chromium_a_foreign_page_gets_nothing_and_a_loopback_page_the_stream(
+    pages: dict[str, str],
+) -> None:
+    from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, ensure_chromium
+
+    why = ensure_chromium()
+    if why is not None:
+        pytest.skip(why)
+    from playwright.sync_api import sync_playwright
+
+    rules = "--host-resolver-rules=MAP evil.example 127.0.0.2"
+    results = {}
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=str(CHROMIUM), args=[*CHROMIUM_ARGS, rules])
+        try:
+            for name, url in pages.items():
+                page = b.new_page()
+                page.goto(url)
+                page.wait_for_function(
+                    "() => window.result.closed || window.result.messages > 0", timeout=30_000
+                )
+                results[name] = page.evaluate("() => window.result")
+                page.close()
+        finally:
+            b.close()
+    foreign, loopback = results["foreign"], results["loopback"]
+    assert foreign["errored"] and not foreign["opened"] and foreign["messages"] == 0, foreign
+    assert loopback["opened"] and loopback["op"] == "serverInfo", loopback
