@@ -7,6 +7,8 @@ makes them one app.
 
 from __future__ import annotations
 
+import inspect
+
 import typer
 from rich.table import Table
 
@@ -44,8 +46,17 @@ def arms() -> None:
     out.print(table)
 
 
+def help_text(doc: str | None) -> str | None:
+    """A docstring as help text: each paragraph one line, so the line breaks of the
+    source do not show in ``--help`` (rich keeps them) or the command list."""
+    if not doc:
+        return None
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(" ".join(par.split()) for par in paragraphs)
+
+
 for _command in (up, console, report, simulate, explain, server, scripted, export, score):
-    app.command()(_command)
+    app.command(help=help_text(_command.__doc__))(_command)
 app.add_typer(token_app, name="token")
 
 

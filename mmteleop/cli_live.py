@@ -173,8 +173,10 @@ def export(
         typer.Option(help="mcap: scenario file (default: the shipped scenario the log names)."),
     ] = None,
 ) -> None:
-    """Export a session log: events and state samples as CSV or Parquet, or the session
-    as one Foxglove MCAP file (arms, replayed ghosts, commands, permissions, delays)."""
+    """Export a session log as CSV, Parquet or one Foxglove MCAP file.
+
+    CSV and Parquet hold the events and state samples; MCAP holds the session (arms,
+    replayed ghosts, commands, permissions, delays)."""
     from mmteleop.errors import MMTeleopError
 
     try:
@@ -218,8 +220,10 @@ def score(
         typer.Option(help="Also write the session as a Foxglove MCAP file (ghosts on the grid)."),
     ] = None,
 ) -> None:
-    """Score a live session from its log: each console's prediction replayed from what it
-    received, against the measured states (sensor noise included); prints the metrics."""
+    """Score a live session from its log and print the metrics.
+
+    Each console's prediction is replayed from what it received and scored against the
+    measured states (sensor noise included)."""
     from mmteleop.errors import MMTeleopError
     from scenarios.live_score import replay_log, write_score
 

@@ -185,9 +185,10 @@ def simulate(
 def explain(
     run_dir: Annotated[Path, typer.Argument(help="Folder of a `simulate` run (its audit.json).")],
 ) -> None:
-    """Attribute each console's prediction error to its causes (the error budget):
-    unknown ticks, late or refused commands, stale shared intent, sub-task switch
-    transients, model mismatch plus noise."""
+    """Attribute each console's prediction error to its causes (the error budget).
+
+    The causes: unknown ticks, late or refused commands, stale shared intent, sub-task
+    switch transients, model mismatch plus noise."""
     from mmteleop.errors import MMTeleopError
     from scenarios.audit_io import budget_table, load_audit
 
