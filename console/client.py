@@ -47,6 +47,7 @@ from console.agent import ConsoleAgent
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, decode, encode
 from mmteleop.timesync import OffsetEstimator
+from mmteleop.tls import Trust, tls_failure
 from mmteleop.wire import PROTOCOL_VERSION, kind_of, version_mismatch
 from scenarios.agents import build_agent
 from scenarios.config import Scenario, parse_scenario
@@ -126,11 +127,17 @@ class ScriptedClient:
         token: its operator token.
         behaviour: behaviour name (default: the scenario's for this console).
         duration_s: stop at this session time [s] (default: the scenario's end).
+        trust: which certificates an ``https://`` server may present
+            (:class:`mmteleop.tls.Trust`; default: ``MMTELEOP_CA_FILE``,
+            ``MMTELEOP_PIN_SHA256`` or the system's trust store). A refused
+            certificate ends the client with one line (:class:`ClientError`).
     """
 
     def __init__(self, url: str, console_id: str, token: str, *, behaviour: str | None = None,
-                 duration_s: float | None = None) -> None:  # fmt: skip
+                 duration_s: float | None = None, trust: Trust | None = None) -> None:  # fmt: skip
         self.url = url.rstrip("/")
+        # https/wss: the system store, a CA file or a pin (mmteleop.tls; default from the env)
+        self.ssl = (trust or Trust.of()).for_url(self.url)
         self.console_id = console_id
         self.token = token
         self.behaviour = behaviour
@@ -195,10 +202,11 @@ class ScriptedClient:
     # -- running --------------------------------------------------------------------------------
     async def fetch_scenario(self) -> Scenario:
         headers = {"Authorization": f"Bearer {self.token}"}
-        async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=10.0) as http:
+        async with self.http(headers, timeout=10.0) as http:
             try:
                 who = await http.get("/auth/whoami")
             except httpx.HTTPError as err:
+                self.refuse_tls(err)
                 raise ClientError(f"cannot reach {self.url}: {err}") from err
             if who.status_code != 200:
                 raise ClientError(f"{self.url} refused the token: {who.status_code} {who.text}")
@@ -207,6 +215,19 @@ class ScriptedClient:
                                   f"not {self.console_id!r}")  # fmt: skip
             data = (await http.get("/session/scenario")).json()
         return parse_scenario(data, source=f"{self.url}/session/scenario")
+
+    def http(self, headers: dict[str, str] | None = None,
+             timeout: float = 5.0) -> httpx.AsyncClient:  # fmt: skip
+        """An HTTP client for the server, with this client's TLS trust."""
+        return httpx.AsyncClient(base_url=self.url, headers=headers, timeout=timeout,
+                                 verify=self.ssl if self.ssl is not None else True)  # fmt: skip
+
+    def refuse_tls(self, err: BaseException) -> None:
+        """A TLS failure in ``err``'s chain ends the client: one line, never retried."""
+        why = tls_failure(err)
+        if why is not None:
+            self._stop.set()
+            raise ClientError(f"{self.url}: {why}") from None
 
     async def run(self) -> ClientStats:
         """Play the console until ``duration_s`` (or the scenario's end) or :meth:`stop`."""
@@ -273,8 +294,11 @@ class ScriptedClient:
     async def _session(self, end: float) -> None:
         await self.warm_up()  # once, before the first connection (subclasses' run() too)
         try:
-            ws_cm = connect(ws_url(self.url), max_size=1 << 22, open_timeout=10.0)
+            ws_cm = connect(ws_url(self.url), max_size=1 << 22, open_timeout=10.0, ssl=self.ssl)
             ws = await ws_cm.__aenter__()
+        except OSError as err:  # a TLS refusal is final; anything else is retried
+            self.refuse_tls(err)
+            raise
         except InvalidHandshake as err:  # a server starting or restarting
             raise ConnectionError(f"{self.url}: websocket handshake failed: {err}") from err
         except InvalidURI as err:

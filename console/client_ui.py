@@ -33,6 +33,7 @@ from console.operator import HumanAgent
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import decode
 from mmteleop.parties import NODE_ID, Outgoing
+from mmteleop.tls import Trust
 from scenarios.agents import agent_kwargs, scripted_intent
 from scenarios.config import Scenario
 
@@ -49,8 +50,9 @@ def human_agent(scenario: Scenario, console_id: str, *, scripted: bool = False) 
 class OperatorClient(ScriptedClient):
     """A console played by a person (see module doc); runs until :meth:`stop`."""
 
-    def __init__(self, url: str, console_id: str, token: str, *, scripted: bool = False) -> None:
-        super().__init__(url, console_id, token, duration_s=math.inf)
+    def __init__(self, url: str, console_id: str, token: str, *, scripted: bool = False,
+                 trust: Trust | None = None) -> None:  # fmt: skip
+        super().__init__(url, console_id, token, duration_s=math.inf, trust=trust)
         self.scripted = scripted
         self.ready = asyncio.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -95,7 +97,7 @@ class OperatorClient(ScriptedClient):
 
     async def _fetch_table(self, agent: HumanAgent) -> None:
         headers = {"Authorization": f"Bearer {self.token}"}
-        async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=5.0) as http:
+        async with self.http(headers, timeout=5.0) as http:
             data = (await http.get("/session/groups")).json()
         if data.get("groups") and agent.table is None:
             table = decode(json.dumps(data["groups"]))
@@ -136,7 +138,7 @@ class OperatorClient(ScriptedClient):
         """POST to the server with the operator token; the JSON answer (or the error)."""
         headers = {"Authorization": f"Bearer {self.token}"}
         try:
-            async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=5.0) as http:
+            async with self.http(headers, timeout=5.0) as http:
                 r = await http.post(path, json=body or {})
         except httpx.HTTPError as err:
             raise ClientError(f"{self.url}{path}: {err}") from None
@@ -151,7 +153,7 @@ class OperatorClient(ScriptedClient):
         the address), or None if the server does not answer."""
         headers = {"Authorization": f"Bearer {self.token}"}
         try:
-            async with httpx.AsyncClient(base_url=self.url, headers=headers, timeout=2.0) as http:
+            async with self.http(headers, timeout=2.0) as http:
                 r = await http.get("/health")
             return dict(r.json()) if r.status_code == 200 else None
         except (httpx.HTTPError, ValueError):

@@ -94,19 +94,29 @@ def console(
             "https://console.example.org (repeatable; also MMTELEOP_CONSOLE_ORIGINS).",
         ),
     ] = None,
+    ca_file: CaFileOption = None,
+    pin_sha256: PinOption = None,
 ) -> None:
     """One operator's browser console (viser) joining a server elsewhere."""
+    import os
+
     from console.launch import run_one_console
     from mmteleop.errors import MMTeleopError
+    from mmteleop.tls import CA_ENV, PIN_ENV, Trust
     from server.live.cli import resolve_token
 
     try:
+        trust = Trust.of(ca_file, pin_sha256)
+        trust.for_url(server_url)  # refuse a CA or pin for a plain-text URL now
+        for var, value in ((CA_ENV, trust.ca_file), (PIN_ENV, trust.pin_sha256)):
+            if value is not None:  # the console's clients read their trust from here
+                os.environ[var] = str(value)
         tok = resolve_token(operator, token, token_file)
         raise typer.Exit(run_one_console(server_url, operator, tok, host=host, port=port,
                                          low_poly=low_poly, allow_remote=allow_remote,
                                          allowed_origins=tuple(console_origin or ())))  # fmt: skip
     except MMTeleopError as err:
-        out.print(f"[red]error:[/] {err}")
+        out.print(f"[red]error:[/] {err}", soft_wrap=True)
         raise typer.Exit(2) from None
 
 
@@ -126,6 +136,20 @@ def server(
     foxglove_host: Annotated[
         str, typer.Option(help="Bind address of the Foxglove stream (loopback by default).")
     ] = "127.0.0.1",
+    ssl_certfile: Annotated[
+        Path | None, typer.Option(help="Serve HTTPS/WSS with this certificate (PEM, chain).")
+    ] = None,
+    ssl_keyfile: Annotated[
+        Path | None, typer.Option(help="The certificate's private key (PEM).")
+    ] = None,
+    allow_insecure: Annotated[
+        bool,
+        typer.Option(
+            "--allow-insecure",
+            help="Allow a non-loopback --host without TLS, or a non-loopback --foxglove-host "
+            "(tokens and commands in clear text; a warning is printed).",
+        ),
+    ] = False,
 ) -> None:
     """Live mediation server + simulated arm(s); GET /health answers without a token."""
     from mmteleop.errors import MMTeleopError
@@ -133,9 +157,11 @@ def server(
 
     try:
         run_server(scenario, host, port, log, emulate=emulate, lease_s=lease,
-                   foxglove_port=foxglove, foxglove_host=foxglove_host)  # fmt: skip
+                   foxglove_port=foxglove, foxglove_host=foxglove_host,
+                   ssl_certfile=ssl_certfile, ssl_keyfile=ssl_keyfile,
+                   allow_insecure=allow_insecure)  # fmt: skip
     except MMTeleopError as err:
-        out.print(f"[red]error:[/] {err}")
+        out.print(f"[red]error:[/] {err}", soft_wrap=True)
         raise typer.Exit(2) from None
 
 
@@ -148,14 +174,18 @@ def scripted(
     token: Annotated[str | None, typer.Option(help="Operator token (or MMTELEOP_TOKEN).")] = None,
     token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
     duration: Annotated[float | None, typer.Option(help="Stop at this session time (s).")] = None,
+    ca_file: CaFileOption = None,
+    pin_sha256: PinOption = None,
 ) -> None:
     """Headless scripted operator over the network (same behaviours as in virtual time)."""
     from mmteleop.errors import MMTeleopError
+    from mmteleop.tls import Trust
     from server.live.cli import resolve_token, run_scripted
 
     try:
+        trust = Trust.of(ca_file, pin_sha256)
         tok = resolve_token(operator, token, token_file)
-        code = run_scripted(server_url, operator, tok, behaviour, duration)
+        code = run_scripted(server_url, operator, tok, behaviour, duration, trust=trust)
     except MMTeleopError as exc:  # refused (token, protocol version, certificate): one line
         err.print(f"[red]error:[/] {exc}", soft_wrap=True)
         raise typer.Exit(2) from None

@@ -132,7 +132,7 @@ def tls_failure(err: BaseException) -> str | None:
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         if isinstance(e, ssl.SSLCertVerificationError):
-            why = e.verify_message or (e.args[1] if len(e.args) > 1 else str(e))
+            why = getattr(e, "verify_message", None) or (e.args[1] if len(e.args) > 1 else e)
             return f"the server's TLS certificate was refused: {why}"
         if isinstance(e, ssl.SSLError):
             return f"TLS handshake failed: {e.reason or e}"

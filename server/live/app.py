@@ -134,9 +134,10 @@ class OriginCheck:
 
 def allowed_origins(settings: Settings) -> list[str]:
     """The allowlist: the settings' origins plus the server's own (its page calls it)."""
-    own = [f"http://{settings.host}:{settings.port}"]
+    hosts = [settings.host]
     if settings.host in ("127.0.0.1", "localhost", "0.0.0.0", "::"):
-        own += [f"http://{h}:{settings.port}" for h in ("127.0.0.1", "localhost")]
+        hosts += ["127.0.0.1", "localhost"]
+    own = [f"{scheme}://{h}:{settings.port}" for h in hosts for scheme in ("http", "https")]
     return list(dict.fromkeys([*settings.allowed_origins, *own]))
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import json
 import os
 import signal
+import ssl
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -17,15 +19,70 @@ from pydantic import ValidationError
 from console.client import ClientStats, ScriptedClient
 from mmteleop.errors import ConfigError, MMTeleopError
 from mmteleop.ownership import parent_fd, watch_parent
+from mmteleop.tls import Trust
 from server.live.app import create_app
 from server.live.door import door_protocol, limits_of
 from server.live.settings import Settings
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address or ``localhost`` (a wildcard is not)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve anywhere
+
+
+def server_tls(certfile: Path | None, keyfile: Path | None) -> bool:
+    """Check the certificate and key (loaded once here, so a bad one is one line)."""
+    if certfile is None:
+        if keyfile is not None:
+            raise ConfigError("--ssl-keyfile needs --ssl-certfile")
+        return False
+    ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    try:
+        ctx.load_cert_chain(str(certfile), str(keyfile) if keyfile else None)
+    except (OSError, ssl.SSLError) as err:
+        what = f"--ssl-certfile {certfile}" + (f" / --ssl-keyfile {keyfile}" if keyfile else "")
+        raise ConfigError(f"{what}: cannot load the certificate and key: {err}") from None
+    return True
+
+
+def check_exposure(host: str, foxglove_host: str | None, tls: bool, allow_insecure: bool) -> None:
+    """Binding beyond loopback without TLS needs ``--allow-insecure`` (then a warning).
+
+    Without TLS every token and command crosses the network in clear text. The
+    Foxglove stream has no TLS of its own (docs/deployment.md, "TLS"), so a
+    non-loopback ``--foxglove-host`` needs the flag too.
+    """
+    plain = [] if tls or is_loopback(host) else [f"the server on {host} (no TLS)"]
+    if foxglove_host is not None and not is_loopback(foxglove_host):
+        plain.append(f"the Foxglove stream on {foxglove_host} (never TLS)")
+    if not plain:
+        return
+    if not allow_insecure:
+        raise ConfigError(
+            f"refusing to expose {' and '.join(plain)} beyond loopback in clear text: give "
+            "--ssl-certfile/--ssl-keyfile, put it behind a TLS proxy on loopback, or pass "
+            "--allow-insecure"
+        )
+    print(f"WARNING: {' and '.join(plain)} reachable beyond loopback in clear text "
+          "(--allow-insecure): tokens and commands can be read on the network",
+          file=sys.stderr)  # fmt: skip
+
+
 def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool = True,
                lease_s: float | None = None, foxglove_port: int | None = None,
-               foxglove_host: str = "127.0.0.1") -> None:  # fmt: skip
+               foxglove_host: str = "127.0.0.1", ssl_certfile: Path | None = None,
+               ssl_keyfile: Path | None = None,
+               allow_insecure: bool = False) -> None:  # fmt: skip
     """Serve ``scenario`` until interrupted (and stream it to Foxglove on ``foxglove_port``).
+
+    With ``ssl_certfile`` (and ``ssl_keyfile``) it serves HTTPS and WSS through
+    uvicorn's own TLS; beyond loopback without TLS it needs ``allow_insecure``
+    (:func:`check_exposure`).
 
     Started by ``mmteleop up`` (a parent pipe in ``MMTELEOP_PARENT_FD``), it also stops
     as on SIGTERM when ``up`` is gone, however ``up`` ended (:mod:`mmteleop.ownership`).
@@ -36,6 +93,11 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
         raise ConfigError(str(err)) from None
     if watched is not None:
         watch_parent(watched, lambda: os.kill(os.getpid(), signal.SIGTERM))
+    tls = server_tls(ssl_certfile, ssl_keyfile)
+    check_exposure(host, foxglove_host if foxglove_port is not None else None, tls,
+                   allow_insecure)  # fmt: skip
+    scheme = "https" if tls else "http"
+    shown = f"[{host}]" if ":" in host else host
     try:
         settings = Settings(scenario=scenario, host=host, port=port, log_path=log,
                             emulate_delays=emulate, lease_s=lease_s,
@@ -46,10 +108,10 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
 
     def ready(tokens: dict[str, str], resumed: bool, t0: float) -> None:
         what = f"resumed at t = {t0:.3f} s" if resumed else "new session"
-        print(f"mmteleop server: {scenario} on http://{host}:{port} ({what}); log {log}",
+        print(f"mmteleop server: {scenario} on {scheme}://{shown}:{port} ({what}); log {log}",
               file=sys.stderr)  # fmt: skip
-        print(f"  API docs http://{host}:{port}/docs; tokens in {settings.resolved_token_file()}",
-              file=sys.stderr)  # fmt: skip
+        print(f"  API docs {scheme}://{shown}:{port}/docs; "
+              f"tokens in {settings.resolved_token_file()}", file=sys.stderr)  # fmt: skip
         if foxglove_port is not None:
             print(f"  Foxglove (read-only): ws://{foxglove_host}:{foxglove_port}", file=sys.stderr)
         for name, tok in tokens.items():
@@ -61,6 +123,8 @@ def run_server(scenario: str, host: str, port: int, log: Path, *, emulate: bool 
     config = uvicorn.Config(app, host=host, port=port, ws_max_size=settings.ws_max_size,
                             http=door_protocol(limits_of(settings)),
                             ws_per_message_deflate=settings.ws_compression,
+                            ssl_certfile=str(ssl_certfile) if tls else None,
+                            ssl_keyfile=str(ssl_keyfile) if tls and ssl_keyfile else None,
                             log_level="warning", lifespan="on")  # fmt: skip
     uvicorn.Server(config).run()
 
@@ -92,13 +156,14 @@ def resolve_token(operator: str, token: str | None, token_file: Path | None) -> 
 
 
 def run_scripted(url: str, operator: str, token: str, behaviour: str | None,
-                 duration_s: float | None) -> int:  # fmt: skip
+                 duration_s: float | None, *, trust: Trust | None = None) -> int:  # fmt: skip
     """Play one scripted console; prints what it did; returns an exit code.
 
     SIGINT and SIGTERM stop the client cleanly (the summary is still printed); a
     second SIGINT interrupts at once.
     """
-    client = ScriptedClient(url, operator, token, behaviour=behaviour, duration_s=duration_s)
+    client = ScriptedClient(url, operator, token, behaviour=behaviour, duration_s=duration_s,
+                            trust=trust)  # fmt: skip
 
     async def main() -> ClientStats:
         loop = asyncio.get_running_loop()

@@ -10,6 +10,7 @@ import json
 import os
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import time
@@ -18,10 +19,10 @@ from pathlib import Path
 import httpx
 
 
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1."""
+def free_port(host: str = "127.0.0.1") -> int:
+    """A free TCP port on ``host`` (loopback by default)."""
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
+        s.bind((host, 0))
         return int(s.getsockname()[1])
 
 
@@ -30,18 +31,23 @@ class ServerProcess:
 
     def __init__(self, scenario: Path, log: Path, *extra: str, port: int | None = None,
                  env: dict[str, str] | None = None,
-                 program: list[str] | None = None) -> None:  # fmt: skip
+                 program: list[str] | None = None, host: str = "127.0.0.1",
+                 verify: ssl.SSLContext | None = None) -> None:  # fmt: skip
         """``program``: the command that runs ``mmteleop`` (default: this interpreter's
-        ``-m mmteleop.cli``)."""
-        self.port = port or free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
+        ``-m mmteleop.cli``); ``host``: its bind address; with ``--ssl-certfile`` in
+        ``extra`` the URL is ``https://`` and ``verify`` is the trust to wait with."""
+        self.host = host
+        self.port = port or free_port(host)
+        scheme = "https" if "--ssl-certfile" in extra else "http"
+        self.url = f"{scheme}://{host}:{self.port}"
+        self.verify: ssl.SSLContext | bool = verify if verify is not None else True
         self.log = log
         cmd = [
             *(program or [sys.executable, "-m", "mmteleop.cli"]),
             "server",
             str(scenario),
             "--host",
-            "127.0.0.1",
+            host,
             "--port",
             str(self.port),
             "--log",
@@ -76,7 +82,8 @@ class ServerProcess:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited: {self.stderr.read_text()}")
             try:
-                if httpx.get(self.url + "/health", timeout=1.0).status_code == 200:
+                if httpx.get(self.url + "/health", timeout=1.0,
+                             verify=self.verify).status_code == 200:  # fmt: skip
                     return
             except httpx.HTTPError:
                 pass
