@@ -22,7 +22,7 @@ from typing import Any
 from console.delay_upkeep import DelayUpkeep
 from console.group_view import GroupView
 from console.roles import assign_roles, assign_roles_system
-from console.settings import ROLES_PERIOD_S, AgentSettings, ArbiterMode
+from console.settings import ROLES_PERIOD_S, SM_K_P, AgentSettings, ArbiterMode
 from mmteleop.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
 from mmteleop.errors import MMTeleopError, ProtocolError
 from mmteleop.messages import (
@@ -115,32 +115,44 @@ class PrimaryDuties:
         tau_pu = self._links.estimate(obj)
         others = [c for c in g.consoles if c != self.me]
         tau_pq = {c: self._links.estimate(c) for c in others}
-        if tau_pu is None or not tau_pu > 0 or any(v is None for v in tau_pq.values()):
+        if tau_pu is None or not tau_pu > 0:
             return []
+        if self.arbiter is not None and any(v is None for v in tau_pq.values()):
+            return []  # system mode: Eq. 27 runs over every console
+        # A member whose link is not measured yet (not connected, or just joined) is an
+        # observer until it is (Eq. 20 cannot place it below tau_T): the primary and the
+        # measured members go on. Waiting for every member left a primary alone in its
+        # group without roles, so without tau_T, planning nothing while holding control.
         tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
-        k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu  # Eq. 22's upper bound
-        k_p = self._settings.k_p or k_auto
         floor = self._links.floor(obj, tau_pu)
         if floor is None:
             return []  # no bound of the uplink yet: no threshold, nothing planned
-        assign = assign_roles_system if self.arbiter is not None else assign_roles
-        try:
-            ra = assign(self.me, g.consoles, tau_p, tau_pu, k_p, floor_s=floor)
-        except MMTeleopError:
-            ra = assign_roles(self.me, g.consoles, tau_p, tau_pu, k_auto, floor_s=floor)
+        if tau_p:
+            k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu  # Eq. 22's upper bound
+            k_p = self._settings.k_p or k_auto
+            assign = assign_roles_system if self.arbiter is not None else assign_roles
+            members = [self.me, *tau_p]
+            try:
+                ra = assign(self.me, members, tau_p, tau_pu, k_p, floor_s=floor)
+            except MMTeleopError:
+                ra = assign_roles(self.me, members, tau_p, tau_pu, k_auto, floor_s=floor)
+            roles = {c: ra.role_of(c) if c in members else GroupRole.OBSERVER for c in g.consoles}
+            k_used, tau_T = ra.k_p, ra.tau_T_s
+        else:  # nobody else measured: the primary alone, as a single console (Eq. 12)
+            k_used = self._settings.k_p or SM_K_P
+            tau_T = max(k_used * tau_pu, floor)
+            roles = {c: GroupRole.PRIMARY if c == self.me else GroupRole.OBSERVER
+                     for c in g.consoles}  # fmt: skip
         old = view.roles
-        roles = {c: ra.role_of(c) for c in g.consoles}
-        changed = (
-            old is None or old.roles != roles or abs(old.tau_T_s - ra.tau_T_s) > TAU_T_CHANGE_S
-        )
+        changed = old is None or old.roles != roles or abs(old.tau_T_s - tau_T) > TAU_T_CHANGE_S
         if not changed and now - self._last_roles_sent < ROLES_RESEND_S:
             return []
         view.roles = GroupRoles(
             group_id=g.group_id,
             primary=self.me,
             roles=roles,
-            k_p=ra.k_p,
-            tau_T_s=ra.tau_T_s,
+            k_p=k_used,
+            tau_T_s=tau_T,
             t_s=now,
         )
         self._last_roles_sent = now
