@@ -174,6 +174,12 @@ def simulate(
     print_metrics(result.metrics, result.arrival, fmt)
     if fmt is not OutputFormat.table:
         return
+    from scenarios.run_notes import no_commands_note
+
+    ran = sc.with_duration(duration) if duration is not None else sc
+    note = no_commands_note(ran, result.metrics, sc.duration_s if duration is not None else None)
+    if note is not None:
+        out.print(f"[yellow]note:[/] {note}")
     if result.audit is not None:
         bad = sum(c.mismatches for c in result.audit.consoles)
         out.print(f"consistency oracle: {bad} mismatched ticks; error budget: "
