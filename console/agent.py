@@ -107,6 +107,8 @@ class ConsoleAgent:
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
         self.duplicates: Counter[str] = Counter()  # copies ignored, by kind
         self._table_resend = False  # a reconnect: the next copy of the table is news
+        self._heard_node = -math.inf  # [s] when a message of the node last arrived
+        self.dark_releases = 0  # permissions given back because the node fell silent
         self.releases = 0
         self.view = GroupView(console_id)
         self.links = DelayUpkeep(
@@ -261,6 +263,8 @@ class ConsoleAgent:
         return repeat(self._handle(msg, src, now), self.settings.copies)
 
     def _handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
+        if src == self.node_id:
+            self._heard_node = now
         arb = self.primary.arbiter
         if arb is not None:
             arb.touch(src, now)
@@ -370,6 +374,12 @@ class ConsoleAgent:
 
     def _on_timer(self, now: float) -> list[Outgoing]:
         out = self.links.poll(now)
+        if self.holding and self._node_silent(now):
+            # The node probes every second: silent for a lease, this console's downlink
+            # is dark. It does not command blind past a lease (docs/method.md, "Real
+            # links"); it gives the permission back and asks again once it hears.
+            self.dark_releases += 1
+            out += self._release(now)
         arb = self.primary.arbiter
         if arb is not None:
             arb.touch(self.id, now)
@@ -387,6 +397,10 @@ class ConsoleAgent:
                 out += self.fusion.send_ready(now, with_own=not self.permission.relaying)
         self._next_wake = self._wake_time(now)
         return out
+
+    def _node_silent(self, now: float) -> bool:
+        """Whether the node, heard before, has been silent for a lease."""
+        return math.isfinite(self._heard_node) and now - self._heard_node > self.settings.lease_s
 
     def _fuses(self) -> bool:
         return self.view.leads_mm and self.settings.uses_method and self.permission.holds_group
@@ -411,8 +425,8 @@ class ConsoleAgent:
             if self.intent.wants_control():  # the group's permission is held already
                 self.permission.handle(PermEvent.JOIN, now)
             return []
-        if g is None or not self.permission.may_ask(now):
-            return []
+        if g is None or not self.permission.may_ask(now) or self._node_silent(now):
+            return []  # (a grant would not reach this console: its downlink is dark)
         mm = self.view.mm
         if mm and g.primary != self.id and self.role is not GroupRole.AUXILIARY:
             return []

@@ -61,6 +61,9 @@ from mmteleop.probes import DelayProber
 from mmteleop.redundancy import check_copies, repeat
 from server.stateset import StateSet
 
+TABLE_REPEAT_S = 5.0
+"""[s] with ``copies > 1`` the node re-sends the current group table this often."""
+
 
 @dataclass(frozen=True)
 class NodeConfig:
@@ -114,6 +117,7 @@ class MediationNode:
         # t_s): a copy or an overtaken one changes nothing (docs/method.md, "Real links").
         self._said: dict[tuple[str, str], OperationRequest | Release] = {}
         self.duplicates = 0
+        self._next_table = math.inf  # with copies > 1 the table is re-sent (a lost one)
 
     # -- queries ------------------------------------------------------------
     def zeta(self) -> dict[str, dict[str, int]]:
@@ -130,7 +134,7 @@ class MediationNode:
         return {gid: [r.console_id for r in a.queue] for gid, a in self.arbiters.items()}
 
     def next_timer(self) -> float:
-        times = [self._next_boundary, self.prober.next_due_s]
+        times = [self._next_boundary, self.prober.next_due_s, self._next_table]
         times += [t for a in self.arbiters.values() if (t := a.next_expiry()) is not None]
         return min(times)
 
@@ -146,6 +150,12 @@ class MediationNode:
             end = arb.next_expiry()
             if end is not None and end <= now:
                 out += self._apply(arb, arb.handle(ArbiterEvent.EXPIRE, now), now)
+        if now >= self._next_table and self.table is not None:
+            # Redundancy on: a console whose links were dark at the switch learns its
+            # sub-task within TABLE_REPEAT_S of their return (a copy changes nothing).
+            out += [(c, self.table) for c in self.consoles]
+        if now >= self._next_table:
+            self._next_table = now + TABLE_REPEAT_S
         for probe in self.prober.poll(now):
             msg = DelayProbe(
                 sender=NODE_ID, receiver=probe.dst, probe_id=probe.probe_id, t_send=probe.t_send_s
@@ -178,6 +188,8 @@ class MediationNode:
                 self.arbiters[g.group_id] = GroupArbiter(g, self.config.lease_s)
             self.log.append((now, "subtask", f"{i}: {[gr.group_id for gr in self.table.groups]}"))
         out += [(c, self.table) for c in self.consoles if self.table is not None]
+        if self.config.copies > 1:
+            self._next_table = now + TABLE_REPEAT_S
         reset = self._primary_arbitrated
         self._primary_arbitrated = set()
         out += self._permissions(now)  # every permission ends at a switch, also §7 ones
