@@ -13,9 +13,13 @@ from rich.table import Table
 from mmteleop.cli_output import FormatOption, OutputFormat, err, out, print_metrics
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from rich.progress import Progress
 
-__all__ = ["explain", "report", "rows_text", "simulate"]
+    from scenarios.findings import Finding
+
+__all__ = ["explain", "findings_text", "report", "rows_text", "simulate", "summary_table"]
 
 _REPORT_DIR = Path("report")
 
@@ -92,7 +96,9 @@ def report(
     if fmt is not OutputFormat.table:
         print(rows_text(rows, fmt))
         return
-    out.print(_summary_table(rows))
+    out.print(summary_table(rows))
+    for line in findings_text(result.findings):
+        out.print(line, markup=False)
     out.print(
         f"wrote {result.report_path} ({len(result.files)} files, {len(result.outcomes)} runs) "
         f"in {result.wall_s:.1f} s"
@@ -114,20 +120,36 @@ def rows_text(rows: list[dict[str, object]], fmt: OutputFormat) -> str:
     return buf.getvalue().rstrip("\n")
 
 
-def _summary_table(rows: list[dict[str, object]]) -> Table:
+def summary_table(rows: list[dict[str, object]]) -> Table:
+    """The report's summary in the terminal: units in every header; our |E| (mean
+    absolute) beside the paper's E, which is signed (its Tables 1-2)."""
     from rich import box
 
     def f(v: object, d: int = 2) -> str:
         return "-" if v is None else f"{v:.{d}f}" if isinstance(v, float) else str(v)
 
-    t = Table(title="the paper's groups: our errors [mdeg]", box=box.SIMPLE_HEAD)
-    for name in ("group", "console", "R", "|E|", "worst period", "E_p", "late", "paper E"):
+    t = Table(
+        title="the paper's groups: our errors beside the paper's [mdeg = 1e-3 deg]",
+        caption="|E|: our mean absolute error; worst period: the largest of the three "
+        "periods' |E|; E_p: our peak; late: commands the arm refused as late plus auxiliary "
+        "commands that reached the primary after it had sent their tick; "
+        "paper E: the paper's mean error, signed (compare magnitudes only)",
+        box=box.SIMPLE_HEAD,
+    )
+    heads = ("group", "console", "R [-]", "|E| [mdeg]", "worst period |E| [mdeg]",
+             "E_p [mdeg]", "late [commands]", "paper E, signed [mdeg]")  # fmt: skip
+    for name in heads:
         t.add_column(name, justify="left" if name in ("group", "console") else "right")
     for r in rows:
         who = str(r["console"]) + ("" if r["shares"] else " (no sharing)")
         t.add_row(str(r["group"]), who, f(r["R"], 3), f(r["E_abs_mdeg"]), f(r["E_ma_max_mdeg"]),
                   f(r["E_p_mdeg"], 1), f(r["late"]), f(r["E_paper_mdeg"]))  # fmt: skip
     return t
+
+
+def findings_text(findings: Sequence[Finding]) -> list[str]:
+    """The paper's findings and our verdicts, one line each (report.md has the evidence)."""
+    return [f"finding {k}: {fnd.claim} -> {fnd.verdict}" for k, fnd in enumerate(findings, 1)]
 
 
 def simulate(

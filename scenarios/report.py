@@ -38,6 +38,7 @@ from console.threshold import ThresholdRule
 from scenarios.audit_io import write_audit
 from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
 from scenarios.executors import JobExecutor, SerialExecutor
+from scenarios.findings import Finding
 from scenarios.jobs import RunJob, RunOutcome, run_job
 from scenarios.metrics_io import write_metrics
 from scenarios.paper_tables import PAPER_GROUPS
@@ -109,6 +110,7 @@ class ReportResult:
     wall_s: float
     files: tuple[Path, ...] = field(default=())
     tables: Mapping[str, Sequence[Row]] = field(default_factory=dict)
+    findings: tuple[Finding, ...] = field(default=())
 
     def summary_rows(self) -> list[Row]:
         """Per console of the paper runs: its mean and worst period error, peak and late
@@ -207,7 +209,8 @@ def run_report(
 ) -> ReportResult:
     """Run everything in ``config`` on ``executor`` (default: serial) and write the report;
     ``progress`` hears of every finished run."""
-    from scenarios.report_md import write_report  # figures import matplotlib: only when used
+    # figures import matplotlib: only when used
+    from scenarios.report_md import report_findings, write_report
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -238,4 +241,6 @@ def run_report(
         out, config, outcomes, tables, executor=ex.name, wall_s=run_wall
     )
     files += [*figs, report_path]
-    return ReportResult(out, report_path, outcomes, time.perf_counter() - t0, tuple(files), tables)
+    finds = tuple(report_findings(outcomes, tables["sweep_ratio.csv"]))
+    wall = time.perf_counter() - t0
+    return ReportResult(out, report_path, outcomes, wall, tuple(files), tables, finds)

@@ -36,7 +36,8 @@ from scenarios.report_tables import Row
 from scenarios.sweeps import NODE_SPOKES_S
 
 
-def _findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> list[Finding]:
+def report_findings(outcomes: Mapping[str, RunOutcome], ratio_rows: Sequence[Row]) -> list[Finding]:
+    """The four findings of the paper checked on the report's runs (report.md's list)."""
     runs = {
         int(str(o.params["group"])): o.metrics for o in outcomes.values() if "group" in o.params
     }
@@ -175,7 +176,7 @@ def write_report(
     figs.append(figures.team_sweep_figure(tables["sweep_team.csv"], out / "sweep_team.png"))
     figs.append(figures.route_sweep_figure(tables["sweep_route.csv"], out / "sweep_route.png"))
 
-    finds = _findings(outcomes, tables["sweep_ratio.csv"])
+    finds = report_findings(outcomes, tables["sweep_ratio.csv"])
     beyond = _beyond_text(tables)
     md = [
         "# Reproduction report: Li, Zhang & Feng (2021), Tables 1-2 and beyond",
