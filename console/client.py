@@ -36,6 +36,7 @@ import logging
 import random
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -138,6 +139,7 @@ class ScriptedClient:
         self.url = url.rstrip("/")
         # https/wss: the system store, a CA file or a pin (mmteleop.tls; default from the env)
         self.ssl = (trust or Trust.of()).for_url(self.url)
+        self.clock: Callable[[], float] = time.monotonic  # this machine's clock [s]
         self.console_id = console_id
         self.token = token
         self.behaviour = behaviour
@@ -161,14 +163,14 @@ class ScriptedClient:
         """Estimated session time [s]; never goes backwards."""
         if not self._offset.ready:
             raise ClientError("the server's clock is not known yet (no time-sync exchange)")
-        self._last_now = max(self._last_now, self._offset.to_remote(time.monotonic()))
+        self._last_now = max(self._last_now, self._offset.to_remote(self.clock()))
         return self._last_now
 
     async def _sync(self, ws: ClientConnection, n: int = 8) -> None:
         loop = asyncio.get_running_loop()
         for _ in range(n):
             self._pending_sync = loop.create_future()
-            await ws.send(json.dumps({"type": "sync", "t1": time.monotonic()}))
+            await ws.send(json.dumps({"type": "sync", "t1": self.clock()}))
             t1, t2, t3, t4 = await asyncio.wait_for(self._pending_sync, 5.0)
             est = self._offset.add_stamps(t1, t2, t3, t4)
         self.stats.offset_s = est.offset_s
@@ -176,7 +178,7 @@ class ScriptedClient:
         if self._server_unix_t0 is not None:
             # Session time is the server's Unix time less its t = 0: both wall clocks,
             # read at one instant (the bound is the exchange's, above).
-            mono, wall = time.monotonic(), time.time()
+            mono, wall = self.clock(), time.time()
             self.stats.wall_offset_s = self._server_unix_t0 + mono + est.offset_s - wall
 
     # -- sending ----------------------------------------------------------------------------
@@ -398,7 +400,7 @@ class ScriptedClient:
             elif kind == "ack":
                 self.stats.acked += 1
             elif kind == "sync_reply":
-                t4 = time.monotonic()
+                t4 = self.clock()
                 fut = self._pending_sync
                 if fut is not None and not fut.done():
                     fut.set_result((frame["t1"], frame["t2"], frame["t3"], t4))

@@ -216,6 +216,7 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
     # Outermost first: CORS headers on every answer, then the Origin allowlist, then
     # the gate (who, how often, how big: before any body is read), then the routes.
     origins = allowed_origins(settings)
+    app.state.allowed_origins = origins  # the WebSocket route checks the same list
     app.add_middleware(Gate, limit=settings.body_max_bytes)
     app.add_middleware(OriginCheck, allowed=origins)
     app.add_middleware(

@@ -37,9 +37,10 @@ _FRAME_TAGS = ("auth", "send", "sync", "estop", "reset")
 OUTBOX_LIMIT = 20000  # frames queued for one socket before it counts as stuck
 
 
-def origin_allowed(state: LiveState, origin: str | None) -> bool:
-    """No Origin (not a browser) or one on the allowlist."""
-    return origin is None or origin in state.settings.allowed_origins
+def origin_allowed(state: LiveState, origin: str | None, allowed: list[str] | None = None) -> bool:
+    """No Origin (not a browser) or one on the allowlist (``allowed``: the app's, which
+    adds the server's own address to the settings' origins, as REST checks them)."""
+    return origin is None or origin in (allowed or state.settings.allowed_origins)
 
 
 def _validation_text(err: ValidationError) -> tuple[str | None, str]:
@@ -265,7 +266,7 @@ async def websocket(ws: WebSocket) -> None:
     """A console's stream: commands in; states, grants, shared commands, rejections out."""
     state: LiveState = ws.app.state.live
     origin = ws.headers.get("origin")
-    if not origin_allowed(state, origin):
+    if not origin_allowed(state, origin, getattr(ws.app.state, "allowed_origins", None)):
         await ws.close(4403, "origin not allowed")
         return
     await ws.accept()
