@@ -78,7 +78,8 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
     )
     if log.resumed:
         events = [(r.kind or "", r.src or "", r.t, r.json() or {})
-                  for r in log.rows("dir = 'event' AND kind IN ('estop', 'reset')")]  # fmt: skip
+                  for r in log.rows("dir = 'event' AND kind IN ('estop', 'reset')",
+                                    derived=False)]  # fmt: skip
         engine.restore_estop(events, t0)
     token_file = settings.resolved_token_file()
     reuse = None

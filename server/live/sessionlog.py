@@ -33,6 +33,21 @@ column     meaning
 =========  ================================================================
 
 Table ``session``: key/value facts (scenario, token hashes, runs).
+
+Packed rows
+-----------
+The rows the server derives (``sample``, ``emit``, ``out``, ``drop``,
+``deliver``: about 95 % of them, the state samples and their copies) are packed
+about once a second into one row, ``dir = 'packed'``, whose body is a compressed
+blob (:mod:`server.live.logpack`): state samples column by column, float64
+exact. Every reader sees them unpacked, in their order, as before: connections
+from :func:`open_readonly` and :meth:`SessionLog.rows` read a temporary view
+``events`` over the stored rows (packs left out) and the unpacked ones (with
+ids between their neighbours' ids). Logs written before packing have no packs
+and read as they always did. Input (``in``), events and refusals are never
+packed: what acknowledges input still waits for its own row's commit; derived
+rows reach the disk within about a second and a commit (a ``kill -9`` loses at
+most the last second of them).
 """
 
 from __future__ import annotations
@@ -51,6 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.errors import MMTeleopError
+from server.live.logpack import Pack, Packer, expand, unzip_body, zip_body
 
 COLUMNS = ("id", "t", "wall", "run", "dir", "src", "dst", "kind", "t_due", "body")
 
@@ -70,6 +86,42 @@ CREATE TABLE IF NOT EXISTS events (
 );
 CREATE INDEX IF NOT EXISTS events_dir_kind ON events (dir, kind);
 """
+
+_UNPACKED = """
+CREATE TEMP TABLE IF NOT EXISTS unpacked (
+    id REAL, t REAL, wall REAL, run INTEGER, dir TEXT, src TEXT, dst TEXT, kind TEXT,
+    t_due REAL, body TEXT
+);
+CREATE TEMP VIEW IF NOT EXISTS events AS
+    SELECT id, t, wall, run, dir, src, dst, kind, t_due, mm_body(body) AS body
+    FROM main.events WHERE dir != 'packed'
+    UNION ALL SELECT * FROM temp.unpacked;
+"""
+PACK_S = 2.0
+"""Derived rows are packed over this long [s] (session time, and wall time at flush)."""
+
+
+def unpack_into(db: sqlite3.Connection, after_id: float = 0) -> float:
+    """Unpack the packs with ids above ``after_id`` into the connection's temporary view
+    ``events`` (created if missing); returns the last pack's id."""
+    db.create_function("mm_body", 1, unzip_body, deterministic=True)
+    db.executescript(_UNPACKED)
+    last = after_id
+
+    def lookup(rid: int) -> str | None:
+        row = db.execute("SELECT body FROM main.events WHERE id = ?", (rid,)).fetchone()
+        return None if row is None else unzip_body(row[0])
+
+    packs = db.execute(
+        "SELECT id, run, body FROM main.events WHERE dir = 'packed' AND id > ? ORDER BY id",
+        (after_id,),
+    )
+    for pid, run, body in packs.fetchall():
+        db.executemany("INSERT INTO temp.unpacked VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                       expand(int(run), body, lookup))  # fmt: skip
+        last = pid
+    return last
+
 
 
 class SessionLogError(MMTeleopError):
@@ -117,6 +169,9 @@ class SessionLog:
             raise SessionLogError(f"{self.path}: cannot create the session log: {err}") from None
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            # Small pages for a new log: a pack's blob overflows into pages of its own,
+            # and its last one is on average half empty (1 KB pages: 0.5 KB a pack).
+            self._db.execute("PRAGMA page_size=1024")
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute(f"PRAGMA synchronous={synchronous}")
             self._db.executescript(_SCHEMA)
@@ -125,7 +180,13 @@ class SessionLog:
         self.resumed = self.get("runs") is not None
         self.run = int(self.get("runs") or 0) + 1
         self.set("runs", str(self.run))
+        # Ids of the rows to come (one writer: SQLite gives max + 1): packed rows record
+        # the id of the row stored just before them.
         self._batch: list[tuple[Any, ...]] = []
+        next_id = self._db.execute("SELECT MAX(id) FROM main.events").fetchone()[0]
+        self._packer = Packer(int(next_id or 0) + 1, self._batch.append, PACK_S)
+        self._unpacked_upto: float = 0
+        self._db.create_function("mm_body", 1, unzip_body, deterministic=True)
         self._synchronous = synchronous
         self._writer: _Writer | None = None
         self.flushed_seq = 0  # batches handed to the writer thread
@@ -159,7 +220,7 @@ class SessionLog:
         """Queue one row; it is on disk after the next :meth:`flush`."""
         if isinstance(body, dict):
             body = json.dumps(body, allow_nan=False, default=str)
-        self._batch.append((t, time.time(), self.run, dir, src, dst, kind, t_due, body))
+        self._packer.add((t, time.time(), self.run, dir, src, dst, kind, t_due, body))
         for tap in self.taps:
             tap((t, dir, src, dst, kind, body))
 
@@ -176,9 +237,13 @@ class SessionLog:
         """
         if self._writer is not None:
             self._writer.check()
+        opened = self._packer.opened_at()
+        if opened is not None and time.time() - opened >= PACK_S:
+            self._packer.close()
         if not self._batch:
             return 0
-        batch, self._batch = self._batch, []
+        batch = self._batch[:]
+        self._batch.clear()  # the packer appends to this very list
         if self._writer is not None:
             self.flushed_seq += 1
             self._writer.put(self.flushed_seq, batch)
@@ -201,67 +266,112 @@ class SessionLog:
             await self._writer.wait(self.flushed_seq if seq is None else seq)
 
     def sync(self) -> None:
-        """Block until everything flushed so far is committed (reads call it)."""
+        """Block until everything appended so far is committed (reads call it)."""
+        self._packer.close()
         self.flush()
         if self._writer is not None:
             self._writer.wait_blocking(self.flushed_seq)
 
     def close(self) -> None:
         """Flush, stop the writer thread (if any) and close."""
+        self._packer.close()
         self.flush()
         if self._writer is not None:
             self._writer.stop()
             self._writer = None
         self._db.close()
 
+    def size_bytes(self) -> int:
+        """Bytes the log's rows take on disk (pages in use, WAL included), after a sync."""
+        self.sync()
+        pages = self._db.execute("PRAGMA page_count").fetchone()[0]
+        free = self._db.execute("PRAGMA freelist_count").fetchone()[0]
+        size = self._db.execute("PRAGMA page_size").fetchone()[0]
+        return int((pages - free) * size)
+
     # -- reading ----------------------------------------------------------------------
     def last_time(self) -> float | None:
-        """The latest session time in the log [s], or None if empty."""
+        """The latest session time in the log [s], or None if empty (a pack's ``t_due``
+        is the latest time of its rows)."""
         self.sync()
-        row = self._db.execute("SELECT MAX(t) FROM events").fetchone()
+        row = self._db.execute(
+            "SELECT MAX(CASE WHEN dir = 'packed' THEN t_due ELSE t END) FROM main.events"
+        ).fetchone()
         return None if row is None or row[0] is None else float(row[0])
 
     def last_wall(self) -> float | None:
-        """Unix time [s] of the latest row, or None if empty."""
+        """Unix time [s] of the latest row, or None if empty (to within a pack's span)."""
         self.sync()
-        row = self._db.execute("SELECT MAX(wall) FROM events").fetchone()
+        row = self._db.execute("SELECT MAX(wall) FROM main.events").fetchone()
         return None if row is None or row[0] is None else float(row[0])
 
-    def last_samples(self) -> dict[str, dict[str, Any]]:
-        """The latest state sample of every object (decoded JSON)."""
-        self.sync()
-        out: dict[str, dict[str, Any]] = {}
-        rows = self._db.execute(
-            "SELECT src, body FROM events WHERE id IN "
-            "(SELECT MAX(id) FROM events WHERE dir = 'sample' GROUP BY src)"
-        )
-        for src, body in rows:
-            out[str(src)] = json.loads(body)
-        return out
+    def last_samples(self, look_back: int = 60) -> dict[str, dict[str, Any]]:
+        """The latest state sample of every object (decoded JSON).
 
-    def rows(self, where: str = "", params: tuple[Any, ...] = ()) -> Iterator[LogRow]:
-        """Rows in id order; ``where`` is an SQL condition with ``?`` parameters."""
+        Reads the unpacked sample rows (logs from before packing) and the last
+        ``look_back`` packs, not the whole log (a resumed day-long log starts fast).
+        """
         self.sync()
-        sql = "SELECT " + ", ".join(COLUMNS) + " FROM events"
+        latest: dict[str, tuple[float, str]] = {}
+        rows = self._db.execute(
+            "SELECT id, src, body FROM main.events WHERE id IN "
+            "(SELECT MAX(id) FROM main.events WHERE dir = 'sample' GROUP BY src)"
+        )
+        for rid, src, body in rows:
+            latest[str(src)] = (float(rid), str(unzip_body(body)))
+        packs = self._db.execute(
+            "SELECT run, body FROM main.events WHERE dir = 'packed' ORDER BY id DESC LIMIT ?",
+            (look_back,),
+        )
+        for run, blob in packs.fetchall():
+            for rid, _, _, _, d, src, _, _, _, body in expand(int(run), blob, self._lookup):
+                newer = str(src) not in latest or rid > latest[str(src)][0]
+                if d == "sample" and body is not None and newer:
+                    latest[str(src)] = (rid, body)
+        return {src: json.loads(body) for src, (_, body) in latest.items()}
+
+    def rows(self, where: str = "", params: tuple[Any, ...] = (), *,
+             derived: bool = True) -> Iterator[LogRow]:  # fmt: skip
+        """Rows in id order; ``where`` is an SQL condition with ``?`` parameters.
+
+        ``derived=False`` reads only the rows stored one by one (input, events,
+        refusals, and everything of logs from before packing): no pack is unpacked.
+        """
+        self.sync()
+        sql = "SELECT " + ", ".join(COLUMNS) + " FROM " + self._source(derived)
         if where:
             sql += " WHERE " + where
         for r in self._db.execute(sql + " ORDER BY id", params):
             yield LogRow(*r)
 
     def count(self, where: str = "", params: tuple[Any, ...] = ()) -> int:
-        """Number of rows matching ``where``."""
+        """Number of rows matching ``where`` (packed rows counted one by one)."""
         self.sync()
-        sql = "SELECT COUNT(*) FROM events" + (" WHERE " + where if where else "")
+        sql = "SELECT COUNT(*) FROM " + self._source(True) + (" WHERE " + where if where else "")
         return int(self._db.execute(sql, params).fetchone()[0])
+
+    def _lookup(self, rid: int) -> str | None:
+        row = self._db.execute("SELECT body FROM main.events WHERE id = ?", (rid,)).fetchone()
+        return None if row is None else unzip_body(row[0])
+
+    def _source(self, derived: bool) -> str:
+        if not derived:
+            return ("(SELECT id, t, wall, run, dir, src, dst, kind, t_due, mm_body(body) AS body "
+                    "FROM main.events WHERE dir != 'packed')")  # fmt: skip
+        self._unpacked_upto = unpack_into(self._db, self._unpacked_upto)
+        return "temp.events"
 
 
 _INSERT = (
-    "INSERT INTO events (t, wall, run, dir, src, dst, kind, t_due, body) "
+    "INSERT INTO main.events (t, wall, run, dir, src, dst, kind, t_due, body) "
     "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)"
 )
 
 
 def _insert(db: sqlite3.Connection, batch: list[tuple[Any, ...]]) -> None:
+    # Packs are encoded here: in the writer thread when serving, off the event loop.
+    batch = [(*r[:8], r[8].encode() if isinstance(r[8], Pack) else zip_body(r[8]))
+             for r in batch]  # fmt: skip
     with db:
         db.execute("BEGIN")
         db.executemany(_INSERT, batch)
@@ -350,9 +460,57 @@ class _Writer(threading.Thread):
         self.check()
 
 
-def open_readonly(path: str | Path) -> sqlite3.Connection:
-    """A read-only connection to a log (for export and tests while a server runs)."""
+def open_readonly(path: str | Path, *, unpack: bool = True) -> sqlite3.Connection:
+    """A read-only connection to a log (for export and tests while a server runs).
+
+    With ``unpack`` (the default), ``events`` on it is the temporary view with every
+    pack unpacked (see "Packed rows" above): queries read the rows as logged.
+    """
     path = Path(path)
     if not path.is_file():
         raise SessionLogError(f"{path}: no such session log")
-    return sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    if unpack:
+        try:
+            unpack_into(db)
+        except (sqlite3.Error, ValueError) as err:
+            db.close()
+            raise SessionLogError(f"{path}: cannot read the session log: {err}") from None
+    return db
+
+
+def copy_log(src: str | Path, dst: str | Path, *, pack: bool) -> Path:
+    """Write ``src``'s rows, in order, to a new log ``dst``: packed (as the server now
+    writes them) or unpacked (one row each, as logs were before packing).
+
+    For tools and tests: an old log packed reads back the same (``score``,
+    ``export``), and an unpacked copy can be edited with plain SQL.
+    """
+    dst = Path(dst)
+    if dst.exists():
+        raise SessionLogError(f"{dst}: exists; copy_log writes a new log")
+    db = open_readonly(src)
+    out = sqlite3.connect(dst, isolation_level=None)
+    try:
+        out.executescript(_SCHEMA)
+        out.executemany("INSERT INTO session VALUES (?, ?)",
+                        db.execute("SELECT key, value FROM main.session").fetchall())  # fmt: skip
+        batch: list[tuple[Any, ...]] = []
+        store = batch.append
+        packer = Packer(1, store, PACK_S) if pack else None
+        cols = ", ".join(COLUMNS[1:])
+        for row in db.execute(f"SELECT {cols} FROM events ORDER BY id"):
+            if packer is not None:
+                packer.add(row)
+            else:
+                store(row)
+            if len(batch) >= 10_000:
+                _insert(out, batch)
+                batch.clear()
+        if packer is not None:
+            packer.close()
+        _insert(out, batch)
+    finally:
+        db.close()
+        out.close()
+    return dst

@@ -10,6 +10,7 @@ c2 in the second sub-task, with a request of c2's in between (denied).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
 from pathlib import Path
@@ -27,7 +28,7 @@ from scenarios.live_recording import write_log_mcap
 from scenarios.live_score import replay_log
 from server.live.engine import LiveEngine
 from server.live.log_channels import PERMISSION_KINDS
-from server.live.sessionlog import SessionLog, SessionLogError
+from server.live.sessionlog import SessionLog, SessionLogError, open_readonly
 from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 
 ESTOP_AT_S, ASK_AT_S, RESET_AT_S, DURATION_S = 6.0, 6.2, 6.5, 10.0
@@ -76,7 +77,7 @@ def _read(path: Path) -> tuple[dict[str, tuple[str, str]], dict[str, list[tuple[
 
 
 def _rows(log: Path, sql: str, params: tuple[object, ...] = ()) -> list[tuple[object, ...]]:
-    with sqlite3.connect(log) as db:
+    with contextlib.closing(open_readonly(log)) as db:  # packed rows read unpacked
         return db.execute(sql, params).fetchall()
 
 

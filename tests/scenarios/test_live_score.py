@@ -9,8 +9,8 @@ to them exactly.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import shutil
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +26,7 @@ from scenarios.config import load_scenario
 from scenarios.live_score import replay_log, score_log
 from scenarios.metrics import RunMetrics
 from server.live.engine import LiveEngine
-from server.live.sessionlog import SessionLog, SessionLogError
+from server.live.sessionlog import SessionLog, SessionLogError, copy_log, open_readonly
 from tests.server.live.conftest import SCENARIO
 from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 
@@ -89,7 +89,7 @@ def scored(live_run: LiveRun) -> RunMetrics:
 
 
 def _edited_copy(src: Path, dst: Path, sql: str) -> Path:
-    shutil.copy(src, dst)
+    copy_log(src, dst, pack=False)  # one row each: plain SQL edits every row
     with sqlite3.connect(dst) as db:
         db.execute(sql)
     return dst
@@ -179,7 +179,7 @@ def test_a_console_never_told_the_fused_commands_is_worse(
 
 def test_truth_is_the_measured_samples(live_run: LiveRun) -> None:
     _, trace = score_log(live_run.log, live_run.scenario)
-    with sqlite3.connect(live_run.log) as db:
+    with contextlib.closing(open_readonly(live_run.log)) as db:
         rows = [json.loads(b) for (b,) in db.execute("SELECT body FROM events WHERE dir='sample'")]
     by_t = {round(s["t_m"], 6): s["q"] for s in rows}
     for i, t in enumerate(trace.t_s):
