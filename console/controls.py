@@ -54,6 +54,7 @@ class PanelView:
     answer: str
     status_md: str
     estop: str | None
+    ended: str | None = None  # "session ended at T s" once the session has ended
 
 
 def _series(label: str, stroke: str) -> viser.uplot.Series:
@@ -286,9 +287,12 @@ class ConsolePanel:
 
     # -- what the app shows -------------------------------------------------------------------
     @staticmethod
-    def _badge_html(role: str, group: str, holding: bool) -> str:
+    def _badge_html(role: str, group: str, holding: bool, ended: str | None = None) -> str:
         colour = ROLE_COLOURS.get(role, "#868e96")
         hold = " &middot; <b>holding control</b>" if holding else ""
+        if ended is not None:
+            hold = f' &middot; <b style="color:#c92a2a">{ended}</b>'
+
         return (
             f'<div data-testid="role-badge" style="padding:4px 8px">'
             f'<span style="background:{colour};color:white;border-radius:4px;padding:2px 8px">'
@@ -297,7 +301,7 @@ class ConsolePanel:
 
     def show(self, v: PanelView) -> None:
         """Refresh badges, texts and which controls are enabled."""
-        badge = self._badge_html(v.role, v.group, v.holding)
+        badge = self._badge_html(v.role, v.group, v.holding, v.ended)
         if self.badge.content != badge:
             self.badge.content = badge
         _set(self.answer, "content", v.answer)

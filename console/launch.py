@@ -325,8 +325,12 @@ def run_up(
     emulate: bool = True,
     allow_remote_consoles: bool = False,
     scripted: str | list[str] | None = None,
+    loop: bool = False,
 ) -> int:
     """Server + simulated arm(s) + one console per operator, until Ctrl-C.
+
+    ``loop``: the scenario's sub-tasks repeat for a day of session time
+    (:mod:`scenarios.looping`; the file is written beside the log and served).
 
     The server binds ``host``; the consoles bind loopback unless
     ``allow_remote_consoles`` (then ``host`` too, with a warning): a console page
@@ -334,6 +338,13 @@ def run_up(
     (``"c2,c3"``) names the consoles the scenario's behaviours operate.
     """
     sc = load_scenario(resolve_scenario(scenario))
+    if loop:
+        from scenarios.looping import write_looped
+
+        folder = (log or Path("out/up") / f"{sc.name}.sqlite").parent
+        folder.mkdir(parents=True, exist_ok=True)
+        scenario = str(write_looped(sc, folder / f"{sc.name}-looped.toml"))
+        sc = load_scenario(scenario)
     auto = parse_scripted(scripted, sc.console_ids)
     console_host = host if allow_remote_consoles else "127.0.0.1"
     check_bind(console_host, allow_remote_consoles)
@@ -381,6 +392,28 @@ def run_up(
         stops.restore()
 
 
+END_POLL_S = 2.0  # [s] how often ``up`` asks the server whether the session has ended
+
+
+async def announce_end(
+    url: str, period_s: float = END_POLL_S, transport: httpx.AsyncBaseTransport | None = None
+) -> str:
+    """Print "session ended at T s" once ``GET /health`` says ``ended``; returns the line."""
+    async with httpx.AsyncClient(base_url=url, timeout=5.0, transport=transport) as http:
+        while True:
+            with contextlib.suppress(httpx.HTTPError, ValueError):
+                h = (await http.get("/health")).json()
+                if h.get("status") == "ended":
+                    line = (
+                        f"session ended at {float(h['duration_s']):g} s (the scenario's "
+                        "duration_s): the consoles and the overview say so; the server "
+                        "refuses commands. Ctrl-C stops."
+                    )
+                    print(line, flush=True)
+                    return line
+            await asyncio.sleep(period_s)
+
+
 def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path,
            consoles: list[str] | tuple[str, ...], console_host: str, low_poly: bool,
            allow_remote_consoles: bool, auto: list[str],
@@ -403,14 +436,18 @@ def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path
             scripted=auto,
         ))  # fmt: skip
         watch = asyncio.create_task(child_exit(proc))
+        end_notice = asyncio.create_task(announce_end(url))
         try:
             done, _ = await asyncio.wait({running, watch}, return_when=asyncio.FIRST_COMPLETED)
+            if watch in done and stops.fired:
+                return  # Ctrl-C in a terminal reaches the child too: it is stopping
             for t in done:
                 t.result()
         finally:
+            end_notice.cancel()
             for t in (running, watch):
                 t.cancel()
-            await asyncio.gather(running, watch, return_exceptions=True)
+            await asyncio.gather(running, watch, end_notice, return_exceptions=True)
 
     try:
         tokens = wait_own_server(url, nonce, token_file, proc)

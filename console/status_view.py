@@ -149,8 +149,14 @@ def panel_view(
     estop: str | None,
     loop_hz: float,
     scripted: str | None = None,
+    ended_at: float | None = None,
 ) -> PanelView:
-    """One refresh of the panel; a scripted console (``scripted``) is only watched."""
+    """One refresh of the panel; a scripted console (``scripted``) is only watched.
+
+    ``ended_at``: the scenario's ``duration_s`` [s]; from then on the session has
+    ended (the server refuses commands and requests) and the panel says so."""
+    if ended_at is not None and now >= ended_at:
+        return ended_view(agent, now, ended_at, estop)
     role = agent.role
     commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
     person = scripted is None
@@ -171,4 +177,28 @@ def panel_view(
             agent, now, agent.basis(now), stats, loop_hz=loop_hz, scripted=scripted
         ),
         estop=estop,
+    )
+
+
+def ended_text(ended_at: float) -> str:
+    """What every view of a session says once it has ended."""
+    return f"session ended at {ended_at:g} s"
+
+
+def ended_view(agent: HumanAgent, now: float, ended_at: float, estop: str | None) -> PanelView:
+    """The panel after the session's end: nothing to request, send or edit."""
+    text = ended_text(ended_at)
+    return PanelView(
+        console_id=agent.id,
+        role=agent.role.value,
+        group=group_text(agent),
+        holding=False,
+        may_request=False,
+        may_release=False,
+        may_send=False,
+        may_edit=False,
+        answer=f"**{text}** (the scenario's duration_s): the server refuses commands now",
+        status_md=f"**{text}**; it is {now:.1f} s. Start a new session to operate again.",
+        estop=estop,
+        ended=text,
     )

@@ -52,6 +52,15 @@ def up(
             "pages stay open to watch); the others wait for a person.",
         ),
     ] = None,
+    loop: Annotated[
+        bool,
+        typer.Option(
+            "--loop",
+            help="Repeat the scenario's sub-tasks for a day of session time (the demo "
+            "runs until Ctrl-C; scripts/up passes it). Without it the session ends at "
+            "the scenario's duration_s.",
+        ),
+    ] = False,
 ) -> None:
     """Live: server + simulated arm(s) + one browser console per operator; prints the URLs."""
     from console.launch import run_up
@@ -59,7 +68,7 @@ def up(
 
     try:
         raise typer.Exit(run_up(scenario, host=host, port=port, low_poly=low_poly, log=log,
-                                resume=resume, scripted=scripted,
+                                resume=resume, scripted=scripted, loop=loop,
                                 allow_remote_consoles=allow_remote_consoles))  # fmt: skip
     except MMTeleopError as err:
         out.print(f"[red]error:[/] {err}")

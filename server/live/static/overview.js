@@ -50,19 +50,30 @@ function delayCells(delays, node) {
   return val;
 }
 
+// The header's clock: session time and sub-task, or that the session has ended.
+function clockText(s, health) {
+  if (health && health.status === "ended") return `session ended at ${fmt(health.duration_s, 1)} s (now t = ${fmt(s.t, 1)} s)`;
+  return `t = ${fmt(s.t, 1)} s · sub-task ${s.subtask ?? "–"}`;
+}
+
 function render(s, links, health) {
   $("scenario").textContent = health ? health.scenario : "";
-  $("clock").textContent = `t = ${fmt(s.t, 1)} s · sub-task ${s.subtask ?? "–"}`;
+  const ended = health && health.status === "ended";
+  $("clock").textContent = clockText(s, health);
   const es = $("estop");
-  es.textContent = s.estop ? `E-STOP latched by ${s.estop.by}` : "e-stop: released";
+  es.textContent = s.estop ? `E-STOP pressed by ${(s.estop.pressers || [s.estop.by]).join(", ")}` : "e-stop: released";
   es.className = "pill " + (s.estop ? "bad" : "ok");
   // timeline
-  const asg = s.schedule.assignments;
+  // a looped demo has hundreds of windows: show the current one, one before, four after
+  let cur = s.subtask ?? s.schedule.assignments.findIndex((a) => a.t_end > s.t);
+  if (cur < 0) cur = s.schedule.assignments.length - 1;  // past the last window
+  const first = Math.max(0, cur - 1);
+  const asg = s.schedule.assignments.slice(first, first + 6);
   const t0 = asg.length ? asg[0].t_start : 0, t1 = asg.length ? asg[asg.length - 1].t_end : 1;
   const pct = (t) => (100 * (t - t0)) / Math.max(1e-9, t1 - t0);
   $("timeline").innerHTML = `<div class="timeline">` + asg.map((a, i) =>
-    `<div class="win${i === s.subtask ? " cur" : ""}" style="left:${pct(a.t_start)}%;width:${pct(a.t_end) - pct(a.t_start)}%">` +
-    `${i}: ${fmt(a.t_start, 0)}–${fmt(a.t_end, 0)} s · ${esc(Object.entries(a.primaries || {}).map(([o, c]) => c + "→" + o).join(" "))}</div>`).join("") +
+    `<div class="win${first + i === s.subtask ? " cur" : ""}" style="left:${pct(a.t_start)}%;width:${pct(a.t_end) - pct(a.t_start)}%">` +
+    `${first + i}: ${fmt(a.t_start, 0)}–${fmt(a.t_end, 0)} s · ${esc(Object.entries(a.primaries || {}).map(([o, c]) => c + "→" + o).join(" "))}</div>`).join("") +
     `<div class="now" style="left:${Math.min(100, Math.max(0, pct(s.t)))}%"></div></div>`;
   // groups tree
   const gs = s.groups ? s.groups.groups : [];
@@ -70,6 +81,7 @@ function render(s, links, health) {
     `<li><b>${esc(g.group_id)}</b> ${esc(g.group_kind)}<ul><li>consoles: ${g.consoles.map((c) => esc(c) + (c === g.primary ? " (primary)" : "")).join(", ")}</li>` +
     `<li>objects: ${g.objects.map(esc).join(", ")}</li></ul></li>`).join("") + `</ul></div>` +
     (s.groups.unhonoured && s.groups.unhonoured.length ? `<p>not honoured: ${esc(JSON.stringify(s.groups.unhonoured))}</p>` : "")
+    : ended ? `<p><b>session ended at ${fmt(health.duration_s, 1)} s</b> (the scenario's duration_s): nothing can be commanded any more</p>`
     : "<p>no sub-task running</p>";
   // parties
   const rows = s.consoles.map((c) => {
@@ -124,7 +136,7 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
-if (typeof module !== "undefined") module.exports = { delayCells };  // tests (node)
+if (typeof module !== "undefined") module.exports = { clockText, delayCells };  // tests (node)
 if (typeof document !== "undefined") {
   $("login").addEventListener("submit", (ev) => {
     ev.preventDefault();
