@@ -34,6 +34,7 @@ import contextlib
 import datetime
 import ipaddress
 import logging
+import socket
 import ssl
 import threading
 from collections.abc import Iterable
@@ -70,6 +71,7 @@ MAX_CONNECTIONS = 64
 """Most connections through the front at once (more are answered 503)."""
 
 _CHUNK = 64 * 1024
+_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)  # Linux only
 
 
 @dataclass(frozen=True)
@@ -280,15 +282,30 @@ class FoxgloveFront:
         self.accepted += 1
         try:
             inner_w.write(head)
-            await asyncio.gather(self._pipe(reader, inner_w), self._pipe(inner_r, writer))
+            inner_sock = inner_w.get_extra_info("socket")
+            await asyncio.gather(self._pipe(reader, inner_w),
+                                 self._pipe(inner_r, writer, inner_sock))  # fmt: skip
         finally:
             with contextlib.suppress(OSError, RuntimeError):
                 inner_w.close()
 
     @staticmethod
-    async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
+    async def _pipe(src: asyncio.StreamReader, dst: asyncio.StreamWriter,
+                    ack: socket.socket | None = None) -> None:  # fmt: skip
+        """Copy ``src`` to ``dst`` until EOF; ``ack``: the socket ``src`` reads, to ACK at once.
+
+        The SDK's server does not set TCP_NODELAY, so its small TLS records wait for
+        our ACK, which Linux delays by up to 40 ms: a handshake through the front took
+        50 ms instead of 3. TCP_QUICKACK before each read (it does not stick) avoids that.
+        """
         try:
-            while data := await src.read(_CHUNK):
+            while True:
+                if ack is not None and _QUICKACK is not None:
+                    with contextlib.suppress(OSError):
+                        ack.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
+                data = await src.read(_CHUNK)
+                if not data:
+                    break
                 dst.write(data)
                 await dst.drain()
         except (OSError, ssl.SSLError):
