@@ -9,7 +9,7 @@ from rich.table import Table
 
 from console.book import GhostBasis
 from mmteleop.errors import ConfigError
-from scenarios.budget import Cause, ConsoleAudit, RunAudit
+from scenarios.budget import Cause, ConsoleAudit, LinkFacts, RunAudit
 from scenarios.oracle import Fate
 
 __all__ = ["AUDIT_FILE", "budget_table", "load_audit", "write_audit"]
@@ -50,6 +50,7 @@ def load_audit(path: str | Path) -> RunAudit:
         int(d["seed"]),
         float(d["duration_s"]),
         tuple(ConsoleAudit.from_json_dict(c) for c in d["consoles"]),
+        LinkFacts.from_json_dict(d["links"]) if isinstance(d.get("links"), dict) else None,
     )
 
 
@@ -59,9 +60,12 @@ def _fmt(v: float | None, digits: int = 2) -> str:
 
 def budget_table(audit: RunAudit, console: ConsoleAudit) -> Table:
     """One console's error budget: a row per cause (share of samples, mean, contribution)."""
+    caption = _fates_line(console)
+    if audit.links is not None:
+        caption = "\n".join([caption, *audit.links.lines(console)])
     t = Table(
         title=f"{audit.scenario} {console.console}: mean |E| {_fmt(console.e_abs_mdeg)} mdeg",
-        caption=_fates_line(console),
+        caption=caption,
     )
     t.add_column("cause")
     t.add_column("samples", justify="right")

@@ -142,6 +142,100 @@ class ConsoleAudit:
 
 
 @dataclass(frozen=True)
+class LinkFacts:
+    """What the links did in a run, so that ``mmteleop explain`` can name loss and
+    outages as causes (docs/method.md, "Real links").
+
+    Attributes:
+        loss: the largest loss probability of any link used.
+        duplicate: the largest duplication probability of any link used.
+        copies: the method's ``copies`` (redundant transmission).
+        sent: messages sent (copies included).
+        lost: messages lost at random.
+        dark: messages sent while their link was dark (dropped or held).
+        outages: each window with the links it darkened, e.g. ``"[20, 80) hold: c3->g1"``.
+    """
+
+    loss: float
+    duplicate: float
+    copies: int
+    sent: int
+    lost: int
+    dark: int
+    outages: tuple[str, ...] = ()
+
+    @classmethod
+    def of_run(cls, run: VirtualRun) -> LinkFacts:
+        """The facts of a finished run's links."""
+        links = run.links.used()
+        windows: dict[tuple[float, float, str], list[str]] = {}
+        for link in links:
+            for o in link.spec.outages:
+                windows.setdefault((o.t0_s, o.t1_s, o.mode.value), []).append(link.name)
+        return cls(
+            loss=max((link.spec.loss for link in links), default=0.0),
+            duplicate=max((link.spec.duplicate for link in links), default=0.0),
+            copies=run.scenario.method.copies,
+            sent=sum(link.sent for link in links),
+            lost=sum(link.lost for link in links),
+            dark=sum(link.dark for link in links),
+            outages=tuple(
+                f"[{t0:g}, {t1:g}) {mode}: {', '.join(sorted(names))}"
+                for (t0, t1, mode), names in sorted(windows.items())
+            ),
+        )
+
+    def lines(self, console: ConsoleAudit) -> list[str]:
+        """What the links did, and which of ``console``'s ticks it explains."""
+        out = []
+        if self.loss > 0 or self.duplicate > 0:
+            out.append(
+                f"links: up to {self.loss:.1%} loss and {self.duplicate:.1%} duplicates, "
+                f"copies {self.copies}: {self.lost} of {self.sent} messages lost"
+            )
+            n = console.fates.get(Fate.LOST, 0)
+            if n and self.lost:
+                out.append(
+                    f"cause: loss - the {n} lost ticks (counted as 'late or refused command') "
+                    "are commands lost on the links"
+                    + ("; raise method.copies" if self.copies < 3 else "")
+                )
+        if self.outages:
+            out.append(f"outages: {'; '.join(self.outages)} ({self.dark} messages sent dark)")
+            out.append(
+                "cause: outage - ticks the console could not know through a dark link count "
+                "as 'unknown tick', commands held past their t_e as 'late or refused command'"
+            )
+        return out
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "loss": self.loss,
+            "duplicate": self.duplicate,
+            "copies": self.copies,
+            "sent": self.sent,
+            "lost": self.lost,
+            "dark": self.dark,
+            "outages": list(self.outages),
+        }
+
+    @classmethod
+    def from_json_dict(cls, d: Mapping[str, Any]) -> LinkFacts:
+        try:
+            return cls(
+                float(d["loss"]),
+                float(d["duplicate"]),
+                int(d["copies"]),
+                int(d["sent"]),
+                int(d["lost"]),
+                int(d["dark"]),
+                tuple(str(o) for o in d.get("outages", [])),
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise ConfigError(f"audit links entry: {err}") from None
+
+
+@dataclass(frozen=True)
 class RunAudit:
     """The audit of one run: per console, the oracle's counts and the error budget."""
 
@@ -149,6 +243,7 @@ class RunAudit:
     seed: int
     duration_s: float
     consoles: tuple[ConsoleAudit, ...]
+    links: LinkFacts | None = None
 
     def console(self, cid: str) -> ConsoleAudit:
         for c in self.consoles:
@@ -166,6 +261,7 @@ class RunAudit:
             "seed": self.seed,
             "duration_s": self.duration_s,
             "consoles": [c.to_json_dict() for c in self.consoles],
+            **({"links": self.links.to_json_dict()} if self.links is not None else {}),
         }
 
 
@@ -197,7 +293,7 @@ def audit_run(run: VirtualRun, trace: FrozenTrace, *, warmup_s: float = 0.0) -> 
         )
         for cid in run.consoles
     ]
-    return RunAudit(run.scenario.name, run.seed, run.duration_s, tuple(out))
+    return RunAudit(run.scenario.name, run.seed, run.duration_s, tuple(out), LinkFacts.of_run(run))
 
 
 class _Discrepancies:

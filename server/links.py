@@ -137,6 +137,10 @@ class LinkTable:
             self._links[pair] = self._new_link(src, dst)
         return self._links[pair]
 
+    def used(self) -> list[Link]:
+        """Every link a message has been sent over, in the order first used."""
+        return list(self._links.values())
+
     def transmit(self, src: str, dst: str, t_send_s: float) -> list[float]:
         """Delivery times [s] of a message ``src -> dst`` sent at ``t_send_s`` [s]."""
         return self.link(src, dst).transmit(t_send_s)

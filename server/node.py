@@ -28,6 +28,7 @@ periodic work; :meth:`next_timer` says when it next needs to be woken.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -60,6 +61,9 @@ from mmteleop.parties import NODE_ID, Outgoing
 from mmteleop.probes import DelayProber
 from mmteleop.redundancy import check_copies, repeat
 from server.stateset import StateSet
+
+RELAY_MEMORY = 1024
+"""Shared chunks (origin, sequence id) the node remembers having relayed."""
 
 TABLE_REPEAT_S = 5.0
 """[s] with ``copies > 1`` the node re-sends the current group table this often."""
@@ -118,6 +122,7 @@ class MediationNode:
         self._said: dict[tuple[str, str], OperationRequest | Release] = {}
         self.duplicates = 0
         self._next_table = math.inf  # with copies > 1 the table is re-sent (a lost one)
+        self._relayed: OrderedDict[tuple[str, str], None] = OrderedDict()  # shared chunks
 
     # -- queries ------------------------------------------------------------
     def zeta(self) -> dict[str, dict[str, int]]:
@@ -256,6 +261,13 @@ class MediationNode:
         grp = self.table.group_of_console(src) if self.table else None
         if not seq.shared or grp is None or grp.primary != src or seq.origin != src:
             return []
+        key = (src, seq.seq_id)
+        if key in self._relayed:  # a copy: relayed once (each relay goes `copies` times)
+            self.duplicates += 1
+            return []
+        self._relayed[key] = None
+        if len(self._relayed) > RELAY_MEMORY:
+            self._relayed.popitem(last=False)
         return [(c, seq) for c in grp.consoles if c != src]
 
     def _on_row(self, row: DelayRow, now: float) -> None:

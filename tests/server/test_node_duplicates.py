@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mmteleop.messages import Grant, OperationRequest, Release
+from mmteleop.messages import Command, CommandSequence, Grant, OperationRequest, Release
 from server.node import MediationNode, NodeConfig
 from tests.server.test_node import CONSOLES, OBJECTS, fig2_schedule
 
@@ -47,3 +47,14 @@ def test_a_late_copy_of_a_release_does_not_end_a_newer_grant() -> None:
     node.handle(_request(3.0), "c1", 3.1)
     out = node.handle(_release(2.0), "c1", 3.5)
     assert out == [] and node.zeta()["o"]["c1"] == 1
+
+
+def test_a_copy_of_a_shared_chunk_is_relayed_once() -> None:
+    """Shared intent routed via the node: a copy of a chunk is not relayed again (each
+    relay already goes ``copies`` times; relaying copies multiplied them)."""
+    node = _node()
+    q = [0.0] * 7
+    cmds = [Command(index=0, q=q, t_e=5.0, t_s=1.0)]
+    seq = CommandSequence(seq_id="c2-F1", origin="c2", object_id="g3", commands=cmds, shared=True)
+    assert node.handle(seq, "c2", 1.2) == [("c3", seq)]
+    assert node.handle(seq, "c2", 1.3) == []
