@@ -51,6 +51,7 @@ async def health(
         "duration_s": state.scenario.duration_s,
         "scenario": state.scenario.name,
         "estop": eng.estop is not None,
+        "estop_by": eng.latch.pressers,
         "lag": eng.lag.summary(),
         "delivery": state.delivery.summary(),
         "connected": sorted(eng.sockets.sinks),
