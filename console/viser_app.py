@@ -135,6 +135,14 @@ def check_bind(host: str, allow_remote: bool) -> None:
     )
 
 
+def estop_text(health: dict[str, Any]) -> str | None:
+    """Who holds the e-stop, from ``GET /health`` (``"pressed by c1, c3"``; None: released)."""
+    if not health.get("estop"):
+        return None
+    pressers = [str(p) for p in health.get("estop_by") or ()]
+    return f"pressed by {', '.join(pressers)}" if pressers else "pressed"
+
+
 class ConsoleApp:
     """One operator's browser console (see module doc).
 
@@ -398,7 +406,7 @@ class ConsoleApp:
         try:
             h = await self.client.health()
             if h is not None:
-                self._estop = "latched" if h.get("estop") else None
+                self._estop = estop_text(h)
         finally:
             self._health_task = None
 
