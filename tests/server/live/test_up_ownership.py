@@ -271,3 +271,19 @@ def test_up_stops_when_its_server_dies(tmp_path: Path) -> None:
         assert code == 2 and "the server exited with code -9; up stops" in text, text
     finally:
         reap([proc.pid, *kids])
+
+
+def test_the_parent_pipe_names_a_bad_descriptor_and_fires_on_close() -> None:
+    from mmteleop.ownership import PARENT_FD_ENV, parent_fd, watch_parent
+
+    assert parent_fd({}) is None
+    assert parent_fd({PARENT_FD_ENV: "7"}) == 7
+    with pytest.raises(ValueError, match=f"{PARENT_FD_ENV} = 'x7'"):
+        parent_fd({PARENT_FD_ENV: "x7"})
+    r, w = os.pipe()
+    gone = threading.Event()
+    watch_parent(r, gone.set)
+    os.write(w, b"still here")  # data is not an ending
+    assert not gone.wait(0.3)
+    os.close(w)
+    assert gone.wait(5.0)
