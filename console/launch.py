@@ -338,6 +338,7 @@ def run_up(
     (``"c2,c3"``) names the consoles the scenario's behaviours operate.
     """
     sc = load_scenario(resolve_scenario(scenario))
+    check_port_free(host, port)  # before anything is written or deleted
     if loop:
         from scenarios.looping import write_looped
 
@@ -354,7 +355,6 @@ def run_up(
     if not resume:
         for suffix in ("", "-wal", "-shm", ".tokens.json"):
             Path(str(log) + suffix).unlink(missing_ok=True)
-    check_port_free(host, port)
     nonce = new_nonce()
     env = dict(os.environ, MMTELEOP_SUPERVISORS=json.dumps([SUPERVISOR]))
     env[NONCE_ENV] = nonce  # in the environment: argv is readable by every local user

@@ -144,6 +144,7 @@ def test_a_foreign_server_on_the_port_makes_up_refuse_and_gets_no_token(
     tmp_path: Path, foreign: Foreign
 ) -> None:
     port = foreign.httpd.server_address[1]
+    (tmp_path / "s.sqlite").write_bytes(b"the log of the session on that port")
     proc, out = start_up(tmp_path, int(port))
     try:
         code = proc.wait(90)
@@ -154,6 +155,7 @@ def test_a_foreign_server_on_the_port_makes_up_refuse_and_gets_no_token(
     assert code == 2, text
     assert f"port 127.0.0.1:{port} is taken" in " ".join(text.split()), text
     assert not (tmp_path / "s.sqlite.tokens.json").exists()  # no server was started
+    assert (tmp_path / "s.sqlite").read_bytes() == b"the log of the session on that port"
     for method, path, headers in foreign.seen:
         assert "authorization" not in {k.lower() for k in headers}, (method, path)
         assert path.startswith("/health"), (method, path)
