@@ -205,6 +205,7 @@ class FoxgloveFront:
         self.refused = 0
         self.accepted = 0
         self._open = 0
+        self._warned: set[str | None] = set()
         self._ssl = ssl.create_default_context(cadata=inner_cert.decode())
         self._loop = asyncio.new_event_loop()
         self._server: asyncio.Server | None = None
@@ -272,7 +273,9 @@ class FoxgloveFront:
             why = ("a connection without Origin is not allowed" if origin is None else
                    f"origin {origin!r} is not allowed on the Foxglove stream "
                    "(settings: foxglove_origins)")  # fmt: skip
-            log.warning("Foxglove stream: refused a handshake: %s", why)
+            if origin not in self._warned and len(self._warned) < 100:  # once per origin
+                self._warned.add(origin)
+                log.warning("Foxglove stream: refused a handshake: %s", why)
             writer.write(_answer(403, "Forbidden", why))
             await writer.drain()
             return

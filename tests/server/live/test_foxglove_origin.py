@@ -238,3 +238,45 @@ def test_in_chromium_a_foreign_page_gets_nothing_and_a_loopback_page_the_stream(
     foreign, loopback = results["foreign"], results["loopback"]
     assert foreign["errored"] and not foreign["opened"] and foreign["messages"] == 0, foreign
     assert loopback["opened"] and loopback["op"] == "serverInfo", loopback
+
+
+def _raw(port: int, request: bytes) -> bytes:
+    """What the front answers to ``request`` (read until it closes)."""
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=15) as s:
+        s.sendall(request)
+        got = b""
+        while chunk := s.recv(65536):
+            got += chunk
+        return got
+
+
+def _upgrade(*headers: str) -> bytes:
+    lines = ["GET / HTTP/1.1", "Host: 127.0.0.1", "Upgrade: websocket", "Connection: Upgrade",
+             "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", "Sec-WebSocket-Version: 13",
+             "Sec-WebSocket-Protocol: foxglove.sdk.v1", *headers]  # fmt: skip
+    return ("\r\n".join(lines) + "\r\n\r\n").encode()
+
+
+def test_smuggled_oversized_and_malformed_handshakes_are_refused(default: Streaming) -> None:
+    """Two Origin headers (an allowed one to hide a foreign one), a head past 16 KiB and
+    a request that is not HTTP get an HTTP error and nothing of the stream."""
+    two = _raw(default.fox, _upgrade("Origin: http://127.0.0.1:8080", "Origin: http://evil.example"))
+    assert two.startswith(b"HTTP/1.1 400") and b"more than one Origin" in two
+    big = _raw(default.fox, _upgrade("Origin: http://127.0.0.1:8080", "X-Pad: " + "a" * 20_000))
+    assert big.startswith(b"HTTP/1.1 431")
+    junk = _raw(default.fox, b"\x16\x03\x01 not http at all\r\n\r\n")
+    assert junk.startswith(b"HTTP/1.1 400")
+    for answer in (two, big, junk):
+        assert b"serverInfo" not in answer and b"101 Switching" not in answer
+    ok = _raw_first(default.fox, _upgrade("Origin: http://127.0.0.1:8080"))
+    assert ok.startswith(b"HTTP/1.1 101")  # the control: the same request, one Origin
+
+
+def _raw_first(port: int, request: bytes) -> bytes:
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=15) as s:
+        s.sendall(request)
+        return s.recv(65536)
