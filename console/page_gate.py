@@ -11,11 +11,13 @@ the console's port, before viser sees the request:
    address and the loopback names for a loopback bind, plus a configured list);
 2. an ``Origin``, when the client sends one (browsers always do on a WebSocket),
    must be ``http://`` or ``https://`` one of those, or a configured origin;
-3. the WebSocket upgrade must carry the session secret in the console's cookie
-   (compared in constant time). The printed URL carries the secret as ``?key=``;
-   the gate answers that request with ``303`` to the same URL without the key and
-   sets the cookie (``HttpOnly; SameSite=Strict; Path=/``), so the secret leaves the
-   address bar and no script, on any origin, can read it.
+3. the path must begin with the session secret, ``/k/<secret>/`` (compared in
+   constant time), for the page and its WebSocket alike: the printed URL is
+   ``http://127.0.0.1:8081/k/<secret>/``, and viser's client opens its WebSocket to
+   the page's own address (``ws://127.0.0.1:8081/k/<secret>``). A browser sends a
+   URL's path only to that URL's host and port (never to another port, as it does
+   cookies), and the page's responses forbid referrers and framing, so no other site
+   and no other local listener learns it.
 
 A refused request gets an HTTP error (403 foreign ``Host``/``Origin``, 401 no or a
 wrong secret) instead of the upgrade: no scene and no GUI id is ever sent to it.
@@ -26,6 +28,7 @@ it into the viser server's handshake.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hmac
 import inspect
@@ -37,16 +40,20 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import parse_qsl, urlencode, urlsplit
+from urllib.parse import urlsplit
 
 from mmteleop.errors import ConfigError
 
-KEY_PARAM = "key"  # the printed URL's query parameter that carries the secret
-COOKIE_PREFIX = "mmteleop_console_"  # + port: cookies are per host, not per port
+KEY_PATH = "/k/"  # the printed URL's path: /k/<secret>/ (the page and its WebSocket)
 ORIGINS_ENV = "MMTELEOP_CONSOLE_ORIGINS"  # extra allowed origins / hosts, comma-separated
 WILDCARD_BINDS = ("", "0.0.0.0", "::")
-# On viser's own responses: no other page may frame the console (clickjacking).
-NO_FRAMING = (("X-Frame-Options", "DENY"), ("Content-Security-Policy", "frame-ancestors 'none'"))
+# On viser's own responses: no other page may frame the console (clickjacking), and no
+# request the page makes tells another site its address (which holds the secret).
+PAGE_HEADERS = (
+    ("X-Frame-Options", "DENY"),
+    ("Content-Security-Policy", "frame-ancestors 'none'"),
+    ("Referrer-Policy", "no-referrer"),
+)
 
 
 @dataclass(frozen=True)
@@ -147,17 +154,6 @@ def _header(headers: Mapping[str, str] | Iterable[tuple[str, str]], name: str) -
     return [v for k, v in items if k.lower() == name]
 
 
-def cookie_values(cookie_headers: Iterable[str], name: str) -> list[str]:
-    """Every value of cookie ``name`` in ``Cookie`` headers (lenient, never raises)."""
-    out = []
-    for header in cookie_headers:
-        for part in header.split(";"):
-            k, sep, v = part.strip().partition("=")
-            if sep and k.strip() == name:
-                out.append(v.strip().strip('"'))
-    return out
-
-
 def _text(status: int, reason: str, msg: str, extra: tuple[tuple[str, str], ...] = ()) -> Answer:
     headers = (
         ("Content-Type", "text/plain; charset=utf-8"),
@@ -187,12 +183,18 @@ class PageGate:
             raise ConfigError("the console page secret must be at least 16 characters")
         self._extra_hosts, self._extra_origins = parse_allowed(self.allowed)
 
-    def cookie_name(self, port: int) -> str:
-        return f"{COOKIE_PREFIX}{port}"
+    def url_path(self) -> str:
+        """The printed URL's path, which carries the secret: ``/k/<secret>/``."""
+        return f"{KEY_PATH}{self.secret}/"
 
-    def url_query(self) -> dict[str, str]:
-        """What the printed URL's query adds: the secret."""
-        return {KEY_PARAM: self.secret}
+    def viser_path(self, path: str) -> str:
+        """What viser is asked for once the gate let ``path`` in: the key's prefix cut
+        off (``/k/<secret>/x?q`` -> ``/x?q``)."""
+        split = urlsplit(path)
+        rest = split.path[len(KEY_PATH) + len(self.secret):]
+        return (rest if rest.startswith("/") else "/" + rest) + (
+            f"?{split.query}" if split.query else ""
+        )
 
     def hosts(self, port: int) -> frozenset[str]:
         return allowed_netlocs(self.bind_host, port) | self._extra_hosts
@@ -236,43 +238,20 @@ class PageGate:
                 f"{ORIGINS_ENV} (or --console-origin) if it is a proxy's",
             )
         upgrade = any(v.strip().lower() == "websocket" for v in _header(headers, "upgrade"))
-        name = self.cookie_name(port)
-        has_cookie = any(self._matches(v) for v in cookie_values(_header(headers, "cookie"), name))
-        if upgrade:
-            if has_cookie:
-                return None
+        what = "WebSocket" if upgrade else "page"
+        given = urlsplit(path).path
+        if not given.startswith(KEY_PATH):
             return _text(
-                401, "Unauthorized", "this console's WebSocket needs its session key: "
-                "open the URL that mmteleop printed",
+                401, "Unauthorized", f"this console's {what} needs its session key: open the "
+                "URL that mmteleop printed for this console (it holds /k/<key>/)",
             )  # fmt: skip
-        split = urlsplit(path)
-        query = parse_qsl(split.query, keep_blank_values=True)
-        keys = [v for k, v in query if k == KEY_PARAM]
-        if keys:
-            if len(keys) != 1 or not self._matches(keys[0]):
-                return _text(
-                    401, "Unauthorized", "wrong session key: open the URL that mmteleop "
-                    "printed for this console (a restarted console has a new one)",
-                )  # fmt: skip
-            rest = urlencode([(k, v) for k, v in query if k != KEY_PARAM])
-            location = (split.path or "/") + (f"?{rest}" if rest else "")
-            cookie = f"{name}={self.secret}; HttpOnly; SameSite=Strict; Path=/"
+        key, _, _rest = given[len(KEY_PATH):].partition("/")
+        if not self._matches(key):
             return _text(
-                303,
-                "See Other",
-                "the session key is set; continue to the console",
-                (
-                    ("Location", location),
-                    ("Set-Cookie", cookie),
-                    ("Referrer-Policy", "no-referrer"),
-                ),
-            )
-        if split.path in ("", "/", "/index.html") and not has_cookie:
-            return _text(
-                401, "Unauthorized", "this console page needs its session key: open the URL "
-                "that mmteleop printed (it ends in ?key=...)",
+                401, "Unauthorized", "wrong session key: open the URL that mmteleop printed "
+                "for this console (a restarted console has a new one)",
             )  # fmt: skip
-        return None  # viser's own static files (the page, once the cookie is set)
+        return None  # the page, its files and its WebSocket (viser_path: what viser sees)
 
 
 # -- the seam into viser -------------------------------------------------------------------
@@ -309,11 +288,12 @@ def _gating_websockets_serve(gate: PageGate) -> Iterator[list[int]]:
                 return respond(answer)
             if inner is None:
                 return None
-            out = inner(connection, request)
+            out = inner(connection, dataclasses.replace(request, path=gate.viser_path(
+                request.path)))  # fmt: skip
             if inspect.isawaitable(out):
                 out = await out
-            if isinstance(out, Response):  # viser's page: never inside another site's frame
-                for k, v in NO_FRAMING:
+            if isinstance(out, Response):  # viser's page: no framing, no referrer
+                for k, v in PAGE_HEADERS:
                     out.headers[k] = v
             return out
 

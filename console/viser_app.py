@@ -204,7 +204,7 @@ class ConsoleApp:
     @property
     def url(self) -> str:
         """The console's real URL (after :meth:`run` started it), with its session key
-        (``?key=``: the page turns it into a cookie, docs/security.md "Console pages");
+        (``/k/<key>/``, docs/security.md "Console pages");
         in low-poly mode it asks the page to draw at :data:`~console.scene.LOW_POLY_DPR`."""
         return self._url(with_key=True)
 
@@ -216,11 +216,9 @@ class ConsoleApp:
     def _url(self, *, with_key: bool) -> str:
         port = self.port if self.viser is None else self.viser.get_port()
         host = f"[{self.host}]" if ":" in self.host else self.host
-        query = {"fixedDpr": f"{LOW_POLY_DPR:g}"} if self.low_poly else {}
-        if with_key:
-            query |= self.gate.url_query()
-        q = "&".join(f"{k}={v}" for k, v in query.items())
-        return f"http://{host}:{port}/" + (f"?{q}" if q else "")
+        query = f"?fixedDpr={LOW_POLY_DPR:g}" if self.low_poly else ""
+        path = self.gate.url_path() if with_key else "/"
+        return f"http://{host}:{port}{path}{query}"
 
     def drawing(self, obj: str, kind: str) -> ArmDrawing:
         """Object ``obj``'s drawing of ``kind``: measured, predicted, target or shared."""

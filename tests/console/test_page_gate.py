@@ -3,7 +3,7 @@
 First the gate's decisions on their own, then a real gated viser server (a scene
 node and a button, as a console has) against raw WebSocket clients that forge
 ``Origin`` and ``Host`` or omit the session key: each is refused at the handshake
-and receives no byte of the scene; the right Host + Origin + cookie gets it.
+and receives no byte of the scene; the right Host + Origin + key path gets it.
 """
 
 from __future__ import annotations
@@ -20,10 +20,8 @@ import zstandard
 from websockets.exceptions import InvalidStatus
 
 from console.page_gate import (
-    KEY_PARAM,
     PageGate,
     allowed_netlocs,
-    cookie_values,
     env_allowed,
     gated_viser_server,
     parse_allowed,
@@ -39,8 +37,9 @@ def _ws(gate: PageGate, **headers: str) -> dict[str, str]:
     return {"Upgrade": "websocket", "Connection": "Upgrade", **headers}
 
 
-def _cookie(gate: PageGate, value: str | None = None, port: int = PORT) -> str:
-    return f"{gate.cookie_name(port)}={gate.secret if value is None else value}"
+def _key(gate: PageGate, value: str | None = None) -> str:
+    """The page's path with the session key (or ``value`` in its place)."""
+    return f"/k/{gate.secret if value is None else value}/"
 
 
 @pytest.fixture
@@ -49,13 +48,14 @@ def gate() -> PageGate:
 
 
 # -- decisions ---------------------------------------------------------------------------
-def test_the_right_host_origin_and_cookie_pass(gate: PageGate) -> None:
-    assert gate.check("/", _ws(gate, **GOOD, Cookie=_cookie(gate)), PORT) is None
+def test_the_right_host_origin_and_key_pass(gate: PageGate) -> None:
+    assert gate.check(_key(gate), _ws(gate, **GOOD), PORT) is None
+    assert gate.check(_key(gate).rstrip("/"), _ws(gate, **GOOD), PORT) is None  # viser's URL
     for host in (f"localhost:{PORT}", f"[::1]:{PORT}"):
-        h = _ws(gate, Host=host, Origin=f"http://{host}", Cookie=_cookie(gate))
-        assert gate.check("/", h, PORT) is None, host
+        h = _ws(gate, Host=host, Origin=f"http://{host}")
+        assert gate.check(_key(gate), h, PORT) is None, host
     # No Origin: not a browser (browsers always send one on a WebSocket); key needed.
-    assert gate.check("/", _ws(gate, Host=GOOD["Host"], Cookie=_cookie(gate)), PORT) is None
+    assert gate.check(_key(gate), _ws(gate, Host=GOOD["Host"]), PORT) is None
 
 
 @pytest.mark.parametrize(
@@ -73,60 +73,51 @@ def test_the_right_host_origin_and_cookie_pass(gate: PageGate) -> None:
 def test_a_foreign_origin_or_host_is_refused_even_with_the_key(
     gate: PageGate, headers: dict[str, str], status: int
 ) -> None:
-    a = gate.check("/", _ws(gate, **headers, Cookie=_cookie(gate)), PORT)
+    a = gate.check(_key(gate), _ws(gate, **headers), PORT)
     assert a is not None and a.status == status
-    assert not any(k == "Set-Cookie" for k, _ in a.headers)
 
 
 def test_repeated_host_or_origin_headers_are_refused(gate: PageGate) -> None:
-    two_hosts = [*_ws(gate, **GOOD, Cookie=_cookie(gate)).items(), ("Host", "evil.example")]
-    assert (a := gate.check("/", two_hosts, PORT)) is not None and a.status == 403
-    two_origins = [*_ws(gate, **GOOD, Cookie=_cookie(gate)).items(), ("Origin", "http://e.x")]
-    assert (a := gate.check("/", two_origins, PORT)) is not None and a.status == 403
+    two_hosts = [*_ws(gate, **GOOD).items(), ("Host", "evil.example")]
+    assert (a := gate.check(_key(gate), two_hosts, PORT)) is not None and a.status == 403
+    two_origins = [*_ws(gate, **GOOD).items(), ("Origin", "http://e.x")]
+    assert (a := gate.check(_key(gate), two_origins, PORT)) is not None and a.status == 403
 
 
 @pytest.mark.parametrize(
-    "cookie",
+    "path",
     [
-        None,
-        f"mmteleop_console_{PORT}=" + "t" * 43,  # a wrong key
-        f"mmteleop_console_{PORT}=" + SECRET[:-1],  # a prefix of it
-        f"mmteleop_console_{PORT + 1}=" + SECRET,  # another console's cookie name
-        f"other={SECRET}",
+        "/",  # no key
+        "/k/" + "t" * 43 + "/",  # a wrong key
+        "/k/" + SECRET[:-1] + "/",  # a prefix of it
+        "/k/" + SECRET + "x/",  # longer
+        "/?key=" + SECRET,  # the key elsewhere than the path
+        "/x/k/" + SECRET + "/",
+        "/K/" + SECRET + "/",
     ],
 )
-def test_a_socket_without_the_key_is_refused(gate: PageGate, cookie: str | None) -> None:
-    headers = _ws(gate, **GOOD) | ({"Cookie": cookie} if cookie else {})
-    a = gate.check("/", headers, PORT)
-    assert a is not None and a.status == 401
+def test_a_socket_or_page_without_the_key_is_refused(gate: PageGate, path: str) -> None:
+    for headers in (_ws(gate, **GOOD), GOOD):
+        a = gate.check(path, headers, PORT)
+        assert a is not None and a.status == 401, (path, headers)
 
 
-def test_the_printed_key_becomes_a_strict_http_only_cookie(gate: PageGate) -> None:
-    a = gate.check(f"/?fixedDpr=1&{KEY_PARAM}={SECRET}", GOOD, PORT)
-    assert a is not None and a.status == 303
-    h = dict(a.headers)
-    assert h["Location"] == "/?fixedDpr=1"  # the key leaves the address bar
-    attrs = [x.strip() for x in h["Set-Cookie"].split(";")]
-    assert attrs[0] == f"mmteleop_console_{PORT}={SECRET}"
-    assert {"HttpOnly", "SameSite=Strict", "Path=/"} <= set(attrs[1:])
-    assert h["Referrer-Policy"] == "no-referrer"
-    assert h["Cache-Control"] == "no-store"
-
-
-def test_a_wrong_key_sets_no_cookie_and_the_page_needs_one(gate: PageGate) -> None:
-    a = gate.check(f"/?{KEY_PARAM}=" + "x" * 43, GOOD, PORT)
-    assert a is not None and a.status == 401 and "Set-Cookie" not in dict(a.headers)
-    a = gate.check(f"/?{KEY_PARAM}={SECRET}&{KEY_PARAM}={SECRET}", GOOD, PORT)
-    assert a is not None and a.status == 401
-    # The page without key or cookie: a clear refusal, not a page that never connects.
+def test_a_page_without_the_key_says_what_to_open(gate: PageGate) -> None:
+    """A clear refusal naming the printed URL, rather than a page that never connects."""
     a = gate.check("/", GOOD, PORT)
     assert a is not None and a.status == 401 and b"printed" in a.body
-    # With the cookie: viser serves it; other static files need no key.
-    assert gate.check("/", GOOD | {"Cookie": _cookie(gate)}, PORT) is None
-    assert gate.check("/favicon.ico", GOOD, PORT) is None
-    # ... but never to a foreign Host (DNS rebinding reads nothing either).
-    a = gate.check("/favicon.ico", {"Host": f"evil.example:{PORT}"}, PORT)
+    assert dict(a.headers)["Cache-Control"] == "no-store"
+    # Not even viser's own files without the key, and never to a foreign Host.
+    assert (a := gate.check("/favicon.ico", GOOD, PORT)) is not None and a.status == 401
+    a = gate.check(_key(gate) + "favicon.ico", {"Host": f"evil.example:{PORT}"}, PORT)
     assert a is not None and a.status == 403
+
+
+def test_viser_sees_the_path_without_the_key(gate: PageGate) -> None:
+    assert gate.viser_path(_key(gate)) == "/"
+    assert gate.viser_path(_key(gate).rstrip("/")) == "/"
+    assert gate.viser_path(_key(gate) + "a/b.js?x=1") == "/a/b.js?x=1"
+    assert gate.url_path() == _key(gate)
 
 
 def test_allowed_hosts_follow_the_bind_address() -> None:
@@ -149,7 +140,7 @@ def test_configured_proxy_origins_and_hosts() -> None:
     }
     g = PageGate("127.0.0.1", ("https://console.example.org",), secret=SECRET)
     h = _ws(g, Host="console.example.org", Origin="https://console.example.org")
-    assert g.check("/", h | {"Cookie": _cookie(g)}, PORT) is None
+    assert g.check(_key(g), h, PORT) is None
     assert env_allowed({"MMTELEOP_CONSOLE_ORIGINS": " a:1, ,https://b "}) == ("a:1", "https://b")
 
 
@@ -164,11 +155,6 @@ def test_a_bad_configured_origin_is_named(entry: str) -> None:
 def test_a_short_secret_is_refused() -> None:
     with pytest.raises(ConfigError, match="at least 16"):
         PageGate("127.0.0.1", secret="short")
-
-
-def test_cookie_parsing_is_lenient() -> None:
-    assert cookie_values(['a=1; b="2"; =x; junk; a=3'], "a") == ["1", "3"]
-    assert cookie_values(['a=1; b="2"'], "b") == ["2"]
 
 
 def test_fresh_gates_have_distinct_long_secrets() -> None:
@@ -197,12 +183,13 @@ def viser_payload(frame: bytes) -> bytes:
     return zstandard.ZstdDecompressor().decompress(frame[16 : 16 + c], max_output_size=n)
 
 
-async def first_bytes(port: int, headers: dict[str, str], origin: str | None) -> bytes:
+async def first_bytes(port: int, headers: dict[str, str], origin: str | None,
+                      path: str = "/") -> bytes:  # fmt: skip
     """Connect like viser's client and read for a second (the frames' msgpack, joined);
     raises InvalidStatus if refused."""
     got = b""
     async with websockets.connect(
-        f"ws://127.0.0.1:{port}/",
+        f"ws://127.0.0.1:{port}{path}",
         subprotocols=[websockets.Subprotocol(f"viser-v{viser.__version__}")],
         additional_headers=headers,
         origin=websockets.Origin(origin) if origin else None,
@@ -223,20 +210,21 @@ async def first_bytes(port: int, headers: dict[str, str], origin: str | None) ->
 async def test_forged_sockets_get_nothing(served: tuple[PageGate, Any, int], case: str) -> None:
     gate, _, port = served
     own = f"http://127.0.0.1:{port}"
-    cookie = {"Cookie": _cookie(gate, port=port)}
-    headers, origin, status = {
-        "forged Origin": (cookie, "http://evil.example", 403),
+    key = _key(gate).rstrip("/")
+    headers, origin, path, status = {
+        "forged Origin": ({}, "http://evil.example", key, 403),
         "forged Host (DNS rebinding)": (
-            cookie | {"Host": f"evil.example:{port}"},
+            {"Host": f"evil.example:{port}"},
             f"http://evil.example:{port}",
+            key,
             403,
         ),
-        "no key": ({}, own, 401),
-        "wrong key": ({"Cookie": _cookie(gate, "w" * 43, port)}, own, 401),
-        "null Origin": (cookie, "null", 403),
+        "no key": ({}, own, "/", 401),
+        "wrong key": ({}, own, _key(gate, "w" * 43), 401),
+        "null Origin": ({}, "null", key, 403),
     }[case]
     with pytest.raises(InvalidStatus) as err:
-        await first_bytes(port, headers, origin)
+        await first_bytes(port, headers, origin, path)
     resp = err.value.response
     assert resp.status_code == status
     # The refusal is the gate's short text: no scene node, no GUI id in it.
@@ -247,22 +235,20 @@ async def test_forged_sockets_get_nothing(served: tuple[PageGate, Any, int], cas
 async def test_the_operators_socket_gets_the_scene(served: tuple[PageGate, Any, int]) -> None:
     gate, _, port = served
     own = f"http://127.0.0.1:{port}"
-    got = await first_bytes(port, {"Cookie": _cookie(gate, port=port)}, own)
+    got = await first_bytes(port, {}, own, _key(gate).rstrip("/"))
     assert b"scene_marker_box" in got and b"Press-me-marker" in got
 
 
-def test_the_printed_url_sets_the_cookie_and_the_page_loads(
-    served: tuple[PageGate, Any, int],
-) -> None:
+def test_the_printed_url_loads_the_page(served: tuple[PageGate, Any, int]) -> None:
     gate, _, port = served
     with httpx.Client(timeout=10) as http:
         assert http.get(f"http://127.0.0.1:{port}/").status_code == 401
-        r = http.get(f"http://127.0.0.1:{port}/?{KEY_PARAM}={gate.secret}", follow_redirects=True)
+        r = http.get(f"http://127.0.0.1:{port}{gate.url_path()}?fixedDpr=0.5")
         assert r.status_code == 200 and b"<html" in r.content
         assert r.headers["X-Frame-Options"] == "DENY"  # no other site may frame it
         assert r.headers["Content-Security-Policy"] == "frame-ancestors 'none'"
-        assert str(r.url) == f"http://127.0.0.1:{port}/"
-        assert http.cookies.get(gate.cookie_name(port)) == gate.secret
+        assert r.headers["Referrer-Policy"] == "no-referrer"  # the key stays in its URL
+        assert "set-cookie" not in r.headers
 
 
 def test_a_viser_that_bypasses_the_seam_is_not_served(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -291,7 +277,7 @@ def test_the_console_takes_origins_from_its_option_and_the_environment(
     monkeypatch.setenv("MMTELEOP_CONSOLE_ORIGINS", "https://proxy.example.org")
     app = ConsoleApp("http://127.0.0.1:9", "c1", "t", port=0, allowed_origins=("10.0.0.5:81",))
     assert {"proxy.example.org", "10.0.0.5:81", "127.0.0.1:8081"} <= app.gate.hosts(8081)
-    assert f"?key={app.gate.secret}" in app.url and "key=" not in app.public_url
+    assert f"/k/{app.gate.secret}/" in app.url and app.gate.secret not in app.public_url
 
 
 def test_a_bad_console_origin_option_is_named_by_the_command() -> None:

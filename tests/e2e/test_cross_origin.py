@@ -7,11 +7,13 @@ ungated console: register with a camera message, then press c1's "Request contro
 
 * raw sockets that forge ``Origin``, forge ``Host`` (DNS rebinding) or lack the key
   get an HTTP error and no byte of the scene;
-* in chromium, after the operator opened c1's printed URL (so the browser holds the
-  cookie), a page from another origin (``http://evil.example:P``, mapped to
-  127.0.0.2) opens a WebSocket to the console: it errors and closes, never opens,
-  and no message arrives; a page under a rebound name (``rebind.example`` ->
-  127.0.0.1, the console's own port) gets 403 and its same-origin socket fails too.
+* in chromium, after the operator opened c1's printed URL, a page from another
+  origin (``http://evil.example:P``, mapped to 127.0.0.2) opens a WebSocket to the
+  console: it errors and closes, never opens, and no message arrives;
+* a page under a rebound name (``rebind.example`` -> 127.0.0.1, the console's own
+  port) gets 403, and its same-origin socket fails too;
+* a listener on another loopback port that the operator's browser visits learns
+  nothing of the key (no cookie, no referrer).
 
 No ``operation_request`` from c1 may reach the server's log meanwhile. The last
 test is the control: the same press from a socket with the key does reach it, so
@@ -86,8 +88,9 @@ def _port(app: ConsoleApp) -> int:
     return int(app.viser.get_port())
 
 
-def _cookie(app: ConsoleApp) -> str:
-    return f"{app.gate.cookie_name(_port(app))}={app.gate.secret}"
+def _key_path(app: ConsoleApp, key: str | None = None) -> str:
+    """The WebSocket path viser's client opens for the printed URL (``/k/<key>``)."""
+    return f"/k/{app.gate.secret if key is None else key}"
 
 
 # -- raw sockets ---------------------------------------------------------------------------
@@ -100,22 +103,23 @@ def test_forged_raw_sockets_are_refused_with_nothing_sent(
     app = live_system.apps["c1"]
     port = _port(app)
     own = f"http://127.0.0.1:{port}"
-    wrong = f"{app.gate.cookie_name(port)}=" + "x" * len(app.gate.secret)
-    origin, headers, status = {
-        "forged Origin": ("http://evil.example", {"Cookie": _cookie(app)}, 403),
+    wrong = _key_path(app, "x" * len(app.gate.secret))
+    origin, headers, path, status = {
+        "forged Origin": ("http://evil.example", {}, _key_path(app), 403),
         "forged Host (DNS rebinding)": (
             f"http://evil.example:{port}",
-            {"Cookie": _cookie(app), "Host": f"evil.example:{port}"},
+            {"Host": f"evil.example:{port}"},
+            _key_path(app),
             403,
         ),
-        "no key": (own, {}, 401),
-        "wrong key": (own, {"Cookie": wrong}, 401),
+        "no key": (own, {}, "/", 401),
+        "wrong key": (own, {}, wrong, 401),
     }[case]
     before = app.gate.refused
     with (
         pytest.raises(InvalidStatus) as err,
         connect(
-            f"ws://127.0.0.1:{port}/",
+            f"ws://127.0.0.1:{port}{path}",
             origin=websockets.Origin(origin),
             additional_headers=headers,
             subprotocols=[websockets.Subprotocol(SUBPROTOCOL)],
@@ -211,12 +215,50 @@ def test_the_printed_url_opens_the_console_in_chromium(
     page = operator_context.new_page()
     page.goto(app.url)
     page.get_by_role("button", name="Request control").wait_for(timeout=60_000)
-    assert "key=" not in page.url  # the gate moved the key into the cookie
-    (cookie,) = [c for c in operator_context.cookies() if c["name"].startswith("mmteleop_")]
-    assert cookie["name"] == app.gate.cookie_name(_port(app))
-    assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
-    assert page.evaluate("() => document.cookie") == ""  # no script can read it
+    assert app.gate.url_path() in page.url
+    assert operator_context.cookies() == []  # the key lives in the page's URL only
     page.close()
+
+
+@pytest.mark.browser
+def test_another_local_listener_never_learns_the_key(
+    operator_context: Any, live_system: LiveSystem
+) -> None:
+    """After the console is open, the browser visits a listener on another loopback port
+    (sent there by a hostile page): no header it receives carries the key. Cookies
+    would have: they are per host, not per port."""
+    app = live_system.apps["c1"]
+    seen: list[str] = []
+
+    class Listener(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            seen.append(self.requestline + "\n" + str(self.headers))
+            body = b"<html><body><a id=next href='/again'>next</a></body></html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *_: Any) -> None:
+            pass
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Listener)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        page = operator_context.new_page()
+        page.goto(app.url)
+        page.get_by_role("button", name="Request control").wait_for(timeout=60_000)
+        page.evaluate("u => { location.href = u; }", f"http://127.0.0.1:{srv.server_address[1]}/")
+        page.wait_for_url("**/", timeout=30_000)
+        page.click("#next")  # a same-site navigation on the listener: cookies would go too
+        page.wait_for_url("**/again", timeout=30_000)
+        page.close()
+    finally:
+        srv.shutdown()
+        srv.server_close()
+    assert len(seen) >= 2
+    assert not any(app.gate.secret in r for r in seen), seen
 
 
 def _outcome(page: Any) -> dict[str, Any]:
@@ -278,9 +320,8 @@ def test_the_same_press_with_the_key_reaches_the_server(live_system: LiveSystem)
     port = _port(app)
     assert requests_logged(live_system, "c1") == 0
     with connect(
-        f"ws://127.0.0.1:{port}/",
+        f"ws://127.0.0.1:{port}{_key_path(app)}",
         origin=websockets.Origin(f"http://127.0.0.1:{port}"),
-        additional_headers={"Cookie": _cookie(app)},
         subprotocols=[websockets.Subprotocol(SUBPROTOCOL)],
         open_timeout=10,
         max_size=None,
