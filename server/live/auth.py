@@ -59,6 +59,11 @@ class Role(StrEnum):
     SUPERVISOR = "supervisor"
     """Reads state, may press and reset any e-stop; may not command or request."""
 
+    @property
+    def noun(self) -> str:
+        """The role with its article, for error texts ("an observer", "a supervisor")."""
+        return ("an " if self.value[0] in "aeiou" else "a ") + self.value
+
 
 @dataclass(frozen=True)
 class Principal:
@@ -76,7 +81,7 @@ class Principal:
         """The caller's console; 403 for observers or when acting for another console."""
         if self.role is not Role.OPERATOR:
             raise AuthError(
-                403, "observer", f"{self.name} is an {self.role.value} token and may not act"
+                403, "observer", f"{self.name} is {self.role.noun} token and may not act"
             )
         if console_id is not None and console_id != self.name:
             raise AuthError(

@@ -28,7 +28,7 @@ REVOKED_CLOSE = 4401
 def _supervisor(who: Principal, name: str) -> None:
     if who.role is not Role.SUPERVISOR:
         raise AuthError(403, "not_supervisor",
-                        f"{who.name} is an {who.role.value} token; only a supervisor "
+                        f"{who.name} is {who.role.noun} token; only a supervisor "
                         "may revoke or reissue tokens")  # fmt: skip
     if name == who.name:
         raise AuthError(409, "own_token",

@@ -155,7 +155,7 @@ class Connection:
             what = "stop or reset" if isinstance(frame, EstopFrame | ResetFrame) else "send"
             self.refuse(
                 IngressError(
-                    403, "observer", f"{self.who.name} is an {role.value} token and may not {what}"
+                    403, "observer", f"{self.who.name} is {role.noun} token and may not {what}"
                 ),
                 raw,
             )

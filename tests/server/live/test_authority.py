@@ -37,7 +37,7 @@ async def test_only_the_presser_or_a_supervisor_resets_an_estop(tmp_path: Path) 
         r = await lv.http.post("/safety/reset", headers=boss)
         assert r.status_code == 200 and lv.state.engine.estop is None
         r = await lv.http.post("/consoles/c1/request", headers=boss)  # may not command
-        assert r.status_code == 403
+        assert r.status_code == 403 and "boss is a supervisor token" in r.json()["detail"]
 
 
 async def test_a_second_presser_cannot_clear_the_first_press(tmp_path: Path) -> None:
