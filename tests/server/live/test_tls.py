@@ -12,6 +12,7 @@ import os
 import ssl
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,7 @@ import trustme
 
 from console.client import ClientError, ScriptedClient
 from mmteleop.errors import ConfigError
-from mmteleop.tls import Trust, fingerprint
+from mmteleop.tls import CA_ENV, Trust, fingerprint
 from server.live.cli import check_exposure, server_tls
 from server.live.process import ServerProcess
 from server.live.sessionlog import open_readonly
@@ -57,8 +58,13 @@ def tls(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TlsServer]:
     other.cert_pem.write_to_path(str(tmp / "other.pem"))
     wait = ssl.create_default_context(cafile=str(tmp / "ca.pem"))
     wait.check_hostname = False  # the process helper waits on 127.0.0.1
-    srv = ServerProcess(SCENARIO, tmp / "s.sqlite", "--ssl-certfile", str(tmp / "server.pem"),
-                        verify=wait)  # fmt: skip
+    # The test scenario, its second sub-task lasting 10 minutes: the module's tests
+    # join one after another, each while the session still runs.
+    text = SCENARIO.read_text().replace("duration_s = 20.0", "duration_s = 600.0")
+    head, _, last = text.rpartition("t_end = 20.0")
+    (tmp / "tls.toml").write_text(head + "t_end = 600.0" + last)
+    srv = ServerProcess(tmp / "tls.toml", tmp / "s.sqlite",
+                        "--ssl-certfile", str(tmp / "server.pem"), verify=wait)  # fmt: skip
     der = ssl.PEM_cert_to_DER_cert(cert.cert_chain_pems[0].bytes().decode())
     try:
         yield TlsServer(srv, tmp / "ca.pem", tmp / "other.pem", fingerprint(der))
@@ -171,3 +177,29 @@ def test_server_cli_refuses_clear_text_beyond_loopback(tmp_path: Path) -> None:
     assert run.returncode == 2
     assert "--allow-insecure" in run.stdout + run.stderr
     assert not (tmp_path / "s.sqlite").exists()  # refused before anything started
+
+
+def test_browser_console_joins_over_tls(tls: TlsServer, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A console app (viser page, watched: the scenario's behaviour operates it) joins the
+    TLS server with its trust from the environment, commands and gets the arm's states,
+    and registers its page on the overview over TLS."""
+    from console.viser_app import ConsoleApp
+    from tests.e2e.conftest import running_consoles
+
+    monkeypatch.setenv(CA_ENV, str(tls.ca_file))
+    app = ConsoleApp(tls.url, "c2", tls.server.tokens["c2"], port=0, low_poly=True,
+                     scripted=True)  # fmt: skip
+    ctx = ssl.create_default_context(cafile=str(tls.ca_file))
+    with running_consoles(tls.server, [app]):
+        end = time.monotonic() + 60
+        st = app.client.stats
+        while time.monotonic() < end and not (
+            st.sent["command_sequence"] > 0 and st.received["state_sample"] > 0 and st.acked > 0
+        ):
+            time.sleep(0.5)
+        listed = httpx.get(tls.url + "/overview/consoles", headers=tls.server.headers("c1"),
+                           verify=ctx).json()  # fmt: skip
+    assert st.connects >= 1 and st.sent["operation_request"] >= 1, (st.sent, st.received)
+    assert st.sent["command_sequence"] > 0 and st.acked > 0, st
+    assert st.received["state_sample"] > 0, st.received
+    assert "c2" in listed, listed
