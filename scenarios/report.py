@@ -20,7 +20,9 @@ output folder:
   (:mod:`scenarios.report_plants`);
 - ``sweep_ratio.csv``, ``sweep_team.csv``, ``sweep_route.csv``;
 - ``runs/<label>/metrics.json|csv`` (and ``audit.json`` for audited runs);
-- ``fig5_delays.png`` ... ``fig9_group7_errors.png`` and the sweep figures.
+- ``fig5_delays.png`` ... ``fig9_group7_errors.png`` and the sweep figures;
+- with ``real_links``: ``table_real_links.csv``, ``fig_real_links_outages.png`` and the
+  section "Real links" at the end of ``report.md`` (:mod:`scenarios.report_real_links`).
 
 Every number of ours is read from the run's :class:`~scenarios.metrics.RunMetrics`
 (or the arrival error of :class:`~scenarios.jobs.ArrivalMetrics`); CSV cells hold
@@ -241,6 +243,15 @@ def run_report(
         out, config, outcomes, tables, executor=ex.name, wall_s=run_wall
     )
     files += [*figs, report_path]
+    if config.real_links:
+        from scenarios.report_real_links import write_real_links
+
+        group4 = load_scenario(resolve_scenario("paper/group4"))
+        md, extra = write_real_links(
+            group4, out, duration_s=config.real_links_duration_s, seed=group4.seed + 7
+        )
+        report_path.write_text(report_path.read_text().rstrip("\n") + "\n\n" + md)
+        files += extra
     finds = tuple(report_findings(outcomes, tables["sweep_ratio.csv"]))
     wall = time.perf_counter() - t0
     return ReportResult(out, report_path, outcomes, wall, tuple(files), tables, finds)

@@ -23,6 +23,9 @@ class ReportConfig:
         mode: ``"full"``, ``"quick"`` or ``"custom"`` (printed in the report).
         plants: Also run every paper group with its arm in MuJoCo, beside the Pinocchio
             plant, at the paper runs' duration (:mod:`scenarios.report_plants`).
+        real_links: Also run the section "Real links" (a loss sweep and three 60 s
+            outages on group 4, :mod:`scenarios.report_real_links`).
+        real_links_duration_s: Length of each of its runs [s].
     """
 
     paper_duration_s: float | None = None
@@ -32,17 +35,20 @@ class ReportConfig:
     route_ratios: tuple[float, ...] = (1.25, 2.0)
     mode: str = "full"
     plants: bool = True
+    real_links: bool = False
+    real_links_duration_s: float = 300.0
 
     def __post_init__(self) -> None:
-        for name in ("paper_duration_s", "sweep_duration_s"):
+        for name in ("paper_duration_s", "sweep_duration_s", "real_links_duration_s"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be a finite number > 0, got {v!r}")
 
     @classmethod
     def full(cls) -> ReportConfig:
-        """The paper's 700 s runs and 300 s sweeps (about 15 min on 2 cores)."""
-        return cls()
+        """The paper's 700 s runs and 300 s sweeps (about 15 min on 2 cores), and the
+        section "Real links" (25 runs of 300 s more, run one after the other)."""
+        return cls(real_links=True)
 
     @classmethod
     def quick(cls) -> ReportConfig:
