@@ -31,6 +31,15 @@ from mmteleop.checks import FloatArray
 from robot_model.model import ArmModel
 
 ACTIONS = ("request", "release", "plan", "send", "reset_target", "estop", "reset_estop")
+ACTION_LABELS = {
+    "request": "Request control",
+    "release": "Release",
+    "plan": "Plan",
+    "send": "Send",
+    "reset_target": "Target = measured",
+    "estop": "E-STOP",
+    "reset_estop": "Reset e-stop",
+}
 ROLE_COLOURS = {
     "primary": "#1971c2",
     "auxiliary": "#2f9e44",
@@ -91,6 +100,10 @@ class ConsolePanel:
         server.gui.main_panel.dock_right()
         self.title = gui.add_markdown(f"## Console {console_id}")
         self.badge = gui.add_html(self._badge_html("monitor", "-", False))
+        # Every click is acknowledged at once, before the node answers (which takes a
+        # loop of the delays): the operator sees the page heard it.
+        self.ack = gui.add_markdown("*no action yet*")
+        self._clicks = 0
         with gui.add_folder("Permission"):
             self.request_btn = gui.add_button("Request control", icon=viser.Icon.HAND_STOP)
             self.release_btn = gui.add_button("Release", disabled=True)
@@ -232,6 +245,8 @@ class ConsolePanel:
 
     def _clicker(self, name: str) -> Callable[[viser.GuiEvent], None]:
         def click(_event: viser.GuiEvent) -> None:
+            self._clicks += 1
+            self.ack.content = f"pressed **{ACTION_LABELS[name]}** (#{self._clicks})"
             self.on_action(name)
 
         return click

@@ -416,6 +416,51 @@ exactly when its image is enabled; checked once a second, and it does nothing if
 later viser no longer exposes the scene."""
 
 
+SOFTWARE_NOTICE_JS = """(() => {
+  if (window.__mmteleopSoftwareNotice) return;
+  window.__mmteleopSoftwareNotice = true;
+  let renderer = "";
+  try {
+    const gl = document.createElement("canvas").getContext("webgl2");
+    const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    renderer = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+  } catch (e) {}
+  const soft = /swiftshader|llvmpipe|softpipe|software/i.test(renderer);
+  window.__mmteleopSoftwareWebGL = soft;
+  if (!soft) return;
+  const note = document.createElement("div");
+  note.dataset.testid = "software-webgl";
+  note.textContent = "WebGL in software (no GPU): each frame costs the CPU";
+  note.title = renderer;
+  note.style.cssText = "position:fixed;left:8px;bottom:6px;z-index:5;font:11px sans-serif;" +
+    "color:#495057;background:rgba(255,255,255,0.7);padding:1px 6px;border-radius:3px;" +
+    "pointer-events:none";
+  document.body.appendChild(note);
+  const hide = () => {
+    for (const el of document.querySelectorAll("[class*='Notification-root']")) {
+      if ((el.textContent || "").includes("Software WebGL rendering detected")) {
+        el.style.display = "none";
+        window.__mmteleopNoticeHidden = true;
+      }
+    }
+  };
+  hide();
+  new MutationObserver(hide).observe(document.body, { childList: true, subtree: true });
+})()"""
+"""Page script: in a browser that renders WebGL in software (the renderer string names
+SwiftShader, llvmpipe, softpipe or "software", as viser's own check), hides viser's
+"Software WebGL rendering detected" notification, which covers the scene and cannot be
+closed, and puts a one-line note in the scene's bottom-left corner instead."""
+
+
+def software_notice(server: viser.ViserServer) -> viser.GuiHtmlHandle:
+    """Run :data:`SOFTWARE_NOTICE_JS` in every page (as :func:`hide_idle_background`)."""
+    js = html.escape(SOFTWARE_NOTICE_JS, quote=True)
+    return server.gui.add_html(
+        f'<img src="data:," alt="" style="display:none" onerror="{js}">', order=1e9
+    )
+
+
 def hide_idle_background(server: viser.ViserServer) -> viser.GuiHtmlHandle:
     """Run :data:`HIDE_IDLE_BACKGROUND_JS` in every page (viser runs no page scripts of
     its own: an HTML element's image that fails to load runs it from ``onerror``)."""
@@ -428,6 +473,7 @@ def hide_idle_background(server: viser.ViserServer) -> viser.GuiHtmlHandle:
 def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) -> None:
     """Ground grid, lights and a camera that frames every arm."""
     server.scene.set_up_direction("+z")
+    software_notice(server)
     width = max(3.0, ARM_SPACING_M * n_objects + 2.0)
     middle = (0.0, ARM_SPACING_M * (n_objects - 1) / 2, 0.0)
     if low_poly:

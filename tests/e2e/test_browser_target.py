@@ -101,7 +101,12 @@ def test_send_changes_only_the_edited_joint(browser: Any, live: LiveSystem) -> N
     page.goto(live.url("c1"))
     page.get_by_role("button", name="Request control").wait_for(timeout=30_000)
     a = _agent(live, "c1")
-    _wait(lambda: a.group is not None, 120, "c1's sub-task (t >= 40 s)")
+
+    def alone() -> bool:  # sub-task 1: c1 alone operates g1 (in sub-task 0 it is c2's aux)
+        g = a.group
+        return g is not None and list(g.consoles) == ["c1"]
+
+    _wait(alone, 120, "c1's own sub-task (t >= 40 s)")
     page.get_by_role("button", name="Request control").click()
     page.get_by_text("holding control").wait_for(timeout=20_000)
     log = live.server.log
@@ -148,4 +153,44 @@ def test_send_changes_only_the_edited_joint(browser: Any, live: LiveSystem) -> N
     assert changed.tolist() == [0], f"sent {sent.round(4)}, arm's goal {goal.round(4)}"
     np.testing.assert_allclose(sent[1:], held[1:], atol=1e-9)  # exactly the held target
     assert sent[0] == pytest.approx(new, abs=1e-9)
+    page.close()
+
+
+def test_clicks_are_acknowledged_at_once_and_no_notice_covers_the_scene(
+    browser: Any, live: LiveSystem
+) -> None:
+    """Software WebGL (SwiftShader): the page knows it, viser's "Software WebGL rendering
+    detected" notice is hidden, and each click shows "pressed ..." within 1 s (the
+    issue's bound for a person's click; benchmarks/bench_click.py measures the demo)."""
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(live.url("c1"))
+    button = page.get_by_role("button", name="Target = measured")
+    button.wait_for(timeout=30_000)
+    page.wait_for_function("() => window.__mmteleopSoftwareWebGL === true", timeout=10_000)
+    page.get_by_text("WebGL in software (no GPU)").wait_for(timeout=10_000)
+    page.wait_for_timeout(1500)  # viser shows its notice shortly after the page loads
+    shown = page.evaluate(
+        "() => [...document.querySelectorAll(\"[class*='Notification-root']\")]"
+        ".filter((e) => e.offsetParent !== null && "
+        "(e.textContent || '').includes('Software WebGL rendering detected')).length"
+    )
+    assert shown == 0
+    panel = live.apps["c1"].panel
+    assert panel is not None
+    lat = []
+    first = panel._clicks + 1  # the earlier test's clicks are counted too
+    for k in range(first, first + 3):  # as benchmarks/bench_click.py: the real mouse
+        box = button.bounding_box()
+        assert box is not None
+        t0 = time.perf_counter()
+        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.wait_for_function(
+            "(n) => document.body.innerText.includes('(#' + n + ')')",
+            arg=k,
+            polling="raf",
+            timeout=30_000,
+        )
+        lat.append(time.perf_counter() - t0)
+        time.sleep(0.3)
+    assert max(lat) <= 1.0, f"click acknowledged after {lat} s"
     page.close()
