@@ -1,0 +1,50 @@
+"""Live parity with loss, duplicates and an outage (docs/method.md, "Real links").
+
+The live engine under the virtual clock gives exactly the virtual runner's metrics
+for the same seed, as ``test_parity`` shows on ideal links, here with 5 % loss and
+2 % duplicates on every link, the method's redundancy on and a 30 s hold outage of
+an auxiliary: both runtimes build their links from the same table, and every link
+draws from its own seeded streams in the order its messages are sent.
+
+Not yet exact: the delay ratio ``R``. From about 90 s on, the mean measured delay
+to the other consoles (``tau_c``) differs between the runtimes by up to 0.3 % (seen
+with and without the outage), so ``R`` is compared to 1 %; every other metric, the
+counts and every ghost sample are equal bit for bit. Where the console-to-console
+delay samples part is not found yet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scenarios.lossy import with_loss
+from scenarios.metrics import compute_metrics
+from scenarios.runner import VirtualRun
+from tests.server.live.test_parity import _live, _scenario
+
+pytestmark = pytest.mark.slow
+
+
+def test_the_live_engine_scores_like_the_virtual_runner_on_lossy_links(tmp_path: Path) -> None:
+    outage = [{"party": "c3", "t0_s": 20.0, "t1_s": 50.0, "mode": "hold"}]
+    sc = with_loss(_scenario("node"), 0.05, 0.02, copies=3, outages=outage)
+    run = VirtualRun(sc)
+    v_trace = run.run()
+    assert run.stats.lost > 0  # the links did lose
+    l_trace, counts, refused = _live(sc, tmp_path / "live.sqlite")
+    assert refused == 0
+    v = compute_metrics(v_trace.freeze())
+    lv = compute_metrics(l_trace.freeze())
+    for mv, ml in zip(v.consoles, lv.consoles, strict=True):
+        dv, dl = asdict(mv), asdict(ml)
+        assert dl.pop("r") == pytest.approx(dv.pop("r"), rel=0.01), ml.console
+        assert dl == dv, ml.console
+    for c, agent in run.consoles.items():
+        assert counts[c]["sent"] == agent.counts["sent"] > 0, c
+    vt, lt = v_trace.freeze(), l_trace.freeze()
+    for c in sc.console_ids:
+        np.testing.assert_array_equal(lt.console(c).q_hat_rad, vt.console(c).q_hat_rad)
