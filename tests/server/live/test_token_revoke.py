@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
@@ -104,3 +105,28 @@ def test_cli_refusal_is_one_line(server: ServerProcess) -> None:
     assert run.returncode == 2
     lines = [ln for ln in run.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "404" in lines[0] and "nobody" in lines[0], run.stderr
+
+
+def test_a_resumed_session_keeps_the_revocations(tmp_path: Path) -> None:
+    """After revoke c2 / reissue c3, a restart on the same log keeps c3's new token and
+    gives c2 a fresh one; neither old token is accepted."""
+    env = {"MMTELEOP_SUPERVISORS": '["supervisor"]'}
+    log = tmp_path / "s.sqlite"
+    first = ServerProcess(SCENARIO, log, "--no-emulate", env=env)
+    try:
+        old = dict(first.tokens)
+        assert _cli(first, "revoke", "c2").returncode == 0
+        run = _cli(first, "reissue", "c3")
+        assert run.returncode == 0, run.stderr
+        new_c3 = json.loads(run.stdout)["token"]
+    finally:
+        first.stop()
+    again = ServerProcess(SCENARIO, log, "--no-emulate", env=env)
+    try:
+        assert again.tokens["c3"] == new_c3
+        assert again.tokens["c2"] not in (old["c2"], new_c3)
+        assert _whoami(again, old["c2"]) == 401 and _whoami(again, old["c3"]) == 401
+        assert _whoami(again, new_c3) == 200 and _whoami(again, again.tokens["c2"]) == 200
+        assert again.tokens["c1"] == old["c1"]  # the others' tokens are kept
+    finally:
+        again.stop()
