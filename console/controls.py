@@ -70,6 +70,24 @@ def _series(label: str, stroke: str) -> viser.uplot.Series:
     return viser.uplot.Series(label=label, stroke=stroke, width=2)
 
 
+# The plots' x values are session seconds, not Unix time: uPlot would print them as
+# dates ("1/1/70 12:01") with its default temporal x scale.
+SESSION_X: dict[str, viser.uplot.Scale] = {"x": {"time": False}}
+
+
+def _axes(y_label: str) -> tuple[viser.uplot.Axis, viser.uplot.Axis]:
+    return ({"label": "session time [s]"}, {"label": y_label})
+
+
+PLOT_HELP = (
+    "*E*: the ghost's prediction minus the arm as measured, at the measurement's time "
+    "(signed mean over the joints, and its absolute value |E|). *tau_u*: delay to the arm, "
+    "*tau_d*: delay back, *tau_node*: to the mediation node, *tau_T*: how far ahead of its "
+    "execution a command is sent (Eqs. 12, 21). The ghost plot: how far past now the "
+    "commands the ghost rests on are known (below 0: it has rested on stand-ins that long)."
+)
+
+
 class ConsolePanel:
     """The GUI of one console (see module doc)."""
 
@@ -130,11 +148,13 @@ class ConsolePanel:
             self.err_plot = gui.add_uplot(
                 empty,
                 (
-                    viser.uplot.Series(label="t_m [s]"),
+                    viser.uplot.Series(label="t_m (session) [s]"),
                     _series("E signed", "#1971c2"),
                     _series("|E|", "#e8590c"),
                 ),
                 title="prediction error at arrival [mdeg]",
+                scales=SESSION_X,
+                axes=_axes("mdeg"),
                 aspect=2.0,
             )
             self.delay_plot = gui.add_uplot(
@@ -147,6 +167,8 @@ class ConsolePanel:
                     _series("tau_T", "#e8590c"),
                 ),
                 title="delays [s]",
+                scales=SESSION_X,
+                axes=_axes("s"),
                 aspect=2.0,
             )
             self.basis_plot = gui.add_uplot(
@@ -156,8 +178,11 @@ class ConsolePanel:
                     _series("known ahead", "#1971c2"),
                 ),
                 title="ghost: commands known ahead [s] (below 0: unsure for that long)",
+                scales=SESSION_X,
+                axes=_axes("s"),
                 aspect=2.0,
             )
+            self.plot_help = gui.add_markdown(PLOT_HELP)
         self.gizmo = server.scene.add_transform_controls(
             "/target_gizmo", scale=0.2, depth_test=False, disable_sliders=True
         )

@@ -30,6 +30,7 @@ hold.
 from __future__ import annotations
 
 import html
+import json
 from dataclasses import dataclass
 from functools import cache
 
@@ -453,6 +454,43 @@ SwiftShader, llvmpipe, softpipe or "software", as viser's own check), hides vise
 closed, and puts a one-line note in the scene's bottom-left corner instead."""
 
 
+LEGEND = (
+    (MEASURED, "measured: the arm as last measured (as old as the delay back)"),
+    (PREDICTED, "predicted now: the ghost (amber or grey: unsure, see Status)"),
+    (TARGET, "your target and plan (what Send sends)"),
+    (SHARED, "shared: the group's fused command"),
+    (MONITOR, "another group's arm (you only watch it)"),
+)
+"""The scene's legend: colour and meaning of every drawn arm."""
+
+
+def legend_js() -> str:
+    """Page script: the legend (:data:`LEGEND`) in the scene's top-left corner."""
+    rows = "".join(
+        f'<div><span style="display:inline-block;width:10px;height:10px;margin-right:5px;'
+        f'background:rgb{c};border:1px solid #555"></span>{html.escape(t)}</div>'
+        for c, t in LEGEND
+    )
+    box = (
+        f'<div data-testid="scene-legend" style="position:fixed;left:8px;top:8px;z-index:5;'
+        f"font:12px sans-serif;color:#212529;background:rgba(255,255,255,0.8);"
+        f'padding:4px 8px;border-radius:4px;pointer-events:none">{rows}</div>'
+    )
+    return (
+        "(() => { if (window.__mmteleopLegend) return; window.__mmteleopLegend = true;"
+        f" const t = document.createElement('template'); t.innerHTML = {json.dumps(box)};"
+        " document.body.appendChild(t.content.firstChild); })()"
+    )
+
+
+def scene_legend(server: viser.ViserServer) -> viser.GuiHtmlHandle:
+    """Run :func:`legend_js` in every page (as :func:`hide_idle_background`)."""
+    js = html.escape(legend_js(), quote=True)
+    return server.gui.add_html(
+        f'<img src="data:," alt="" style="display:none" onerror="{js}">', order=1e9
+    )
+
+
 def software_notice(server: viser.ViserServer) -> viser.GuiHtmlHandle:
     """Run :data:`SOFTWARE_NOTICE_JS` in every page (as :func:`hide_idle_background`)."""
     js = html.escape(SOFTWARE_NOTICE_JS, quote=True)
@@ -474,6 +512,7 @@ def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) ->
     """Ground grid, lights and a camera that frames every arm."""
     server.scene.set_up_direction("+z")
     software_notice(server)
+    scene_legend(server)
     width = max(3.0, ARM_SPACING_M * n_objects + 2.0)
     middle = (0.0, ARM_SPACING_M * (n_objects - 1) / 2, 0.0)
     if low_poly:
@@ -506,3 +545,6 @@ def setup_stage(server: viser.ViserServer, n_objects: int, *, low_poly: bool) ->
     centre = np.array([0.3, ARM_SPACING_M * (n_objects - 1) / 2, 0.4])
     server.initial_camera.look_at = tuple(centre)
     server.initial_camera.position = tuple(centre + np.array([1.1, 0.8 + 0.4 * n_objects, 0.45]))
+    # viser's default field of view (75 deg) left one arm a fifth of the view's height
+    # (1280x800 screenshot); 40 deg frames it; wider for a longer row of arms.
+    server.initial_camera.fov = float(np.radians(40.0 if n_objects <= 3 else 60.0))

@@ -120,16 +120,60 @@ def status_markdown(
     ratio = share_ratio(agent)
     sub = agent.table.subtask_index if agent.table else "-"
     driver = f"scripted operator ({scripted}) · " if scripted else ""
+    fused = fusion_text(agent)
     return (
-        f"**ghost** rests on: {basis.describe(now)}\n\n"
+        (f"{fused}\n\n" if fused else "")
+        + f"**ghost** rests on: {basis.describe(now)}\n\n"
         f"**clock**: session t = {now:.1f} s · offset to the server {clock_text(stats)}\n\n"
         f"**delays**: {delays_text(agent, now)}\n\n"
         f"{driver}sub-task {sub} · k_p {'auto' if not k_p else f'{k_p:.3f}'} · "
         f"R {'-' if ratio is None else f'{ratio:.2f}'}\n\n"
         f"sent {agent.counts['sent']} setpoints · rejected {agent.counts['rejected']} "
         f"(late {agent.counts['late']}) · fused {agent.counts['fused']} · "
-        f"loop {loop_hz:.0f} Hz"
+        f"loop {loop_hz:.0f} Hz\n\n"
+        f"{GLOSSARY}"
     )
+
+
+GLOSSARY = (
+    "<small>*tau_T*: how long before its execution time a command is sent, so that it "
+    "reaches the arm in time (Eqs. 12, 21) · *k_p*: tau_T over the delay to the arm "
+    "(Eq. 21) · *R*: the mean delay to the group's other consoles over this console's "
+    "loop to the arm and back (tau_u + tau_d) · *MM/SS*: several consoles share one "
+    "object (*SM/SS*: one console, one object; *SM/MS*: one console, several objects) · "
+    "the ghost (blue) is the arm predicted now; the grey arm is the last measurement, "
+    "as old as the delay back</small>"
+)
+"""What the status panel's symbols mean, shown under it (docs/method.md)."""
+
+
+def fusion_text(agent: HumanAgent) -> str | None:
+    """An auxiliary's line: its commands are fused by the primary with which weight
+    (Eq. 24), and what the fused result (the green arm) is doing."""
+    g = agent.group
+    if agent.role is not GroupRole.AUXILIARY or g is None or g.primary is None:
+        return None
+    roles = agent.roles.roles if agent.roles is not None else {}
+    commanders = [
+        c for c in g.consoles if roles.get(c) in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
+    ] or [agent.id, g.primary]
+    total = sum(agent.weights.get(c, 1.0) for c in commanders)
+    share = agent.weights.get(agent.id, 1.0) / total if total > 0 else 0.0
+    line = (
+        f"**fused**: your Send is not sent to the arm alone: primary {g.primary} fuses it "
+        f"with the others' commands (Eq. 24), your weight {share:.2f} of "
+        f"{len(commanders)} commanding consoles"
+    )
+    obj = agent.object_id
+    sh = agent.shared.get(obj) if obj is not None else None
+    mine = agent.behaviours.get(obj) if obj is not None else None
+    if sh is not None and mine is not None and len(sh.q):
+        gap = float(np.degrees(np.abs(sh.q[-1] - mine.current).max()))
+        line += (
+            f"; the fused result (green arm, from {', '.join(sh.fused_from) or sh.origin}) "
+            f"ends {gap:.1f} deg from your target at its widest joint"
+        )
+    return line
 
 
 def group_text(agent: HumanAgent) -> str:
