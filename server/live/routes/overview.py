@@ -1,6 +1,6 @@
 """``/``: the supervisor's overview page; ``/overview/consoles``: where the consoles are.
 
-The page (``static/overview.html`` with its script and style, package data of
+The page (``server/live/static/overview.html`` with its script and style, package data of
 :mod:`server.live` found with :mod:`importlib.resources`, so it is served from an
 installed wheel as from the checkout) is the only thing
 served without a token: it holds no data. It asks for a token (kept in the
