@@ -16,6 +16,7 @@ nav:
       - Reference: server.md
       - The door: live_server.md
       - Security: security.md
+      - Deployment across sites: deployment.md
   - Simulation: simulation.md
   - Results: results.md
   - Method: method.md
