@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import gc
 import json
 import time
 from collections.abc import AsyncIterator, Callable
@@ -181,6 +182,11 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
             state.log.start_writer(asyncio.get_running_loop())  # commits off the loop
             state.engine.lag.reset()  # lags count from serving on
             state.delivery.reset()
+            # Everything loaded so far lives as long as the server: out of the collector's
+            # sight, a full collection (which a flood of requests brings on sooner) no
+            # longer walks the scenario, the arm models and the compiled code.
+            gc.collect()
+            gc.freeze()
             state.driver = asyncio.create_task(drive(state), name="mmteleop-engine")
             state.driver.add_done_callback(functools.partial(on_driver_done, state))
         try:

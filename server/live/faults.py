@@ -64,8 +64,14 @@ class LagStats:
     max_s: float = 0.0  # since counting started
     last_s: float = 0.0
     recent: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=8192))
+    memo_s: float = 0.25
+    """The window's percentiles are recomputed once the newest item is this much later
+    [s] (or a lag passes their max): ``/health`` polled in a flood stays cheap."""
+    _memo: tuple[float, float, dict[str, float]] | None = field(default=None, repr=False)
 
     def add(self, t_due: float, lag_s: float, warn_s: float) -> None:
+        if self._memo is not None and lag_s > self._memo[1]:
+            self._memo = None  # a new peak shows at once
         self.items += 1
         self.last_s = lag_s
         self.recent.append((t_due, lag_s))
@@ -79,22 +85,23 @@ class LagStats:
         self.items = self.late = 0
         self.max_s = self.last_s = 0.0
         self.recent.clear()
+        self._memo = None
 
     def summary(self) -> dict[str, float | int]:
         """Counts; p50/p99/max of the items due in the last ``window_s``; max since start."""
-        if self.recent:
-            t_end = self.recent[-1][0]
-            lags = [lag for t, lag in self.recent if t >= t_end - self.window_s]
-        else:
-            lags = [0.0]
-        arr = np.asarray(lags)
+        t_end = self.recent[-1][0] if self.recent else 0.0
+        memo = self._memo
+        if memo is None or not 0 <= t_end - memo[0] < self.memo_s:
+            lags = [lag for t, lag in self.recent if t >= t_end - self.window_s] or [0.0]
+            arr = np.asarray(lags)
+            window = {"max_s": float(arr.max()), "p50_s": float(np.percentile(arr, 50)),
+                      "p99_s": float(np.percentile(arr, 99))}  # fmt: skip
+            memo = self._memo = (t_end, window["max_s"], window)
         return {
             "items": self.items,
             "late": self.late,
             "window_s": self.window_s,
-            "max_s": float(arr.max()),
-            "p50_s": float(np.percentile(arr, 50)),
-            "p99_s": float(np.percentile(arr, 99)),
+            **memo[2],
             "last_s": self.last_s,
             "max_since_start_s": self.max_s,
         }

@@ -23,11 +23,13 @@ its first frame and uses the same per-address limit of failed attempts.
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from mmteleop.clock import is_realtime
 from server.live.auth import AuthError, Principal
 
 PUBLIC_PATHS = frozenset({"/health", "/", "/openapi.json", "/docs", "/docs/oauth2-redirect"})
@@ -55,9 +57,17 @@ def client_address(scope: Scope) -> str:
 
 
 async def _refuse(send: Send, scope: Scope, receive: Receive, status: int, code: str,
-                  detail: str, headers: dict[str, str] | None = None) -> None:  # fmt: skip
+                  detail: str, headers: dict[str, str] | None = None,
+                  hold_s: float = 0.0) -> None:  # fmt: skip
+    if hold_s > 0:  # a client over its rate waits for its answer: a flood costs no CPU
+        await asyncio.sleep(hold_s)
     resp = JSONResponse({"code": code, "detail": detail}, status_code=status, headers=headers)
     await resp(scope, receive, send)
+
+
+def _hold(state: Any) -> float:
+    """How long a refusal for going too fast is held [s] (0 on a virtual clock)."""
+    return float(state.settings.refusal_hold_s) if is_realtime(state.clock) else 0.0
 
 
 class Gate:
@@ -119,7 +129,7 @@ class Gate:
             limits.count("rate_limited")
             await _refuse(send, scope, receive, 429, "rate_limited",
                           f"{who} is over {bucket.rate_per_s:g} requests per second",
-                          {"Retry-After": "1"})  # fmt: skip
+                          {"Retry-After": "1"}, _hold(state))  # fmt: skip
             return
         if scope["path"] == "/health":  # cheap, and what consoles and `up` wait on
             await self.app(scope, receive, send)
@@ -137,7 +147,7 @@ class Gate:
         state.limits.count("too_many_inflight")
         await _refuse(send, scope, receive, 429, "too_many_inflight",
                       f"{who} has {state.limits.inflight.bound} requests being served; "
-                      "wait for their answers", {"Retry-After": "1"})  # fmt: skip
+                      "wait for their answers", {"Retry-After": "1"}, _hold(state))  # fmt: skip
 
     async def _authenticate(self, state: Any, scope: Scope, receive: Receive, send: Send,
                             headers: dict[str, str], addr: str,
@@ -165,7 +175,7 @@ class Gate:
             limits.count("rate_limited")
             await _refuse(send, scope, receive, 429, "rate_limited",
                           f"{p.name} is over {limits.rest.rate_per_s:g} requests per second",
-                          {"Retry-After": "1"})  # fmt: skip
+                          {"Retry-After": "1"}, _hold(state))  # fmt: skip
             return None
         return p
 
@@ -202,7 +212,7 @@ class Gate:
             limits.count("bytes_rate_limited")
             await _refuse(send, scope, receive, 429, "bytes_rate_limited",
                           f"{p.name} is over {limits.bytes.rate_per_s:g} bytes per second",
-                          {"Retry-After": "1"})  # fmt: skip
+                          {"Retry-After": "1"}, _hold(state))  # fmt: skip
             return None
         return body
 

@@ -121,6 +121,20 @@ class Settings(BaseSettings):
         ge=1,
         description="Open HTTP connections presenting no token, all clients together.",
     )
+    read_period_s: float = Field(
+        default=0.25,
+        ge=0,
+        le=60,
+        description="GET /session documents are rebuilt at most this often [s] of session "
+        "time, however many read them (0: at every read).",
+    )
+    refusal_hold_s: float = Field(
+        default=0.5,
+        ge=0,
+        le=10,
+        description="A 429 for going too fast is answered after this long [s], so a client "
+        "that ignores Retry-After cannot make the server spend its time refusing it.",
+    )
     max_inflight_per_token: int = Field(
         default=8,
         ge=1,

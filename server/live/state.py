@@ -7,12 +7,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from mmteleop.clock import Clock
+from mmteleop.clock import Clock, is_realtime
 from scenarios.config import Scenario
 from server.live.auth import LimiterTable, Principal, RateLimiter, TokenStore
 from server.live.engine import LiveEngine
 from server.live.faults import LagStats
 from server.live.gate import Inflight
+from server.live.reads import ReadCache
 from server.live.sessionlog import SessionLog
 from server.live.settings import Settings
 
@@ -49,6 +50,7 @@ class LiveState:
     closers: dict[str, Any] = field(default_factory=dict)  # console -> its live Connection
     sockets: dict[str, set[Any]] = field(default_factory=dict)  # token name -> Connections
     limits: Limits = field(init=False)
+    reads: ReadCache = field(init=False)  # session documents, rebuilt at a bounded rate
     delivery: LagStats = field(default_factory=LagStats)  # written to a socket - t_due
     driver: asyncio.Task[None] | None = None
     wake: asyncio.Future[None] | None = None
@@ -61,6 +63,8 @@ class LiveState:
 
     def __post_init__(self) -> None:
         self.limits = Limits(self.settings)
+        # On a virtual clock (tests, replays) every read is built afresh.
+        self.reads = ReadCache(self.settings.read_period_s if is_realtime(self.clock) else 0.0)
 
     def limiter(self, p: Principal) -> RateLimiter:
         """The REST rate limiter of principal ``p``."""

@@ -1,0 +1,63 @@
+"""Reads off the scheduler's path: session documents built at a bounded rate.
+
+Every ``GET /session...`` used to build its document from the engine and have
+FastAPI encode it, on the event loop that also stamps and delivers messages: a
+flood of reads delayed the scheduler's items (issue 25: lag p99 326 -> 2 399 ms).
+:class:`ReadCache` builds each document at most once per ``period_s`` of session
+time, however many read it, and the routes answer with its JSON bytes directly
+(no response model, no ``jsonable_encoder``). A document is then up to
+``period_s`` old; its ``t`` and ``t_engine`` say when it was taken, and the
+per-request parts (the time base, who asks) are always fresh.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from typing import Any
+
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import Response
+
+
+def to_json(obj: Any) -> bytes:
+    """JSON as Starlette's ``JSONResponse`` writes it (compact, no NaN)."""
+    return json.dumps(obj, ensure_ascii=False, allow_nan=False, separators=(",", ":"),
+                      default=jsonable_encoder).encode()  # fmt: skip
+
+
+def json_response(body: bytes) -> Response:
+    return Response(content=body, media_type="application/json")
+
+
+class ReadCache:
+    """Documents by name, each rebuilt at most once per ``period_s`` [s] of session time.
+
+    Nothing here reads a clock: the caller passes the session time.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        if not period_s >= 0:
+            raise ValueError(f"period_s must be >= 0 s, got {period_s!r}")
+        self.period_s = period_s
+        self._docs: dict[str, tuple[float, int, Any]] = {}
+        self.builds = 0
+
+    def get(self, name: str, now: float, build: Callable[[], Any],
+            period_s: float | None = None, version: int = 0) -> Any:  # fmt: skip
+        """The document ``name`` as of at most ``period_s`` (default: the cache's) ago,
+        and of the same ``version`` (the engine's count of input: a client reading
+        after its own call sees what the call did)."""
+        hit = self._docs.get(name)
+        period = self.period_s if period_s is None else period_s
+        if hit is not None and hit[1] == version and 0 <= now - hit[0] < period:
+            return hit[2]
+        doc = build()
+        self.builds += 1
+        self._docs[name] = (now, version, doc)
+        return doc
+
+
+FOREVER = math.inf
+"""A period for documents that never change while the server runs (the scenario)."""
