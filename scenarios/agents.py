@@ -40,7 +40,7 @@ def agent_settings(sc: Scenario, console_id: str, *, journal: bool = False) -> A
         lease_s=m.lease_s,
         threshold=m.threshold,
         journal=journal,
-        copies=m.copies,
+        copies=sc.copies,
     )
 
 
@@ -57,7 +57,7 @@ def build_node(sc: Scenario, *, lease_s: float | None = None) -> MediationNode:
         lease_s=lease_s or m.lease_s,
         probe_period_s=m.probe_period_s,
         arbitrate_mm_ss=m.arbiter is ArbiterMode.NODE,  # PRIMARY: the system mode
-        copies=m.copies,
+        copies=sc.copies,
     )
     return MediationNode(
         sc.console_ids, sc.object_ids, sc.schedule(), cfg, estimator=_estimator(sc)
@@ -78,7 +78,7 @@ def build_remote(
         q0=q0,
         t0=t0,
         audit=audit,
-        copies=sc.method.copies,
+        copies=sc.copies,
     )
 
 

@@ -175,7 +175,7 @@ class LinkFacts:
         return cls(
             loss=max((link.spec.loss for link in links), default=0.0),
             duplicate=max((link.spec.duplicate for link in links), default=0.0),
-            copies=run.scenario.method.copies,
+            copies=run.scenario.copies,
             sent=sum(link.sent for link in links),
             lost=sum(link.lost for link in links),
             dark=sum(link.dark for link in links),

@@ -40,7 +40,13 @@ from scenarios.config_links import (
     derive_seed,
     format_errors,
 )
-from scenarios.config_tables import ConsoleConfig, MethodConfig, ObjectConfig, SubtaskConfig
+from scenarios.config_tables import (
+    LOSSY_COPIES,
+    ConsoleConfig,
+    MethodConfig,
+    ObjectConfig,
+    SubtaskConfig,
+)
 from server.links import LinkTable
 
 SCENARIO_DIR = Path(str(files("scenarios")))
@@ -163,6 +169,18 @@ class Scenario(ConfigModel):
     def link_table(self) -> LinkTable:
         """A fresh :class:`~server.links.LinkTable` seeded with the scenario seed."""
         return LinkTable.from_config(self.link_config(), seed=self.seed)
+
+    @property
+    def copies(self) -> int:
+        """How many times each critical message is sent: ``method.copies``, or for
+        ``"auto"`` :data:`~scenarios.config_tables.LOSSY_COPIES` when any link of the
+        scenario may lose, duplicate or go dark, else 1 (ideal links stay as they were)."""
+        if self.method.copies != "auto":
+            return int(self.method.copies)
+        table = self.link_table()
+        specs = [s for s in (table.default, *(table.spec(a, b) for a, b in table.pairs())) if s]
+        imperfect = any(s.loss > 0 or s.duplicate > 0 or s.outages for s in specs)
+        return LOSSY_COPIES if imperfect else 1
 
     def schedule(self) -> SubtaskSchedule:
         """The sub-tasks as a :class:`~mmteleop.messages.SubtaskSchedule`."""

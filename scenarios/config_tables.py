@@ -127,6 +127,12 @@ def _check_kp(value: object) -> object:
     return float(value)
 
 
+LOSSY_COPIES = 3
+"""Copies of each critical message that ``copies = "auto"`` sends on imperfect links:
+three ride out 5 % loss with every tick executed as commanded (docs/method.md, "Real
+links")."""
+
+
 class MethodConfig(ConfigModel):
     """The ``[method]`` table: the method's settings (docs/method.md)."""
 
@@ -149,10 +155,11 @@ class MethodConfig(ConfigModel):
     threshold: ThresholdRule = ThresholdRule.MARGIN
     """How ``tau_T`` is chosen: ``"margin"`` (default: never below an honest bound of
     the uplink delay) or ``"paper"`` (Eq. 21 alone); see docs/method.md."""
-    copies: Annotated[StrictInt, Field(ge=1, le=10)] = 1
+    copies: Annotated[StrictInt, Field(ge=1, le=10)] | Literal["auto"] = "auto"
     """Every critical message (commands, requests, answers, permissions, tables,
-    refusals, reports) is sent this many times; 3 rides out 5 % loss (docs/method.md,
-    "Real links")."""
+    refusals, reports) is sent this many times; 3 rides out 5 % loss. ``"auto"``
+    (default): :data:`LOSSY_COPIES` when any link of the scenario loses, duplicates or
+    goes dark, else 1 (``Scenario.copies``; docs/method.md, "Real links")."""
 
     @model_validator(mode="after")
     def _periods(self) -> MethodConfig:
