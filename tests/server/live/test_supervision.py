@@ -136,7 +136,10 @@ async def test_the_driver_is_supervised_on_the_wall_clock(tmp_path: Path) -> Non
             assert state.driver.done()
     rows = list(state.log.__class__(settings.log_path).rows("kind IN ('failure', 'stop')"))
     kinds = [r.kind for r in rows]
-    assert kinds == ["failure", "stop"] and rows[1].json()["failed"]["where"] == "plant step"
+    # Whichever item reaches the broken arm first fails: a plant step or the arm's timer
+    # (which runs the plant up to its sample time); both are the arm's own items.
+    assert kinds == ["failure", "stop"]
+    assert rows[1].json()["failed"]["where"] in ("plant step", "timer of g1")
 
 
 async def test_shutdown_writes_a_stop_row_after_a_failure(tmp_path: Path) -> None:
