@@ -158,6 +158,12 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         nonlocal clock
         if clock is None:  # serving for real: compile and load first, then start the clock
             warm_up(load_scenario(resolve_scenario(settings.scenario)))
+            # What the warm-up loaded lives as long as the server: out of the collector's
+            # sight, a full collection (which a flood of requests brings on sooner) no
+            # longer walks the arm models and the compiled code. Before the clock starts:
+            # the collection takes ~0.1 s, which the first items would count as lag.
+            gc.collect()
+            gc.freeze()
             clock = WallClock()
         state = build_state(settings, clock)
         app.state.live = state
@@ -182,11 +188,6 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
             state.log.start_writer(asyncio.get_running_loop())  # commits off the loop
             state.engine.lag.reset()  # lags count from serving on
             state.delivery.reset()
-            # Everything loaded so far lives as long as the server: out of the collector's
-            # sight, a full collection (which a flood of requests brings on sooner) no
-            # longer walks the scenario, the arm models and the compiled code.
-            gc.collect()
-            gc.freeze()
             state.driver = asyncio.create_task(drive(state), name="mmteleop-engine")
             state.driver.add_done_callback(functools.partial(on_driver_done, state))
         try:
