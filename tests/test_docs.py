@@ -100,9 +100,7 @@ def _resolves(dotted: str) -> bool:
                 fields = getattr(obj, "__dataclass_fields__", {}) or getattr(
                     obj, "model_fields", {}
                 )
-                if attr not in ann and attr not in fields:
-                    return False
-                return True
+                return attr in ann or attr in fields
             obj = getattr(obj, attr)
         return True
     return False
