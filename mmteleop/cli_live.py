@@ -344,41 +344,35 @@ def _token_action(action: str, name: str, server_url: str, token: str | None,
     print(json.dumps(r.json()))
 
 
-@token_app.command("revoke")
-def token_revoke(
-    name: Annotated[str, typer.Argument(help="Party whose token to revoke, e.g. c2.")],
-    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
-        "http://127.0.0.1:8000"
-    ),
-    token: Annotated[str | None, typer.Option(help="Supervisor token (or MMTELEOP_TOKEN).")] = (
-        None
-    ),
-    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
-    supervisor: Annotated[str, typer.Option("--as", help="Supervisor name in the token file.")] = (
-        "supervisor"
-    ),
-    ca_file: CaFileOption = None,
-    pin_sha256: PinOption = None,
-) -> None:
-    """The token is refused from now on and the party's sockets close."""
-    _token_action("revoke", name, server_url, token, token_file, supervisor, ca_file, pin_sha256)
+TokenServerOption = Annotated[str, typer.Option("--server", help="Server URL.")]
+SupervisorTokenOption = Annotated[
+    str | None, typer.Option("--token", help="Supervisor token (or MMTELEOP_TOKEN).")
+]
+TokenFileOption = Annotated[Path | None, typer.Option(help="Token file of the server.")]
+SupervisorNameOption = Annotated[
+    str, typer.Option("--as", help="Supervisor name in the token file.")
+]
 
 
-@token_app.command("reissue")
-def token_reissue(
-    name: Annotated[str, typer.Argument(help="Party to issue a new token, e.g. c2.")],
-    server_url: Annotated[str, typer.Option("--server", help="Server URL.")] = (
-        "http://127.0.0.1:8000"
-    ),
-    token: Annotated[str | None, typer.Option(help="Supervisor token (or MMTELEOP_TOKEN).")] = (
-        None
-    ),
-    token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
-    supervisor: Annotated[str, typer.Option("--as", help="Supervisor name in the token file.")] = (
-        "supervisor"
-    ),
-    ca_file: CaFileOption = None,
-    pin_sha256: PinOption = None,
-) -> None:
-    """A new token for the party (printed once as JSON); the old one is revoked."""
-    _token_action("reissue", name, server_url, token, token_file, supervisor, ca_file, pin_sha256)
+def _token_command(action: str, summary: str) -> None:
+    """Register ``mmteleop token ACTION`` (both actions take the same options)."""
+
+    def command(
+        name: Annotated[str, typer.Argument(help="The party, e.g. c2.")],
+        server_url: TokenServerOption = "http://127.0.0.1:8000",
+        token: SupervisorTokenOption = None,
+        token_file: TokenFileOption = None,
+        supervisor: SupervisorNameOption = "supervisor",
+        ca_file: CaFileOption = None,
+        pin_sha256: PinOption = None,
+    ) -> None:
+        _token_action(action, name, server_url, token, token_file, supervisor, ca_file,
+                      pin_sha256)  # fmt: skip
+
+    command.__doc__ = summary
+    token_app.command(action)(command)
+
+
+_token_command("revoke", "The token is refused from now on and the party's sockets close.")
+_token_command("reissue", "A new token for the party (printed once as JSON); the old one is "
+               "revoked.")  # fmt: skip
