@@ -41,6 +41,10 @@ from mmteleop.parties import Outgoing
 
 ROLES_RESEND_S = 5.0  # [s] unchanged roles are announced again this often
 TAU_T_CHANGE_S = 0.05  # [s] a change of tau_T smaller than this is not announced
+MEMBER_WAIT_S = 20.0
+"""[s] How long a new primary waits for the estimates of every member before it takes
+the unmeasured ones as absent (observers): a present member is measured within a probe
+round trip, and planning without it would give a tau_T too short for it."""
 
 
 class PrimaryDuties:
@@ -59,11 +63,13 @@ class PrimaryDuties:
         self._last_roles_sent = -math.inf
         self.next_roles = 0.0
         self.members_asked: set[str] = set()  # auxiliaries whose requests it forwarded
+        self._waiting_since: float | None = None  # first roles attempt of this table [s]
 
     def take_table(self) -> None:
         """A new group table: the system mode's arbiter, if this console arbitrates."""
         self.arbiter = None
         self.members_asked = set()
+        self._waiting_since = None
         if self._settings.arbiter is ArbiterMode.PRIMARY and self._view.leads_mm:
             assert self._view.group is not None
             self.arbiter = GroupArbiter(self._view.group, self._settings.lease_s)
@@ -117,11 +123,14 @@ class PrimaryDuties:
         tau_pq = {c: self._links.estimate(c) for c in others}
         if tau_pu is None or not tau_pu > 0:
             return []
-        if self.arbiter is not None and any(v is None for v in tau_pq.values()):
-            return []  # system mode: Eq. 27 runs over every console
-        # A member whose link is not measured yet (not connected, or just joined) is an
-        # observer until it is (Eq. 20 cannot place it below tau_T): the primary and the
-        # measured members go on. Waiting for every member left a primary alone in its
+        unmeasured = any(v is None for v in tau_pq.values())
+        if self._waiting_since is None:
+            self._waiting_since = now
+        if unmeasured and (self.arbiter is not None or now - self._waiting_since < MEMBER_WAIT_S):
+            return []  # system mode: Eq. 27 runs over every console; else MEMBER_WAIT_S
+        # A member whose link is still not measured after MEMBER_WAIT_S (not connected)
+        # is an observer until it is (Eq. 20 cannot place it below tau_T): the primary and
+        # the measured members go on. Waiting for every member left a primary alone in its
         # group without roles, so without tau_T, planning nothing while holding control.
         tau_p = {c: float(v) for c, v in tau_pq.items() if v is not None}
         floor = self._links.floor(obj, tau_pu)
