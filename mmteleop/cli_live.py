@@ -12,6 +12,14 @@ from mmteleop.cli_output import FormatOption, OutputFormat, err, out, print_metr
 
 __all__ = ["console", "export", "score", "scripted", "server", "token_app", "up"]
 
+LowPolyOption = Annotated[
+    bool,
+    typer.Option(
+        "--low-poly/--full-meshes",
+        help="Low-poly scene (coarse collision meshes, no shadows; the default: a "
+        "browser without a GPU answers clicks at once) or the full visual meshes.",
+    ),
+]
 CaFileOption = Annotated[
     Path | None,
     typer.Option("--ca-file", help="Trust only this CA bundle for an https:// server "
@@ -30,14 +38,7 @@ def up(
         str, typer.Option(help="Bind address of the server (consoles: loopback).")
     ] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Server port (consoles: 8081, 8082, ...).")] = 8000,
-    low_poly: Annotated[
-        bool,
-        typer.Option(
-            "--low-poly/--full-meshes",
-            help="Low-poly scene (coarse collision meshes, no shadows; the default: a "
-            "browser without a GPU answers clicks at once) or the full visual meshes.",
-        ),
-    ] = True,
+    low_poly: LowPolyOption = True,
     log: Annotated[Path | None, typer.Option(help="Session log (default out/up/NAME.sqlite).")] = (
         None
     ),
@@ -89,14 +90,7 @@ def console(
     token_file: Annotated[Path | None, typer.Option(help="Token file of the server.")] = None,
     host: Annotated[str, typer.Option(help="Bind address of the console.")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Console port (next free one if busy).")] = 8081,
-    low_poly: Annotated[
-        bool,
-        typer.Option(
-            "--low-poly/--full-meshes",
-            help="Low-poly scene (coarse collision meshes, no shadows; the default: a "
-            "browser without a GPU answers clicks at once) or the full visual meshes.",
-        ),
-    ] = True,
+    low_poly: LowPolyOption = True,
     allow_remote: Annotated[
         bool,
         typer.Option(
