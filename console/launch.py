@@ -30,6 +30,7 @@ import json
 import os
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import time
@@ -49,6 +50,7 @@ from mmteleop.ownership import (
     proof_matches,
     tokens_digest,
 )
+from mmteleop.tls import CA_ENV, PIN_ENV, Trust, tls_failure
 from scenarios.config import load_scenario, resolve_scenario
 from server.live.auth import token_hash
 
@@ -107,6 +109,7 @@ def wait_own_server(
     token_file: Path,
     proc: subprocess.Popen[bytes],
     timeout_s: float = 60.0,
+    verify: ssl.SSLContext | None = None,
 ) -> dict[str, str]:
     """The tokens, once the server on ``url`` proved it is ``proc``, started with ``nonce``.
 
@@ -114,7 +117,8 @@ def wait_own_server(
     ``proof`` must be the HMAC of C and the digest of the tokens in ``token_file``
     (:func:`mmteleop.ownership.health_proof`). A server that answers without it is
     not ours: nothing is sent to it, and ``up`` fails once its own child has exited
-    (it could not bind) or the time is up.
+    (it could not bind) or the time is up. ``verify``: the trust for an ``https://``
+    ``url`` (:class:`mmteleop.tls.Trust`); a refused certificate fails at once.
 
     Raises:
         MMTeleopError: the child exited, or no proof within ``timeout_s``; the message
@@ -130,8 +134,12 @@ def wait_own_server(
             raise MMTeleopError(why + ". No token was sent anywhere.")
         challenge = new_challenge()
         try:
-            r = httpx.get(f"{url}/health", params={"challenge": challenge}, timeout=1.0)
-        except httpx.HTTPError:
+            r = httpx.get(f"{url}/health", params={"challenge": challenge}, timeout=1.0,
+                          verify=verify if verify is not None else True)  # fmt: skip
+        except httpx.HTTPError as err:
+            refused = tls_failure(err)
+            if refused is not None:  # the server presents a certificate not trusted here
+                raise MMTeleopError(f"{url}: {refused}. No token was sent anywhere.") from None
             time.sleep(0.2)
             continue
         got = _proof_of(r)
@@ -326,18 +334,37 @@ def run_up(
     allow_remote_consoles: bool = False,
     scripted: str | list[str] | None = None,
     loop: bool = False,
+    ssl_certfile: Path | None = None,
+    ssl_keyfile: Path | None = None,
+    trust: Trust | None = None,
+    server_name: str | None = None,
 ) -> int:
     """Server + simulated arm(s) + one console per operator, until Ctrl-C.
 
-    ``loop``: the scenario's sub-tasks repeat for a day of session time
+    ``loop``: the scenario's sub-tasks repeat every ``duration_s`` without end
     (:mod:`scenarios.looping`; the file is written beside the log and served).
 
     The server binds ``host``; the consoles bind loopback unless
     ``allow_remote_consoles`` (then ``host`` too, with a warning): a console page
     holds its operator's authority and has no login of its own. ``scripted``
     (``"c2,c3"``) names the consoles the scenario's behaviours operate.
+
+    TLS (docs/deployment.md, "TLS"): ``ssl_certfile``/``ssl_keyfile`` go to the
+    server child, which then serves only ``https://``/``wss://``; ``up`` itself and
+    its consoles reach it as ``https://SERVER_NAME:PORT`` (``server_name``: a name
+    on the certificate, default ``host``) and verify it with ``trust`` (a CA file
+    or a pin, else the system's trust store), as ``mmteleop console`` does.
     """
     sc = load_scenario(resolve_scenario(scenario))
+    trust = trust or Trust()
+    if ssl_keyfile is not None and ssl_certfile is None:
+        raise ConfigError("--ssl-keyfile needs --ssl-certfile")
+    for what, f in (("--ssl-certfile", ssl_certfile), ("--ssl-keyfile", ssl_keyfile)):
+        if f is not None and not f.is_file():
+            raise ConfigError(f"{what} {f}: no such file")
+    tls = ssl_certfile is not None
+    url = f"{'https' if tls else 'http'}://{server_name or host}:{port}"
+    verify = trust.for_url(url)  # a CA or pin without TLS is refused here
     check_port_free(host, port)  # before anything is written or deleted
     if loop:
         from scenarios.looping import write_looped
@@ -358,6 +385,8 @@ def run_up(
     nonce = new_nonce()
     env = dict(os.environ, MMTELEOP_SUPERVISORS=json.dumps([SUPERVISOR]))
     env[NONCE_ENV] = nonce  # in the environment: argv is readable by every local user
+    if server_name and server_name != host:  # the overview page is opened by that name
+        env[ORIGINS_ENV] = json.dumps(_origins_with(os.environ.get(ORIGINS_ENV), url))
     cmd = [
         sys.executable,
         "-m",
@@ -371,7 +400,13 @@ def run_up(
         "--log",
         str(log),
     ] + ([] if emulate else ["--no-emulate"])
-    url = f"http://{host}:{port}"
+    if ssl_certfile is not None:
+        cmd += ["--ssl-certfile", str(ssl_certfile)]
+    if ssl_keyfile is not None:
+        cmd += ["--ssl-keyfile", str(ssl_keyfile)]
+    for var, value in ((CA_ENV, trust.ca_file), (PIN_ENV, trust.pin_sha256)):
+        if value is not None:  # the consoles' clients read their trust from here
+            os.environ[var] = str(value)
     print(f"starting the mediation server for {sc.name} on {url} ...", flush=True)
     stops = StopSignals()
     stops.install()
@@ -384,7 +419,7 @@ def run_up(
             os.close(watch_r)
         try:
             return _serve(proc, url, nonce, token_file, sc.console_ids, console_host,
-                          low_poly, allow_remote_consoles, auto, stops)  # fmt: skip
+                          low_poly, allow_remote_consoles, auto, stops, verify)  # fmt: skip
         finally:
             stop_server(proc)
     finally:
@@ -392,14 +427,30 @@ def run_up(
         stops.restore()
 
 
+ORIGINS_ENV = "MMTELEOP_ALLOWED_ORIGINS"
+
+
+def _origins_with(current: str | None, url: str) -> list[str]:
+    """``MMTELEOP_ALLOWED_ORIGINS`` (a JSON list, or unset) with ``url``'s origin added."""
+    try:
+        have = json.loads(current) if current else []
+    except ValueError:
+        raise ConfigError(f"{ORIGINS_ENV} is not a JSON list: {current!r}") from None
+    if not isinstance(have, list):
+        raise ConfigError(f"{ORIGINS_ENV} is not a JSON list: {current!r}")
+    return list(dict.fromkeys([*map(str, have), url]))
+
+
 END_POLL_S = 2.0  # [s] how often ``up`` asks the server whether the session has ended
 
 
 async def announce_end(
-    url: str, period_s: float = END_POLL_S, transport: httpx.AsyncBaseTransport | None = None
+    url: str, period_s: float = END_POLL_S, transport: httpx.AsyncBaseTransport | None = None,
+    verify: ssl.SSLContext | None = None,
 ) -> str:
     """Print "session ended at T s" once ``GET /health`` says ``ended``; returns the line."""
-    async with httpx.AsyncClient(base_url=url, timeout=5.0, transport=transport) as http:
+    async with httpx.AsyncClient(base_url=url, timeout=5.0, transport=transport,
+                                 verify=verify if verify is not None else True) as http:
         while True:
             with contextlib.suppress(httpx.HTTPError, ValueError):
                 h = (await http.get("/health")).json()
@@ -417,7 +468,7 @@ async def announce_end(
 def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path,
            consoles: list[str] | tuple[str, ...], console_host: str, low_poly: bool,
            allow_remote_consoles: bool, auto: list[str],
-           stops: StopSignals) -> int:  # fmt: skip
+           stops: StopSignals, verify: ssl.SSLContext | None = None) -> int:  # fmt: skip
     """``up`` once its child runs: the proof, then the consoles until a stop signal."""
 
     async def main(tokens: dict[str, str]) -> None:
@@ -436,7 +487,7 @@ def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path
             scripted=auto,
         ))  # fmt: skip
         watch = asyncio.create_task(child_exit(proc))
-        end_notice = asyncio.create_task(announce_end(url))
+        end_notice = asyncio.create_task(announce_end(url, verify=verify))
         try:
             done, _ = await asyncio.wait({running, watch}, return_when=asyncio.FIRST_COMPLETED)
             if watch in done and stops.fired:
@@ -450,7 +501,7 @@ def _serve(proc: subprocess.Popen[bytes], url: str, nonce: str, token_file: Path
             await asyncio.gather(running, watch, end_notice, return_exceptions=True)
 
     try:
-        tokens = wait_own_server(url, nonce, token_file, proc)
+        tokens = wait_own_server(url, nonce, token_file, proc, verify=verify)
         try:
             asyncio.run(main(tokens))
         finally:

@@ -62,22 +62,41 @@ def up(
         bool,
         typer.Option(
             "--loop",
-            help="Repeat the scenario's sub-tasks for a day of session time (the demo "
-            "runs until Ctrl-C; scripts/up passes it). Without it the session ends at "
-            "the scenario's duration_s.",
+            help="Repeat the scenario's sub-tasks every duration_s without end (the "
+            "demo runs until Ctrl-C; scripts/up passes it). Without it the session "
+            "ends at the scenario's duration_s.",
         ),
     ] = False,
+    ssl_certfile: Annotated[
+        Path | None,
+        typer.Option(help="Serve HTTPS/WSS with this certificate (PEM, chain); the consoles "
+                     "join over wss:// and verify it."),
+    ] = None,
+    ssl_keyfile: Annotated[
+        Path | None, typer.Option(help="The certificate's private key (PEM).")
+    ] = None,
+    ca_file: CaFileOption = None,
+    pin_sha256: PinOption = None,
+    server_name: Annotated[
+        str | None,
+        typer.Option(help="The server's host name as on its certificate, used by the "
+                     "consoles and the printed URLs (default: --host)."),
+    ] = None,
 ) -> None:
     """Live: server + simulated arm(s) + one browser console per operator; prints the URLs."""
     from console.launch import run_up
     from mmteleop.errors import MMTeleopError
+    from mmteleop.tls import Trust
 
     try:
+        trust = Trust.of(ca_file, pin_sha256)
         raise typer.Exit(run_up(scenario, host=host, port=port, low_poly=low_poly, log=log,
                                 resume=resume, scripted=scripted, loop=loop,
-                                allow_remote_consoles=allow_remote_consoles))  # fmt: skip
+                                allow_remote_consoles=allow_remote_consoles,
+                                ssl_certfile=ssl_certfile, ssl_keyfile=ssl_keyfile,
+                                trust=trust, server_name=server_name))  # fmt: skip
     except MMTeleopError as err:
-        out.print(f"[red]error:[/] {err}")
+        out.print(f"[red]error:[/] {err}", soft_wrap=True)
         raise typer.Exit(2) from None
 
 
