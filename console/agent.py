@@ -87,6 +87,7 @@ class ConsoleAgent:
         settings: AgentSettings | None = None,
         weights: Mapping[str, float] | None = None,
         sequence_starts: Sequence[float] = (0.0,),
+        sequence_period_s: float | None = None,
         estimator: Callable[[], DelayEstimator] = RunningMax,
         node_id: str = NODE_ID,
     ) -> None:
@@ -127,6 +128,7 @@ class ConsoleAgent:
         self.planner = Planner(
             console_id, node_id, cfg, self.view, self.timing, self.book, self.intent,
             self.latest, self.sent, self.fusion, self.counts, sequence_starts,
+            sequence_period_s,
         )  # fmt: skip
         self.feedback = Feedback(
             console_id, node_id, self.objects, cfg, self.view, self.links, self.book,

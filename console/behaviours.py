@@ -95,16 +95,19 @@ class Tour(_Base):
     points: npt.NDArray[np.float64]  # (m, nq), points[0] = home
     starts: npt.NDArray[np.float64]  # (m,) start time of the move to points[i]
     durations: npt.NDArray[np.float64]  # (m,)
+    cycle_s: float | None = None  # [s] the tour starts over (it ends at home) every cycle_s
 
     def targets(self, t: FloatArray) -> FloatArray:
         tt = np.asarray(t, dtype=np.float64)
+        if self.cycle_s is not None:
+            tt = np.mod(tt, self.cycle_s)
         i = np.clip(np.searchsorted(self.starts, tt, side="right") - 1, 0, len(self.points) - 1)
         s = np.clip((tt - self.starts[i]) / self.durations[i], 0.0, 1.0)
         s = np.where(i < 1, 0.0, s)
         blend = (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]  # minimum jerk
         prev = self.points[np.maximum(i - 1, 0)]
         q = prev + (self.points[i] - prev) * blend
-        return self._finish(q, tt)
+        return self._finish(q, t)
 
 
 def _tour(
@@ -115,6 +118,7 @@ def _tour(
     speed_frac: float,
     dwell_s: float,
     horizon_s: float,
+    repeat: bool = False,
 ) -> Tour:
     lo = np.maximum(arm.limits.lower + _MARGIN, arm.home - amplitude)
     hi = np.minimum(arm.limits.upper - _MARGIN, arm.home + amplitude)
@@ -131,8 +135,19 @@ def _tour(
         starts.append(t)
         durations.append(dur)
         t += dur + dwell_s
+    cycle_s = None
+    if repeat:  # back home, then the same tour again: a target without a jump or an end
+        dur = max(1.0, float(np.max(1.875 * np.abs(points[0] - points[-1]) / vmax)))
+        points.append(points[0])
+        starts.append(t)
+        durations.append(dur)
+        cycle_s = t + dur + max(dwell_s, 1.0)
     return Tour(
-        **base, points=np.array(points), starts=np.array(starts), durations=np.array(durations)
+        **base,
+        points=np.array(points),
+        starts=np.array(starts),
+        durations=np.array(durations),
+        cycle_s=cycle_s,
     )
 
 
@@ -143,8 +158,13 @@ def make_behaviour(
     seed: int = 0,
     params: Mapping[str, object] | None = None,
     horizon_s: float = 3600.0,
+    repeat: bool = False,
 ) -> Behaviour:
-    """Build a behaviour by name; unknown names and parameters are refused."""
+    """Build a behaviour by name; unknown names and parameters are refused.
+
+    A tour (waypoints, random) plans moves up to ``horizon_s`` [s] and then holds its
+    last waypoint; with ``repeat`` it returns home instead and starts over, without end.
+    """
     p = dict(params or {})
 
     def take(key: str, default: float) -> float:
@@ -177,11 +197,13 @@ def make_behaviour(
             take("speed_frac", 0.1),
             take("dwell_s", 2.0),
             horizon_s,
+            repeat,
         )
     elif name == "random":
         behaviour = _tour(
-            base, arm, rng, take("amplitude_rad", 0.5), take("speed_frac", 0.15), 0.0, horizon_s
-        )
+            base, arm, rng, take("amplitude_rad", 0.5), take("speed_frac", 0.15), 0.0,
+            horizon_s, repeat,
+        )  # fmt: skip
     else:
         raise ConfigError(f"unknown behaviour {name!r}; choose one of {', '.join(BEHAVIOURS)}")
     if p:

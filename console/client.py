@@ -244,7 +244,7 @@ class ScriptedClient:
                 if await self._pause(backoff.next()):
                     return self.stats
         self.agent = build_agent(sc, self.console_id, self.behaviour)
-        end = self.duration_s if self.duration_s is not None else sc.duration_s
+        end = self.duration_s if self.duration_s is not None else sc.end_s
         await self.warm_up()
         while not self._stop.is_set():
             t_start = time.monotonic()

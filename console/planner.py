@@ -48,6 +48,7 @@ class Planner:
         fusion: FusionStream,
         counts: Counter[str],
         sequence_starts: Sequence[float],
+        sequence_period_s: float | None = None,
     ) -> None:
         self.me = me
         self._node_id = node_id
@@ -61,6 +62,7 @@ class Planner:
         self._fusion = fusion
         self._counts = counts
         self.sequence_starts = tuple(sorted(sequence_starts))
+        self.sequence_period_s = sequence_period_s  # the starts repeat (a looped scenario)
         self._plans: dict[str, PlanState] = {}
         self._seq_no: dict[str, int] = {}  # object -> last sequence number used
         self._stable: dict[str, tuple[str, int]] = {}  # object -> last command stamped t'_E
@@ -118,7 +120,14 @@ class Planner:
         return out
 
     def _starts_new_sequence(self, t_from: float, t_to: float) -> bool:
-        return any(t_from < s <= t_to for s in self.sequence_starts)
+        p = self.sequence_period_s
+        if p is None:
+            return any(t_from < s <= t_to for s in self.sequence_starts)
+        # the first repetition s + k p after t_from (k >= 0) falls in (t_from, t_to]
+        return any(
+            t_from < s + max(0, math.floor((t_from - s) / p) + 1) * p <= t_to
+            for s in self.sequence_starts
+        )
 
     def _plan_object(self, obj: str, now: float) -> list[Outgoing]:
         cfg, view = self._settings, self._view

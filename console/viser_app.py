@@ -513,7 +513,7 @@ class ConsoleApp:
                     estop=self._estop,
                     loop_hz=self.stats.rate_hz,
                     scripted=self.client.scripted_behaviour,
-                    ended_at=self.client.scenario.duration_s if self.client.scenario else None,
+                    ended_at=self.client.scenario.end_s if self.client.scenario else None,
                 )
             )
         if mono >= self._next_slow:

@@ -94,6 +94,7 @@ def agent_kwargs(sc: Scenario, console_id: str, *, journal: bool = False) -> dic
         "settings": agent_settings(sc, console_id, journal=journal),
         "weights": {k.id: k.weight for k in sc.consoles},
         "sequence_starts": sorted(t for st in sc.subtasks for t in st.starts),
+        "sequence_period_s": sc.duration_s if sc.repeat else None,
         "estimator": _estimator(sc),
     }
 
@@ -112,6 +113,7 @@ def scripted_intent(sc: Scenario, console_id: str, behaviour: str | None = None)
                 seed=sc.behaviour_seed(c.id),
                 params=params,
                 horizon_s=sc.duration_s + BEHAVIOUR_SLACK_S,
+                repeat=sc.repeat,
             )
             for o in sc.objects
         }

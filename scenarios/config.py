@@ -17,6 +17,7 @@ rules (unique ids, known parties, ordered sub-task windows, sub-tasks that
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Mapping
 from importlib.resources import files
@@ -68,6 +69,9 @@ class Scenario(ConfigModel):
     method: MethodConfig = MethodConfig()
     links: LinksConfig = LinksConfig()
     subtasks: Annotated[list[SubtaskConfig], Field(min_length=1)]
+    repeat: bool = False
+    """The sub-task windows (and the scripted tours) start over every ``duration_s``
+    without end: the session never ends (``up --loop``, :mod:`scenarios.looping`)."""
 
     @model_validator(mode="after")
     def _cross_checks(self) -> Scenario:
@@ -183,8 +187,17 @@ class Scenario(ConfigModel):
         return LOSSY_COPIES if imperfect else 1
 
     def schedule(self) -> SubtaskSchedule:
-        """The sub-tasks as a :class:`~mmteleop.messages.SubtaskSchedule`."""
-        return SubtaskSchedule(assignments=[s.assignment() for s in self.subtasks])
+        """The sub-tasks as a :class:`~mmteleop.messages.SubtaskSchedule` (repeating
+        every ``duration_s`` if :attr:`repeat`)."""
+        return SubtaskSchedule(
+            assignments=[s.assignment() for s in self.subtasks],
+            period_s=self.duration_s if self.repeat else None,
+        )
+
+    @property
+    def end_s(self) -> float:
+        """When the session ends [s]: ``duration_s``, or never (``inf``) if :attr:`repeat`."""
+        return math.inf if self.repeat else self.duration_s
 
     def plant_config(self, object_id: str) -> PlantConfig:
         """The simulated arm of ``object_id``; its seed derives from the scenario seed."""

@@ -89,7 +89,8 @@ from mmteleop.messages import (
     StateSample,
     decode,
 )
-from scenarios.config import Scenario, load_scenario, resolve_scenario
+from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
+from scenarios.looping import unrolled
 from scenarios.metrics import RunMetrics, compute_metrics
 from scenarios.metrics_io import write_metrics
 from scenarios.replay_console import ConsoleReplay
@@ -137,10 +138,18 @@ class LiveReplay:
 def _scenario_of(db: sqlite3.Connection, scenario: Scenario | str | Path | None) -> Scenario:
     row = db.execute("SELECT value FROM session WHERE key = 'scenario'").fetchone()
     name = None if row is None else str(row[0])
+    stored = db.execute("SELECT value FROM session WHERE key = 'scenario_json'").fetchone()
     if isinstance(scenario, Scenario):
         sc = scenario
     elif scenario is not None:
         sc = load_scenario(resolve_scenario(scenario))
+    elif stored is not None:  # the scenario the server ran, as it stored it in the log
+        try:
+            sc = parse_scenario(json.loads(stored[0]), source="the log's scenario_json")
+        except ValueError as err:
+            raise ConfigError(
+                f"the log's stored scenario cannot be read ({err}); pass its file (--scenario FILE)"
+            ) from None
     elif name is None:
         raise ConfigError("the log names no scenario; pass the scenario file (--scenario FILE)")
     else:
@@ -305,6 +314,7 @@ def _replay(
 
     # 3. Replay.
     duration = max(float(last_t or grid[-1]), float(grid[-1]))
+    sc = unrolled(sc, duration)  # a repeating scenario's windows up to the log's end
     trace = Trace(sc.name, sc.seed, duration, consoles, objects)
     starts = sorted(t for st in sc.subtasks for t in st.starts)
     trace.set_periods(

@@ -113,9 +113,8 @@ class MediationNode:
         self._perm_serial = 0
         self._primary_arbitrated: set[str] = set()
         self._permitted: dict[str, list[str]] = {g: [] for g in self.objects}
-        self._boundaries = sorted({t for a in schedule.assignments for t in (a.t_start, a.t_end)})
-        self._boundary_index = 0
-        self._next_boundary = self._boundaries[0] if self._boundaries else math.inf
+        # window edges one after the other (a repeating schedule has no last one)
+        self._next_boundary = schedule.next_boundary(-math.inf)
         self.log: list[tuple[float, str, str]] = []  # (t, event, detail) for tests and the log
         # Per sender and console, the newest request or release taken (by its send time
         # t_s): a copy or an overtaken one changes nothing (docs/method.md, "Real links").
@@ -183,7 +182,7 @@ class MediationNode:
             self.log.append((now, "subtask", "none"))
         else:
             self.table = group(
-                self.schedule.assignments[i], self.consoles, self.objects, subtask_index=i
+                self.schedule.assignment(i), self.consoles, self.objects, subtask_index=i
             )
             self.subtask = i
             for g in self.table.groups:
@@ -199,12 +198,7 @@ class MediationNode:
         self._primary_arbitrated = set()
         out += self._permissions(now)  # every permission ends at a switch, also §7 ones
         self._primary_arbitrated = reset
-        self._boundary_index += 1
-        self._next_boundary = (
-            self._boundaries[self._boundary_index]
-            if self._boundary_index < len(self._boundaries)
-            else math.inf
-        )
+        self._next_boundary = self.schedule.next_boundary(self._next_boundary)
         return out
 
     # -- messages --------------------------------------------------------------

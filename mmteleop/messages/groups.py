@@ -8,6 +8,7 @@ assignment can be partitioned is decided by ``mmteleop.grouping``.
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 from typing import Literal
 
@@ -171,6 +172,13 @@ class SubtaskSchedule(BaseMessage):
     assignments: list[Assignment] = Field(
         min_length=1, description="Sub-tasks with increasing, non-overlapping windows."
     )
+    period_s: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="If set, the windows repeat every period_s [s] without end (cycle k "
+        "holds the assignments shifted by k * period_s); they must lie in [0, period_s).",
+    )
 
     @model_validator(mode="after")
     def _ordered(self) -> SubtaskSchedule:
@@ -181,11 +189,69 @@ class SubtaskSchedule(BaseMessage):
                     f"assignments[{pos}] starts at {cur.t_start} before assignments[{pos - 1}] "
                     f"ends at {prev.t_end}; windows must increase and not overlap"
                 )
+        if self.period_s is not None and (
+            self.assignments[0].t_start < 0.0 or self.assignments[-1].t_end > self.period_s
+        ):
+            raise ValueError(
+                f"period_s ({self.period_s}): a repeating schedule's windows must lie in "
+                f"[0, period_s), got [{self.assignments[0].t_start}, "
+                f"{self.assignments[-1].t_end})"
+            )
         return self
 
+    def _cycle(self, t: float) -> tuple[float, float]:
+        """``(base, dt)``: the start ``k * period_s`` of the cycle holding ``t`` and the
+        offset ``t - base`` in it, snapped to a window edge within float rounding."""
+        p = self.period_s
+        if p is None or t < 0.0:
+            return 0.0, t
+        k = math.floor(t / p)
+        if (k + 1) * p <= t:
+            k += 1
+        elif k * p > t:
+            k -= 1
+        base = k * p
+        dt = t - base
+        for a in self.assignments:
+            for x in (a.t_start, a.t_end):
+                if abs(dt - x) <= 1e-9 * p:
+                    dt = x
+        if dt >= p:
+            base, dt = (k + 1) * p, 0.0
+        return base, dt
+
     def index_at(self, t: float) -> int | None:
-        """Index of the sub-task whose window contains ``t`` [s], or ``None``."""
-        return next((i for i, a in enumerate(self.assignments) if a.contains(t)), None)
+        """Index of the sub-task whose window contains ``t`` [s], or ``None``.
+
+        In a repeating schedule the index counts on across cycles: cycle ``k``'s
+        ``i``-th window is ``k * len(assignments) + i`` (see :meth:`assignment`).
+        """
+        base, dt = self._cycle(t)
+        i = next((i for i, a in enumerate(self.assignments) if a.contains(dt)), None)
+        if i is None:
+            return None
+        k = 0 if self.period_s is None else round(base / self.period_s)
+        return k * len(self.assignments) + i
+
+    def assignment(self, index: int) -> Assignment:
+        """The sub-task ``index`` (:meth:`index_at`), its window in session time."""
+        n = len(self.assignments)
+        if self.period_s is None or index < n:
+            return self.assignments[index]
+        k, i = divmod(index, n)
+        a, shift = self.assignments[i], k * self.period_s
+        return a.model_copy(update={"t_start": a.t_start + shift, "t_end": a.t_end + shift})
+
+    def next_boundary(self, t: float) -> float:
+        """The first window start or end strictly after ``t`` [s] (``inf``: none)."""
+        edges = sorted({x for a in self.assignments for x in (a.t_start, a.t_end)})
+        base, dt = self._cycle(t)
+        nxt = next((x for x in edges if x > dt), None)
+        if nxt is not None:
+            return base + nxt
+        if self.period_s is None:
+            return math.inf
+        return base + self.period_s + edges[0]
 
 
 class GroupRoles(BaseMessage):

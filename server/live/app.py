@@ -62,6 +62,8 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
         offset = max(0.0, last + max(down, 1e-3) - clock.now)
         resume = log.last_samples()
     log.set("scenario", scenario.name)
+    # the scenario itself: export and score need no --scenario (a looped one is no file)
+    log.set("scenario_json", scenario.model_dump_json(exclude_none=True))
     t0 = clock.now + offset
     engine = LiveEngine(
         scenario,

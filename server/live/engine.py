@@ -47,6 +47,7 @@ import contextlib
 import json
 import math
 import traceback
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -165,6 +166,9 @@ class LiveEngine:
         self._where = "pump"  # what the scheduler was doing (a failure says)
         self._node_log_seen = 0
         self._last_sample: dict[str, int] = {}
+        # Deliveries of the node's group tables to each console still scheduled:
+        # (console, id of the table) -> count (see connect).
+        self._tables_in_flight: Counter[tuple[str, int]] = Counter()
         self._lag_logged = -math.inf
         for pid in self.parties:
             self.events.arm(pid)
@@ -201,6 +205,8 @@ class LiveEngine:
             self.log.append(
                 t, "event", src=src, dst=dst, kind="lost", body={"kind": wire.kind_of(msg)}
             )
+        if times and isinstance(msg, GroupTable) and dst in self.console_ids:
+            self._tables_in_flight[(dst, id(msg))] += len(times)
         for td in times:
             self.events.schedule(td, _Delivery(src, dst, msg, text, t))
         return times
@@ -288,6 +294,11 @@ class LiveEngine:
             raise EngineFailed(self.failure)
 
     def _deliver(self, d: _Delivery, t: float) -> None:
+        if isinstance(d.msg, GroupTable) and d.dst in self.console_ids:
+            key = (d.dst, id(d.msg))
+            self._tables_in_flight[key] -= 1
+            if self._tables_in_flight[key] <= 0:
+                del self._tables_in_flight[key]
         if d.dst == NODE_ID and isinstance(d.msg, DelayEcho) and self.sockets.warming(d.msg):
             self.log.append(t, "event", src=d.src, dst=d.dst, kind="warmup_echo_discarded",
                             body={"probe_id": d.msg.probe_id, "t_send": d.msg.t_send})  # fmt: skip
@@ -385,7 +396,10 @@ class LiveEngine:
         """Register ``console``'s socket; returns True if it replaced an older one.
 
         The console is sent the current group table, unless the node is switching
-        at this very moment (then the node's own table reaches it). Echoes of the
+        at this very moment or a copy the node sent it is still on its way (then the
+        node's own table reaches it; a resend would take a draw of the link's seeded
+        loss stream that the virtual runner, whose consoles are there from the start,
+        never takes, and shift every later loss of that link). Echoes of the
         node's probes sent in the first ``warmup_s`` after a connect are discarded:
         a console that just (re)connected may still be busy, and a running-max
         estimate would keep that stall as link delay for the whole session.
@@ -397,8 +411,10 @@ class LiveEngine:
             return replaced
         table = self.node.table
         self.pump(now)
-        if self.node.table is not None and self.node.table is table:
-            self._route(NODE_ID, [(console, self.node.table)], now)
+        current = self.node.table
+        on_its_way = current is not None and (console, id(current)) in self._tables_in_flight
+        if current is not None and current is table and not on_its_way:
+            self._route(NODE_ID, [(console, current)], now)
         if self.estop is not None:
             sink(json.dumps(self.latch.notice()))
         self.pump(now)
@@ -441,8 +457,9 @@ class LiveEngine:
 
     # -- the session's end ------------------------------------------------------------------
     def ended(self, now: float) -> bool:
-        """Whether the session is past its scenario's ``duration_s``."""
-        return now >= self.scenario.duration_s
+        """Whether the session is past its scenario's ``duration_s`` (a repeating
+        scenario never ends: ``Scenario.end_s``)."""
+        return now >= self.scenario.end_s
 
     def ended_detail(self, now: float) -> str:
         return (

@@ -1,9 +1,9 @@
-"""A session's end shows everywhere ("session ended at T s"), and the demo loops.
+"""A session's end shows everywhere ("session ended at T s"); a looped one never ends.
 
 * the console panel: badge, answer and status say it; nothing may be sent;
 * the overview page's clock (``clockText`` in server/live/static/overview.js);
 * the terminal of ``up`` (:func:`console.launch.announce_end`);
-* ``up --loop`` (scripts/up): the default scenario's sub-tasks repeat for a day.
+* ``up --loop`` (scripts/up): tests/scenarios/test_looping.py.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from console.controls import ConsolePanel
 from console.launch import announce_end
 from console.status_view import panel_view
 from scenarios.config import load_scenario, resolve_scenario
-from scenarios.looping import looped, write_looped
 
 JS = Path(__file__).resolve().parents[2] / "server" / "live" / "static" / "overview.js"
 
@@ -71,15 +70,3 @@ def test_up_prints_the_end_once_health_says_ended(capsys: pytest.CaptureFixture[
     )
     assert line.startswith("session ended at 600 s")
     assert "session ended at 600 s" in capsys.readouterr().out
-
-
-def test_the_looped_demo_repeats_its_sub_tasks_for_a_day(tmp_path: Path) -> None:
-    sc = load_scenario(resolve_scenario("default"))
-    lp = load_scenario(write_looped(sc, tmp_path / "loop.toml"))
-    assert lp.duration_s == 24 * 3600.0
-    assert len(lp.subtasks) == len(sc.subtasks) * 144
-    assert [s.t_start for s in lp.subtasks[:4]] == [0.0, 200.0, 400.0, 600.0]
-    assert lp.subtasks[3].primaries == sc.subtasks[0].primaries  # c2 leads again at 600 s
-    assert lp.subtasks[-1].t_end == lp.duration_s
-    with pytest.raises(ValueError, match="horizon_s"):
-        looped(sc, 10.0)

@@ -40,7 +40,7 @@ async def health(
     failure = eng.failure
     if failure is not None:
         status = "error"
-    elif now >= state.scenario.duration_s:
+    elif now >= state.scenario.end_s:  # a repeating scenario never ends
         status = "ended"
     else:
         status = "ok"
