@@ -232,7 +232,7 @@ def export(
     ),
     scenario: Annotated[
         str | None,
-        typer.Option(help="mcap: scenario file (default: the shipped scenario the log names)."),
+        typer.Option(help="mcap: scenario file (default: the one the log stores)."),
     ] = None,
 ) -> None:
     """Export a session log as CSV, Parquet or one Foxglove MCAP file.
@@ -264,7 +264,7 @@ def score(
     log: Annotated[Path, typer.Argument(help="Session log (SQLite) of a live session.")],
     scenario: Annotated[
         str | None,
-        typer.Option(help="Scenario file (default: the shipped scenario the log names)."),
+        typer.Option(help="Scenario file (default: the one the log stores)."),
     ] = None,
     out_dir: Annotated[
         Path | None,

@@ -202,7 +202,8 @@ def replay_log(
     Args:
         path: The session log (SQLite; may belong to a running server).
         scenario: The scenario (object, file or shipped name); default: the one the
-            log names (only shipped scenarios can be found by name).
+            server stored in the log (``scenario_json``; a repeating one unrolled to
+            the log's end), else the shipped one the log names (older logs).
         record_period_s: Grid of the scored samples [s].
         warmup_s: Passed to :func:`~scenarios.metrics.compute_metrics`.
 
