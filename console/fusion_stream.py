@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from console.book import CommandBook
+from console.book import CommandBook, Held
 from console.fusion import fuse
 from console.group_view import GroupView
 from console.planning import make_command, track_many
@@ -80,13 +80,25 @@ class FusionStream:
         """Start the next fused chunk from the re-anchored prediction (after a refusal)."""
         self._fq = None
 
-    def take_own(self, ticks: list[int], qs: FloatArray) -> None:
-        """The primary's own planned setpoints (into the buffer, not onto the wire)."""
+    def take_own(self, ticks: list[int], qs: FloatArray, now: float) -> None:
+        """The primary's own planned setpoints (into the buffer, not onto the wire).
+
+        A tick at or before the latest one sent (an auxiliary's tick forwarded at its
+        deadline before the primary planned its own earlier ones) is skipped, and its
+        stand-in leaves the book: nothing runs at it, the arm holds, and a ghost that
+        kept the stand-in would show the arm moving (docs/method.md, "Real links").
+        """
+        skipped: list[int] = []
         for k, q in zip(ticks, qs, strict=True):
             if self._sent_tick is not None and k <= self._sent_tick:
                 self._counts["skipped"] += 1  # already sent (forwarded at its deadline)
+                skipped.append(k)
             else:
                 self._own[k] = q
+        obj = self._view.object_id
+        if skipped and obj is not None:
+            gone = [k for k in skipped if self._book.held(obj, k) is Held.GUESS]
+            self._book.forget(obj, gone, now)
 
     def take_aux(self, seq: CommandSequence, src: str, now: float) -> None:
         """An auxiliary's setpoints (Eq. 23: auxiliary commands go to the primary)."""

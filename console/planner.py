@@ -192,7 +192,7 @@ class Planner:
         self._counts["sent"] += len(tick_list)
         out: list[Outgoing] = []
         if fuses_here:
-            self._fusion.take_own(tick_list, qs)
+            self._fusion.take_own(tick_list, qs, now)
         else:
             cmds = [
                 make_command(first_index + i, q, k * period, now)
