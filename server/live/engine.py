@@ -61,6 +61,7 @@ from mmteleop.messages import (
     Deny,
     DenyReason,
     GroupRoles,
+    GroupTable,
     OperationRequest,
     Permission,
     Release,

@@ -6,11 +6,13 @@ for the same seed, as ``test_parity`` shows on ideal links, here with 5 % loss a
 an auxiliary: both runtimes build their links from the same table, and every link
 draws from its own seeded streams in the order its messages are sent.
 
-Not yet exact: the delay ratio ``R``. From about 90 s on, the mean measured delay
-to the other consoles (``tau_c``) differs between the runtimes by up to 0.3 % (seen
-with and without the outage), so ``R`` is compared to 1 %; every other metric, the
-counts and every ghost sample are equal bit for bit. Where the console-to-console
-delay samples part is not found yet.
+That order is why the live engine does not resend the group table to a console
+that connects while the node's own copies to it are on their way: the in-process
+consoles connect at 0 s, when the node's first table is in flight, and the resend
+took one more draw of the node -> console link's loss stream than the virtual
+runner does, so every later loss of that link fell on another message (the delay
+ratio ``R`` differed by up to 0.3 % from about 90 s on). Every metric, ``R``
+included, the counts and every ghost sample are now equal bit for bit.
 """
 
 from __future__ import annotations
@@ -40,11 +42,10 @@ def test_the_live_engine_scores_like_the_virtual_runner_on_lossy_links(tmp_path:
     v = compute_metrics(v_trace.freeze())
     lv = compute_metrics(l_trace.freeze())
     for mv, ml in zip(v.consoles, lv.consoles, strict=True):
-        dv, dl = asdict(mv), asdict(ml)
-        assert dl.pop("r") == pytest.approx(dv.pop("r"), rel=0.01), ml.console
-        assert dl == dv, ml.console
+        assert asdict(ml) == asdict(mv), ml.console
     for c, agent in run.consoles.items():
         assert counts[c]["sent"] == agent.counts["sent"] > 0, c
+        assert counts[c]["fused"] == agent.counts["fused"], c
     vt, lt = v_trace.freeze(), l_trace.freeze()
     for c in sc.console_ids:
         np.testing.assert_array_equal(lt.console(c).q_hat_rad, vt.console(c).q_hat_rad)
