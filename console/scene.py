@@ -24,7 +24,8 @@ The predicted-now ghost says what it rests on (:data:`GHOST_STYLE`): blue while
 every command from the measurement to now is known, amber and fainter while it
 follows the console's own plan as a stand-in for shared commands it has not
 received, grey and faintest while no command is known and the arm is assumed to
-hold.
+hold; greyish blue and faint while its commands are known but its next measurement
+is overdue (:func:`ghost_style`; :mod:`console.information`).
 """
 
 from __future__ import annotations
@@ -51,13 +52,29 @@ SHARED = (20, 170, 80)
 MONITOR = (110, 110, 115)
 UNSURE = (245, 170, 20)  # the ghost follows the console's own plan as a stand-in
 HOLDING = (150, 150, 175)  # the ghost assumes the arm holds (no command known)
+OVERDUE = (120, 150, 200)  # commands known, but the next measurement is overdue
 GHOST_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
     "known": (PREDICTED, 0.35),
     "own_plan": (UNSURE, 0.28),
     "hold": (HOLDING, 0.2),
     "none": (HOLDING, 0.2),
+    "overdue": (OVERDUE, 0.2),
 }
-"""Colour and opacity of the ghost per :class:`~console.book.GhostBasis` value."""
+"""Colour and opacity of the ghost per :class:`~console.book.GhostBasis` value, and
+``overdue``: every command known, but the next measurement is overdue."""
+
+
+def ghost_style(kind: str, complete: bool = True) -> tuple[tuple[int, int, int], float]:
+    """The ghost's colour and opacity: by what it rests on (``kind``, a
+    :class:`~console.book.GhostBasis` value), drawn as uncertain while its information
+    is not ``complete`` (:mod:`console.information`): a ghost on known commands whose
+    next measurement is overdue is greyish blue and faint; one that is unsure of its
+    commands is amber or grey (it is uncertain already)."""
+    if kind == "known" and not complete:
+        return GHOST_STYLE["overdue"]
+    return GHOST_STYLE[kind]
+
+
 LOW_POLY_DPR = 0.5
 """Pixel ratio of the low-poly page (viser's ``fixedDpr`` page parameter): a quarter of
 the pixels of a 1:1 canvas, and the frame's cost is per pixel in software WebGL."""

@@ -65,6 +65,7 @@ class AgentSettings:
     threshold: ThresholdRule = ThresholdRule.MARGIN  # how tau_T is chosen (console.threshold)
     journal: bool = False  # keep the command book's journal (audit of a virtual run)
     copies: int = 1  # critical messages are sent this many times (mmteleop.redundancy)
+    sample_period_s: float = 0.05  # [s] the arms measure and send their state this often
 
     def __post_init__(self) -> None:
         for name, enum in (

@@ -7,6 +7,9 @@ operator, for one refresh of :class:`~console.controls.ConsolePanel`
 The status panel reads, top to bottom (:func:`status_markdown`):
 
 * **ghost**: what the predicted-now ghost rests on (:meth:`console.book.Basis.describe`);
+* **information**: whether the ghost's information is complete, and if not since
+  when and what is missing (:mod:`console.information`: a measurement overdue, or
+  commands unknown);
 * **clock**: session time, and this console's clock against the server's
   (:func:`clock_text`): the server's wall clock minus this machine's, in ms, with
   the bound of the time-sync exchange (± half its round trip, docs/method.md
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from console import information
 from console.book import Basis, GhostBasis
 from console.client import ClientStats
 from console.controls import PanelView
@@ -124,6 +128,7 @@ def status_markdown(
     return (
         (f"{fused}\n\n" if fused else "")
         + f"**ghost** rests on: {basis.describe(now)}\n\n"
+        + f"{information.of_agent(agent, now, basis).describe()}\n\n"
         f"**clock**: session t = {now:.1f} s · offset to the server {clock_text(stats)}\n\n"
         f"**delays**: {delays_text(agent, now)}\n\n"
         f"{driver}sub-task {sub} · k_p {'auto' if not k_p else f'{k_p:.3f}'} · "

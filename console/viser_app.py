@@ -38,13 +38,13 @@ from typing import Any
 import numpy as np
 import viser
 
+from console import information
 from console.book import GhostBasis
 from console.client_ui import OperatorClient
 from console.controls import ConsolePanel
 from console.operator import HumanAgent, HumanBehaviour, Plan
 from console.page_gate import PageGate, env_allowed, gated_viser_server
 from console.scene import (
-    GHOST_STYLE,
     LOW_POLY_DPR,
     MEASURED,
     MONITOR,
@@ -55,6 +55,7 @@ from console.scene import (
     Trail,
     add_marker,
     base_of,
+    ghost_style,
     setup_stage,
 )
 from console.status_view import arm_label, known_ahead, panel_view
@@ -473,8 +474,12 @@ class ConsoleApp:
                 v.predicted.set_q(q_pred)
                 # The group's object: the ghost says what it rests on; another one
                 # (an SM/MS group's second arm, a monitored one) by its own book.
-                b = basis if o == agent.object_id else agent.book.basis(o, now, sole=True)
-                v.predicted.set_style(*GHOST_STYLE[b.kind.value])
+                if o == agent.object_id:  # drawn as uncertain while information is missing
+                    complete = information.of_agent(agent, now, basis).complete
+                    v.predicted.set_style(*ghost_style(basis.kind.value, complete))
+                else:
+                    b = agent.book.basis(o, now, sole=True)
+                    v.predicted.set_style(*ghost_style(b.kind.value))
             shared = agent.shared.get(o)
             show_shared = shared is not None and shared.t_e[0] - 1.0 <= now <= shared.t_e[-1] + 2.0
             v.shared.visible = show_shared

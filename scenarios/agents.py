@@ -41,6 +41,7 @@ def agent_settings(sc: Scenario, console_id: str, *, journal: bool = False) -> A
         threshold=m.threshold,
         journal=journal,
         copies=sc.copies,
+        sample_period_s=m.sample_period_s,
     )
 
 
