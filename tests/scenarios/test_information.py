@@ -145,3 +145,21 @@ def test_an_auxiliary_dark_for_60_s_says_since_when_it_knows_nothing() -> None:
         assert f"nothing measured of g1 after {info.t_m:.1f} s" in info.describe()
     styles = [s for t, s in DRAWN[id(run)]["c3"] if late < t < T1]
     assert styles and GHOST_STYLE["known"] not in styles  # drawn as uncertain throughout
+
+
+def test_a_consoles_downlink_dark_degrades_its_ghost_honestly() -> None:
+    """Everything to c1 (the primary of window 1) is dropped for [15, 75) s. Once a
+    sample is overdue (as above), its status says its information is incomplete, naming
+    a measurement before the outage, and its ghost is drawn as uncertain, to the end of
+    the outage."""
+    links = [{"link": f"{src}->c1", "t0_s": T0, "t1_s": T1} for src in ("S", "g1", "c2", "c3")]
+    run, seen = _run(0.0, 0.0, 90.0, links)
+    late = T0 + run.scenario.method.sample_period_s + run.links.spec("g1", "c1").bounds_s[1]
+    dark = [(t, i) for t, i in seen["c1"] if late < t < T1]
+    assert dark
+    for t, info in dark:
+        assert not info.complete and info.t_m is not None and info.t_m < T0, (t, info)
+        assert info.overdue_since_s is not None and info.overdue_since_s <= late + 1e-9
+        assert info.describe().startswith("**information incomplete** since"), info
+    styles = [s for t, s in DRAWN[id(run)]["c1"] if late < t < T1]
+    assert styles and GHOST_STYLE["known"] not in styles
