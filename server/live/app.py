@@ -37,6 +37,7 @@ from server.live.engine import LiveEngine
 from server.live.faults import EngineFailed
 from server.live.gate import Gate
 from server.live.guard import IngressError
+from server.live.reads import FastReads
 from server.live.responses import AUTHENTICATED, COMMANDING, PUBLIC
 from server.live.routes import auth, control, health, overview, session, timesync, tokens, ws
 from server.live.sessionlog import SessionLog
@@ -224,9 +225,11 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         app.include_router(r, responses={**AUTHENTICATED, **COMMANDING})
     app.include_router(ws.router)
     # Outermost first: CORS headers on every answer, then the Origin allowlist, then
-    # the gate (who, how often, how big: before any body is read), then the routes.
+    # the gate (who, how often, how big: before any body is read), then the cached
+    # session reads (server.live.reads.FastReads), then the routes.
     origins = allowed_origins(settings)
     app.state.allowed_origins = origins  # the WebSocket route checks the same list
+    app.add_middleware(FastReads, reads=session.READS)  # cached reads, past the gate
     app.add_middleware(Gate, limit=settings.body_max_bytes)
     app.add_middleware(OriginCheck, allowed=origins)
     app.add_middleware(

@@ -12,6 +12,7 @@ per-request parts (the time base, who asks) are always fresh.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 from collections.abc import Callable
@@ -19,6 +20,9 @@ from typing import Any
 
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import Response
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from mmteleop.clock import is_realtime
 
 
 def to_json(obj: Any) -> bytes:
@@ -61,3 +65,54 @@ class ReadCache:
 
 FOREVER = math.inf
 """A period for documents that never change while the server runs (the scenario)."""
+
+
+async def turn(state: Any, gap_s: float = 0.004, tries: int = 5) -> None:
+    """Wait (a few item periods at most) until the engine's next item is ``gap_s`` away:
+    a read then runs between the scheduler's items, not in front of one (real time only:
+    on a virtual clock nothing moves while a read waits)."""
+    if not is_realtime(state.clock):
+        return
+    for _ in range(tries):
+        gap = state.engine.next_due() - state.now()
+        if gap >= gap_s:
+            return
+        await asyncio.sleep(max(gap, 0.0) + 0.0005)
+
+
+ReadBytes = Callable[[Any, Any], bytes]
+"""A document's JSON bytes from the server state and the caller."""
+
+
+class FastReads:
+    """``GET`` of a cached session document, answered right inside the door.
+
+    An ASGI middleware just inside :class:`~server.live.gate.Gate`: the Gate has
+    checked the caller's token, its rate limit and its in-flight bound (and CORS and
+    the Origin allowlist are outside both), so what is left of a read is the
+    document's bytes. Those come from ``reads`` (path -> function; the routes of
+    :mod:`server.live.routes.session` answer the very same bytes), without FastAPI's
+    routing, dependency solving, exception layers and response classes: about a
+    millisecond of event-loop time per request that a read flood took from the
+    scheduler's items (issue 25; figures in docs/performance.md). Anything else goes
+    on to the app.
+    """
+
+    def __init__(self, app: ASGIApp, reads: dict[str, ReadBytes]) -> None:
+        self.app = app
+        self.reads = reads
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        fn = self.reads.get(scope["path"]) if scope["type"] == "http" else None
+        if fn is not None and scope["method"] == "GET":
+            state = getattr(getattr(scope.get("app"), "state", None), "live", None)
+            who = scope.get("state", {}).get("principal")
+            if state is not None and who is not None:
+                await turn(state)
+                body = fn(state, who)
+                await send({"type": "http.response.start", "status": 200,
+                            "headers": [(b"content-type", b"application/json"),
+                                        (b"content-length", str(len(body)).encode())]})  # fmt: skip
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)

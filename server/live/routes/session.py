@@ -1,39 +1,30 @@
 """``/session``: scenario and session state (parties, groups, ζ, queues, delays, schedule).
 
 Documents come from the read cache (:mod:`server.live.reads`): built at most every
-``read_period_s`` of session time however many ask, answered as JSON bytes.
+``read_period_s`` of session time however many ask, answered as JSON bytes. Each
+document's bytes are made by one function of :data:`READS`; the routes below are
+what the API documents, while :class:`server.live.reads.FastReads` answers the same
+functions' bytes before FastAPI's routing (docs/live_server.md, "Reads").
 """
 
 from __future__ import annotations
 
-import asyncio
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 
-from mmteleop.clock import is_realtime
+from server.live.auth import Principal
 from server.live.deps import PrincipalDep, StateDep
-from server.live.reads import FOREVER, json_response, to_json
+from server.live.reads import FOREVER, json_response, to_json, turn
 from server.live.snapshot import session_snapshot
+from server.live.state import LiveState
 
 router = APIRouter(prefix="/session", tags=["session"], default_response_class=JSONResponse)
 
 
-async def _turn(state: StateDep, gap_s: float = 0.004, tries: int = 5) -> None:
-    """Wait (a few item periods at most) until the engine's next item is ``gap_s`` away:
-    a read then runs between the scheduler's items, not in front of one (real time only:
-    on a virtual clock nothing moves while a read waits)."""
-    if not is_realtime(state.clock):
-        return
-    for _ in range(tries):
-        gap = state.engine.next_due() - state.now()
-        if gap >= gap_s:
-            return
-        await asyncio.sleep(max(gap, 0.0) + 0.0005)
-
-
-def _snap(state: StateDep) -> dict[str, Any]:
+def _snap(state: LiveState) -> dict[str, Any]:
     now = state.now()
     doc: dict[str, Any] = state.reads.get("session", now,
                                           lambda: session_snapshot(state.engine, now),
@@ -41,63 +32,48 @@ def _snap(state: StateDep) -> dict[str, Any]:
     return doc
 
 
-def _part(state: StateDep, name: str, build: Any, period_s: float | None = None) -> Response:
+def _part(state: LiveState, name: str, build: Callable[[], Any],
+          period_s: float | None = None) -> bytes:  # fmt: skip
     """A cached document's JSON bytes (encoded once per build, too)."""
     body: bytes = state.reads.get(name, state.now(), lambda: to_json(build()), period_s,
                                   state.engine.counts["in"])  # fmt: skip
-    return json_response(body)
+    return body
 
 
-@router.get("", summary="Everything about the session now", response_model=None)
-async def session(state: StateDep, who: PrincipalDep) -> Response:
-    """Parties, groups, roles, ζ, queues, delay matrices, schedule, arms, e-stop, time base."""
-    await _turn(state)
+def _session(state: LiveState, who: Principal) -> bytes:
     doc = {**_snap(state), "time_base": state.time_base(), "you": who.name, "role": who.role}
-    return json_response(to_json(doc))
+    return to_json(doc)
 
 
-@router.get("/scenario", summary="The scenario the server runs", response_model=None)
-async def scenario(state: StateDep, who: PrincipalDep) -> Response:
-    """The scenario as JSON (parse with ``scenarios.config.parse_scenario``)."""
-    await _turn(state)
+def _scenario(state: LiveState, who: Principal) -> bytes:
     return _part(state, "scenario",
                  lambda: state.scenario.model_dump(mode="json", exclude_unset=True),
                  FOREVER)  # fmt: skip
 
 
-@router.get("/parties", summary="Consoles, objects and the node", response_model=None)
-async def parties(state: StateDep, who: PrincipalDep) -> Response:
-    """Party ids and which consoles are connected."""
-    await _turn(state)
+def _parties(state: LiveState, who: Principal) -> bytes:
     s = _snap(state)
-    return _part(state, "parties", lambda: {k: s[k] for k in ("consoles", "objects", "node",
-                                                               "connected")})  # fmt: skip
+    keys = ("consoles", "objects", "node", "connected")
+    return _part(state, "parties", lambda: {k: s[k] for k in keys})
 
 
-@router.get("/groups", summary="Group table of the current sub-task and announced roles",
-            response_model=None)  # fmt: skip
-async def groups(state: StateDep, who: PrincipalDep) -> Response:
-    await _turn(state)
+def _groups(state: LiveState, who: Principal) -> bytes:
     s = _snap(state)
-    return _part(state, "groups",
-                 lambda: {"subtask": s["subtask"], "groups": s["groups"], "roles": s["roles"]})
+    keys = ("subtask", "groups", "roles")
+    return _part(state, "groups", lambda: {k: s[k] for k in keys})
 
 
-@router.get("/zeta", summary="Operating-state vector ζ (Eqs. 17-19)", response_model=None)
-async def zeta(state: StateDep, who: PrincipalDep) -> Response:
-    await _turn(state)
+def _zeta(state: LiveState, who: Principal) -> bytes:
     s = _snap(state)
     return _part(state, "zeta", lambda: dict(s["zeta"]))
 
 
-@router.get("/queues", summary="Request sets δ_i per group", response_model=None)
-async def queues(state: StateDep, who: PrincipalDep) -> Response:
-    await _turn(state)
+def _queues(state: LiveState, who: Principal) -> bytes:
     s = _snap(state)
     return _part(state, "queues", lambda: dict(s["queues"]))
 
 
-def _delays(state: StateDep) -> dict[str, Any]:
+def _delay_doc(state: LiveState) -> dict[str, Any]:
     links = state.engine.links
     emulated = {
         f"{s}->{d}": links.spec(s, d).to_dict()
@@ -112,17 +88,76 @@ def _delays(state: StateDep) -> dict[str, Any]:
     }
 
 
+def _delays(state: LiveState, who: Principal) -> bytes:
+    return _part(state, "delays", lambda: _delay_doc(state))
+
+
+def _schedule(state: LiveState, who: Principal) -> bytes:
+    return _part(state, "schedule", lambda: state.engine.node.schedule.model_dump(mode="json"))
+
+
+READS: dict[str, Callable[[LiveState, Principal], bytes]] = {
+    "/session": _session,
+    "/session/scenario": _scenario,
+    "/session/parties": _parties,
+    "/session/groups": _groups,
+    "/session/zeta": _zeta,
+    "/session/queues": _queues,
+    "/session/delays": _delays,
+    "/session/schedule": _schedule,
+}
+"""The JSON bytes of every ``GET /session...`` document by path (``/session/time``
+is answered by its route: it is the time base itself, never cached)."""
+
+
+async def _answer(path: str, state: LiveState, who: Principal) -> Response:
+    await turn(state)
+    return json_response(READS[path](state, who))
+
+
+@router.get("", summary="Everything about the session now", response_model=None)
+async def session(state: StateDep, who: PrincipalDep) -> Response:
+    """Parties, groups, roles, ζ, queues, delay matrices, schedule, arms, e-stop, time base."""
+    return await _answer("/session", state, who)
+
+
+@router.get("/scenario", summary="The scenario the server runs", response_model=None)
+async def scenario(state: StateDep, who: PrincipalDep) -> Response:
+    """The scenario as JSON (parse with ``scenarios.config.parse_scenario``)."""
+    return await _answer("/session/scenario", state, who)
+
+
+@router.get("/parties", summary="Consoles, objects and the node", response_model=None)
+async def parties(state: StateDep, who: PrincipalDep) -> Response:
+    """Party ids and which consoles are connected."""
+    return await _answer("/session/parties", state, who)
+
+
+@router.get("/groups", summary="Group table of the current sub-task and announced roles",
+            response_model=None)  # fmt: skip
+async def groups(state: StateDep, who: PrincipalDep) -> Response:
+    return await _answer("/session/groups", state, who)
+
+
+@router.get("/zeta", summary="Operating-state vector ζ (Eqs. 17-19)", response_model=None)
+async def zeta(state: StateDep, who: PrincipalDep) -> Response:
+    return await _answer("/session/zeta", state, who)
+
+
+@router.get("/queues", summary="Request sets δ_i per group", response_model=None)
+async def queues(state: StateDep, who: PrincipalDep) -> Response:
+    return await _answer("/session/queues", state, who)
+
+
 @router.get("/delays", summary="The node's delay matrices (T_c, T_u, T_d, T'_u, T'_d) [s]",
             response_model=None)  # fmt: skip
 async def delays(state: StateDep, who: PrincipalDep) -> Response:
-    await _turn(state)
-    return _part(state, "delays", lambda: _delays(state))
+    return await _answer("/session/delays", state, who)
 
 
 @router.get("/schedule", summary="The sub-task schedule", response_model=None)
 async def schedule(state: StateDep, who: PrincipalDep) -> Response:
-    await _turn(state)
-    return _part(state, "schedule", lambda: state.engine.node.schedule.model_dump(mode="json"))
+    return await _answer("/session/schedule", state, who)
 
 
 @router.get("/time", summary="The common time base")

@@ -8,15 +8,20 @@ loaded machine).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 
 from scenarios.config import resolve_scenario
 from server.live.process import ServerProcess
 from server.live.readflood import run
 from server.live.reads import ReadCache
+from server.live.routes import session as session_routes
+from server.live.routes.session import READS
+from tests.server.live.conftest import Live, auth
 
 
 def test_a_document_is_built_once_per_period_however_many_read_it() -> None:
@@ -55,3 +60,64 @@ def test_a_read_flood_leaves_the_scheduler_on_time(srv: ServerProcess) -> None:
     """
     quiet, flood = run(srv, cycles=2, phase_s=11.0, threads=8)
     assert flood <= 2.0 * quiet + 0.1, (quiet, flood)
+
+
+@pytest.mark.asyncio
+async def test_session_reads_are_answered_inside_the_door(
+    live: Live, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every cached ``GET /session...`` is answered by :class:`FastReads` with the bytes its
+    route would give, without FastAPI's routing (the routes here are made to fail), and
+    still behind the gate: no token is 401, and the answer carries CORS headers."""
+    live.advance(1.0)
+    expected = {path: fn(live.state, live.state.tokens.check("tok-viewer"))
+                for path, fn in READS.items()}  # fmt: skip
+
+    async def route_used(*_: object) -> None:
+        raise AssertionError("a session read went through FastAPI's route")
+
+    monkeypatch.setattr(session_routes, "_answer", route_used)
+    origin = {"Origin": "http://127.0.0.1:8080"}
+    for path, body in expected.items():
+        r = await live.http.get(path, headers={**auth("viewer"), **origin})
+        assert r.status_code == 200, (path, r.text)
+        assert r.content == body and r.headers["content-type"] == "application/json"
+        assert r.headers["access-control-allow-origin"] == origin["Origin"]
+        assert (await live.http.get(path)).status_code == 401
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (from /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.slow
+def test_a_cached_read_costs_the_server_no_more_than_health(tmp_path: Path) -> None:
+    """Server CPU per answered ``/session/delays`` against per ``/health`` (the cheap
+    liveness answer consoles poll), in the same run, blocks interleaved.
+
+    A cached read is a dictionary look-up and a copy of bytes once the caller is checked,
+    so it must cost no more than ``/health`` (which FastAPI routes, validates and
+    encodes). Before reads were answered in the door (FastAPI's route, dependencies and
+    response class on every read), the ratio was 1.6-1.8; now about 1.0. Bound: 1.3.
+    """
+    s = ServerProcess(resolve_scenario("paper/group4"), tmp_path / "r.sqlite",
+                      env={"MMTELEOP_OBSERVERS": '["o1"]', "MMTELEOP_REST_RATE_PER_S": "10000",
+                           "MMTELEOP_REST_BURST": "100000",
+                           "MMTELEOP_HEALTH_RATE_PER_S": "10000",
+                           "MMTELEOP_HEALTH_BURST": "100000"})  # fmt: skip
+    try:
+        cost = {"/session/delays": 0.0, "/health": 0.0}
+        with httpx.Client(base_url=s.url, headers={"Authorization": f"Bearer {s.tokens['o1']}"},
+                          timeout=10) as http:  # fmt: skip
+            for _ in range(4):
+                for path in cost:
+                    c0 = _cpu_s(s.proc.pid)
+                    for _ in range(150):
+                        assert http.get(path).status_code == 200
+                    cost[path] += _cpu_s(s.proc.pid) - c0
+    finally:
+        s.stop()
+    ratio = cost["/session/delays"] / cost["/health"]
+    assert ratio <= 1.3, cost
