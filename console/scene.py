@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import html
 import json
+import weakref
 from dataclasses import dataclass
 from functools import cache
+from typing import ClassVar
 
 import numpy as np
 import numpy.typing as npt
@@ -498,6 +500,105 @@ def legend_js() -> str:
         f" const t = document.createElement('template'); t.innerHTML = {json.dumps(box)};"
         " document.body.appendChild(t.content.firstChild); })()"
     )
+
+
+LABEL_OVERLAY_JS = """(() => {
+  if (window.__mmteleopLabels) return;
+  window.__mmteleopLabels = true;
+  const boxes = new Map();
+  const step = () => {
+    const m = window.__viserMutable;
+    for (const src of document.querySelectorAll("[data-mmteleop-label]")) {
+      const name = src.dataset.mmteleopLabel;
+      let box = boxes.get(name);
+      if (!box) {
+        box = document.createElement("div");
+        box.dataset.testid = "scene-label";
+        box.dataset.node = name;
+        box.style.cssText = "position:fixed;left:0;top:0;z-index:4;pointer-events:none;" +
+          "font:12px sans-serif;color:#212529;background:rgba(255,255,255,0.75);" +
+          "padding:1px 5px;border-radius:3px;max-width:22em;display:none";
+        document.body.appendChild(box);
+        boxes.set(name, box);
+      }
+      const text = src.textContent || "";
+      if (box.textContent !== text) box.textContent = text;
+      const node = m && m.nodeRefFromName ? m.nodeRefFromName[name] : undefined;
+      let css = "none";
+      if (node && m.camera && m.canvas) {
+        const v = node.getWorldPosition(m.camera.position.clone()).project(m.camera);
+        const r = m.canvas.getBoundingClientRect();
+        const x = r.left + ((v.x + 1) / 2) * r.width;
+        const y = r.top + ((1 - v.y) / 2) * r.height;
+        if (Math.abs(v.z) < 1 && x >= r.left && x < r.right && y > r.top && y <= r.bottom) {
+          css = `translate(${Math.round(x)}px, ${Math.round(y)}px) translateY(-100%)`;
+        }
+      }
+      if (css === "none") {
+        if (box.style.display !== "none") box.style.display = "none";
+      } else if (box.style.transform !== css || box.style.display === "none") {
+        box.style.transform = css;
+        box.style.display = "";
+      }
+    }
+    requestAnimationFrame(step);
+  };
+  requestAnimationFrame(step);
+})()"""
+"""Page script: every :class:`SceneLabel` as page text over the scene. Each frame it
+projects the label's scene node (viser's ``nodeRefFromName``, with its camera and
+canvas from ``window.__viserMutable``) to the page and moves a text box there (its
+bottom-left corner at the point), with the text of the label's hidden GUI element;
+the box hides while the point is off the canvas."""
+
+
+class SceneLabel:
+    """An arm's label in the scene, drawn as page text (HTML) at the page's resolution.
+
+    viser's ``scene.add_label`` draws its text into the WebGL canvas, so a low-poly page
+    (``fixedDpr`` :data:`LOW_POLY_DPR`) showed it at half resolution, blurred. Here the
+    scene holds only an invisible node at ``position`` (an axes-less frame named
+    ``name``), the text lives in a hidden GUI element, and :data:`LABEL_OVERLAY_JS`
+    draws it as a page element over the node, crisp whatever the canvas's pixel ratio.
+    ``text`` reads and sets it, as on viser's label handle.
+    """
+
+    _scripted: ClassVar[weakref.WeakSet[viser.ViserServer]] = weakref.WeakSet()
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        name: str,
+        text: str,
+        *,
+        position: tuple[float, float, float] | FloatArray,
+    ) -> None:
+        if server not in SceneLabel._scripted:
+            SceneLabel._scripted.add(server)
+            js = html.escape(LABEL_OVERLAY_JS, quote=True)
+            server.gui.add_html(
+                f'<img src="data:," alt="" style="display:none" onerror="{js}">', order=1e9
+            )
+        self.name = name if name.startswith("/") else f"/{name}"
+        self._text = text
+        self.anchor = server.scene.add_frame(
+            self.name, show_axes=False, position=np.asarray(position, dtype=np.float64)
+        )
+        self.html = server.gui.add_html(self._html(text), order=1e9)
+
+    def _html(self, text: str) -> str:
+        name = html.escape(self.name, quote=True)
+        return f'<div data-mmteleop-label="{name}" style="display:none">{html.escape(text)}</div>'
+
+    @property
+    def text(self) -> str:
+        return self._text
+
+    @text.setter
+    def text(self, value: str) -> None:
+        if value != self._text:
+            self._text = value
+            self.html.content = self._html(value)
 
 
 def scene_legend(server: viser.ViserServer) -> viser.GuiHtmlHandle:

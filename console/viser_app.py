@@ -52,6 +52,7 @@ from console.scene import (
     SHARED,
     TARGET,
     ArmDrawing,
+    SceneLabel,
     Trail,
     add_marker,
     base_of,
@@ -96,7 +97,7 @@ class _ObjectView:
     trail: Trail
     plan_trail: Trail
     shared_trail: Trail
-    label: Any
+    label: SceneLabel
     monitor: bool = False
 
 
@@ -295,9 +296,7 @@ class ConsoleApp:
                 trail=Trail(srv, f"/{obj}_trail_pred", PREDICTED),
                 plan_trail=Trail(srv, f"/{obj}_trail_plan", TARGET),
                 shared_trail=Trail(srv, f"/{obj}_trail_shared", SHARED),
-                label=srv.scene.add_label(
-                    f"/{obj}_label", f"{obj}", position=base, anchor="bottom-left"
-                ),
+                label=SceneLabel(srv, f"/{obj}_label", f"{obj}", position=base),
             )
             v = self._views[obj]
             for d in (v.predicted, v.target, v.shared):

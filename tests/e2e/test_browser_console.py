@@ -142,6 +142,41 @@ def test_the_ghost_says_what_it_rests_on(pages: dict[str, Any], live_system: Liv
     pages["c2"].get_by_text("no measured state yet").first.wait_for(timeout=10_000)
 
 
+def test_the_arm_label_is_page_text_not_canvas_pixels(
+    pages: dict[str, Any], live_system: LiveSystem
+) -> None:
+    """The arm's label is an element of the page at the arm's base, with the console's
+    label text: the browser draws it at the screen's resolution, not in the canvas
+    (viser's own labels are, so a ``fixedDpr=0.5`` page blurred them)."""
+    page = pages["c1"]
+    app = live_system.apps["c1"]
+    box = page.locator('[data-testid="scene-label"]')
+    box.first.wait_for(state="visible", timeout=10_000)
+    assert box.count() == 1 and "fixedDpr=0.5" in page.url
+    text = str(live_system.call(lambda: app.label("g1")))
+    assert text.startswith("g1")
+    end = time.monotonic() + 5
+    while box.first.inner_text() != text and time.monotonic() < end:
+        text = str(live_system.call(lambda: app.label("g1")))  # the label's age ticks on
+        time.sleep(0.1)
+    assert box.first.inner_text() == text
+    # on the canvas, where the arm's base (the scene origin) projects
+    where = page.evaluate(
+        """() => {
+          const m = window.__viserMutable, r = m.canvas.getBoundingClientRect();
+          const b = document.querySelector('[data-testid="scene-label"]').getBoundingClientRect();
+          const v = m.nodeRefFromName["/g1_label"].getWorldPosition(m.camera.position.clone())
+            .project(m.camera);
+          return { x: r.left + (v.x + 1) / 2 * r.width, y: r.top + (1 - v.y) / 2 * r.height,
+                   left: b.left, bottom: b.bottom,
+                   labels: Object.values(window.__viserSceneTree.getState())
+                     .filter((n) => n && n.message && n.message.type === "LabelMessage").length };
+        }"""
+    )
+    assert abs(where["left"] - where["x"]) <= 2 and abs(where["bottom"] - where["y"]) <= 2
+    assert where["labels"] == 0  # no label drawn into the canvas
+
+
 def test_plan_previews_without_sending(pages: dict[str, Any], live_system: LiveSystem) -> None:
     """A new target and "Plan": the console previews the setpoints "Send" would make
     (ending at the target) and their predicted path, and sends nothing."""
