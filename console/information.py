@@ -1,5 +1,5 @@
 """Whether a console's information about its object is complete (docs/method.md,
-"Incomplete information"; docs/console.md, "Status").
+"Real links", incomplete information; docs/console.md, "The panel").
 
 The ghost is the newest measured state rolled forward through the commands the
 console expects the arm to run since (docs/method.md, "Shared prediction"). It rests

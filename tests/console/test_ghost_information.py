@@ -1,5 +1,5 @@
 """The ghost's information: the rule (console.information), the status line and the
-drawing (docs/console.md, "Status"; docs/method.md, "Incomplete information")."""
+drawing (docs/console.md, "The panel"; docs/method.md, "Real links")."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The ghost says when its information is incomplete (issue "Real links"; docs/method.md,
-"Incomplete information"), in virtual time.
+"Real links"), in virtual time.
 
 Group 4's delays and operators with the method's redundancy on (``copies = 3``),
 shortened to 150 s (windows of 50 s) under loss and to 90 s for the outages:
