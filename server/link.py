@@ -54,6 +54,12 @@ import numpy as np
 from mmteleop.errors import ConfigError, ProtocolError
 
 _WALK_CHUNK = 1024  # walk steps are drawn in fixed blocks so queries never change the draws
+_WALK_KEEP = 16
+"""Blocks of walk steps a link keeps behind the newest drawn (16 384 steps: 819 s of send
+time at the default 0.05 s period). Older steps are dropped, so a link's memory stays
+bounded however long a session runs (a list of every step grew by 32 B a step, 7 MB an
+hour for the default demo's three walking links); messages are sent at the session's
+present, and asking for a dropped step is a :class:`ProtocolError`."""
 
 
 class DelayDist(StrEnum):
@@ -331,6 +337,7 @@ class Link:
         self._dist = spec.dist
         self._walk_period_s = spec.walk_period_s
         self._walk: list[float] = [min(max(spec.base_s, lo), hi)]
+        self._walk_k0 = 0  # the step index of ``_walk[0]`` (older steps are dropped)
         self.sent = 0
         self.lost = 0
         self.duplicated = 0
@@ -362,12 +369,22 @@ class Link:
                 return d
 
     def _walk_value(self, k: int) -> float:
-        if k < len(self._walk):
-            return self._walk[k]
+        walk = self._walk
+        i = k - self._walk_k0
+        if 0 <= i < len(walk):
+            return walk[i]
+        if i < 0:
+            period = self._walk_period_s
+            raise ProtocolError(
+                f"{self.name}: the random walk's step at send time "
+                f"{self.t0_s + k * period:.3f} s is no longer kept (a link keeps the "
+                f"{_WALK_KEEP * _WALK_CHUNK} steps before the newest, from "
+                f"{self.t0_s + self._walk_k0 * period:.3f} s)"
+            )
         lo, hi = self._lo, self._hi
         step = self.spec.walk_step_s
-        while len(self._walk) <= k:
-            v = self._walk[-1]
+        while len(walk) <= i:
+            v = walk[-1]
             for s in self._walk_rng.uniform(-step, step, size=_WALK_CHUNK):
                 v += float(s)
                 if v > hi:
@@ -375,18 +392,24 @@ class Link:
                 if v < lo:
                     v = 2.0 * lo - v
                 v = min(max(v, lo), hi)  # a step wider than the band
-                self._walk.append(v)
-        return self._walk[k]
+                walk.append(v)
+            if len(walk) > (_WALK_KEEP + 1) * _WALK_CHUNK:  # in place: readers hold the list
+                del walk[:_WALK_CHUNK]
+                self._walk_k0 += _WALK_CHUNK
+                i -= _WALK_CHUNK
+        return walk[i]
 
     def _walk_at(self, t_s: float) -> float:
         x = max(t_s - self.t0_s, 0.0) / self._walk_period_s
         k = math.floor(x)
         frac = x - k
         walk = self._walk  # (steps drawn already are read directly: the common case)
-        a = walk[k] if k < len(walk) else self._walk_value(k)
+        i = k - self._walk_k0
+        a = walk[i] if 0 <= i < len(walk) else self._walk_value(k)
         if frac == 0.0:
             return a
-        b = walk[k + 1] if k + 1 < len(walk) else self._walk_value(k + 1)
+        i = k + 1 - self._walk_k0  # (drawing ``a`` may have dropped old steps)
+        b = walk[i] if 0 <= i < len(walk) else self._walk_value(k + 1)
         return min(max(a + (b - a) * frac, self._lo), self._hi)
 
     def delay_at(self, t_send_s: float) -> float:

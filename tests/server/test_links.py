@@ -331,3 +331,30 @@ def test_random_walk_interpolates_between_steps_as_specified() -> None:
         want = a if x == k else min(max(a + (b - a) * (x - k), 0.7), 1.3)
         assert ahead.delay_at(t) == pytest.approx(want, abs=1e-12)
         assert fresh.delay_at(t) == ahead.delay_at(t)  # steps drawn late or early alike
+
+
+def test_a_random_walk_link_keeps_bounded_memory_over_hours() -> None:
+    """Three hours of sends over a walking link (one every 30 ms): its memory stays
+    bounded (it kept every walk step drawn: 32 B a step, 6.9 MB for these 216 000) and
+    its delays are those of a link asked only now and then (dropping old steps changes no
+    draw); a step dropped long ago is refused by name."""
+    import tracemalloc
+
+    sends = range(0, 360_000, 1)  # 3 h at one send every 30 ms
+    picked = set(range(7, 360_000, 33_333))
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        link = Link(WALK, seed=4)
+        seen = {k: d for k in sends if (d := link.delay_at(k * 0.03)) is not None and k in picked}
+        grown = tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+    # Kept: 17 blocks of 1 024 steps at 32 B, with the link's generators and the dict.
+    assert grown < 17 * 1024 * 32 + 100_000, grown
+    other = Link(WALK, seed=4)
+    assert {k: other.delay_at(k * 0.03) for k in sorted(picked)} == seen
+    late = Link(WALK, seed=4, name="c1->g1")
+    late.delay_at(3 * 3600.0)
+    with pytest.raises(ProtocolError, match=r"c1->g1: .*10\.000 s is no longer kept"):
+        late.delay_at(10.0)
