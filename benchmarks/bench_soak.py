@@ -84,6 +84,8 @@ def main() -> int:
     ap.add_argument("--session-s", type=float, default=None,
                     help="the default scenario's duration, stretched [s]")  # fmt: skip
     ap.add_argument("--scripted", default="c2,c3")
+    ap.add_argument("--loop", action="store_true",
+                    help="pass --loop to up (the demo as scripts/up runs it: no end)")  # fmt: skip
     args = ap.parse_args()
 
     folder = Path(tempfile.mkdtemp(prefix="mmteleop-soak-"))
@@ -101,7 +103,8 @@ def main() -> int:
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "mmteleop.cli", "up", scenario, "--scripted",
-           args.scripted, "--port", str(port), "--log", str(log)]  # fmt: skip
+           args.scripted, "--port", str(port), "--log", str(log),
+           *(["--loop"] if args.loop else [])]  # fmt: skip
     err = (folder / "up.stderr").open("w")
     up = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err,
                           env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
