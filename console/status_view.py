@@ -146,8 +146,8 @@ GLOSSARY = (
     "(Eq. 21) · *R*: the mean delay to the group's other consoles over this console's "
     "loop to the arm and back (tau_u + tau_d) · *MM/SS*: several consoles share one "
     "object (*SM/SS*: one console, one object; *SM/MS*: one console, several objects) · "
-    "the ghost (blue) is the arm predicted now; the grey arm is the last measurement, "
-    "as old as the delay back</small>"
+    "the ghost (blue) is the arm predicted now, pale while its information is incomplete; "
+    "the grey arm is the last measurement, as old as the delay back</small>"
 )
 """What the status panel's symbols mean, shown under it (docs/method.md)."""
 
