@@ -8,7 +8,10 @@ scripted tours repeat without unrolling anything, and a compressed session runs 
 
 from __future__ import annotations
 
+import json
 import math
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -132,3 +135,32 @@ def test_unrolled_covers_a_log_in_whole_cycles() -> None:
     assert unrolled(load_scenario(resolve_scenario("default")), 1e9).duration_s == 600.0
     with pytest.raises(ValueError, match="until_s"):
         unrolled(sc, math.inf)
+
+
+OVERVIEW_JS = Path(__file__).resolve().parents[2] / "server" / "live" / "static" / "overview.js"
+
+
+def test_the_overview_timeline_goes_on_with_the_cycles() -> None:
+    """The overview page's timeline (``timelineWindows``) of a looped session shows the
+    current cycle's windows, shifted; the schedule it gets holds one cycle only."""
+    exe = shutil.which("node")
+    if exe is None:
+        pytest.skip("node (JavaScript) not installed")
+    sc = repeating(load_scenario(resolve_scenario("default")))
+    sched = sc.schedule()
+    t = TEN_YEARS_S + 950.0
+    index = sched.index_at(t)
+    script = (
+        f"const {{ timelineWindows }} = require({json.dumps(str(OVERVIEW_JS))});"
+        f"const s = {sched.model_dump_json()};"
+        f"process.stdout.write(JSON.stringify(timelineWindows(s, {index}, {t})));"
+    )
+    out = json.loads(subprocess.run([exe, "-e", script], capture_output=True, text=True,
+                                    check=True).stdout)  # fmt: skip
+    assert index is not None and out["first"] == index - 1
+    shown = [sched.assignment(out["first"] + i) for i in range(len(out["windows"]))]
+    assert len(shown) == 6
+    assert [(w["t_start"], w["t_end"], w["primaries"]) for w in out["windows"]] == [
+        (a.t_start, a.t_end, a.primaries) for a in shown
+    ]
+    assert shown[1].t_start <= t < shown[1].t_end  # the current window, second shown

@@ -51,6 +51,28 @@ function delayCells(delays, node) {
 }
 
 // The header's clock: session time and sub-task, or that the session has ended.
+// The timeline's windows: the current one, one before and four after, as sub-task index
+// `first` on. A repeating schedule (period_s, a looped demo) holds one cycle; window j
+// is its assignment j mod n shifted by floor(j / n) cycles (SubtaskSchedule.assignment).
+function timelineWindows(schedule, subtask, t) {
+  const asg = schedule.assignments, n = asg.length, per = schedule.period_s || null;
+  const at = (j) => {
+    const a = asg[j % n], k = Math.floor(j / n);
+    return per ? { ...a, t_start: a.t_start + k * per, t_end: a.t_end + k * per } : a;
+  };
+  let cur = subtask;
+  if (cur === null || cur === undefined) {  // between windows: the next one
+    const k = per ? Math.floor(t / per) : 0;
+    const i = asg.findIndex((a) => a.t_end + k * (per || 0) > t);
+    cur = i >= 0 ? k * n + i : per ? (k + 1) * n : n - 1;  // or past the last window
+  }
+  const first = Math.max(0, cur - 1);
+  const last = per ? first + 6 : Math.min(n, first + 6);
+  const windows = [];
+  for (let j = first; j < last; j++) windows.push(at(j));
+  return { first, windows };
+}
+
 function clockText(s, health) {
   if (health && health.status === "ended") return `session ended at ${fmt(health.duration_s, 1)} s (now t = ${fmt(s.t, 1)} s)`;
   return `t = ${fmt(s.t, 1)} s · sub-task ${s.subtask ?? "–"}`;
@@ -64,17 +86,14 @@ function render(s, links, health) {
   es.textContent = s.estop ? `E-STOP pressed by ${(s.estop.pressers || [s.estop.by]).join(", ")}` : "e-stop: released";
   es.className = "pill " + (s.estop ? "bad" : "ok");
   // timeline
-  // a looped demo has hundreds of windows: show the current one, one before, four after
-  let cur = s.subtask ?? s.schedule.assignments.findIndex((a) => a.t_end > s.t);
-  if (cur < 0) cur = s.schedule.assignments.length - 1;  // past the last window
-  const first = Math.max(0, cur - 1);
-  const asg = s.schedule.assignments.slice(first, first + 6);
+  const { first, windows: asg } = timelineWindows(s.schedule, s.subtask, s.t);
   const t0 = asg.length ? asg[0].t_start : 0, t1 = asg.length ? asg[asg.length - 1].t_end : 1;
   const pct = (t) => (100 * (t - t0)) / Math.max(1e-9, t1 - t0);
   $("timeline").innerHTML = `<div class="timeline">` + asg.map((a, i) =>
     `<div class="win${first + i === s.subtask ? " cur" : ""}" style="left:${pct(a.t_start)}%;width:${pct(a.t_end) - pct(a.t_start)}%">` +
     `${first + i}: ${fmt(a.t_start, 0)}–${fmt(a.t_end, 0)} s · ${esc(Object.entries(a.primaries || {}).map(([o, c]) => c + "→" + o).join(" "))}</div>`).join("") +
-    `<div class="now" style="left:${Math.min(100, Math.max(0, pct(s.t)))}%"></div></div>`;
+    `<div class="now" style="left:${Math.min(100, Math.max(0, pct(s.t)))}%"></div></div>` +
+    (s.schedule.period_s ? `<p>the sub-tasks repeat every ${fmt(s.schedule.period_s, 0)} s until Ctrl-C (cycle ${Math.floor(s.t / s.schedule.period_s) + 1})</p>` : "");
   // groups tree
   const gs = s.groups ? s.groups.groups : [];
   $("groups").innerHTML = gs.length ? `<div class="tree"><ul>` + gs.map((g) =>
@@ -136,7 +155,7 @@ async function poll() {
   setTimeout(poll, POLL_MS);
 }
 
-if (typeof module !== "undefined") module.exports = { clockText, delayCells };  // tests (node)
+if (typeof module !== "undefined") module.exports = { clockText, delayCells, timelineWindows };  // tests (node)
 if (typeof document !== "undefined") {
   $("login").addEventListener("submit", (ev) => {
     ev.preventDefault();
