@@ -475,7 +475,7 @@ closed, and puts a one-line note in the scene's bottom-left corner instead."""
 
 LEGEND = (
     (MEASURED, "measured: the arm as last measured (as old as the delay back)"),
-    (PREDICTED, "predicted now: the ghost (amber or grey: unsure, see Status)"),
+    (PREDICTED, "predicted now: the ghost (amber, grey or pale: unsure, see Status)"),
     (TARGET, "your target and plan (what Send sends)"),
     (SHARED, "shared: the group's fused command"),
     (MONITOR, "another group's arm (you only watch it)"),
