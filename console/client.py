@@ -153,7 +153,8 @@ class ScriptedClient:
         self._ws: ClientConnection | None = None
         self._pending_sync: asyncio.Future[tuple[float, float, float, float]] | None = None
         self._stop = asyncio.Event()
-        self._early: list[dict[str, Any]] = []  # deliveries before the clock is known
+        # deliveries before the clock is known, with this machine's clock at their arrival
+        self._early: list[tuple[float, dict[str, Any]]] = []
         self._wake = asyncio.Event()  # stop() or the connection's end
         self._warmed = False
         self._server_unix_t0: float | None = None  # the server's Unix time of t = 0 [s]
@@ -329,8 +330,17 @@ class ScriptedClient:
             try:
                 await self._sync(ws)
                 early, self._early = self._early, []
-                for frame in early:  # kept while the clock was unknown (the group table)
-                    await self._on_deliver(frame)
+                for arrived, frame in early:  # kept while the clock was unknown (the group
+                    # table, states): handled at the session time they arrived, so what
+                    # waited for the time sync is not measured as that much slower (through
+                    # a 0.25 s proxy the eight exchanges took 4 s, and c1's links were
+                    # measured at 4.2 s). A peer's probe is not answered: its echo would
+                    # say it was sent back on arrival; the peer's next probe measures.
+                    if frame["msg"].get("kind") == "delay_probe":
+                        continue
+                    at = max(self._last_now, self._offset.to_remote(arrived))
+                    self._last_now = at
+                    await self._on_deliver(frame, at)
                 await self._timer_loop(end)
             finally:
                 self._ws = None
@@ -366,12 +376,13 @@ class ScriptedClient:
             if self._ws is None:
                 return  # the reader saw the connection end (closed, reset, server gone)
 
-    async def _on_deliver(self, frame: dict[str, Any]) -> None:
+    async def _on_deliver(self, frame: dict[str, Any], at: float | None = None) -> None:
+        """Hand one delivery to the agent, at session time ``at`` (default: now)."""
         agent = self.agent
         assert agent is not None
         msg = decode(json.dumps(frame["msg"]))
         try:
-            outs = agent.handle(msg, frame["src"], self.now())
+            outs = agent.handle(msg, frame["src"], self.now() if at is None else at)
         except MMTeleopError as err:  # one bad message (e.g. stamps across a restart)
             logger.warning("%s: %s from %s refused: %s", self.console_id, kind_of(msg),
                            frame["src"], err)  # fmt: skip
@@ -394,7 +405,7 @@ class ScriptedClient:
                 self.stats.received[str(frame["msg"].get("kind"))] += 1
                 if not self._offset.ready:
                     if len(self._early) < 1000:
-                        self._early.append(frame)
+                        self._early.append((self.clock(), frame))
                     continue
                 await self._on_deliver(frame)
             elif kind == "ack":

@@ -15,14 +15,24 @@ import contextlib
 import json
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 from websockets.asyncio.client import connect
 
 from console.client import ScriptedClient
+from console.primary import TAU_T_CHANGE_S
+from console.roles import assign_roles
 from mmteleop import wire
+from scenarios.config import load_scenario
+from scenarios.live_score import replay_log
+from scenarios.metrics import RunMetrics, compute_metrics
+from scenarios.simulate import simulate
 from server.live.process import ServerProcess, free_port
+from server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow
@@ -170,3 +180,200 @@ async def test_real_delay_is_measured_with_own_clocks(server: ServerProcess) -> 
     for kind in ("T'_u", "T'_d"):
         assert est[kind]["c1"] > 0.75 * DELAY_S, (kind, est[kind])
         assert est[kind]["c3"] < DELAY_S / 2, (kind, est[kind])
+
+
+# -- Real links against emulated ones, in one test session -------------------------------
+# The live test scenario's group (three consoles sharing g1) with the links a real run
+# here has: c1 behind the proxy (DELAY_S on each of its paths, to the node, the arm and
+# the other consoles, all of which cross the proxy once), the others on loopback
+# (LOOPBACK_S: the scale of what the probes measure on a direct socket). c2 is primary
+# first, then c1 (the far one). The emulated run and the virtual run use these links;
+# the real run has them from the proxy and the sockets, with --no-emulate.
+LOOPBACK_S = 0.005
+REAL_S = 30.0  # scenario duration [s]
+SWITCH_S = 12.0  # c2 primary before, c1 after
+# Scored from here: every console has joined (through the proxy c1's HTTP calls, its
+# WebSocket and its eight time-sync exchanges take 0.5 s each: c1 joins near 9 s) and
+# c1, the new primary, has the estimates its roles need (near 16 s).
+SCORE_FROM_S = 18.0
+
+
+def _real_links_scenario(tmp: Path) -> Path:
+    text = SCENARIO.read_text()
+    head, _, _ = text.partition("[links]")
+    head = head.replace("duration_s = 20.0", f"duration_s = {REAL_S}")
+    c1 = {"c1->g1", "g1->c1", "c1<->c2", "c1<->c3"}
+    needs = '{ c1 = ["g1"], c2 = ["g1"], c3 = ["g1"] }'
+    lines = ["[links]", f"default = {{ base_s = {LOOPBACK_S} }}", "", "[links.pairs]",
+             *(f'"{p}" = {{ base_s = {DELAY_S} }}' for p in sorted(c1))]  # fmt: skip
+    for t0, t1, primary in ((0.0, SWITCH_S, "c2"), (SWITCH_S, REAL_S, "c1")):
+        lines += ["", "[[subtasks]]", f"t_start = {t0}", f"t_end = {t1}", f"needs = {needs}",
+                  f'primaries = {{ g1 = "{primary}" }}']  # fmt: skip
+    path = tmp / "real_links.toml"
+    path.write_text(head + "\n".join(lines) + "\n")
+    return path
+
+
+@dataclass
+class RealRun:
+    log: Path
+    delays: dict[str, Any]
+    sync_error_s: dict[str, float]  # each console's offset estimate's error bound [s]
+
+
+async def _run_session(tmp: Path, scenario: Path, *, real: bool) -> RealRun:
+    """A fresh server on 127.0.0.2 and three scripted consoles for the whole scenario:
+    ``real``: --no-emulate and c1 through the delaying proxy, own clocks; else emulated."""
+    name = "real" if real else "emulated"
+    srv = ServerProcess(scenario, tmp / f"{name}.sqlite", *(["--no-emulate"] if real else []),
+                        host=HOST, port=free_port(HOST))  # fmt: skip
+    proxy = DelayProxy((HOST, srv.port), DELAY_S)
+    try:
+        await proxy.start()
+        urls = {c: srv.url for c in OFFSETS}
+        if real:
+            urls["c1"] = f"http://127.0.0.1:{proxy.port}"
+        clients = [OwnClock(urls[c], c, srv.tokens[c], duration_s=REAL_S - 0.5,
+                            offset_s=OFFSETS[c] if real else 0.0)
+                   for c in OFFSETS]  # fmt: skip
+        stats = await asyncio.wait_for(asyncio.gather(*(c.run() for c in clients)), 150.0)
+        for c, st in zip(OFFSETS, stats, strict=True):
+            assert st.connects >= 1 and st.acked > 0, (name, c, st)
+        async with httpx.AsyncClient() as http:
+            delays = (await http.get(srv.url + "/session/delays",
+                                     headers=srv.headers("c1"))).json()  # fmt: skip
+    finally:
+        await proxy.close()
+        srv.stop()
+    errors = {c: float(st.sync_error_s or 0.0) for c, st in zip(OFFSETS, stats, strict=True)}
+    return RealRun(srv.log, delays, errors)
+
+
+def _rows(log: Path, kind: str, src: str) -> list[tuple[float, dict[str, Any]]]:
+    """(log time, message) of every ``kind`` that ``src`` sent (as the node received it)."""
+    db = open_readonly(log)
+    try:
+        rows = db.execute("SELECT t, body FROM events WHERE dir = 'in' AND src = ? AND kind = ? "
+                          "ORDER BY id", (src, kind)).fetchall()  # fmt: skip
+    finally:
+        db.close()
+    out = []
+    for t, body in rows:
+        msg = json.loads(body)
+        out.append((float(t), msg.get("msg", msg)))
+    return out
+
+
+def _ghost_mdeg(metrics: RunMetrics) -> dict[str, float]:
+    return {cm.console: float(cm.e_abs_mdeg or 0.0) for cm in metrics.consoles}
+
+
+def _rule(primary: str, row: dict[str, Any]) -> Any:
+    """Eqs. 20-22 for the delays in ``primary``'s row, with k_p "auto" (Eq. 22's upper
+    bound, as console.primary chooses it)."""
+    tau_p, tau_pu = row["to_consoles"], row["to_objects"]["g1"]
+    k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
+    return assign_roles(primary, [primary, *tau_p], tau_p, tau_pu, k_auto)
+
+
+# How far a role announcement's tau_T may be from the rule applied to the primary's
+# latest reported row: the primary announces a change only above TAU_T_CHANGE_S, and
+# its estimates move on between a row and the announcement (rows every 2 s).
+TAU_T_TOL_S = TAU_T_CHANGE_S + 0.05
+# The proxy runs on this test's event loop, beside the three clients: it hands a chunk
+# on after its DELAY_S plus that loop's lag, which the direct paths show as well (their
+# measured delay is the loop's lag on a loaded host); at least this much.
+PROXY_SLACK_S = 0.05
+
+
+async def test_real_links_roles_t_e_and_ghost_against_emulated(tmp_path: Path) -> None:
+    """Real links (--no-emulate, c1 behind the proxy) against the same links emulated:
+
+    1. the probes measure the proxy's delay on every path of c1 (to the arm and to the
+       other consoles), within the offset estimates' error bounds and what a direct
+       socket measures in the same run;
+    2. each primary's roles and tau_T are what Eqs. 20-22 (console.roles.assign_roles,
+       k_p "auto": Eq. 22's upper bound) give for the delays it measured, and tau_T
+       follows the proxy: about 2 x DELAY_S with the far primary c1, DELAY_S with c2;
+    3. the primary's commands are stamped t_e = t_send + tau_T (Eq. 23) and reach the
+       arm before t_e although they cross the proxy;
+    4. the ghost error over live/virtual stays within the ratio the emulated links give
+       in this test (twice it: two live runs on a shared host).
+    """
+    scenario = _real_links_scenario(tmp_path)
+    real = await _run_session(tmp_path, scenario, real=True)
+    emulated = await _run_session(tmp_path, scenario, real=False)
+    assert real.delays["emulation_on"] is False and emulated.delays["emulation_on"] is True
+
+    # 1. measured delays
+    rows = {c: _rows(real.log, "delay_row", c)[-1][1] for c in OFFSETS}
+    direct = max([rows[c]["to_consoles"][q] for c in ("c2", "c3") for q in ("c2", "c3") if q != c]
+                 + [rows[c]["to_objects"]["g1"] for c in ("c2", "c3")])  # fmt: skip
+    err = real.sync_error_s
+    slack = max(PROXY_SLACK_S, direct)
+    far = {"g1": rows["c1"]["to_objects"]["g1"], **rows["c1"]["to_consoles"],
+           **{f"{c}->c1": rows[c]["to_consoles"]["c1"] for c in ("c2", "c3")}}  # fmt: skip
+    print(f"real links: c1's paths {far}, direct at most {direct:.3f} s, sync errors {err}")
+    for path, d in far.items():
+        other = path.split("->")[0] if "->" in path else path
+        bound = err["c1"] + err.get(other, 0.0)  # both ends' clock estimates (arm: exact)
+        assert DELAY_S - bound <= d <= DELAY_S + direct + bound + slack, (path, d, bound)
+    for c in ("c2", "c3"):  # a round trip through the proxy: c1's clock error cancels
+        trip = far[c] + far[f"{c}->c1"]
+        top = 2 * (DELAY_S + direct + err[c] + slack)
+        assert 2 * DELAY_S - 2 * err[c] <= trip <= top, (c, trip, top)
+
+    # 2. roles and tau_T from the rule, per primary and window
+    for primary, t0, t1, lo in (("c2", 0.0, SWITCH_S, DELAY_S),
+                                ("c1", SWITCH_S, REAL_S, 2 * DELAY_S)):  # fmt: skip
+        own_rows = _rows(real.log, "delay_row", primary)
+        said = [m for _, m in _rows(real.log, "group_roles", primary) if t0 <= m["t_s"] < t1]
+        assert said, (primary, "announced no roles in its window")
+        for m in said:
+            # the primary's estimates when it announced lie between the rows it reported
+            # before and after (rows every 2 s): the rule applied to either must agree
+            before = [r for _, r in own_rows if r["t_m"] <= m["t_s"]][-1:]
+            after = [r for _, r in own_rows if r["t_m"] > m["t_s"]][:1]
+            rules = [_rule(primary, r) for r in before + after]
+            assert any(m["roles"] == {c: str(x) for c, x in rule.roles.items()}
+                       and abs(m["tau_T_s"] - rule.tau_T_s) <= TAU_T_TOL_S
+                       for rule in rules), (primary, m, rules)  # fmt: skip
+            assert lo <= m["tau_T_s"] < lo + 2 * direct + 0.5, (primary, m)  # scheduling slack
+
+        # 3. t_e from tau_T (Eq. 23): the primary plans its own tick k at t_e - tau_T
+        # (it may send it later, when it waits for an auxiliary's part to fuse, or
+        # earlier, in a stream planned while tau_T was higher); an
+        # auxiliary's lead is longer (tau_T + dt_p + B_q->p, docs/method.md); what the
+        # primary sends reaches the arm before t_e although c1's path crosses the proxy.
+        def tau_at(t: float, said: list[dict[str, Any]] = said) -> float:
+            return [m["tau_T_s"] for m in said if m["t_s"] <= t][-1]
+
+        own: list[tuple[float, float]] = []
+        for c in OFFSETS:
+            for t_in, m in _rows(real.log, "command_sequence", c):
+                first = m["commands"][0]
+                if m["origin"] != c or not said[0]["t_s"] <= first["t_s"] < t1 - 1.0:
+                    continue
+                lead, tau = first["t_e"] - first["t_s"], tau_at(first["t_s"])
+                if c == primary:
+                    assert first["t_e"] > t_in, (c, "late at the arm", t_in, first)
+                    if primary in m["fused_from"]:
+                        own.append((lead, tau))
+                else:
+                    assert lead >= tau - TAU_T_TOL_S, (c, "auxiliary lead", lead, tau)
+        if primary == "c1":  # the far primary's scripted operator commands all along
+            assert own, (primary, "planned no ticks of its own in its window")
+        if own:  # a tick sent without waiting for a part to fuse leads by tau_T
+            assert max(lead - tau for lead, tau in own) >= -TAU_T_TOL_S, (primary, own)
+        print(f"{primary} primary: tau_T {[round(m['tau_T_s'], 3) for m in said]} s, "
+              f"own leads {[round(x, 3) for x, _ in own[:3]]}... s")
+
+    # 4. the ghost: live/virtual of the real links within that of the emulated ones
+    sc = load_scenario(scenario)
+    v = _ghost_mdeg(compute_metrics(simulate(sc, audit=False).trace, warmup_s=SCORE_FROM_S))
+    lr = _ghost_mdeg(replay_log(real.log, sc, warmup_s=SCORE_FROM_S).metrics)
+    le = _ghost_mdeg(replay_log(emulated.log, sc, warmup_s=SCORE_FROM_S).metrics)
+    print(f"mean |E| [mdeg] virtual {v}, real links {lr}, emulated links {le}")
+    for c in OFFSETS:
+        assert v[c] > 0.0, (c, v)
+        assert lr[c] / v[c] <= 2.0 * max(le[c] / v[c], 1.0), (c, lr, le, v)
