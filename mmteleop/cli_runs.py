@@ -65,6 +65,11 @@ def report(
     mujoco: bool = typer.Option(
         True, help="Also run each paper group on a MuJoCo arm (table_plants.csv; 7 more runs)."
     ),
+    real_links: bool = typer.Option(
+        True,
+        help="Also run the section 'Real links' (loss sweep on the default scenario and "
+        "groups 1-5, outages; --quick: 5 % and 10 % loss only).",
+    ),
     fmt: FormatOption = OutputFormat.table,
 ) -> None:
     """Reproduce the paper's Tables 1-2 side by side with it, plus figures and sweeps."""
@@ -79,6 +84,7 @@ def report(
                 duration, sweep_duration
             ),
             plants=mujoco,
+            real_links=real_links,
         )
         ex = make_executor(executor, workers, ray_address=ray_address)
         out.print(f"running the report ({config.mode}) on the {ex.name} executor ...")

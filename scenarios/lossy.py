@@ -9,6 +9,7 @@ including the node's and the console-to-console links; nothing else changes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,6 +84,7 @@ class LossPoint:
         msgs_per_s: messages sent per second, copies included.
         bytes_per_s: bytes (JSON text of each message) sent per second.
         r: the judged consoles' ``R``.
+        known_each: each judged console's share of samples on known commands.
     """
 
     scenario: str
@@ -98,6 +100,20 @@ class LossPoint:
     msgs_per_s: float
     bytes_per_s: float
     r: tuple[float | None, ...] = ()
+    known_each: tuple[float, ...] = ()
+
+    def known_drop(self, ideal: LossPoint) -> float:
+        """The largest fall of any judged console's share on known commands against
+        ``ideal`` (the same run without loss, same consoles) [share, not points]."""
+        mine = dict(zip(self.consoles, self.known_each, strict=True))
+        return max(
+            (
+                k - mine[c]
+                for c, k in zip(ideal.consoles, ideal.known_each, strict=True)
+                if c in mine
+            ),
+            default=0.0,
+        )
 
 
 def run_point(
@@ -116,34 +132,67 @@ def run_point(
     ``consoles``: the consoles judged (default: every console).
     """
     lossy = with_loss(sc, loss, duplicate, copies=copies, outages=outages)
+    return _score(sc.name, lossy, loss, duplicate, copies, duration_s, seed, consoles)
+
+
+def ideal_point(sc: Scenario, *, duration_s: float, seed: int | None = None) -> LossPoint:
+    """``sc`` on ideal links with ``copies = 1`` (today's protocol), judged on the
+    consoles with ``R <= 1`` in this very run: the set every lossy run is judged on,
+    fixed before loss is added (issue "Real links", Targets)."""
+    lossy = with_loss(sc, 0.0, 0.0, copies=1)
+    return _score(sc.name, lossy, 0.0, 0.0, 1, duration_s, seed, None, r_max=1.0)
+
+
+def _score(
+    name: str,
+    lossy: Scenario,
+    loss: float,
+    duplicate: float,
+    copies: int,
+    duration_s: float,
+    seed: int | None,
+    consoles: tuple[str, ...] | None,
+    *,
+    r_max: float | None = None,
+) -> LossPoint:
     run = VirtualRun(lossy, duration_s=duration_s, seed=seed, audit=True, record_messages=True)
     trace = run.run().freeze()
     metrics = compute_metrics(trace)
     audit = audit_run(run, trace)
     judged = consoles if consoles is not None else tuple(lossy.console_ids)
+    if r_max is not None:
+        judged = tuple(
+            c.console
+            for c in metrics.consoles
+            if c.console in judged and (c.r is None or c.r <= r_max)
+        )
     rows = [c for c in metrics.consoles if c.console in judged]
-    off, known = 0.0, 1.0
+    off, known, each = 0.0, 1.0, []
     for cid in judged:
         a = audit.console(cid)
         total = sum(a.fates.values())
         bad = sum(a.fates.get(f, 0) for f in (Fate.LOST, Fate.REFUSED, Fate.MISMATCH))
         off = max(off, bad / total if total else 0.0)
-        known = min(known, a.basis.get(GhostBasis.KNOWN, 0.0))
+        each.append(a.basis.get(GhostBasis.KNOWN, 0.0))
+        known = min(known, each[-1])
     sent = run.sent or []
     n_bytes = sum(len(msg.model_dump_json()) for _, _, _, msg in sent)
     span = run.duration_s
     return LossPoint(
-        scenario=sc.name,
+        scenario=name,
         loss=loss,
         duplicate=duplicate,
         copies=copies,
         consoles=judged,
-        e_abs_mdeg=max(c.e_abs_mdeg or 0.0 for c in rows),
-        e_ma_worst_mdeg=max(x for c in rows for x in c.e_ma_abs_mdeg if x is not None),
-        e_p_mdeg=max(c.e_p_mdeg or 0.0 for c in rows),
+        e_abs_mdeg=max((c.e_abs_mdeg or 0.0 for c in rows), default=math.nan),
+        e_ma_worst_mdeg=max(
+            (x for c in rows for x in c.e_ma_abs_mdeg if x is not None), default=math.nan
+        ),
+        e_p_mdeg=max((c.e_p_mdeg or 0.0 for c in rows), default=math.nan),
         off_ticks=off,
         known=known,
         msgs_per_s=len(sent) / span,
         bytes_per_s=n_bytes / span,
         r=tuple(c.r for c in rows),
+        known_each=tuple(each),
     )

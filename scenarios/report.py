@@ -246,9 +246,13 @@ def run_report(
     if config.real_links:
         from scenarios.report_real_links import write_real_links
 
-        group4 = load_scenario(resolve_scenario("paper/group4"))
         md, extra = write_real_links(
-            group4, out, duration_s=config.real_links_duration_s, seed=group4.seed + 7
+            None,
+            out,
+            duration_s=config.real_links_duration_s,
+            losses=config.real_links_losses,
+            duplicates=config.real_links_duplicates,
+            executor=ex,
         )
         report_path.write_text(report_path.read_text().rstrip("\n") + "\n\n" + md)
         files += extra

@@ -46,7 +46,7 @@ def report_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     result = CliRunner().invoke(
         app,
         ["report", "--quick", "--out", str(out), "--duration", str(PAPER_S),
-         "--sweep-duration", str(SWEEP_S), "--workers", "2"],
+         "--sweep-duration", str(SWEEP_S), "--workers", "2", "--no-real-links"],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     (out / "cli_output.txt").write_text(result.output)
