@@ -148,7 +148,12 @@ class MediationNode:
 
     def _on_timer(self, now: float) -> list[Outgoing]:
         out: list[Outgoing] = []
-        while now >= self._next_boundary:
+        if now >= self._next_boundary:
+            # Edges passed while nothing ran (a resumed session, whose time went on
+            # through the downtime; a looped one has edges without end) all switch at
+            # ``now`` to the same window: one switch does it.
+            while (after := self.schedule.next_boundary(self._next_boundary)) <= now:
+                self._next_boundary = after
             out += self._switch(now)
         for arb in self.arbiters.values():
             end = arb.next_expiry()

@@ -164,3 +164,22 @@ def test_the_overview_timeline_goes_on_with_the_cycles() -> None:
         (a.t_start, a.t_end, a.primaries) for a in shown
     ]
     assert shown[1].t_start <= t < shown[1].t_end  # the current window, second shown
+
+
+def test_a_node_woken_late_switches_once_to_the_current_window() -> None:
+    """A resumed looped session's time went on through the downtime (server/live/app.py):
+    the node's first timer, a week of edges later, makes one switch to the window of
+    now, not one per edge passed (3,026 of them, each a table to every console)."""
+    from scenarios.agents import build_node
+
+    sc = repeating(load_scenario(resolve_scenario("default")))
+    node = build_node(sc)
+    week = 7 * 86400.0 + 250.0
+    out = node.on_timer(week)
+    switches = [d for _, what, d in node.log if what == "subtask"]
+    assert len(switches) == 1
+    assert node.table is not None and node.table.t_start <= week < node.table.t_end
+    assert node.table.subtask_index == sc.schedule().index_at(week)
+    tables = [m for _, m in out if getattr(m, "kind", "") == "group_table"]
+    assert len(tables) == len(sc.consoles) * sc.copies
+    assert node.next_timer() > week
