@@ -100,7 +100,8 @@ def test_a_cached_read_costs_the_server_no_more_than_health(tmp_path: Path) -> N
     A cached read is a dictionary look-up and a copy of bytes once the caller is checked,
     so it must cost no more than ``/health`` (which FastAPI routes, validates and
     encodes). Before reads were answered in the door (FastAPI's route, dependencies and
-    response class on every read), the ratio was 1.6-1.8; now about 1.0. Bound: 1.3.
+    response class on every read) the ratio was 1.3-1.8 (load average 8-17); since,
+    0.8-1.0. Bound: 1.1.
     """
     s = ServerProcess(resolve_scenario("paper/group4"), tmp_path / "r.sqlite",
                       env={"MMTELEOP_OBSERVERS": '["o1"]', "MMTELEOP_REST_RATE_PER_S": "10000",
@@ -120,4 +121,4 @@ def test_a_cached_read_costs_the_server_no_more_than_health(tmp_path: Path) -> N
     finally:
         s.stop()
     ratio = cost["/session/delays"] / cost["/health"]
-    assert ratio <= 1.3, cost
+    assert ratio <= 1.1, cost
