@@ -499,7 +499,7 @@ class ConsoleAgent:
                     if t is not None:
                         times.append(t)
             if self._fuses():
-                deadline = self.fusion.deadline()
+                deadline = self.fusion.deadline(now)
                 if deadline is not None:
                     times.append(deadline)  # the buffered tick's deadline
         t = min(times)

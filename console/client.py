@@ -367,6 +367,9 @@ class ScriptedClient:
             due = agent.next_timer()
             if due <= now:
                 await self._send_all(agent.on_timer(now))
+                # Yield even when nothing was sent: the consoles of `up` share this
+                # event loop, and a timer due again at once must not starve them.
+                await asyncio.sleep(0)
                 continue
             self._wake.clear()
             if self._ws is None:

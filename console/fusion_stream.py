@@ -121,9 +121,20 @@ class FusionStream:
             else:
                 self._aux[src][k] = np.asarray(c.q)
 
-    def deadline(self) -> float | None:
-        """When the oldest buffered tick must leave at the latest [s] (``None``: none)."""
-        pending = [min(d) for d in (self._own, *self._aux.values()) if d]
+    def _active(self, now: float) -> list[str]:
+        """The auxiliaries heard within ``active_aux_s``: only their ticks are waited
+        for and sent (:meth:`send_ready`)."""
+        g, horizon = self._view.group, self._settings.active_aux_s
+        consoles = g.consoles if g is not None else ()
+        return [c for c, t in self._aux_seen.items() if now - t <= horizon and c in consoles]
+
+    def deadline(self, now: float) -> float | None:
+        """When the oldest buffered tick :meth:`send_ready` would send must leave at the
+        latest [s] (``None``: none). The ticks of an auxiliary no longer active are left
+        out, as :meth:`send_ready` leaves them: counted, such a tick kept the deadline
+        in the past for good, and the console's timer due at every wake (a busy loop
+        that starved the event loop of every console in the process)."""
+        pending = [min(d) for d in (self._own, *(self._aux[c] for c in self._active(now))) if d]
         if not pending:
             return None
         reach = self._timing.fusion_reach()
@@ -151,9 +162,7 @@ class FusionStream:
         reach = self._timing.fusion_reach()
         if reach is None:
             return []
-        active = [
-            c for c, t in self._aux_seen.items() if now - t <= cfg.active_aux_s and c in g.consoles
-        ]
+        active = self._active(now)
         # Every tick someone planned is sent, in order: the primary's own, and
         # auxiliary-only ticks (forwarded unchanged, e.g. before the primary's stream
         # starts after a hand-over), so no console waits for a command that never comes.
