@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from mmteleop.checks import FloatArray
-from mmteleop.messages import Command, StateSample
-from robot_model.plant import PlantConfig
-from robot_model.predictor import FastPredictor
-from robot_model.samples import measurement_of
+from mmteleop.messages import Command
 
 
 def make_command(index: int, q: FloatArray, t_e: float, t_s: float) -> Command:
@@ -93,25 +90,3 @@ def rejected_ticks(
         k = seq_tick.get((seq_id, index))
         return [] if k is None else [k]
     return [k for (sid, _), k in seq_tick.items() if sid == seq_id]
-
-
-def forget_ticks(predictors: Iterable[FastPredictor], ticks: Iterable[int]) -> None:
-    """Remove the own and fused setpoints of ``ticks`` from every predictor."""
-    ticks = list(ticks)
-    for p in predictors:
-        for k in ticks:
-            p.remove_setpoint(("own", k))
-            p.remove_setpoint(("fused", k))
-
-
-def predictor_pair(
-    config: PlantConfig, latest: StateSample | None
-) -> tuple[FastPredictor, FastPredictor]:
-    """A console's predictor of one object and its no-sharing shadow, anchored on
-    ``latest`` when a measured state is already known."""
-    main, shadow = FastPredictor(config), FastPredictor(config, check_limits=False)
-    if latest is not None:
-        m = measurement_of(latest)
-        main.update(m)
-        shadow.update(m)
-    return main, shadow

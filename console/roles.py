@@ -29,17 +29,14 @@ union of admissible intervals, for error messages and for choosing ``k_p``.
 Every function here is pure and linear in the number of consoles: re-evaluating
 roles as delay estimates change is just calling :func:`assign_roles` again.
 
-Execution times (Eq. 23): a primary command is due at ``t_send + tau_T``; an
-auxiliary command at ``t_send_to_primary + dt_p + tau_T`` (``dt_p``: the
-primary's processing time). An auxiliary command reaches the primary (and is
-processed) ``tau_T - tau_p^u - tau_p^y`` before the primary must send that tick
-to the object (:func:`auxiliary_slack_s`); ``dt_p`` cancels. The slack is >= 0
-only for ``k_p >= 1 + tau_p^y / tau_p^u``, so below the Eq. 22 upper bound the
-farthest auxiliaries are classified auxiliary yet arrive late for fusion; the
-fusion and the remote site have to treat such commands as late (docs/method.md,
-"Roles and execution times", says how the auxiliary's lead avoids that). A
-single-console group uses Eq. 12: ``t_e = t_send + tau_T`` with ``tau_T >= tau_u``
-(the uplink estimate).
+Execution times (Eqs. 12, 23) are not computed here: the rule that runs is
+:meth:`console.timing.Timing.lead` (docs/method.md, "Roles and execution times
+inside an MM/SS group"). A primary or single console sends tick ``k`` at
+``t_e - tau_T``; an auxiliary sends it ``tau_T + dt_p`` plus a bound of its own link
+to the primary before ``t_e``, so that it is at the primary when the primary sends
+its own tick. (Eq. 23 read literally, ``t_e = t_send_to_primary + dt_p + tau_T``,
+would leave the farthest auxiliaries ``tau_T - tau_p^u - tau_p^y`` early, that is
+late for fusion whenever ``k_p < 1 + tau_p^y / tau_p^u``.)
 
 In the MM/SS *system* mode (Eqs. 25-27) the primary also plays the mediation node
 and Eq. 27 bounds ``k_p`` by the primary's delays to *all* other consoles:
@@ -51,7 +48,6 @@ All times and delays are in seconds, in the common time base.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -61,24 +57,19 @@ from console.threshold import (
     check_delay,
     check_in_bounds,
     check_threshold,
-    check_time,
-    check_uplink,
     fmt_intervals,
     k_p_bounds,
     k_p_bounds_system,
     tau_threshold,
 )
-from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.errors import ConfigError
 from mmteleop.messages import GroupRole
 
 __all__ = [
     "RoleAssignment",
     "assign_roles",
     "assign_roles_system",
-    "auxiliary_slack_s",
     "classify",
-    "execution_time",
-    "execution_time_single_console",
 ]
 
 # ------------------------------------------------------------------------- Eq. 20
@@ -228,7 +219,7 @@ def assign_roles(
     if not others:
         raise ConfigError(
             f"MM/SS group of primary {primary!r} has no other console; "
-            "a single-console group uses Eq. 12 (execution_time_single_console)"
+            "a single-console group uses Eq. 12 (console.timing.Timing)"
         )
     tau_T = max(tau_threshold(k_p, tau_pu_s), check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T, monitors=monitor_list)
@@ -277,90 +268,3 @@ def assign_roles_system(
     tau_T = max(tau_threshold(k_p, tau_pu_s), check_delay("floor_s", floor_s))
     roles = classify(primary, others, tau_p_to_s, tau_T)
     return RoleAssignment(primary, roles, float(k_p), tau_T, bounds)
-
-
-# ------------------------------------------------------------------ Eqs. 12, 23
-
-
-def execution_time(
-    role: GroupRole,
-    t_plan_send_s: float,
-    tau_T_s: float,
-    primary_processing_s: float = 0.0,
-) -> float:
-    """Desired execution time ``t_e`` of an MM/SS group command (Eq. 23).
-
-    Args:
-        role: The commanding console's role.
-        t_plan_send_s: PRIMARY: planned send time to the object; AUXILIARY: planned
-            send time to the primary [s].
-        tau_T_s: Delay threshold [s], > 0.
-        primary_processing_s: The primary's processing time ``dt_p`` [s], >= 0;
-            auxiliary commands only (must stay 0 for the primary).
-
-    Returns:
-        ``t_e`` [s].
-
-    Raises:
-        ProtocolError: ``role`` may not command (observer, monitor).
-    """
-    if not isinstance(role, GroupRole):
-        raise ConfigError(f"role must be one of {[r.name for r in GroupRole]}, got {role!r}")
-    if not role.may_command:
-        raise ProtocolError(
-            f"a console in role {role.name} may not command; "
-            f"only {GroupRole.PRIMARY.name} and {GroupRole.AUXILIARY.name} consoles may"
-        )
-    t_send = check_time("t_plan_send_s", t_plan_send_s)
-    tau_T = check_threshold(tau_T_s)
-    dt_p = check_delay("primary_processing_s", primary_processing_s)
-    if role is GroupRole.PRIMARY:
-        if dt_p != 0.0:
-            raise ConfigError(
-                f"primary_processing_s = {primary_processing_s!r} applies to AUXILIARY "
-                "commands only (Eq. 23); it must be 0 for PRIMARY"
-            )
-        return t_send + tau_T
-    return t_send + dt_p + tau_T
-
-
-def auxiliary_slack_s(tau_T_s: float, tau_pu_s: float, tau_py_s: float) -> float:
-    """How early an auxiliary command is ready at the primary for fusion [s].
-
-    The command (Eq. 23 ``t_e``) reaches the primary at ``t_send + tau_p^y`` and is
-    ready at ``+ dt_p``; the primary must send tick ``t_e`` to the object by
-    ``t_e - tau_p^u``. The difference, ``tau_T - tau_p^u - tau_p^y``, does not depend
-    on ``t_send`` or ``dt_p``; negative means the command is late. (Link delays are
-    taken symmetric: auxiliary -> primary = ``tau_p^y``.)
-
-    Args:
-        tau_T_s: Delay threshold [s] (Eq. 21).
-        tau_pu_s: Primary -> object uplink delay [s], > 0.
-        tau_py_s: Primary <-> auxiliary one-way delay [s], >= 0.
-    """
-    tau_T = check_threshold(tau_T_s)
-    return tau_T - check_uplink(tau_pu_s) - check_delay("tau_py_s", tau_py_s)
-
-
-def execution_time_single_console(
-    t_plan_send_s: float, tau_T_s: float, tau_u_estimate_s: float
-) -> float:
-    """Desired execution time in a single-console group (Eq. 12).
-
-    Args:
-        t_plan_send_s: Planned send time to the object(s) [s].
-        tau_T_s: The console's delay threshold [s]; at least the uplink estimate.
-        tau_u_estimate_s: Estimated console -> object uplink delay [s], >= 0.
-
-    Returns:
-        ``t_e = t_plan_send_s + tau_T_s`` [s].
-    """
-    t_send = check_time("t_plan_send_s", t_plan_send_s)
-    tau_u = check_delay("tau_u_estimate_s", tau_u_estimate_s)
-    tau_T = float(tau_T_s)
-    if not (math.isfinite(tau_T) and tau_T >= tau_u and tau_T > 0.0):
-        raise ConfigError(
-            f"tau_T_s = {tau_T_s!r} must be finite, > 0 and >= the uplink estimate "
-            f"tau_u_estimate_s = {tau_u:.6g} s (Eq. 12)"
-        )
-    return t_send + tau_T

@@ -45,8 +45,6 @@ __all__ = [
     "k_p_bounds_system",
     "tau_threshold",
     "threshold_floor",
-    "validate_k_p",
-    "validate_k_p_system",
 ]
 
 DRIFT_FACTOR = 5.0
@@ -200,16 +198,6 @@ def check_in_bounds(k_p: float, bounds: tuple[float, float], eq: str, extra: str
     k = float(k_p)
     if not (math.isfinite(k) and low < k <= high):
         raise ConfigError(f"k_p = {k_p!r} is outside the {eq} range ({low:.6g}, {high:.6g}]{extra}")
-
-
-def validate_k_p(k_p: float, tau_pu_s: float, tau_py_s: Mapping[str, float]) -> None:
-    """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 22 for ``tau_py_s``."""
-    check_in_bounds(k_p, k_p_bounds(tau_pu_s, tau_py_s), "Eq. 22")
-
-
-def validate_k_p_system(k_p: float, tau_pu_s: float, tau_p_all_s: Mapping[str, float]) -> None:
-    """Raise :class:`ConfigError` unless ``k_p`` satisfies Eq. 27 for ``tau_p_all_s``."""
-    check_in_bounds(k_p, k_p_bounds_system(tau_pu_s, tau_p_all_s), "Eq. 27")
 
 
 def admissible_k_p(tau_pu_s: float, tau_p_to_s: Mapping[str, float]) -> list[tuple[float, float]]:

@@ -101,7 +101,6 @@ __all__ = [
     "DEFAULT_RECORD_PERIOD_S",
     "LiveReplay",
     "replay_log",
-    "score_log",
     "write_score",
 ]
 
@@ -367,21 +366,6 @@ def _arrival(rows: Iterable[tuple[float, float, float]], t_from: float) -> dict[
         "E_arrival_abs_mdeg": float(a[:, 2].mean() * RAD_TO_MDEG),
         "E_arrival_p_mdeg": float(a[:, 2].max() * RAD_TO_MDEG),
     }
-
-
-def score_log(
-    path: str | Path,
-    scenario: Scenario | str | Path | None = None,
-    *,
-    record_period_s: float = DEFAULT_RECORD_PERIOD_S,
-    warmup_s: float = 0.0,
-) -> tuple[RunMetrics, FrozenTrace]:
-    """The metrics and the rebuilt trace of a live session (see :func:`replay_log`).
-
-    The "truth" is the arm's measured samples: errors include the sensor noise.
-    """
-    r = replay_log(path, scenario, record_period_s=record_period_s, warmup_s=warmup_s)
-    return r.metrics, r.trace
 
 
 def write_score(replay: LiveReplay, out_dir: str | Path) -> tuple[Path, ...]:

@@ -14,7 +14,7 @@ from rich.table import Table
 from mmteleop.errors import ConfigError
 from scenarios.metrics import JSON_KEYS, RunMetrics
 
-__all__ = ["CONSOLES_PER_TABLE", "metrics_tables", "metrics_text", "read_metrics", "write_metrics"]
+__all__ = ["CONSOLES_PER_TABLE", "metrics_tables", "metrics_text", "write_metrics"]
 
 
 def _csv_cell(value: Any) -> str:
@@ -69,18 +69,6 @@ def write_metrics(metrics: RunMetrics, out_dir: str | Path) -> tuple[Path, Path]
         writer.writerow(header)
         writer.writerows(rows)
     return json_path, csv_path
-
-
-def read_metrics(path: str | Path) -> RunMetrics:
-    """Read a ``metrics.json`` (or the directory holding one) written by :func:`write_metrics`.
-
-    Raises:
-        ConfigError: Not a metrics document.
-    """
-    p = Path(path)
-    if p.is_dir():
-        p = p / "metrics.json"
-    return RunMetrics.from_json_dict(json.loads(p.read_text(encoding="utf-8")))
 
 
 def _fmt(value: float | None, digits: int = 2) -> str:

@@ -1,4 +1,5 @@
-"""Tests for console.roles: Eqs. 12, 20-23 and 27."""
+"""Tests for console.roles: Eqs. 20-22 and 27 (Eqs. 12 and 23 run in console.timing:
+tests/console/test_timing.py)."""
 
 from __future__ import annotations
 
@@ -8,23 +9,14 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from console.roles import (
-    assign_roles,
-    assign_roles_system,
-    auxiliary_slack_s,
-    classify,
-    execution_time,
-    execution_time_single_console,
-)
+from console.roles import assign_roles, assign_roles_system, classify
 from console.threshold import (
     admissible_k_p,
     k_p_bounds,
     k_p_bounds_system,
     tau_threshold,
-    validate_k_p,
-    validate_k_p_system,
 )
-from mmteleop.errors import ConfigError, ProtocolError
+from mmteleop.errors import ConfigError
 from mmteleop.messages import GroupRole
 
 # The paper's group 4 (Table 1/2): c1 primary, uplink 2.75 s, c1->c2 3 s, c1->c3 6 s.
@@ -99,27 +91,30 @@ def test_k_p_bounds_group4() -> None:
     assert k_p_bounds(G4_TAU_PU_S, G4_TAU_P_TO_S) == (1.0, 1.0 + 6.0 / 2.75)
 
 
-def test_validate_k_p_rejects_one() -> None:
+def test_assign_roles_rejects_k_p_one() -> None:
     """k_p == 1 is refused (the lower bound is exclusive), naming value and range."""
     with pytest.raises(ConfigError, match=r"k_p = 1\.0 is outside the Eq\. 22 range \(1, 3\.18"):
-        validate_k_p(1.0, G4_TAU_PU_S, G4_TAU_P_TO_S)
+        assign_roles("c1", ["c1", "c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, 1.0)
 
 
-def test_validate_k_p_accepts_upper_bound() -> None:
+def test_assign_roles_accepts_k_p_at_upper_bound() -> None:
     """k_p exactly at the upper bound is accepted (inclusive)."""
-    validate_k_p(1.0 + 6.0 / 2.75, G4_TAU_PU_S, G4_TAU_P_TO_S)
+    k_p = 1.0 + 6.0 / 2.75
+    a = assign_roles("c1", ["c1", "c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, k_p)
+    assert a.k_p == k_p
 
 
-def test_validate_k_p_rejects_above_upper_bound() -> None:
+def test_assign_roles_rejects_k_p_above_upper_bound() -> None:
     """k_p just above the upper bound is refused."""
     with pytest.raises(ConfigError, match=r"outside the Eq\. 22 range"):
-        validate_k_p(math.nextafter(1.0 + 6.0 / 2.75, 10.0), G4_TAU_PU_S, G4_TAU_P_TO_S)
+        k_p = math.nextafter(1.0 + 6.0 / 2.75, 10.0)
+        assign_roles("c1", ["c1", "c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, k_p)
 
 
-def test_validate_k_p_rejects_nan() -> None:
+def test_assign_roles_rejects_nan_k_p() -> None:
     """A NaN k_p is refused."""
-    with pytest.raises(ConfigError, match=r"k_p = nan"):
-        validate_k_p(math.nan, G4_TAU_PU_S, G4_TAU_P_TO_S)
+    with pytest.raises(ConfigError, match=r"k_p must be finite and > 0, got nan"):
+        assign_roles("c1", ["c1", "c2", "c3"], G4_TAU_P_TO_S, G4_TAU_PU_S, math.nan)
 
 
 def test_k_p_bounds_refuses_empty_auxiliaries() -> None:
@@ -237,10 +232,10 @@ def test_k_p_bounds_system_uses_all_consoles() -> None:
     assert k_p_bounds_system(6.0, {"c2": 10.0, "c3": 15.0}) == (1.0, 3.5)
 
 
-def test_validate_k_p_system_rejects_above_bound() -> None:
+def test_assign_roles_system_rejects_k_p_above_bound() -> None:
     """Eq. 27 refuses k_p above 1 + max/tau_pu, naming value and range."""
     with pytest.raises(ConfigError, match=r"k_p = 3\.6 is outside the Eq\. 27 range \(1, 3\.5\]"):
-        validate_k_p_system(3.6, 6.0, {"c2": 10.0, "c3": 15.0})
+        assign_roles_system("c1", ["c1", "c2", "c3"], {"c2": 10.0, "c3": 15.0}, 6.0, 3.6)
 
 
 def test_assign_roles_system_group5() -> None:
@@ -248,62 +243,6 @@ def test_assign_roles_system_group5() -> None:
     a = assign_roles_system("c1", ["c1", "c2", "c3"], {"c2": 10.0, "c3": 15.0}, 6.0, 3.5)
     assert a.auxiliaries == ("c2", "c3")
     assert a.tau_T_s == pytest.approx(21.0)
-
-
-# ------------------------------------------------------------- Eqs. 12, 23
-
-
-def test_execution_time_primary_group4() -> None:
-    """Eq. 23 primary: t_e = t_send + tau_T (group 4, k_p = 3 -> tau_T = 8.25 s)."""
-    tau_T_s = tau_threshold(3.0, G4_TAU_PU_S)
-    assert execution_time(GroupRole.PRIMARY, 100.0, tau_T_s) == pytest.approx(108.25)
-
-
-def test_execution_time_auxiliary_group4() -> None:
-    """Eq. 23 auxiliary: t_e = t_send_to_primary + dt_p + tau_T."""
-    tau_T_s = tau_threshold(3.0, G4_TAU_PU_S)
-    t_e_s = execution_time(GroupRole.AUXILIARY, 100.0, tau_T_s, primary_processing_s=0.05)
-    assert t_e_s == pytest.approx(108.30)
-
-
-def test_auxiliary_slack_zero_at_upper_bound() -> None:
-    """At k_p = 1 + max/tau_pu the farthest auxiliary's commands are exactly on time."""
-    tau_T_s = tau_threshold(1.0 + 6.0 / 2.75, G4_TAU_PU_S)
-    assert auxiliary_slack_s(tau_T_s, G4_TAU_PU_S, 6.0) == pytest.approx(0.0, abs=1e-12)
-
-
-def test_auxiliary_slack_negative_below_upper_bound() -> None:
-    """Group 4 with k_p = 3: c3 (6 s away) is an auxiliary but 0.5 s late."""
-    assert auxiliary_slack_s(8.25, G4_TAU_PU_S, 6.0) == pytest.approx(-0.5)
-
-
-def test_execution_time_observer_refused() -> None:
-    """Observers may not command; the error names the role."""
-    with pytest.raises(ProtocolError, match=r"role OBSERVER may not command"):
-        execution_time(GroupRole.OBSERVER, 0.0, 8.25)
-
-
-def test_execution_time_monitor_refused() -> None:
-    """Monitors may not command; the error names the role."""
-    with pytest.raises(ProtocolError, match=r"role MONITOR may not command"):
-        execution_time(GroupRole.MONITOR, 0.0, 8.25)
-
-
-def test_execution_time_primary_refuses_processing_time() -> None:
-    """A processing time on a primary command is refused: Eq. 23 has none there."""
-    with pytest.raises(ConfigError, match=r"primary_processing_s = 0\.1 applies to AUXILIARY"):
-        execution_time(GroupRole.PRIMARY, 0.0, 8.25, primary_processing_s=0.1)
-
-
-def test_execution_time_single_console() -> None:
-    """Eq. 12: t_e = t_send + tau_T."""
-    assert execution_time_single_console(10.0, 3.0, 2.75) == pytest.approx(13.0)
-
-
-def test_execution_time_single_console_below_uplink() -> None:
-    """Eq. 12 refuses tau_T below the uplink estimate, naming both."""
-    with pytest.raises(ConfigError, match=r"tau_T_s = 2\.0 .* tau_u_estimate_s = 2\.75 s"):
-        execution_time_single_console(10.0, 2.0, 2.75)
 
 
 # ------------------------------------------------------------ the margin rule

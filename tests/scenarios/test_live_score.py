@@ -23,7 +23,7 @@ from mmteleop.checks import FloatArray
 from mmteleop.cli import app
 from mmteleop.errors import ConfigError
 from scenarios.config import load_scenario
-from scenarios.live_score import replay_log, score_log
+from scenarios.live_score import replay_log
 from scenarios.metrics import RunMetrics
 from server.live.engine import LiveEngine
 from server.live.sessionlog import SessionLog, SessionLogError, copy_log, open_readonly
@@ -84,7 +84,7 @@ def live_run(tmp_path_factory: pytest.TempPathFactory) -> LiveRun:
 
 @pytest.fixture(scope="module")
 def scored(live_run: LiveRun) -> RunMetrics:
-    metrics, _ = score_log(live_run.log, live_run.scenario)
+    metrics = replay_log(live_run.log, live_run.scenario).metrics
     return metrics
 
 
@@ -126,7 +126,7 @@ def test_a_console_that_knows_every_command_predicts_well(tmp_path: Path) -> Non
     text += '[[subtasks]]\nt_start = 0.0\nt_end = 6.0\nneeds = { c1 = ["g1"] }\n'
     (tmp_path / "sm.toml").write_text(text)
     run = _run(tmp_path / "sm.toml", tmp_path / "sm.sqlite", 6.0)
-    metrics, _ = score_log(run.log, run.scenario)
+    metrics = replay_log(run.log, run.scenario).metrics
     c1 = metrics.console("c1")
     assert c1.n_samples >= 20 and c1.e_abs_mdeg is not None and c1.naive_e_abs_mdeg is not None
     assert c1.e_abs_mdeg < 20.0  # sensor noise and model mismatch only
@@ -168,7 +168,7 @@ def test_a_console_never_told_the_fused_commands_is_worse(
         tmp_path / "untold.sqlite",
         "DELETE FROM events WHERE dir = 'out' AND dst = 'c3' AND kind = 'command_sequence'",
     )
-    metrics, _ = score_log(untold, live_run.scenario)
+    metrics = replay_log(untold, live_run.scenario).metrics
     told, blind = scored.console("c3"), metrics.console("c3")
     assert blind.e_abs_mdeg is not None and told.e_abs_mdeg is not None
     assert blind.e_abs_mdeg > told.e_abs_mdeg
@@ -178,7 +178,7 @@ def test_a_console_never_told_the_fused_commands_is_worse(
 
 
 def test_truth_is_the_measured_samples(live_run: LiveRun) -> None:
-    _, trace = score_log(live_run.log, live_run.scenario)
+    trace = replay_log(live_run.log, live_run.scenario).trace
     with contextlib.closing(open_readonly(live_run.log)) as db:
         rows = [json.loads(b) for (b,) in db.execute("SELECT body FROM events WHERE dir='sample'")]
     by_t = {round(s["t_m"], 6): s["q"] for s in rows}
@@ -216,9 +216,9 @@ def test_score_command(live_run: LiveRun, tmp_path: Path) -> None:
 
 def test_bad_inputs(live_run: LiveRun, tmp_path: Path) -> None:
     with pytest.raises(SessionLogError, match="no such session log"):
-        score_log(tmp_path / "missing.sqlite", live_run.scenario)
+        replay_log(tmp_path / "missing.sqlite", live_run.scenario)
     with pytest.raises(ConfigError, match="not 'paper-group4'"):
-        score_log(live_run.log, "paper/group4")
+        replay_log(live_run.log, "paper/group4")
     empty = _edited_copy(live_run.log, tmp_path / "e.sqlite", "DELETE FROM events")
     with pytest.raises(SessionLogError, match="no state samples"):
-        score_log(empty, live_run.scenario)
+        replay_log(empty, live_run.scenario)

@@ -16,7 +16,7 @@ from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
 from scenarios.metrics import ConsoleMetrics, RunMetrics, compute_metrics
-from scenarios.metrics_io import metrics_tables, metrics_text, read_metrics, write_metrics
+from scenarios.metrics_io import metrics_tables, metrics_text, write_metrics
 from scenarios.peaks import find_peaks
 from scenarios.trace import ConsoleSample, Trace
 from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace, Period, load_npz
@@ -430,7 +430,7 @@ def test_json_names_every_field() -> None:
 
 
 def test_json_round_trip(tmp_path: Path) -> None:
-    """write_metrics then read_metrics gives equal metrics, in strict JSON."""
+    """write_metrics then RunMetrics.from_json_dict gives equal metrics, in strict JSON."""
     metrics = _run_metrics()
     json_path, _ = write_metrics(metrics, tmp_path / "out")
 
@@ -439,7 +439,8 @@ def test_json_round_trip(tmp_path: Path) -> None:
 
     doc = json.loads(json_path.read_text(), parse_constant=_refuse)
     assert doc["consoles"][1]["E_abs_mdeg"] is None
-    assert read_metrics(tmp_path / "out") == metrics
+    doc = json.loads((tmp_path / "out" / "metrics.json").read_text(encoding="utf-8"))
+    assert RunMetrics.from_json_dict(doc) == metrics
 
 
 def test_csv_round_trip(tmp_path: Path) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 import math
 import re
 from pathlib import Path
@@ -27,7 +28,6 @@ from scenarios.executors import (
 from scenarios.findings import FLAT_LEVEL_MDEG, check_flat, rank_correlation
 from scenarios.jobs import RunJob, RunOutcome, arrival_metrics, run_job
 from scenarios.metrics import RunMetrics, compute_metrics
-from scenarios.metrics_io import read_metrics
 from scenarios.paper_tables import PAPER_ROWS, paper_row
 from scenarios.report import FIGURE_FILES, TABLE_FILES
 from scenarios.report_config import ReportConfig
@@ -56,6 +56,11 @@ def report_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open(encoding="utf-8") as fh:
         return list(csv.DictReader(fh))
+
+
+def _read_metrics(run_dir: Path) -> RunMetrics:
+    """The metrics.json a run directory of the report holds."""
+    return RunMetrics.from_json_dict(json.loads((run_dir / "metrics.json").read_text("utf-8")))
 
 
 def _num(cell: str) -> float | None:
@@ -102,7 +107,7 @@ def test_report_tables_equal_compute_metrics_of_the_same_run(report_dir: Path) -
         p = paper_row(5, cm.console)
         cell = f"{md_cell(p.e_mdeg)} / {md_cell(cm.e_signed_mdeg)}"
         assert re.search(rf"\| 5 \| {cm.console} \|[^\n]*\| {re.escape(cell)} \|", md)
-    assert read_metrics(report_dir / "runs" / "paper_group5") == metrics
+    assert _read_metrics(report_dir / "runs" / "paper_group5") == metrics
 
 
 def test_sweep_rows_equal_compute_metrics(report_dir: Path) -> None:
@@ -247,7 +252,7 @@ def test_rule_table_compares_both_rules_on_the_same_scenario(report_dir: Path) -
     """Groups 1-5 run under the paper's rule too; the table holds both, per console."""
     rows = _rows(report_dir / "table_rule.csv")
     assert sorted({r["group"] for r in rows}) == ["1", "2", "3", "4", "5"]
-    paper = read_metrics(report_dir / "runs" / "paper-rule_group2")
+    paper = _read_metrics(report_dir / "runs" / "paper-rule_group2")
     for r in [r for r in rows if r["group"] == "2"]:
         assert int(r["late_paper_rule"]) == paper.console(r["console"]).late
 

@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from console.client_ui import human_agent
 from scenarios.config import load_scenario, resolve_scenario
 from scenarios.live_recording import write_log_mcap
-from scenarios.live_score import score_log
+from scenarios.live_score import replay_log
 from server.live.engine import LiveEngine
 from server.live.export import export_log
 from server.live.sessionlog import PACK_S, SessionLog, copy_log, open_readonly
@@ -68,8 +68,10 @@ def test_an_old_log_scores_the_same_packed(old_and_packed: tuple[Path, Path]) ->
     """``score`` reads the old log, and its packed copy gives the very same figures."""
     old, packed = old_and_packed
     scenario = FIXTURES / "old_format_log.toml"
-    m_old, trace_old = score_log(old, scenario)
-    m_new, trace_new = score_log(packed, scenario)
+    r_old = replay_log(old, scenario)
+    m_old, trace_old = r_old.metrics, r_old.trace
+    r_new = replay_log(packed, scenario)
+    m_new, trace_new = r_new.metrics, r_new.trace
     assert m_old.consoles and m_old == m_new
     assert (trace_old.t_s == trace_new.t_s).all()
     db = open_readonly(packed, unpack=False)
