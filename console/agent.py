@@ -29,6 +29,8 @@ from collections.abc import Callable, Mapping, Sequence
 
 from console.behaviours import Behaviour
 from console.book import Basis, CommandBook
+from console.context import PartContext
+from console.counts import AgentCounts
 from console.delay_upkeep import DelayUpkeep
 from console.feedback import Feedback
 from console.fusion_stream import FusionStream
@@ -68,6 +70,7 @@ from mmteleop.messages import (
 from mmteleop.parties import NODE_ID, Outgoing
 from mmteleop.redundancy import repeat
 from robot_model.plant import PlantConfig
+from robot_model.reference import Prediction
 
 __all__ = ["ConsoleAgent"]
 
@@ -102,8 +105,6 @@ class ConsoleAgent:
             self.intent = ScriptedIntent(intent)
         else:
             self.intent = ScriptedIntent(dict.fromkeys(self.objects, intent))
-        self.counts: Counter[str] = Counter()
-        self.latest: dict[str, StateSample] = {}  # the newest sample of every object
         self.last_answer: BaseMessage | None = None  # latest grant/deny/queued/released
         self.duplicates: Counter[str] = Counter()  # copies ignored, by kind
         self._table_resend = False  # a reconnect: the next copy of the table is news
@@ -119,23 +120,28 @@ class ConsoleAgent:
         # What each object is expected to run (own plan, shared intent) and its predictors.
         self.book = CommandBook(console_id, cfg.command_period_s, journal=cfg.journal)
         self.sent = SentLog()
-        self.fusion = FusionStream(
-            console_id, node_id, cfg, self.view, self.timing, self.book, self.sent,
-            self.weights, self.counts,
+        ctx = PartContext(
+            me=console_id, node_id=node_id, settings=cfg, view=self.view, links=self.links,
+            timing=self.timing, book=self.book, sent=self.sent,
         )  # fmt: skip
+        self.fusion = FusionStream(ctx, self.weights)
         self.primary = PrimaryDuties(console_id, node_id, cfg, self.view, self.links)
-        self.planner = Planner(
-            console_id, node_id, cfg, self.view, self.timing, self.book, self.intent,
-            self.latest, self.sent, self.fusion, self.counts, sequence_starts,
-        )  # fmt: skip
-        self.feedback = Feedback(
-            console_id, node_id, self.objects, cfg, self.view, self.links, self.book,
-            self.sent, self.planner, self.fusion, self.counts, self.latest,
-        )  # fmt: skip
+        self.planner = Planner(ctx, self.intent, sequence_starts)
+        self.feedback = Feedback(ctx, self.objects)
         self.arrivals = self.feedback.arrivals  # (object, t_m, predicted q), for scoring
         self._next_wake = 0.0
 
     # -- what others read -------------------------------------------------------------
+    @property
+    def latest(self) -> Mapping[str, StateSample]:
+        """The newest sample of every object (read-only)."""
+        return self.feedback.latest
+
+    @property
+    def counts(self) -> AgentCounts:
+        """What the parts counted so far (a snapshot; each part owns its counters)."""
+        return AgentCounts.of(self.planner.counts, self.fusion.counts, self.feedback.counts)
+
     @property
     def table(self) -> GroupTable | None:
         return self.view.table
@@ -184,7 +190,7 @@ class ConsoleAgent:
     @property
     def aux_late(self) -> Counter[str]:
         """Primary: late auxiliary setpoints by origin."""
-        return self.fusion.late
+        return self.fusion.counts.late
 
     def tau_T(self, obj: str | None = None) -> float | None:
         """The delay threshold this console uses now [s] (``None``: not known yet)."""
@@ -200,6 +206,30 @@ class ConsoleAgent:
         if m is None or t < m.t_m:
             return None
         return p.state_at(t)[0]
+
+    def predicted_of(self, obj: str, t: float) -> FloatArray | None:
+        """Predicted joint angles of any tracked ``obj`` at ``t`` (at or after its last
+        sample; ``None``: not tracked, or never measured)."""
+        if obj not in self.book:
+            return None
+        p = self.book.predictor(obj)
+        return None if p.last_measurement is None else p.state_at(t)[0]
+
+    def basis_of(self, obj: str, now: float) -> Basis:
+        """What the prediction of another object (not the group's first) rests on."""
+        return self.book.basis(obj, now, sole=True)
+
+    def trail_of(self, obj: str, now: float, max_s: float, step_s: float) -> Prediction | None:
+        """The predicted path of ``obj`` from now through its last known setpoint (plus a
+        second, at most ``max_s``), every ``step_s`` (``None``: nothing ahead)."""
+        if obj not in self.book:
+            return None
+        p = self.book.predictor(obj)
+        last, m = p.last_setpoint_time(), p.last_measurement
+        if m is None or last is None or last <= now:
+            return None
+        t0 = max(now, m.t_m)
+        return p.trajectory(t0, min(last + 1.0, t0 + max_s), step_s)
 
     def basis(self, now: float) -> Basis:
         """What the predicted-now ghost of the group's object rests on at ``now``."""
@@ -265,11 +295,9 @@ class ConsoleAgent:
     def _handle(self, msg: BaseMessage, src: str, now: float) -> list[Outgoing]:
         if src == self.node_id:
             self._heard_node = now
-        arb = self.primary.arbiter
-        if arb is not None:
-            arb.touch(src, now)
-            if isinstance(msg, Release) and msg.console_id == src:
-                return self._arbitrate(ArbiterEvent.RELEASE, now, console=src)
+        self.primary.heard(src, now)
+        if self.primary.arbitrates and isinstance(msg, Release) and msg.console_id == src:
+            return self._arbitrate(ArbiterEvent.RELEASE, now, console=src)
         if isinstance(msg, StateSample):
             self.feedback.on_sample(msg, now)
             return []
@@ -296,10 +324,15 @@ class ConsoleAgent:
             out = self._ask_for_group(msg, src, now)
             return out + self._route(self.primary.forward_request(msg, src, now), now)
         if isinstance(msg, Rejection):
-            self.feedback.on_rejection(msg, now)
+            if self.feedback.on_rejection(msg, now) is not None:  # ReAnchor
+                # Re-plan the next chunk (own and fused) from the re-anchored prediction.
+                self.planner.re_anchor()
+                self.fusion.re_anchor()
             return []
         if isinstance(msg, ExecutionReport):
-            self.feedback.on_report(msg)
+            stamped = self.feedback.on_report(msg)
+            if stamped is not None:
+                self.planner.stamp_stable(stamped.object_id, stamped.seq_id, stamped.index)
             return []
         raise MMTeleopError(f"console {self.id}: unexpected {type(msg).__name__} from {src}")
 
@@ -380,18 +413,17 @@ class ConsoleAgent:
             # links"); it gives the permission back and asks again once it hears.
             self.dark_releases += 1
             out += self._release(now)
-        arb = self.primary.arbiter
-        if arb is not None:
-            arb.touch(self.id, now)
-            end = arb.next_expiry()
-            if end is not None and end <= now:
-                out += self._arbitrate(ArbiterEvent.EXPIRE, now)
+        if self.primary.lease_ended(now):
+            out += self._arbitrate(ArbiterEvent.EXPIRE, now)
         if self.group is not None:
             if self.view.leads_mm and now >= self.primary.next_roles:
                 out += self.primary.announce_roles(now)
             out += self._request(now)
             if self.holding and self.role in (GroupRole.PRIMARY, GroupRole.AUXILIARY):
-                out += self.planner.plan(now)
+                planned = self.planner.plan(now, self.feedback.latest)
+                for ticks, qs in planned.to_fuse:  # the primary's own, into its buffer
+                    self.fusion.take_own(ticks, qs)
+                out += planned.out
                 out += self._release_when_done(now)
             if self._fuses():
                 out += self.fusion.send_ready(now, with_own=not self.permission.relaying)
@@ -436,7 +468,9 @@ class ConsoleAgent:
         if (
             wants is None
             and not mm
-            and not any(self.planner.wants_motion(obj, now) for obj in g.objects)
+            and not any(
+                self.planner.wants_motion(obj, now, self.latest.get(obj)) for obj in g.objects
+            )
         ):
             return []  # an SM operator at rest does not ask (it released when done)
         self.permission.handle(PermEvent.ASK, now)
@@ -446,7 +480,7 @@ class ConsoleAgent:
         req = OperationRequest(
             console_id=self.id, group_id=g.group_id, object_ids=list(g.objects), t_s=now
         )
-        if self.primary.arbiter is not None:  # system mode: the primary is its own node
+        if self.primary.arbitrates:  # system mode: the primary is its own node
             return self._arbitrate(ArbiterEvent.REQUEST, now, request=req)
         mm = self.view.mm
         dst = g.primary if (mm and g.primary != self.id and g.primary) else self.node_id
@@ -476,7 +510,8 @@ class ConsoleAgent:
         if g is None or self.view.mm or not self.holding or not self.intent.releases_at_rest:
             return []
         for obj in g.objects:
-            if self.planner.wants_motion(obj, now) or not self.planner.settled(obj):
+            moves = self.planner.wants_motion(obj, now, self.latest.get(obj))
+            if moves or not self.planner.settled(obj):
                 return []
         self.permission.handle(PermEvent.RELEASE, now)
         self.planner.clear()

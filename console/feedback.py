@@ -9,24 +9,26 @@ refusals and stability reports, and what the console's bookkeeping does with the
   but only the primary's commands for its own window count (docs/method.md,
   "Shared prediction and the ghost").
 * A refusal makes the console forget the refused ticks; a late one is also a sample
-  of the uplink delay, and a late or too-fast one re-anchors the next chunks.
-* A stability report (``t'_E``) tells the planner its sequence is done.
+  of the uplink delay, and a late or too-fast one returns :class:`ReAnchor` (the
+  agent re-anchors the next own and fused chunks).
+* A stability report (``t'_E``) returns :class:`Stamped` (the agent tells the
+  planner its sequence is done).
+
+Feedback calls no other part: what the planner or the fused stream must act on it
+returns, and the agent dispatches it (docs/architecture.md).
 """
 
 from __future__ import annotations
 
 from collections import Counter, OrderedDict
 from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
-from console.book import CommandBook
-from console.delay_upkeep import DelayUpkeep
-from console.fusion_stream import FusionStream
-from console.group_view import GroupView
-from console.planner import Planner
-from console.sent_log import SentLog
-from console.settings import AgentSettings, ShareRoute
+from console.context import PartContext
+from console.settings import ShareRoute
 from mmteleop.checks import FloatArray
 from mmteleop.messages import CommandSequence, ExecutionReport, Rejection, RejectReason, StateSample
 from robot_model.plant import PlantConfig
@@ -35,48 +37,58 @@ ARRIVAL_GRID_TOL = 1e-6  # [grid steps] a sample time this close to the grid is 
 SEEN_MEMORY = 4096  # refusals and reports remembered to ignore their copies
 
 
+@dataclass(slots=True)
+class FeedbackCounts:
+    """What the intake counted (owned by it; the agent shows them read-only)."""
+
+    rejected: int = 0  # refusals of this console's setpoints
+    late: int = 0  # of them, refused as late
+    stable: int = 0  # setpoints stamped complete and stable (t'_E)
+    duplicates: Counter[str] = field(default_factory=Counter)  # copies ignored, by kind
+
+
+@dataclass(frozen=True, slots=True)
+class ReAnchor:
+    """A late or too-fast refusal: the next own and fused chunks start from the
+    re-anchored prediction (the agent tells the planner and the fused stream)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Stamped:
+    """The arm stamped ``(seq_id, index)`` of ``object_id`` complete and stable."""
+
+    object_id: str
+    seq_id: str
+    index: int
+
+
 class Feedback:
     """A console's intake of what its arms report (module docstring)."""
 
-    def __init__(
-        self,
-        me: str,
-        node_id: str,
-        objects: Mapping[str, PlantConfig],
-        settings: AgentSettings,
-        view: GroupView,
-        links: DelayUpkeep,
-        book: CommandBook,
-        sent: SentLog,
-        planner: Planner,
-        fusion: FusionStream,
-        counts: Counter[str],
-        latest: dict[str, StateSample],
-    ) -> None:
-        self.me = me
-        self._node_id = node_id
+    def __init__(self, ctx: PartContext, objects: Mapping[str, PlantConfig]) -> None:
+        self.me = ctx.me
+        self._node_id = ctx.node_id
         self._objects = objects
-        self._settings = settings
-        self._view = view
-        self._links = links
-        self._book = book
-        self._sent = sent
-        self._planner = planner
-        self._fusion = fusion
-        self._counts = counts
-        self.latest = latest  # the newest sample of every object (shared with the planner)
+        self._settings = ctx.settings
+        self._view = ctx.view
+        self._links = ctx.links
+        self._book = ctx.book
+        self._sent = ctx.sent
+        self.counts = FeedbackCounts()
+        self._latest: dict[str, StateSample] = {}
+        self.latest: Mapping[str, StateSample] = MappingProxyType(self._latest)
+        """The newest sample of every object (read-only; only :meth:`on_sample` writes)."""
         self.arrivals: list[tuple[str, float, FloatArray]] = []  # (object, t_m, predicted q)
         # Keep arrivals only for samples taken on this grid [s] (None: every sample);
         # a scorer that reads a coarser grid spares the predictions it would drop.
         self.arrival_grid_s: float | None = None
         # Refusals and reports taken, to ignore their copies (bounded: the oldest go).
         self._seen: OrderedDict[tuple[object, ...], None] = OrderedDict()
-        self.duplicates: Counter[str] = Counter()
 
     def _copy(self, key: tuple[object, ...], kind: str) -> bool:
         """Whether ``key`` was taken already (a duplicate); else remember it."""
         if key in self._seen:
-            self.duplicates[kind] += 1
+            self.counts.duplicates[kind] += 1
             return True
         self._seen[key] = None
         if len(self._seen) > SEEN_MEMORY:
@@ -89,7 +101,7 @@ class Feedback:
         old = self.latest.get(s.object_id)
         if old is not None and old.t_m >= s.t_m:
             return
-        self.latest[s.object_id] = s
+        self._latest[s.object_id] = s
         if record:
             self._links.on_sample(s, now)
         book = self._book
@@ -133,32 +145,31 @@ class Feedback:
         if ticks:
             self._book.share(obj, ticks, np.asarray(qs, dtype=np.float64), now, sender)
 
-    def on_rejection(self, rej: Rejection, now: float) -> None:
-        """A refusal of one of this console's setpoints (or of a whole sequence).
+    def on_rejection(self, rej: Rejection, now: float) -> ReAnchor | None:
+        """A refusal of one of this console's setpoints (or of a whole sequence); a
+        late or too-fast one returns :class:`ReAnchor`.
 
         A copy (same refuser, sequence, index, reason and time) changes nothing: it
         would count twice and re-anchor the next chunk again."""
         key = ("rej", rej.rejected_by, rej.seq_id, rej.index, rej.reason, rej.t_s)
         if self._copy(key, "rejection"):
-            return
-        self._counts["rejected"] += 1
+            return None
+        self.counts.rejected += 1
         late = rej.reason is RejectReason.LATE
         if late:
-            self._counts["late"] += 1
+            self.counts.late += 1
             sent = self._sent.sent_time(rej.seq_id, rej.index)
             if sent is not None and rej.rejected_by in self._objects:
                 self._links.on_late(rej.rejected_by, rej.t_s, sent, now)
-        if late or rej.reason is RejectReason.TOO_FAST:
-            # Re-plan the next chunk (own and fused) from the re-anchored prediction.
-            self._planner.re_anchor()
-            self._fusion.re_anchor()
         obj = rej.rejected_by if rej.rejected_by in self._book else self._view.object_id
         if rej.seq_id is not None and obj is not None:
             self._book.forget(obj, self._sent.ticks_of(rej.seq_id, rej.index), now)
+        return ReAnchor() if late or rej.reason is RejectReason.TOO_FAST else None
 
-    def on_report(self, rep: ExecutionReport) -> None:
-        """The arm stamped a setpoint complete and stable (``t'_E``); a copy is ignored."""
+    def on_report(self, rep: ExecutionReport) -> Stamped | None:
+        """The arm stamped a setpoint complete and stable (``t'_E``): returned as
+        :class:`Stamped`, for the planner; a copy is ignored (``None``)."""
         if self._copy(("rep", rep.object_id, rep.seq_id, rep.index), "execution_report"):
-            return
-        self._counts["stable"] += 1
-        self._planner.stamp_stable(rep.object_id, rep.seq_id, rep.index)
+            return None
+        self.counts.stable += 1
+        return Stamped(rep.object_id, rep.seq_id, rep.index)

@@ -15,16 +15,14 @@ from __future__ import annotations
 
 from collections import Counter, OrderedDict, defaultdict
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from console.book import CommandBook
+from console.context import PartContext
 from console.fusion import fuse
-from console.group_view import GroupView
 from console.planning import make_command, track_many
-from console.sent_log import SentLog
-from console.settings import AgentSettings, ShareRoute
-from console.timing import Timing
+from console.settings import ShareRoute
 from mmteleop.checks import FloatArray
 from mmteleop.messages import Command, CommandSequence
 from mmteleop.parties import Outgoing
@@ -32,37 +30,34 @@ from mmteleop.parties import Outgoing
 TAKEN_MEMORY = 256  # auxiliary sequences whose indices are remembered (copies ignored)
 
 
+@dataclass(slots=True)
+class FusionCounts:
+    """What the fused stream counted (owned by it; the agent shows them read-only)."""
+
+    fused: int = 0  # fused setpoints sent with more than one contributor (Eq. 24)
+    skipped: int = 0  # own setpoints planned for a tick already sent
+    duplicates: int = 0  # auxiliary setpoints received again and ignored
+    late: Counter[str] = field(default_factory=Counter)  # late auxiliary setpoints, by origin
+
+
 class FusionStream:
     """The fusion buffers and the fused stream of one primary console."""
 
-    def __init__(
-        self,
-        me: str,
-        node_id: str,
-        settings: AgentSettings,
-        view: GroupView,
-        timing: Timing,
-        book: CommandBook,
-        sent: SentLog,
-        weights: Mapping[str, float],
-        counts: Counter[str],
-    ) -> None:
-        self.me = me
-        self._node_id = node_id
-        self._settings = settings
-        self._view = view
-        self._timing = timing
-        self._book = book
-        self._sent = sent
+    def __init__(self, ctx: PartContext, weights: Mapping[str, float]) -> None:
+        self.me = ctx.me
+        self._node_id = ctx.node_id
+        self._settings = ctx.settings
+        self._view = ctx.view
+        self._timing = ctx.timing
+        self._book = ctx.book
+        self._sent = ctx.sent
         self._weights = weights
-        self._counts = counts
-        self.late: Counter[str] = Counter()  # late auxiliary setpoints, by origin
+        self.counts = FusionCounts()
         self._own: dict[int, FloatArray] = {}
         self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
         self._aux_seen: dict[str, float] = {}
         # (origin, seq_id) -> (index, t_e) taken, to ignore copies (the oldest go).
         self._taken: OrderedDict[tuple[str, str], set[tuple[int, float]]] = OrderedDict()
-        self.duplicates = 0  # auxiliary setpoints received again and ignored
         self._sent_tick: int | None = None  # the latest tick sent
         self._fused_no = 0
         self._fq: FloatArray | None = None  # the last fused setpoint sent, and its rate
@@ -84,7 +79,7 @@ class FusionStream:
         """The primary's own planned setpoints (into the buffer, not onto the wire)."""
         for k, q in zip(ticks, qs, strict=True):
             if self._sent_tick is not None and k <= self._sent_tick:
-                self._counts["skipped"] += 1  # already sent (forwarded at its deadline)
+                self.counts.skipped += 1  # already sent (forwarded at its deadline)
             else:
                 self._own[k] = q
 
@@ -100,12 +95,12 @@ class FusionStream:
         for c in seq.commands:
             key = (c.index, c.t_e)
             if key in taken:  # a copy: neither a new setpoint nor a late one
-                self.duplicates += 1
+                self.counts.duplicates += 1
                 continue
             taken.add(key)
             k = round(c.t_e / period)
             if self._sent_tick is not None and k <= self._sent_tick:
-                self.late[src] += 1
+                self.counts.late[src] += 1
             else:
                 self._aux[src][k] = np.asarray(c.q)
 
@@ -170,7 +165,7 @@ class FusionStream:
             stale = [k for k in self._aux[c] if k <= self._sent_tick]
             for k in stale:
                 del self._aux[c][k]
-                self.late[c] += 1
+                self.counts.late[c] += 1
         self._fused_no += 1
         p = self._book.predictor(obj)
         ticks = result.ticks.tolist()
@@ -190,7 +185,7 @@ class FusionStream:
         fused: list[Command] = []
         for i, (k, who) in enumerate(zip(ticks, result.contributors, strict=True)):
             if len(who) > 1:
-                self._counts["fused"] += 1
+                self.counts.fused += 1
             contributors.update(who)
             fused.append(make_command(i, fq[i], k * period, now))
         self._sent.planned(sid, 0, ticks)

@@ -37,7 +37,6 @@ import numpy as np
 
 from console.agent import ConsoleAgent
 from console.intent import ScriptedIntent
-from console.planning import track_many
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupRole, StateSample
@@ -284,14 +283,9 @@ class HumanAgent(ConsoleAgent):
             return None
         target = self.behaviours[obj].clip(q)
         period = self.settings.command_period_s
-        tau_T = self.tau_T(obj) or 0.0
-        lead = self.timing.lead(tau_T) or tau_T
-        last = p.last_setpoint_time()
-        t0 = max(now + lead, (last + period) if last is not None else -math.inf)
-        t0 = math.ceil(t0 / period - 1e-9) * period
-        q0, v0 = p.state_at(max(t0 - period, m.t_m))
         n = round(PLAN_HORIZON_S / period)
-        qs, _ = track_many(q0, v0, np.tile(target, (n, 1)), p.arm.limits.velocity, period)
+        k0, qs = self.planner.preview(obj, target, now, n)  # the planner's lead, tick, tracker
+        t0 = k0 * period
         done = np.nonzero(np.abs(qs - target).max(axis=1) < PLAN_TOL_RAD)[0]
         n_used = int(done[0]) + 1 if done.size else n
         t_e = (t0 + period * np.arange(n_used)).astype(np.float64)

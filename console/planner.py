@@ -12,54 +12,54 @@ own fusion buffer. Consoles that share send their predicted trajectory to the no
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from console.book import CommandBook
-from console.fusion_stream import FusionStream
-from console.group_view import GroupView
+from console.context import PartContext
 from console.intent import IntentSource
 from console.planning import PlanState, make_command, track_many
-from console.sent_log import SentLog
-from console.settings import REST_LOOKAHEAD_S, REST_TOL_RAD, AgentSettings
-from console.timing import Timing
+from console.settings import REST_LOOKAHEAD_S, REST_TOL_RAD
+from mmteleop.checks import FloatArray
 from mmteleop.messages import CommandSequence, PredictedTrajectory, StateSample
 from mmteleop.parties import Outgoing
 
 EPS = 1e-9  # [ticks] tolerance of the tick arithmetic
 
 
+@dataclass(slots=True)
+class PlannerCounts:
+    """What the planner counted (owned by it; the agent shows them read-only)."""
+
+    sent: int = 0  # own setpoints planned (to the arm, to the primary, or to fuse)
+
+
+@dataclass(slots=True)
+class Planned:
+    """What :meth:`Planner.plan` did: messages to send, and the primary's own setpoints
+    that go into its fusion buffer instead (the agent hands them to the
+    :class:`~console.fusion_stream.FusionStream`)."""
+
+    out: list[Outgoing] = field(default_factory=list)
+    to_fuse: list[tuple[list[int], FloatArray]] = field(default_factory=list)
+
+
 class Planner:
     """The chunks a console plans for the objects it commands."""
 
     def __init__(
-        self,
-        me: str,
-        node_id: str,
-        settings: AgentSettings,
-        view: GroupView,
-        timing: Timing,
-        book: CommandBook,
-        intent: IntentSource,
-        latest: Mapping[str, StateSample],
-        sent: SentLog,
-        fusion: FusionStream,
-        counts: Counter[str],
-        sequence_starts: Sequence[float],
+        self, ctx: PartContext, intent: IntentSource, sequence_starts: Sequence[float]
     ) -> None:
-        self.me = me
-        self._node_id = node_id
-        self._settings = settings
-        self._view = view
-        self._timing = timing
-        self._book = book
+        self.me = ctx.me
+        self._node_id = ctx.node_id
+        self._settings = ctx.settings
+        self._view = ctx.view
+        self._timing = ctx.timing
+        self._book = ctx.book
         self._intent = intent
-        self._latest = latest
-        self._sent = sent
-        self._fusion = fusion
-        self._counts = counts
+        self._sent = ctx.sent
+        self.counts = PlannerCounts()
         self.sequence_starts = tuple(sorted(sequence_starts))
         self._plans: dict[str, PlanState] = {}
         self._seq_no: dict[str, int] = {}  # object -> last sequence number used
@@ -68,9 +68,9 @@ class Planner:
         self._next_share = 0.0
 
     # -- what the agent asks ----------------------------------------------------------
-    def wants_motion(self, obj: str, now: float) -> bool:
-        """Does the operator's intent move ``obj`` away from where it is now or soon?"""
-        s = self._latest.get(obj)
+    def wants_motion(self, obj: str, now: float, s: StateSample | None) -> bool:
+        """Does the operator's intent move ``obj`` away from where it is now or soon?
+        (``s``: the newest sample of ``obj``, ``None`` before any)"""
         if s is None:
             return True
         times = now + np.arange(0.0, REST_LOOKAHEAD_S, 0.5)
@@ -109,18 +109,57 @@ class Planner:
             return ps.next_tick * period - lead
         return None
 
+    # -- the planning rules (also what the plan preview runs) ------------------------
+    def first_tick(self, now: float, lead: float) -> int:
+        """The first tick a chunk planned at ``now`` can still be sent for: tick ``k`` is
+        sent at ``k * period - lead`` (Eqs. 12, 23)."""
+        return math.ceil((now + lead) / self._settings.command_period_s - EPS)
+
+    def start_state(self, obj: str, k0: int) -> tuple[FloatArray, FloatArray]:
+        """Where a chunk of ``obj`` that starts at tick ``k0`` starts from: the book's
+        prediction at the tick before (or at the last sample, if later)."""
+        p = self._book.predictor(obj)
+        m = p.last_measurement
+        assert m is not None, "a chunk starts from a measured state"
+        return p.state_at(max((k0 - 1) * self._settings.command_period_s, m.t_m))
+
+    def track(
+        self, obj: str, q: FloatArray, v: FloatArray, targets: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The setpoints (and rates) towards ``targets``, one a tick, inside the velocity
+        and acceleration bounds of ``obj`` (:func:`console.planning.track_many`)."""
+        vlim = self._book.predictor(obj).arm.limits.velocity
+        return track_many(q, v, targets, vlim, self._settings.command_period_s)
+
+    def preview(self, obj: str, target: FloatArray, now: float, n: int) -> tuple[int, FloatArray]:
+        """The first tick and ``n`` setpoints the planner would plan now towards a held
+        ``target``, after every setpoint the book knows of; nothing is sent or recorded
+        (the operator's "Plan")."""
+        period = self._settings.command_period_s
+        tau_T = self._timing.tau_T(obj) or 0.0
+        k0 = self.first_tick(now, self._timing.lead(tau_T) or tau_T)
+        last = self._book.predictor(obj).last_setpoint_time()
+        if last is not None:
+            k0 = max(k0, math.ceil((last + period) / period - EPS))
+        q0, v0 = self.start_state(obj, k0)
+        qs, _ = self.track(obj, q0, v0, np.tile(target, (n, 1)))
+        return k0, qs
+
     # -- planning ---------------------------------------------------------------------
-    def plan(self, now: float) -> list[Outgoing]:
-        """The chunks due now of every commanded object."""
-        out: list[Outgoing] = []
+    def plan(self, now: float, latest: Mapping[str, StateSample]) -> Planned:
+        """The chunks due now of every commanded object (``latest``: the newest sample
+        of every object)."""
+        done = Planned()
         for obj in self._view.commanded():
-            out += self._plan_object(obj, now)
-        return out
+            done.out += self._plan_object(obj, now, latest.get(obj), done)
+        return done
 
     def _starts_new_sequence(self, t_from: float, t_to: float) -> bool:
         return any(t_from < s <= t_to for s in self.sequence_starts)
 
-    def _plan_object(self, obj: str, now: float) -> list[Outgoing]:
+    def _plan_object(
+        self, obj: str, now: float, latest: StateSample | None, done: Planned
+    ) -> list[Outgoing]:
         cfg, view = self._settings, self._view
         tau_T = self._timing.tau_T(obj)
         table = view.table
@@ -128,7 +167,7 @@ class Planner:
             return []
         ps = self._plans.setdefault(obj, PlanState())
         g = view.group
-        if not view.mm and not self.wants_motion(obj, now):
+        if not view.mm and not self.wants_motion(obj, now, latest):
             ps.next_tick = None  # at rest: nothing to send; restart cleanly when it moves
             return []
         period = cfg.command_period_s
@@ -136,7 +175,7 @@ class Planner:
         if lead is None:
             return []  # the link to the primary cannot be bounded yet
         # Tick k is planned to be sent at t_plan(k) = k * period - lead (Eqs. 12, 23).
-        first_due = math.ceil((now + lead) / period - EPS)
+        first_due = self.first_tick(now, lead)
         if (
             ps.next_tick is None
             or ps.next_tick * period - now < self._timing.reach(obj, lead) - EPS
@@ -161,13 +200,13 @@ class Planner:
         if ps.last_q is None:
             if p.last_measurement is None:
                 return []
-            ps.last_q, ps.last_v = p.state_at(max((k0 - 1) * period, p.last_measurement.t_m))
+            ps.last_q, ps.last_v = self.start_state(obj, k0)
         commanded = view.commanded()
         seq_id = f"{self.me}-{obj}-{ps.seq_no}" if len(commanded) > 1 else f"{self.me}-{ps.seq_no}"
         ks = np.arange(k0, k1 + 1)
         targets = self._intent.targets(obj, (ks * period).astype(np.float64))
         last_v = ps.last_v if ps.last_v is not None else np.zeros_like(ps.last_q)
-        qs, vs = track_many(ps.last_q, last_v, targets, p.arm.limits.velocity, period)
+        qs, vs = self.track(obj, ps.last_q, last_v, targets)
         fuses_here = view.leads_mm and cfg.uses_method
         first_index = ps.seq_index
         tick_list = ks.tolist()
@@ -180,10 +219,10 @@ class Planner:
         # the primary's fusion buffer: a stand-in for the fused command.
         direct = g is None or not view.mm or not cfg.uses_method
         self._book.plan(obj, tick_list, qs, now, sent=direct)
-        self._counts["sent"] += len(tick_list)
+        self.counts.sent += len(tick_list)
         out: list[Outgoing] = []
         if fuses_here:
-            self._fusion.take_own(tick_list, qs)
+            done.to_fuse.append((tick_list, qs))
         else:
             cmds = [
                 make_command(first_index + i, q, k * period, now)

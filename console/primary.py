@@ -58,27 +58,53 @@ class PrimaryDuties:
         self._settings = settings
         self._view = view
         self._links = links
-        self.arbiter: GroupArbiter | None = None  # system mode, while primary
+        self._arbiter: GroupArbiter | None = None  # system mode, while primary
         self._perm_serial = 0
         self._last_roles_sent = -math.inf
         self.next_roles = 0.0
-        self.members_asked: set[str] = set()  # auxiliaries whose requests it forwarded
+        self._members_asked: set[str] = set()  # auxiliaries whose requests it forwarded
         self._waiting_since: float | None = None  # first roles attempt of this table [s]
+
+    @property
+    def arbitrates(self) -> bool:
+        """Whether this console arbitrates its group itself (system mode, Eqs. 25-27)."""
+        return self._arbiter is not None
+
+    @property
+    def members_asked(self) -> bool:
+        """Whether an auxiliary asked through this primary in this table (it relays the
+        group's permission for them, docs/method.md, "Requests and permission")."""
+        return bool(self._members_asked)
+
+    def heard(self, src: str, now: float) -> None:
+        """A message of ``src`` arrived: in system mode its lease lives on."""
+        if self._arbiter is not None:
+            self._arbiter.touch(src, now)
+
+    def lease_ended(self, now: float) -> bool:
+        """System mode: whether a lease has run out by ``now`` (this console's own lives
+        on while its timer runs)."""
+        arb = self._arbiter
+        if arb is None:
+            return False
+        arb.touch(self.me, now)
+        end = arb.next_expiry()
+        return end is not None and end <= now
 
     def take_table(self) -> None:
         """A new group table: the system mode's arbiter, if this console arbitrates."""
-        self.arbiter = None
-        self.members_asked = set()
+        self._arbiter = None
+        self._members_asked = set()
         self._waiting_since = None
         if self._settings.arbiter is ArbiterMode.PRIMARY and self._view.leads_mm:
             assert self._view.group is not None
-            self.arbiter = GroupArbiter(self._view.group, self._settings.lease_s)
+            self._arbiter = GroupArbiter(self._view.group, self._settings.lease_s)
             self._perm_serial = 0
 
     def arbitrate(self, event: ArbiterEvent, now: float, **kw: Any) -> list[Outgoing]:
         """Run the local arbiter: its answers (this console's own among them), then who
         may command, for the object."""
-        arb, g = self.arbiter, self._view.group
+        arb, g = self._arbiter, self._view.group
         if arb is None or g is None:
             return []
         try:
@@ -126,7 +152,7 @@ class PrimaryDuties:
         unmeasured = any(v is None for v in tau_pq.values())
         if self._waiting_since is None:
             self._waiting_since = now
-        if unmeasured and (self.arbiter is not None or now - self._waiting_since < MEMBER_WAIT_S):
+        if unmeasured and (self._arbiter is not None or now - self._waiting_since < MEMBER_WAIT_S):
             return []  # system mode: Eq. 27 runs over every console; else MEMBER_WAIT_S
         # A member whose link is still not measured after MEMBER_WAIT_S (not connected)
         # is an observer until it is (Eq. 20 cannot place it below tau_T): the primary and
@@ -139,7 +165,7 @@ class PrimaryDuties:
         if tau_p:
             k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu  # Eq. 22's upper bound
             k_p = self._settings.k_p or k_auto
-            assign = assign_roles_system if self.arbiter is not None else assign_roles
+            assign = assign_roles_system if self._arbiter is not None else assign_roles
             members = [self.me, *tau_p]
             try:
                 ra = assign(self.me, members, tau_p, tau_pu, k_p, floor_s=floor)
@@ -189,7 +215,7 @@ class PrimaryDuties:
         if g is None or g.primary != self.me or req.console_id != src:
             return []
         if self.forwards(req, src):
-            self.members_asked.add(src)
+            self._members_asked.add(src)
         if roles is not None and roles.roles.get(src) is GroupRole.OBSERVER:
             deny = Deny(
                 console_id=src,
@@ -200,6 +226,6 @@ class PrimaryDuties:
                 t_s=now,
             )
             return [(src, deny)]
-        if self.arbiter is not None:
+        if self._arbiter is not None:
             return self.arbitrate(ArbiterEvent.REQUEST, now, request=req)
         return [(self._node_id, req)]

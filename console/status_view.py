@@ -128,8 +128,8 @@ def status_markdown(
         f"**delays**: {delays_text(agent, now)}\n\n"
         f"{driver}sub-task {sub} · k_p {'auto' if not k_p else f'{k_p:.3f}'} · "
         f"R {'-' if ratio is None else f'{ratio:.2f}'}\n\n"
-        f"sent {agent.counts['sent']} setpoints · rejected {agent.counts['rejected']} "
-        f"(late {agent.counts['late']}) · fused {agent.counts['fused']} · "
+        f"sent {agent.counts.sent} setpoints · rejected {agent.counts.rejected} "
+        f"(late {agent.counts.late}) · fused {agent.counts.fused} · "
         f"loop {loop_hz:.0f} Hz\n\n"
         f"{GLOSSARY}"
     )

@@ -191,6 +191,7 @@ class ConsoleApp:
         self._views: dict[str, _ObjectView] = {}
         self._plan: Plan | None = None
         self._plan_obj: str | None = None
+        self.gui_sends = 0  # "Send" presses that reached the agent (the UI's own count)
         self.selected: str | None = None  # the object the panel commands (None: group's first)
         self._estop: str | None = None
         self._delays: deque[tuple[float, float, float, float, float]] = deque(maxlen=1200)
@@ -377,7 +378,7 @@ class ConsoleApp:
             return
         a.send_target(q, now, obj)
         self._plan, self._plan_obj = a.plan_preview(q, now, obj), obj
-        a.counts["gui_sends"] += 1
+        self.gui_sends += 1
 
     def _preview(self, a: HumanAgent, q: FloatArray, now: float, obj: str | None = None) -> None:
         obj = obj or a.object_id
@@ -464,16 +465,14 @@ class ConsoleApp:
                     m.color = MONITOR if monitor else MEASURED
             v.measured.set_q(np.asarray(s.q))
             q_pred = agent.predicted_now(now) if o == agent.object_id else None
-            if q_pred is None and o in agent.book:
-                po = agent.book.predictor(o)
-                if po.last_measurement is not None:
-                    q_pred = po.state_at(max(now, s.t_m))[0]
+            if q_pred is None:
+                q_pred = agent.predicted_of(o, max(now, s.t_m))
             v.predicted.visible = q_pred is not None
             if q_pred is not None:
                 v.predicted.set_q(q_pred)
                 # The group's object: the ghost says what it rests on; another one
                 # (an SM/MS group's second arm, a monitored one) by its own book.
-                b = basis if o == agent.object_id else agent.book.basis(o, now, sole=True)
+                b = basis if o == agent.object_id else agent.basis_of(o, now)
                 v.predicted.set_style(*GHOST_STYLE[b.kind.value])
             shared = agent.shared.get(o)
             show_shared = shared is not None and shared.t_e[0] - 1.0 <= now <= shared.t_e[-1] + 2.0
@@ -526,14 +525,8 @@ class ConsoleApp:
         assert panel is not None
         if obj is not None:
             v = self._views[obj]
-            p = agent.book.predictor(obj) if obj in agent.book else None
-            last = p.last_setpoint_time() if p is not None else None
-            if p is not None and p.last_measurement is not None and last is not None and last > now:
-                t0 = max(now, p.last_measurement.t_m)
-                traj = p.trajectory(t0, min(last + 1.0, t0 + TRAIL_MAX_S), TRAIL_STEP_S)
-                v.trail.set(v.predicted.ee_path(traj.q))
-            else:
-                v.trail.set(None)
+            traj = agent.trail_of(obj, now, TRAIL_MAX_S, TRAIL_STEP_S)
+            v.trail.set(v.predicted.ee_path(traj.q) if traj is not None else None)
             plan = self._plan if self._plan_obj == obj else None
             v.plan_trail.set(v.target.ee_path(plan.q) if plan is not None else None)
             sh = agent.shared.get(obj)

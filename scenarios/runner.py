@@ -238,9 +238,9 @@ class VirtualRun:
 
     def _finish(self) -> None:
         for cid, c in self.consoles.items():
-            self.trace.add_count(cid, "sent", c.counts["sent"])
-            self.trace.add_count(cid, "rejected", c.counts["rejected"])
-            self.trace.add_count(cid, "fused", c.counts["fused"])
-            self.trace.add_count(cid, "late", c.counts["late"])
+            self.trace.add_count(cid, "sent", c.counts.sent)
+            self.trace.add_count(cid, "rejected", c.counts.rejected)
+            self.trace.add_count(cid, "fused", c.counts.fused)
+            self.trace.add_count(cid, "late", c.counts.late)
             for aux, n in c.aux_late.items():
                 self.trace.add_count(aux, "late", n)

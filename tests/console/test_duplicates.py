@@ -133,7 +133,7 @@ def test_a_copy_of_a_refusal_or_report_counts_once() -> None:
     for t in (2.1, 2.2, 2.4):
         a.handle(rej, "g1", t)
         a.handle(rep, "g1", t + 1.0)
-    assert a.counts["rejected"] == 1 and a.counts["stable"] == 1
+    assert a.counts.rejected == 1 and a.counts.stable == 1
 
 
 def test_a_copy_of_an_auxiliarys_chunk_is_neither_new_nor_late() -> None:
@@ -147,4 +147,4 @@ def test_a_copy_of_an_auxiliarys_chunk_is_neither_new_nor_late() -> None:
     p.fusion.take_aux(seq, "c2", 1.5)
     p.fusion._sent_tick = round(5.1 / 0.05)  # those ticks have been fused and sent
     p.fusion.take_aux(seq, "c2", 6.0)  # the copy
-    assert p.fusion.late["c2"] == 0 and p.fusion.duplicates == 3
+    assert p.fusion.counts.late["c2"] == 0 and p.fusion.counts.duplicates == 3

@@ -73,7 +73,7 @@ def test_a_relaying_primary_plans_nothing_and_forwards_eq24_of_the_auxiliaries()
     assert fused.shared and fused.origin == "c1" and fused.fused_from == ["c2", "c3"]
     # The mean of the two, through the stream's acceleration bound (from c2's 0.02).
     np.testing.assert_allclose(fused.commands[0].q, home() + 0.03, atol=5e-4)
-    assert p.counts["sent"] == 0 and p.counts["fused"] == 1
+    assert p.counts.sent == 0 and p.counts.fused == 1
 
 
 def test_the_operator_joins_and_leaves_without_a_message() -> None:

@@ -72,7 +72,7 @@ def test_selecting_the_second_object_rebuilds_sliders_and_sends_to_it(
     a._send(agent, q, 1.0, obj)
     assert np.allclose(b_second.current, b_second.clip(q))
     assert np.array_equal(b_first.current, before)
-    assert agent.counts["gui_sends"] == 1
+    assert a.gui_sends == 1
 
 
 def test_single_object_hides_the_dropdown(app: tuple[ConsoleApp, HumanAgent]) -> None:

@@ -126,7 +126,7 @@ def test_slider_and_send_produce_a_logged_command(
         time.sleep(0.2)
     assert _logged_commands(live_system, "c1") > before
     agent = _agent(live_system, "c1")
-    assert agent.counts["gui_sends"] >= 1 and agent.counts["sent"] > 0
+    assert live_system.apps["c1"].gui_sends >= 1 and agent.counts.sent > 0
 
 
 def test_the_ghost_says_what_it_rests_on(pages: dict[str, Any], live_system: LiveSystem) -> None:
@@ -156,7 +156,7 @@ def test_plan_previews_without_sending(pages: dict[str, Any], live_system: LiveS
     while abs(panel.target[0] - 0.1) > 1e-6 and time.monotonic() < end:
         time.sleep(0.05)
     assert panel.target[0] == pytest.approx(0.1)
-    sends = _agent(live_system, "c1").counts["gui_sends"]
+    sends = app.gui_sends
     app._plan = None
     page.get_by_role("button", name="Plan", exact=True).click()
     end = time.monotonic() + 10
@@ -169,7 +169,7 @@ def test_plan_previews_without_sending(pages: dict[str, Any], live_system: LiveS
     assert (plan.t_e[1:] > plan.t_e[:-1]).all() and plan.q.shape[1] == 7
     time.sleep(1.0)
     agent = _agent(live_system, "c1")
-    assert agent.counts["gui_sends"] == sends  # previewing is not sending:
+    assert app.gui_sends == sends  # previewing is not sending:
     assert agent.behaviours["g1"].current[0] == pytest.approx(0.3)  # still the sent target
 
 

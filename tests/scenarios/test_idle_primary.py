@@ -50,8 +50,8 @@ def test_the_auxiliaries_move_the_arm_while_an_idle_person_is_primary() -> None:
     person = run.consoles["c1"]
     assert isinstance(person, HumanAgent) and not person.want_control
     assert person.permission.state is PermState.RELAYING  # holds for the group only
-    assert person.counts["sent"] == 0  # it planned nothing of its own
-    assert person.counts["fused"] > 0  # Eq. 24 of the auxiliaries' commands
+    assert person.counts.sent == 0  # it planned nothing of its own
+    assert person.counts.fused > 0  # Eq. 24 of the auxiliaries' commands
     assert all(run.consoles[c].holding for c in ("c2", "c3"))
     # The arm ran the primary's fused stream from shortly after the switch.
     first, last, n = run.remotes["g1"].accepted_from["c1"]
@@ -60,7 +60,7 @@ def test_the_auxiliaries_move_the_arm_while_an_idle_person_is_primary() -> None:
     # ticks already sent, as under a scripted primary); nothing refused.
     chunk = round(run.scenario.method.chunk_s / run.scenario.method.command_period_s)
     assert all(n <= chunk for n in person.aux_late.values()), person.aux_late
-    assert all(run.consoles[c].counts["rejected"] == 0 for c in run.consoles)
+    assert all(run.consoles[c].counts.rejected == 0 for c in run.consoles)
 
 
 def test_the_relayed_stream_follows_the_auxiliaries_fused_intent() -> None:

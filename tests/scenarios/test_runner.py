@@ -162,7 +162,7 @@ def test_primary_arbitration_runs_the_group_without_the_node() -> None:
     assert not [e for e in run.node.log if e[1] == "grant"]  # the node granted nothing
     spans = run.remotes["g1"].accepted_from
     assert set(spans) == {"c1", "c2", "c3"}  # each primary in turn commanded the arm
-    assert run.consoles["c1"].counts["fused"] > 0
+    assert run.consoles["c1"].counts.fused > 0
     metrics = compute_metrics(trace.freeze())
     assert all(c.e_abs_mdeg is not None for c in metrics.consoles)
 

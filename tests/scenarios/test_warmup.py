@@ -21,4 +21,4 @@ def test_the_warm_up_lasts_until_commands_have_executed_on_every_arm(name: str) 
     for g, r in run.remotes.items():
         assert r.accepted > 0, g  # setpoints executed on the arm
     for c in sc.console_ids:
-        assert run.consoles[c].counts["sent"] > 0, c  # every console planned and sent
+        assert run.consoles[c].counts.sent > 0, c  # every console planned and sent
