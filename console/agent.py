@@ -18,7 +18,12 @@ is a composition of small parts, each with its own state:
 * :class:`~console.book.CommandBook`: what each object is expected to run, and the
   predictors of the ghost.
 
-The agent routes messages between them and keeps the order of what they send.
+The agent routes messages between them and keeps the order of what they send. The
+parts read one :class:`~console.context.PartContext` and never call each other: what
+one part learns that another must act on it returns (``Planned``, ``ReAnchor``,
+``Stamped``), and the agent dispatches it. The UI reads the agent through read-only
+accessors (``latest``, ``counts``, ``predicted_of``, ``basis_of``, ``trail_of``);
+see docs/architecture.md, "From a person's intent to the ghost".
 """
 
 from __future__ import annotations
@@ -125,7 +130,7 @@ class ConsoleAgent:
             timing=self.timing, book=self.book, sent=self.sent,
         )  # fmt: skip
         self.fusion = FusionStream(ctx, self.weights)
-        self.primary = PrimaryDuties(console_id, node_id, cfg, self.view, self.links)
+        self.primary = PrimaryDuties(ctx)
         self.planner = Planner(ctx, self.intent, sequence_starts)
         self.feedback = Feedback(ctx, self.objects)
         self.arrivals = self.feedback.arrivals  # (object, t_m, predicted q), for scoring

@@ -19,10 +19,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from console.delay_upkeep import DelayUpkeep
-from console.group_view import GroupView
+from console.context import PartContext
 from console.roles import assign_roles, assign_roles_system
-from console.settings import ROLES_PERIOD_S, SM_K_P, AgentSettings, ArbiterMode
+from console.settings import ROLES_PERIOD_S, SM_K_P, ArbiterMode
 from mmteleop.arbiter import ArbiterEvent, DecisionKind, GroupArbiter
 from mmteleop.errors import MMTeleopError, ProtocolError
 from mmteleop.messages import (
@@ -50,14 +49,12 @@ round trip, and planning without it would give a tau_T too short for it."""
 class PrimaryDuties:
     """Roles, request forwarding and system-mode arbitration of a primary console."""
 
-    def __init__(
-        self, me: str, node_id: str, settings: AgentSettings, view: GroupView, links: DelayUpkeep
-    ) -> None:
-        self.me = me
-        self._node_id = node_id
-        self._settings = settings
-        self._view = view
-        self._links = links
+    def __init__(self, ctx: PartContext) -> None:
+        self.me = ctx.me
+        self._node_id = ctx.node_id
+        self._settings = ctx.settings
+        self._view = ctx.view
+        self._links = ctx.links
         self._arbiter: GroupArbiter | None = None  # system mode, while primary
         self._perm_serial = 0
         self._last_roles_sent = -math.inf

@@ -337,7 +337,7 @@ def _replay(
             if d is not None:
                 trace.add_delay(cid, t, *d)
         elif isinstance(x, StateSample):
-            rep.on_sample(x)
+            rep.on_sample(x, t)
         elif isinstance(x, CommandSequence):
             rep.on_received_commands(x, peer, t)
         elif isinstance(x, GroupTable):

@@ -3,19 +3,33 @@
 :class:`ConsoleReplay` rebuilds, from the session log, what
 :class:`~console.agent.ConsoleAgent` does with the messages it received -- its
 predictor and no-sharing shadow, the group it was in, its own and the shared commands
--- prediction only, for :mod:`scenarios.live_score`.
+-- prediction only, for :mod:`scenarios.live_score`. It composes the agent's own
+parts for that (docs/architecture.md, "Inside a console agent"): the
+:class:`~console.group_view.GroupView` takes the tables, the
+:class:`~console.feedback.Feedback` intake takes the samples and the shared
+commands into a :class:`~console.book.CommandBook`. What the log holds that an agent
+never sees (its own sent sequences, every refusal as logged) it books itself.
 """
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter
+from collections.abc import Mapping
 
 import numpy as np
 
 from console.book import Basis, CommandBook
+from console.context import PartContext
+from console.delay_upkeep import DelayUpkeep
+from console.feedback import Feedback
+from console.group_view import GroupView
 from console.planning import rejected_ticks
+from console.sent_log import SentLog
+from console.settings import AgentSettings, ShareRoute
+from console.timing import Timing
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError
+from mmteleop.estimators import RunningMax
 from mmteleop.messages import (
     CommandSequence,
     DelayRow,
@@ -45,11 +59,15 @@ class ConsoleReplay:
         self.plants = plants
         self.period = period_s
         self.node_id = node_id
-        self.table: GroupTable | None = None
-        self.group: Group | None = None
+        # Shared commands are logged as the node relays them, or as a primary sends them.
+        cfg = AgentSettings(command_period_s=period_s, share_route=ShareRoute.NODE)
+        self.view = GroupView(cid)
         self.book = CommandBook(cid, period_s)
-        self.windows: deque[tuple[float, float, dict[str, str]]] = deque(maxlen=4)
-        self.latest: dict[str, StateSample] = {}
+        links = DelayUpkeep(cid, [cid], list(plants), node_id, cfg, RunningMax)
+        ctx = PartContext(me=cid, node_id=node_id, settings=cfg, view=self.view, links=links,
+                          timing=Timing(self.view, links, cfg), book=self.book,
+                          sent=SentLog())  # fmt: skip
+        self.feedback = Feedback(ctx, plants)
         self.seq_tick: dict[tuple[str, int], int] = {}
         self.own_seen: set[tuple[str, int, int]] = set()
         self.counts: Counter[str] = Counter()
@@ -57,44 +75,41 @@ class ConsoleReplay:
         self.skipped = 0  # setpoints the predictor refused (non-agent clients)
 
     @property
+    def table(self) -> GroupTable | None:
+        return self.view.table
+
+    @property
+    def group(self) -> Group | None:
+        return self.view.group
+
+    @property
+    def latest(self) -> Mapping[str, StateSample]:
+        """The newest sample of every object (the intake's, read-only)."""
+        return self.feedback.latest
+
+    @property
     def object_id(self) -> str | None:
-        return self.group.objects[0] if self.group else None
+        return self.view.object_id
 
     def _tick(self, t_e: float) -> int:
         return round(t_e / self.period)
 
-    def _window_primary(self, obj: str, t_e: float) -> str | None:
-        for t0, t1, primaries in reversed(self.windows):
-            if t0 <= t_e < t1:
-                return primaries.get(obj)
-        return None
-
     # inputs --------------------------------------------------------------------------------------
     def on_table(self, table: GroupTable, now: float) -> None:
-        resent = self.table is not None and self.table.subtask_index == table.subtask_index
-        self.table = table
-        self.group = table.group_of_console(self.id)
-        if not self.windows or self.windows[-1][0] != table.t_start:
-            primaries = {o: g.primary for g in table.groups if g.primary for o in g.objects}
-            self.windows.append((table.t_start, table.t_end, primaries))
+        resent = self.view.take_table(table)
         if not resent:
             self.book.clear_from(table.t_start, now)  # a new sub-task resets every permission
         for obj in self.group.objects if self.group else ():
             self.book.track(obj, self.plants[obj], self.latest.get(obj))
 
-    def on_sample(self, s: StateSample, record: bool = True) -> None:
-        old = self.latest.get(s.object_id)
-        if old is not None and old.t_m >= s.t_m:
-            return
-        self.latest[s.object_id] = s
-        if s.object_id not in self.book:
-            return
-        p = self.book.predictor(s.object_id)
-        last = p.last_measurement
-        if record and last is not None and s.t_m > last.t_m:
-            e = p.state_at(s.t_m)[0] - np.asarray(s.q)
-            self.arrivals.append((s.t_m, float(e.mean()), float(np.abs(e).mean())))
-        self.book.measured(s)
+    def on_sample(self, s: StateSample, now: float, record: bool = True) -> None:
+        """A state sample, as the agent's intake takes it; its arrival error is kept."""
+        arrivals = self.feedback.arrivals
+        self.feedback.on_sample(s, now, record=record)
+        for _, t_m, q_pred in arrivals:
+            e = q_pred - np.asarray(s.q)
+            self.arrivals.append((t_m, float(e.mean()), float(np.abs(e).mean())))
+        arrivals.clear()
 
     def on_answer(self, msg: Grant | Released, now: float) -> None:
         t = self.table
@@ -109,7 +124,7 @@ class ConsoleReplay:
             return  # an earlier sub-task's answer, or one the primary relays for others
         if isinstance(msg, Grant):
             for s in msg.states:
-                self.on_sample(s, record=False)
+                self.on_sample(s, now, record=False)
         else:
             g = self.group
             aux = g is not None and g.group_kind is GroupKind.MM_SS and g.primary != self.id
@@ -125,20 +140,14 @@ class ConsoleReplay:
             or seq.object_id not in self.book
         ):
             return  # only shared intent from the primary enters the prediction
-        sender = seq.origin if src == self.node_id else src
-        if sender != seq.origin:
-            return
-        rows = [
-            (self._tick(c.t_e), c.q)
-            for c in seq.commands
-            if self._window_primary(seq.object_id, c.t_e) == sender
-        ]
-        if rows:
-            try:
-                qs = np.asarray([q for _, q in rows], dtype=np.float64)
-                self.book.share(seq.object_id, [k for k, _ in rows], qs, now, sender)
-            except ConfigError:
-                self.skipped += len(rows)
+        try:
+            self.feedback.on_shared(seq, src, now)
+        except ConfigError:  # the predictor refused them (non-agent clients)
+            sender = seq.origin if src == self.node_id else src
+            obj = seq.object_id
+            self.skipped += sum(
+                self.view.window_primary(obj, c.t_e) == sender for c in seq.commands
+            )
 
     def on_own_commands(self, seq: CommandSequence, now: float, *, direct: bool) -> None:
         """The console's own sequence (``direct``: it went straight to the arm)."""
@@ -201,11 +210,10 @@ class ConsoleReplay:
     def basis(self, t: float) -> Basis | None:
         """What the console's ghost rests on at ``t`` (None outside any group), as
         :meth:`~console.agent.ConsoleAgent.basis` says it."""
-        obj, g = self.object_id, self.group
-        if obj is None or g is None:
+        obj = self.object_id
+        if obj is None:
             return None
-        sole = g.group_kind is not GroupKind.MM_SS or g.primary == self.id
-        return self.book.basis(obj, t, sole=sole)
+        return self.book.basis(obj, t, sole=self.view.sole_commander)
 
     def delays(self, row: DelayRow) -> tuple[float | None, float, float] | None:
         obj, g = self.object_id, self.group
