@@ -188,6 +188,12 @@ class ConsoleAgent:
         return self.permission.holding
 
     @property
+    def relaying(self) -> bool:
+        """Whether this console (an MM/SS primary whose operator has not asked) holds its
+        group's permission only for its auxiliaries."""
+        return self.permission.relaying
+
+    @property
     def delays(self) -> DelayMatrix:
         """This console's delay matrix."""
         return self.links.matrix

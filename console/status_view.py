@@ -205,7 +205,7 @@ def panel_view(
     commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
     person = scripted is None
     answer = describe_answer(agent.last_answer)
-    if agent.permission.relaying:  # an MM/SS primary whose operator has not asked
+    if agent.relaying:  # an MM/SS primary whose operator has not asked
         answer += " · relaying the auxiliaries' commands for the group (Request control to join)"
     return PanelView(
         console_id=agent.id,
