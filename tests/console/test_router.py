@@ -18,6 +18,7 @@ from console.counts import AgentCounts
 from console.delay_upkeep import DelayUpkeep
 from console.feedback import Feedback, ReAnchor, Stamped
 from console.group_view import GroupView
+from console.operator import HumanAgent
 from console.planner import Planned
 from console.sent_log import SentLog
 from console.settings import AgentSettings
@@ -204,8 +205,6 @@ def test_predicted_of_and_trail_of_read_the_book() -> None:
 
 def test_plan_preview_starts_at_the_planners_first_tick() -> None:
     """The "Plan" preview uses the planner's lead and first tick (it re-implements none)."""
-    from console.operator import HumanAgent
-
     h = HumanAgent("c1", ["c1", "c2", "c3"], {"g1": PlantConfig(gravity=False)})
     steady(h, "g1", 0.4, now=0.0)
     h.handle(sm_table(0.0, 100.0), "S", 0.05)
