@@ -35,7 +35,7 @@ def test_primary_alone_in_the_default_group_commands_the_arm(tmp_path: Path) -> 
         "c2": GroupRole.PRIMARY,
         "c3": GroupRole.OBSERVER,
     }
-    assert c2.counts["sent"] > 0
+    assert c2.counts.sent > 0
     reread = SessionLog(tmp_path / "lone.sqlite")
     n = reread.count("dir = 'in' AND src = 'c2' AND kind = 'command_sequence'")
     reread.close()

@@ -89,12 +89,12 @@ def _live(sc: Scenario, log_path: Path) -> tuple[Trace, dict[str, dict[str, int]
     n_rec = int(sc.duration_s / RECORD_S + 1e-9) + 1
     consoles.run(sc.duration_s, at=[k * RECORD_S for k in range(n_rec)], each=record)
     counts = {
-        c: {k: a.counts[k] for k in ("sent", "fused", "rejected", "late")}
+        c: {k: getattr(a.counts, k) for k in ("sent", "fused", "rejected", "late")}
         for c, a in agents.items()
     }
     for c, a in agents.items():
         for name in ("sent", "rejected", "fused", "late"):
-            trace.add_count(c, name, a.counts[name])
+            trace.add_count(c, name, getattr(a.counts, name))
         for aux, n in a.aux_late.items():
             trace.add_count(aux, "late", n)
     log.close()
@@ -126,8 +126,8 @@ def test_the_live_engine_scores_like_the_virtual_runner(arbiter: str, tmp_path: 
     for mv, ml in zip(v.consoles, lv.consoles, strict=True):
         assert asdict(ml) == asdict(mv), ml.console
     for c, agent in run.consoles.items():
-        assert counts[c]["sent"] == agent.counts["sent"] > 0, c
-        assert counts[c]["fused"] == agent.counts["fused"], c
+        assert counts[c]["sent"] == agent.counts.sent > 0, c
+        assert counts[c]["fused"] == agent.counts.fused, c
     assert sum(cnt["fused"] for cnt in counts.values()) > 0  # fusion happened
     vt, lt = v_trace.freeze(), l_trace.freeze()
     for c in sc.console_ids:

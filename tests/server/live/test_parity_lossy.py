@@ -44,7 +44,7 @@ def test_the_live_engine_scores_like_the_virtual_runner_on_lossy_links(tmp_path:
         assert dl.pop("r") == pytest.approx(dv.pop("r"), rel=0.01), ml.console
         assert dl == dv, ml.console
     for c, agent in run.consoles.items():
-        assert counts[c]["sent"] == agent.counts["sent"] > 0, c
+        assert counts[c]["sent"] == agent.counts.sent > 0, c
     vt, lt = v_trace.freeze(), l_trace.freeze()
     for c in sc.console_ids:
         np.testing.assert_array_equal(lt.console(c).q_hat_rad, vt.console(c).q_hat_rad)
