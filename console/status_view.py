@@ -133,8 +133,8 @@ def status_markdown(
         f"**delays**: {delays_text(agent, now)}\n\n"
         f"{driver}sub-task {sub} · k_p {'auto' if not k_p else f'{k_p:.3f}'} · "
         f"R {'-' if ratio is None else f'{ratio:.2f}'}\n\n"
-        f"sent {agent.counts['sent']} setpoints · rejected {agent.counts['rejected']} "
-        f"(late {agent.counts['late']}) · fused {agent.counts['fused']} · "
+        f"sent {agent.counts.sent} setpoints · rejected {agent.counts.rejected} "
+        f"(late {agent.counts.late}) · fused {agent.counts.fused} · "
         f"loop {loop_hz:.0f} Hz\n\n"
         f"{GLOSSARY}"
     )
@@ -210,7 +210,7 @@ def panel_view(
     commanding = role in (GroupRole.PRIMARY, GroupRole.AUXILIARY)
     person = scripted is None
     answer = describe_answer(agent.last_answer)
-    if agent.permission.relaying:  # an MM/SS primary whose operator has not asked
+    if agent.relaying:  # an MM/SS primary whose operator has not asked
         answer += " · relaying the auxiliaries' commands for the group (Request control to join)"
     return PanelView(
         console_id=agent.id,

@@ -9,12 +9,12 @@ every console of ``up`` runs on (they all lost their sockets and Ctrl-C went unh
 
 from __future__ import annotations
 
-from collections import Counter
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
+from console.context import PartContext
 from console.fusion_stream import FusionStream
 from console.settings import AgentSettings
 
@@ -27,7 +27,10 @@ def _stream() -> FusionStream:
     timing: Any = SimpleNamespace(fusion_reach=lambda: REACH_S)
     book: Any = None  # not reached: nothing is fused here
     sent: Any = None
-    return FusionStream("c1", "S", cfg, view, timing, book, sent, {"c1": 1.0, "c2": 1.0}, Counter())
+    links: Any = None
+    ctx = PartContext(me="c1", node_id="S", settings=cfg, view=view, links=links,
+                      timing=timing, book=book, sent=sent)  # fmt: skip
+    return FusionStream(ctx, {"c1": 1.0, "c2": 1.0})
 
 
 def _chunk(t_e: float) -> Any:

@@ -44,8 +44,8 @@ def test_the_live_engine_scores_like_the_virtual_runner_on_lossy_links(tmp_path:
     for mv, ml in zip(v.consoles, lv.consoles, strict=True):
         assert asdict(ml) == asdict(mv), ml.console
     for c, agent in run.consoles.items():
-        assert counts[c]["sent"] == agent.counts["sent"] > 0, c
-        assert counts[c]["fused"] == agent.counts["fused"], c
+        assert counts[c]["sent"] == agent.counts.sent > 0, c
+        assert counts[c]["fused"] == agent.counts.fused, c
     vt, lt = v_trace.freeze(), l_trace.freeze()
     for c in sc.console_ids:
         np.testing.assert_array_equal(lt.console(c).q_hat_rad, vt.console(c).q_hat_rad)
