@@ -27,6 +27,7 @@ ignored.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 from collections.abc import Callable, Sequence
@@ -99,6 +100,44 @@ class SubmitResult:
     events: tuple[ExecEvent, ...] = ()
 
 
+class SeenIndices:
+    """The setpoint indices received per sequence, as sorted disjoint ranges ``[lo, hi)``.
+
+    A set of every ``(seq_id, index)`` grew by about 100 B a setpoint for as long as an
+    arm ran (3-4 MB an hour of the default demo's server); a sequence's indices arrive
+    as a few runs of consecutive numbers, so a sequence costs a few ranges here.
+    """
+
+    def __init__(self) -> None:
+        self._runs: dict[str, list[list[int]]] = {}
+
+    def __contains__(self, key: tuple[str, int]) -> bool:
+        runs = self._runs.get(key[0])
+        if not runs:
+            return False
+        idx = key[1]
+        i = bisect.bisect_right(runs, idx, key=lambda r: r[0]) - 1
+        return i >= 0 and idx < runs[i][1]
+
+    def add(self, key: tuple[str, int]) -> None:
+        seq_id, idx = key
+        runs = self._runs.setdefault(seq_id, [])
+        if runs and runs[-1][1] == idx:  # the common case: the next index of the last run
+            runs[-1][1] = idx + 1
+            return
+        if key in self:
+            return
+        i = bisect.bisect_right(runs, idx, key=lambda r: r[0])
+        runs.insert(i, [idx, idx + 1])
+        # Merge with the neighbours the new run touches.
+        if i + 1 < len(runs) and runs[i][1] == runs[i + 1][0]:
+            runs[i][1] = runs[i + 1][1]
+            del runs[i + 1]
+        if i > 0 and runs[i - 1][1] == runs[i][0]:
+            runs[i - 1][1] = runs[i][1]
+            del runs[i]
+
+
 class Executor:
     """Queues timestamped setpoints and applies them to an arm (:class:`ArmPlant`) on time."""
 
@@ -107,7 +146,7 @@ class Executor:
         self.arm = plant.arm
         self._heap: list[tuple[int, int, float, int, Setpoint]] = []
         self._order = itertools.count()
-        self._seen: set[tuple[str, int]] = set()
+        self._seen = SeenIndices()  # every (seq_id, index) received
         self.active: Setpoint | None = None
         self._active_stable = True
         self._t_E: float | None = None
