@@ -34,9 +34,9 @@ from typing import Any
 
 import httpx
 
-from console.client import ScriptedClient
-from scenarios.config import load_scenario, resolve_scenario
-from server.live.process import ServerProcess
+from mmteleop.console.app.client import ScriptedClient
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.server.live.process import ServerProcess
 
 
 class CountingProxy:

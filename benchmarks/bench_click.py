@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from console.viser_app import ConsoleApp
-from scenarios.config import resolve_scenario
-from server.live.process import ServerProcess
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.scenarios.schema.config import resolve_scenario
+from mmteleop.server.live.process import ServerProcess
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # the browser tests' chromium flags and live fixture

@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from console.client import ScriptedClient
-from console.viser_app import ConsoleApp
-from server.live.process import ServerProcess
+from mmteleop.console.app.client import ScriptedClient
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.server.live.process import ServerProcess
 
 HERE = Path(__file__).resolve().parent
 COUNT_DRAWS_JS = """(() => {
@@ -212,7 +212,7 @@ def main() -> None:
     import viser
 
     srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    from console.scene import ArmDrawing
+    from mmteleop.console.app.scene import ArmDrawing
 
     d = ArmDrawing(srv, "bench", "panda", low_poly=True)
     home = np.array(d.arm.home)

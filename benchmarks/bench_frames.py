@@ -15,7 +15,7 @@ the page counts over ``--seconds``:
   of this Python process (the scene updates).
 
 Variants (``--variants a,b,...``; ``ref`` is the console's low-poly scene of the
-previous commit, one mesh per geometry object; ``now`` what ``console/scene.py`` draws
+previous commit, one mesh per geometry object; ``now`` what ``console/app/scene.py`` draws
 now; the ``no_msaa`` and ``no_preserve`` ones override the page's WebGL context
 attributes, ``*_no_msaa`` adds a chromium flag: diagnoses, viser does not offer them):
 see :data:`VARIANTS`. Each variant runs ``--repeats`` times, interleaved, so a
@@ -45,9 +45,9 @@ from benchmarks.bench_console import (
     RAF_JS,
     chromium_cpu,
 )
-from console import scene
-from console.scene import ArmDrawing, Trail, base_of
 from mmteleop.checks import FloatArray
+from mmteleop.console.app import scene
+from mmteleop.console.app.scene import ArmDrawing, Trail, base_of
 
 CONTEXT_JS = """(attrs) => {
   const get = HTMLCanvasElement.prototype.getContext;
@@ -104,7 +104,7 @@ NOW = replace(
     axes_lines=True,
     gizmo=True,
 )
-"""What ``console/scene.py`` draws in low-poly mode now (the page at ``fixedDpr``)."""
+"""What ``console/app/scene.py`` draws in low-poly mode now (the page at ``fixedDpr``)."""
 EMPTY = replace(REF, arms=False, grid="none", labels=False, axes=False, trail=False)
 NO_MSAA = ("--webgl-antialiasing-mode=none",)
 """A chromium flag (not the tests'): WebGL without multisampling."""
@@ -317,7 +317,7 @@ def build(srv: viser.ViserServer, v: Variant) -> tuple[list[ArmDrawing], threadi
         if v.axes
         else srv.scene.add_frame("/ee", show_axes=False)
     )
-    if v.gizmo:  # as the console's panel adds it (console/controls.py)
+    if v.gizmo:  # as the console's panel adds it (console/app/controls.py)
         srv.scene.add_transform_controls(
             "/target_gizmo", scale=0.2, depth_test=False, disable_sliders=True,
             position=(0.4, 0.0, 0.5),

@@ -37,7 +37,7 @@ from websockets.asyncio.client import connect
 from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed
 
-from server.live.process import ServerProcess
+from mmteleop.server.live.process import ServerProcess
 
 LINK_S = 0.1  # arm -> console, constant
 

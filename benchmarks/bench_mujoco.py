@@ -16,10 +16,15 @@ from __future__ import annotations
 import sys
 import time
 
-from robot_model.arm_plant import make_plant
-from robot_model.plant import PlantEngine
-from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
-from scenarios.runner import VirtualRun
+from mmteleop.robot_model.arm_plant import make_plant
+from mmteleop.robot_model.plant import PlantEngine
+from mmteleop.scenarios.schema.config import (
+    Scenario,
+    load_scenario,
+    parse_scenario,
+    resolve_scenario,
+)
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 
 def on_engine(sc: Scenario, engine: PlantEngine) -> Scenario:

@@ -23,9 +23,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from scenarios.config import resolve_scenario
-from server.live.process import ServerProcess
-from server.live.readflood import Phase, run
+from mmteleop.scenarios.schema.config import resolve_scenario
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.readflood import Phase, run
 
 
 def main() -> int:

@@ -15,7 +15,7 @@ and prints per run the worst judged console's mean ``|E|``, worst period mean, `
 the ghost rests on known commands and the largest fall of any console's share against
 the ideal run [points], and messages and bytes (JSON text) per second with their ratio
 to the ideal run. Then the targets missed (issue "Real links",
-:func:`scenarios.report_real_links.target_misses`):
+:func:`mmteleop.scenarios.report.report_real_links.target_misses`):
 at <= 5 % loss and 2 % duplicates every period mean <= 10 mdeg, E_p <= 2.5 deg (aim
 50 mdeg), <= 0.1 % of ticks off, known within 2 points of ideal, overhead <= 2x
 messages/s and bytes/s; at 10 % loss every period mean <= 50 mdeg.
@@ -31,9 +31,9 @@ import argparse
 import sys
 import time
 
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.lossy import LossPoint, ideal_point, run_point
-from scenarios.report_real_links import target_misses
+from mmteleop.scenarios.report.report_real_links import target_misses
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.lossy import LossPoint, ideal_point, run_point
 
 SCENARIOS = ["default", *(f"paper/group{g}" for g in range(1, 6))]
 SWEEP_LOSS = (0.0, 0.01, 0.03, 0.05, 0.10, 0.20)

@@ -16,10 +16,10 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from robot_model.executor import Executor
-from robot_model.plant import Plant, PlantConfig
-from robot_model.predictor import FastPredictor
-from robot_model.reference import ReferencePredictor
+from mmteleop.robot_model.executor import Executor
+from mmteleop.robot_model.plant import Plant, PlantConfig
+from mmteleop.robot_model.predictor import FastPredictor
+from mmteleop.robot_model.reference import ReferencePredictor
 
 PERIOD = 0.05
 

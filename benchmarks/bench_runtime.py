@@ -19,9 +19,9 @@ import sys
 import time
 from pathlib import Path
 
-from robot_model.plant import Plant
-from scenarios.config import builtin_scenarios, load_scenario
-from scenarios.runner import VirtualRun
+from mmteleop.robot_model.plant import Plant
+from mmteleop.scenarios.schema.config import builtin_scenarios, load_scenario
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 
 def plant_only_s(run: VirtualRun) -> float:

@@ -37,8 +37,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from scenarios.config import resolve_scenario
-from server.live.process import free_port
+from mmteleop.scenarios.schema.config import resolve_scenario
+from mmteleop.server.live.process import free_port
 
 
 def rss_mb(pid: int) -> float:

@@ -1,8 +1,9 @@
 """The contract every protocol party keeps, and the names all parties share.
 
-A party is a sans-IO object: the mediation node (``server.node``), a remote site
-(``server.remote``) or a console agent (``console.agent``). Both runtimes (virtual
-time, ``scenarios.runner``; live, ``server.live``) drive parties only through
+A party is a sans-IO object: the mediation node (``mmteleop.server.node``), a remote site
+(``mmteleop.server.remote``) or a console agent (``mmteleop.console.agent.agent``). Both runtimes
+(virtual time, ``mmteleop.scenarios.virtual.runner``; live, ``mmteleop.server.live``) drive parties
+only through
 :class:`Party`: they hand it one message or a timer tick with the time ``now``, and
 send what it returns. See docs/architecture.md.
 """

@@ -1,7 +1,7 @@
 """The event core both runtimes share: timed items for a set of protocol parties.
 
-A runtime (virtual time in :mod:`scenarios.runner`, the live server in
-:mod:`server.live.engine`) files items on one queue: deliveries of messages, the
+A runtime (virtual time in :mod:`mmteleop.scenarios.virtual.runner`, the live server in
+:mod:`mmteleop.server.live.engine`) files items on one queue: deliveries of messages, the
 parties' timers and its own events (recording, plant steps). :meth:`run_due` runs
 every item due at or before a time, in time order and, at equal times, in the order
 they were filed, so a run is a pure function of its inputs. Each item runs at its

@@ -1,9 +1,9 @@
 """The arm a remote site drives: the interface of every plant engine and of a real arm's driver.
 
 The remote site (``server/remote.py``) and the setpoint executor
-(:mod:`robot_model.executor`) use nothing else of an arm. Two simulated engines
-implement it -- :class:`robot_model.plant.Plant` (``plant = "pinocchio"``, the default)
-and :class:`robot_model.mujoco_plant.MujocoPlant` (``plant = "mujoco"``) -- and a
+(:mod:`mmteleop.robot_model.executor`) use nothing else of an arm. Two simulated engines
+implement it -- :class:`mmteleop.robot_model.plant.Plant` (``plant = "pinocchio"``, the default)
+and :class:`mmteleop.robot_model.mujoco_plant.MujocoPlant` (``plant = "mujoco"``) -- and a
 driver for a real arm (an adapter over a vendor SDK) implements it too; the
 contract, what each method must do on hardware and how stamps are mapped from the
 device's clock, is docs/real_arm.md.
@@ -21,9 +21,9 @@ from typing import Protocol
 import numpy.typing as npt
 
 from mmteleop.checks import FloatArray
-from robot_model.joint_check import JointTable
-from robot_model.model import ArmModel
-from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig, PlantEngine
+from mmteleop.robot_model.joint_check import JointTable
+from mmteleop.robot_model.model import ArmModel
+from mmteleop.robot_model.plant import ControllerState, Measurement, Plant, PlantConfig, PlantEngine
 
 
 class ArmPlant(Protocol):
@@ -106,7 +106,7 @@ def make_plant(config: PlantConfig, q0: npt.ArrayLike | None = None, *, tick0: i
     """
     if config.engine is PlantEngine.MUJOCO:
         # Imported here: the default engine never loads MuJoCo.
-        from robot_model.mujoco_plant import MujocoPlant
+        from mmteleop.robot_model.mujoco_plant import MujocoPlant
 
         return MujocoPlant(config, q0, tick0=tick0)
     return Plant(config, q0, tick0=tick0)

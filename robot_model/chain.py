@@ -37,7 +37,7 @@ The kernels take a chain *table* (``Chain.table``, one row per joint, columns
 matrices with ``R(q) = K0 + cos(q) K1 + sin(q) K2`` (Rodrigues' formula folded into the
 placement rotation), and the link inertia as mass, first moment ``h = m c`` and the
 rotational inertia about the joint frame's origin. Scratch space is one
-``(nq, N_WORK)`` array per chain (columns ``W_*`` of :mod:`robot_model.chain_kernels`),
+``(nq, N_WORK)`` array per chain (columns ``W_*`` of :mod:`mmteleop.robot_model.chain_kernels`),
 allocated once per kernel call, never per tick.
 """
 

@@ -1,11 +1,11 @@
 """Rigid-body dynamics of a serial chain of revolute joints in numba: RNEA, ABA, plant ticks.
 
 The plant steps the arm at 1 kHz; calling Pinocchio from a Python loop costs more in
-call overhead than in arithmetic. :func:`robot_model.chain.chain_arrays` copies what
+call overhead than in arithmetic. :func:`mmteleop.robot_model.chain.chain_arrays` copies what
 the dynamics need out of a ``pinocchio.Model`` once, and the kernels here run
 Featherstone's recursive algorithms on those arrays, so the whole tick loop of the
 plant lives in one numba kernel (:func:`run_ticks_kernel`). Scope, conventions
-(Pinocchio's) and the data layout are in :mod:`robot_model.chain`.
+(Pinocchio's) and the data layout are in :mod:`mmteleop.robot_model.chain`.
 
 Algorithms
 ----------
@@ -37,8 +37,8 @@ import numpy as np
 from numba import njit
 
 from mmteleop.checks import FloatArray
-from robot_model.chain import T_ARM, T_E, T_H, T_IO, T_K0, T_K1, T_K2, T_M, T_P
-from robot_model.controller import XA, XQ, XTAU, XV, integrate_kernel, torque_kernel
+from mmteleop.robot_model.chain import T_ARM, T_E, T_H, T_IO, T_K0, T_K1, T_K2, T_M, T_P
+from mmteleop.robot_model.controller import XA, XQ, XTAU, XV, integrate_kernel, torque_kernel
 
 # -- scratch layout and spatial-algebra helpers ------------------------------------------
 

@@ -26,7 +26,7 @@ import pinocchio as pin
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model.model import ArmModel
+from mmteleop.robot_model.model import ArmModel
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 Theory of operation
 -------------------
 The console predicts with the nominal model under the arm's own controller
-(:mod:`robot_model.controller`); the arm runs the true model. Both follow the same
+(:mod:`mmteleop.robot_model.controller`); the arm runs the true model. Both follow the same
 reference ``r`` when the console knows every command, and both controllers are
 the same inverse-dynamics PID, so the difference ``e = q_true - q_pred`` obeys the
 closed loop's *linear* error dynamics driven by what the nominal model gets wrong::
@@ -30,7 +30,7 @@ physics estimate of the worst case, to compare measured errors with, not a proof
 :func:`mismatch_error_bound` returns the bound of the mean over joints of ``|e|``:
 the quantity the metrics score.
 
-The MuJoCo engine (``plant = "mujoco"``, :mod:`robot_model.mujoco_model`) integrates
+The MuJoCo engine (``plant = "mujoco"``, :mod:`mmteleop.robot_model.mujoco_model`) integrates
 the same true rigid-body parameters, but its Coulomb friction is a dry-friction
 constraint: ``|F| <= c_t`` while a joint sticks, ``c_t sign(dq)`` while it slides,
 where the nominal model compensates ``c_n tanh(dq / eps)``. The friction gap is then
@@ -52,10 +52,10 @@ import numpy as np
 import pinocchio as pin
 
 from mmteleop.checks import FloatArray
-from robot_model import controller as ctl
-from robot_model.dynamics import Dynamics, nominal_dynamics, true_dynamics
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig, PlantEngine
+from mmteleop.robot_model import controller as ctl
+from mmteleop.robot_model.dynamics import Dynamics, nominal_dynamics, true_dynamics
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig, PlantEngine
 
 __all__ = ["ErrorBound", "a_des_bound", "error_gain", "mismatch_error_bound"]
 
@@ -155,7 +155,7 @@ def mismatch_error_bound(
         config: The arm as simulated (its true model is the one seeded by ``config``;
             ``config.engine`` says whose friction law the arm has).
         speed: Joint speed bound of the planned motion [rad/s] (the consoles' planner
-            keeps ``SPEED_FRAC`` of the velocity limits, ``console.planning``).
+            keeps ``SPEED_FRAC`` of the velocity limits, ``mmteleop.console.rules.planning``).
         accel: The planner's acceleration bound [rad/s^2] (``ACCEL_MAX`` there).
         horizon_s: Shortest time from the measurement to the predicted instant [s]
             (the downlink delay): the noise has decayed that much.

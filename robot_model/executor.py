@@ -39,7 +39,7 @@ import numpy.typing as npt
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.messages import RejectReason
-from robot_model.arm_plant import ArmPlant
+from mmteleop.robot_model.arm_plant import ArmPlant
 
 
 class ExecKind(StrEnum):

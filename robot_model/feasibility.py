@@ -1,6 +1,6 @@
 """Is the fast predictor's linear law valid over its segments? Torque and joint limits.
 
-:class:`~robot_model.predictor.FastPredictor` jumps from event to event with the
+:class:`~mmteleop.robot_model.predictor.FastPredictor` jumps from event to event with the
 closed loop's linear error dynamics, which hold while the controller torque stays
 inside the effort limits and the joints inside their limits. Each segment's start
 (where the acceleration jumps) is checked here with the nominal model's RNEA (the
@@ -13,18 +13,18 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from robot_model import controller as ctl
-from robot_model.chain import Chain, chain_arrays
-from robot_model.chain_kernels import rnea_many_kernel
-from robot_model.dynamics import Dynamics
-from robot_model.model import ArmModel
-from robot_model.predictor_data import Segments
+from mmteleop.robot_model import controller as ctl
+from mmteleop.robot_model.chain import Chain, chain_arrays
+from mmteleop.robot_model.chain_kernels import rnea_many_kernel
+from mmteleop.robot_model.dynamics import Dynamics
+from mmteleop.robot_model.model import ArmModel
+from mmteleop.robot_model.predictor_data import Segments
 
 __all__ = ["Feasibility"]
 
 
 class Feasibility:
-    """Checks segments of a :class:`~robot_model.predictor_data.Segments` once each.
+    """Checks segments of a :class:`~mmteleop.robot_model.predictor_data.Segments` once each.
 
     Args:
         arm: the arm (its limits).

@@ -1,6 +1,6 @@
 """The model check: the arm's joints, as the device has them, against the console's model.
 
-A console predicts with its own model of the arm (:func:`robot_model.model.load_arm`)
+A console predicts with its own model of the arm (:func:`mmteleop.robot_model.model.load_arm`)
 and the executor refuses setpoints outside that model's limits. Whatever integrates
 or drives the arm at the remote site -- the Pinocchio plant, MuJoCo, a real arm's
 driver (docs/real_arm.md) -- has its own list of joints. Commands are joint vectors
@@ -17,7 +17,7 @@ import numpy as np
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model.model import ArmModel
+from mmteleop.robot_model.model import ArmModel
 
 LIMIT_TOL_RAD = 1e-6
 """Position limits agree within this [rad]: both sides parse the same decimal URDF

@@ -19,7 +19,7 @@ import pinocchio as pin
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model.arms import ArmSpec, get_spec, package_dir, robots_dir
+from mmteleop.robot_model.arms import ArmSpec, get_spec, package_dir, robots_dir
 
 GeometryKind = Literal["visual", "collision"]
 

@@ -9,7 +9,7 @@ law), actuators with their own force limits, soft joint-limit constraints and
 contacts. :func:`compile_arm` builds the model with MuJoCo's own tools:
 
 1. **From the URDF** of the arm registry (``example-robot-data``, found as
-   :func:`robot_model.arms.robots_dir` finds it). MuJoCo reads no ``.dae``, so the
+   :func:`mmteleop.robot_model.arms.robots_dir` finds it). MuJoCo reads no ``.dae``, so the
    ``<visual>`` elements are dropped (nothing here draws) and every mesh path points
    at the installed collision ``.stl``; the joints the registry locks (the Panda's
    fingers) become fixed joints, so the fingers are welded to the hand and MuJoCo's
@@ -18,12 +18,12 @@ contacts. :func:`compile_arm` builds the model with MuJoCo's own tools:
 2. **Physics from the arm spec**, perturbed like the Pinocchio plant's: link masses,
    centres of mass and inertias, armature (``dof_armature``), viscous friction
    (``dof_damping``) and Coulomb friction (``dof_frictionloss``) are the plant's *true*
-   parameters (:func:`robot_model.dynamics.true_dynamics`: the arm spec's values, times
+   parameters (:func:`mmteleop.robot_model.dynamics.true_dynamics`: the arm spec's values, times
    the scenario's seeded mismatch). With ``mismatch = "none"`` they are the spec's and
    the console's nominal ones, and only the engines differ.
 3. **Actuators**: one motor per joint (gear 1), its control range the joint's effort
    limit as MuJoCo read it from the URDF; the on-board controller's torque is the
-   control (:mod:`robot_model.mujoco_plant`).
+   control (:mod:`mmteleop.robot_model.mujoco_plant`).
 4. **Timestep** = the plant step (1 ms).
 5. **Contacts only where the arm can collide.** Bodies at most two joints apart in
    the chain are never checked: their convex hulls overlap at the joint between them
@@ -45,10 +45,10 @@ import mujoco
 import numpy as np
 
 from mmteleop.errors import ConfigError
-from robot_model.arms import ArmSpec, get_spec, package_dir, robots_dir
-from robot_model.dynamics import Dynamics
-from robot_model.joint_check import JointTable
-from robot_model.model import ArmModel
+from mmteleop.robot_model.arms import ArmSpec, get_spec, package_dir, robots_dir
+from mmteleop.robot_model.dynamics import Dynamics
+from mmteleop.robot_model.joint_check import JointTable
+from mmteleop.robot_model.model import ArmModel
 
 CONTACT_MARGIN_M = 0.03
 """[m] a geom pair that comes this close in a sampled configuration is kept."""

@@ -2,17 +2,17 @@
 
 Theory of operation
 -------------------
-Per 1 ms tick, exactly the on-board controller of :mod:`robot_model.controller` as in
-:class:`robot_model.plant.Plant`: the torque ``tau = RNEA_nom(q, dq, a_des) + f_nom(dq)``
+Per 1 ms tick, exactly the on-board controller of :mod:`mmteleop.robot_model.controller` as in
+:class:`mmteleop.robot_model.plant.Plant`: the torque ``tau = RNEA_nom(q, dq, a_des) + f_nom(dq)``
 from the *nominal* (console's) model, saturated at the effort limits, becomes the
 controls of the MuJoCo model's joint motors; one ``mj_step`` integrates the arm
-(:mod:`robot_model.mujoco_model`: MuJoCo's own integrator, armature, damping, dry
+(:mod:`mmteleop.robot_model.mujoco_model`: MuJoCo's own integrator, armature, damping, dry
 friction, joint limits and contacts); the controller then reads the new joint state
-and advances its reference ramp and integral (:func:`robot_model.controller.observe_kernel`).
-The true friction is MuJoCo's (``dof_damping``, ``dof_frictionloss``), so the
-controller's parameter rows for the true friction are zero. Ramps, ``t_E``/``t'_E``,
-e-stop holds and the seeded sensor noise are :class:`robot_model.plant.ControlledArm`'s,
-shared with the Pinocchio plant.
+and advances its reference ramp and integral
+(:func:`mmteleop.robot_model.controller.observe_kernel`). The true friction is MuJoCo's
+(``dof_damping``, ``dof_frictionloss``), so the controller's parameter rows for the true friction
+are zero. Ramps, ``t_E``/``t'_E``, e-stop holds and the seeded sensor noise are
+:class:`mmteleop.robot_model.plant.ControlledArm`'s, shared with the Pinocchio plant.
 
 Speed: the tick loop runs as one numba kernel per segment (between setpoint events)
 that calls MuJoCo's C ``mj_step`` directly (the library the Python bindings loaded,
@@ -40,13 +40,13 @@ from numba.core.types import WrapperAddressProtocol
 
 from mmteleop.checks import FloatArray
 from mmteleop.errors import ConfigError, MMTeleopError
-from robot_model import controller as ctl
-from robot_model.chain import chain_arrays
-from robot_model.chain_kernels import N_WORK, rnea_into_kernel, rnea_kernel
-from robot_model.dynamics import Dynamics
-from robot_model.joint_check import JointTable, check_joints
-from robot_model.mujoco_model import compile_arm, joint_table
-from robot_model.plant import ControlledArm, PlantConfig
+from mmteleop.robot_model import controller as ctl
+from mmteleop.robot_model.chain import chain_arrays
+from mmteleop.robot_model.chain_kernels import N_WORK, rnea_into_kernel, rnea_kernel
+from mmteleop.robot_model.dynamics import Dynamics
+from mmteleop.robot_model.joint_check import JointTable, check_joints
+from mmteleop.robot_model.mujoco_model import compile_arm, joint_table
+from mmteleop.robot_model.plant import ControlledArm, PlantConfig
 
 
 class SimulationError(MMTeleopError):
@@ -135,7 +135,7 @@ class MujocoPlant(ControlledArm):
 
     ``model`` replaces the arm compiled from the registry's URDF (a user's own MJCF);
     it must pass the model check against the console's model of ``config.arm``
-    (:func:`robot_model.joint_check.check_joints`) and have the plant's timestep.
+    (:func:`mmteleop.robot_model.joint_check.check_joints`) and have the plant's timestep.
     """
 
     def __init__(

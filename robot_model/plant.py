@@ -2,10 +2,10 @@
 
 The plant integrates the *true* dynamics (articulated-body forward dynamics on a
 perturbed model, true friction) with a fixed step, driven by the on-board controller
-of :mod:`robot_model.controller`, which only knows the *nominal* model (its inverse
+of :mod:`mmteleop.robot_model.controller`, which only knows the *nominal* model (its inverse
 dynamics by RNEA). For a serial chain of revolute joints -- every registry arm --
 the whole tick loop runs in one numba kernel on arrays copied from the Pinocchio
-models at construction (:mod:`robot_model.chain_kernels`; it matches Pinocchio's
+models at construction (:mod:`mmteleop.robot_model.chain_kernels`; it matches Pinocchio's
 ``rnea``/``aba`` to round-off). Any other model, or ``fused=False``, steps with
 Pinocchio's ``rnea``/``aba`` from a Python loop instead. Measured states
 carry seeded Gaussian sensor noise; the controller's own (digital) state -- reference,
@@ -19,8 +19,8 @@ reads a clock: callers step the plant to the time they want.
 state, setpoint ramps, the tick bookkeeping and the noisy measurement -- and
 :class:`Plant` adds the physics above. ``PlantConfig.engine`` chooses the physics of a
 remote site's arm: this plant (``"pinocchio"``, the default) or MuJoCo
-(:mod:`robot_model.mujoco_plant`); :mod:`robot_model.arm_plant` is the interface the
-remote site drives (docs/real_arm.md).
+(:mod:`mmteleop.robot_model.mujoco_plant`); :mod:`mmteleop.robot_model.arm_plant` is the interface
+the remote site drives (docs/real_arm.md).
 """
 
 from __future__ import annotations
@@ -36,12 +36,12 @@ import pinocchio as pin
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model import controller as ctl
-from robot_model.chain import Chain, chain_arrays
-from robot_model.chain_kernels import run_ticks_kernel
-from robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
-from robot_model.joint_check import JointTable
-from robot_model.model import ArmModel, load_arm
+from mmteleop.robot_model import controller as ctl
+from mmteleop.robot_model.chain import Chain, chain_arrays
+from mmteleop.robot_model.chain_kernels import run_ticks_kernel
+from mmteleop.robot_model.dynamics import Dynamics, Mismatch, nominal_dynamics, true_dynamics
+from mmteleop.robot_model.joint_check import JointTable
+from mmteleop.robot_model.model import ArmModel, load_arm
 
 # Rows of the controller state a measurement reports, in Measurement's order.
 _MEASURED_ROWS = np.array([ctl.XQ, ctl.XV, ctl.XR, ctl.XS, ctl.XGOAL, ctl.XW])
@@ -53,7 +53,7 @@ class PlantEngine(StrEnum):
     PINOCCHIO = "pinocchio"
     """Featherstone's ABA on the perturbed Pinocchio model (numba kernels): this module."""
     MUJOCO = "mujoco"
-    """The same URDF compiled into MuJoCo: :mod:`robot_model.mujoco_plant`."""
+    """The same URDF compiled into MuJoCo: :mod:`mmteleop.robot_model.mujoco_plant`."""
 
 
 @dataclass(frozen=True)
@@ -173,7 +173,7 @@ def controller_params(
 
 
 class ControlledArm(ABC):
-    """A simulated arm under the on-board controller (:mod:`robot_model.controller`).
+    """A simulated arm under the on-board controller (:mod:`mmteleop.robot_model.controller`).
 
     It owns the controller's state (reference ramp, integral, torque), the tick
     count and the seeded sensor noise; a subclass integrates the physics in
@@ -316,7 +316,8 @@ class ControlledArm(ABC):
         the first stable tick. Returns whether it stopped stable."""
 
     def joint_table(self) -> JointTable:
-        """The joints the physics integrates (the model check, :mod:`robot_model.joint_check`)."""
+        """The joints the physics integrates (the model check,
+        :mod:`mmteleop.robot_model.joint_check`)."""
         return JointTable.of_arm(self.arm)
 
     # -- sensing -------------------------------------------------------------

@@ -9,7 +9,7 @@ ones it received). It must show the arm *as it is now* and plan ahead to ``t'_E`
 Two predictors roll the console's *nominal* model (same controller, nominal
 parameters, no noise):
 
-* :class:`~robot_model.reference.ReferencePredictor` steps the 1 kHz plant itself on
+* :class:`~mmteleop.robot_model.reference.ReferencePredictor` steps the 1 kHz plant itself on
   the nominal model. It is the definition of "the nominal prediction" and the fallback.
 * :class:`FastPredictor` uses the fact that the controller's inverse-dynamics law
   cancels the nominal dynamics exactly: in error coordinates
@@ -29,7 +29,7 @@ did not know) or a setpoint is added before the last measurement is the base reb
 from the measurement. Segments are built lazily, up to the latest time asked for.
 
 Torque feasibility. The linear law holds while the controller torque and the joints
-stay inside their limits (:mod:`robot_model.feasibility` checks each segment); a
+stay inside their limits (:mod:`mmteleop.robot_model.feasibility` checks each segment); a
 prediction that crosses an infeasible segment falls back to the reference rollout
 and says so (``Prediction.linear`` is False then).
 """
@@ -43,13 +43,13 @@ import numpy.typing as npt
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ConfigError
-from robot_model.dynamics import nominal_dynamics
-from robot_model.feasibility import Feasibility
-from robot_model.model import load_arm
-from robot_model.plant import Measurement, PlantConfig
-from robot_model.predictor_data import Schedule, Segments, powers_for
-from robot_model.predictor_kernels import anchor_kernel, eval_kernel, extend_kernel
-from robot_model.reference import Prediction, ReferencePredictor
+from mmteleop.robot_model.dynamics import nominal_dynamics
+from mmteleop.robot_model.feasibility import Feasibility
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import Measurement, PlantConfig
+from mmteleop.robot_model.predictor_data import Schedule, Segments, powers_for
+from mmteleop.robot_model.predictor_kernels import anchor_kernel, eval_kernel, extend_kernel
+from mmteleop.robot_model.reference import Prediction, ReferencePredictor
 
 __all__ = ["FastPredictor"]
 
@@ -134,7 +134,7 @@ class FastPredictor:
         self, rows: Iterable[tuple[Hashable, Hashable, float, npt.ArrayLike]]
     ) -> None:
         """Several :meth:`replace_setpoint` at once (one invalidation; see
-        :meth:`~robot_model.predictor_data.Schedule.replace_or_move`)."""
+        :meth:`~mmteleop.robot_model.predictor_data.Schedule.replace_or_move`)."""
         self._flush()
         batch = list(rows)
         if not batch:

@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mmteleop.checks import FloatArray
-from robot_model import controller as ctl
+from mmteleop.robot_model import controller as ctl
 
 POW_TABLE = 4096  # ticks of A^n kept in the direct table
 

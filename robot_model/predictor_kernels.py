@@ -1,7 +1,7 @@
-"""Numba kernels of the fast predictor (see :mod:`robot_model.predictor`).
+"""Numba kernels of the fast predictor (see :mod:`mmteleop.robot_model.predictor`).
 
 Each kernel works on the predictor's segment arrays in place; they are tested
-through :class:`robot_model.predictor.FastPredictor`.
+through :class:`mmteleop.robot_model.predictor.FastPredictor`.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The reference prediction: the 1 kHz nominal rollout of the plant itself.
 
 The definition of "the nominal prediction" (same controller, nominal parameters, no
-noise), used to check :class:`~robot_model.predictor.FastPredictor` and as its
+noise), used to check :class:`~mmteleop.robot_model.predictor.FastPredictor` and as its
 fallback where the linear shortcut does not hold.
 """
 
@@ -13,8 +13,8 @@ import numpy as np
 import numpy.typing as npt
 
 from mmteleop.checks import FloatArray
-from robot_model.executor import Executor
-from robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
+from mmteleop.robot_model.executor import Executor
+from mmteleop.robot_model.plant import ControllerState, Measurement, Plant, PlantConfig
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """A measurement as a state-sample message, and a sample as the predictor's measurement.
 
-The arm's site sends each :class:`~robot_model.plant.Measurement` as a
+The arm's site sends each :class:`~mmteleop.robot_model.plant.Measurement` as a
 :class:`~mmteleop.messages.StateSample` (lists of floats, the wire form); every console
 of the group, and the node, turns it back into read-only arrays for its predictor.
 One sample reaches several receivers, the last a loop delay after the first, so a
@@ -17,7 +17,7 @@ import threading
 
 from mmteleop.checks import readonly
 from mmteleop.messages import StateSample
-from robot_model.plant import Measurement
+from mmteleop.robot_model.plant import Measurement
 
 _CONVERTED: dict[int, tuple[StateSample, Measurement]] = {}
 _CONVERTED_MAX = 2048

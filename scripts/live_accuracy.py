@@ -3,7 +3,7 @@
 Starts a real ``mmteleop server`` on a loopback port with the scenario, runs one
 ``mmteleop scripted`` operator per console (the scenario's behaviours) for the
 session's ``--duration``, stops the server, scores the session log
-(:mod:`scenarios.live_score`: each console's ghost replayed from what it received,
+(:mod:`mmteleop.scenarios.scoring.live_score`: each console's ghost replayed from what it received,
 against the arm's *measured* samples), and runs the scenario in virtual time for the
 same duration and seed. Prints one row per console, live beside virtual:
 
@@ -27,11 +27,11 @@ from pathlib import Path
 
 import httpx
 
-from scenarios.config import Scenario, load_scenario
-from scenarios.live_score import replay_log
-from scenarios.metrics import ConsoleMetrics
-from scenarios.simulate import simulate
-from server.live.process import ServerProcess
+from mmteleop.scenarios.report.simulate import simulate
+from mmteleop.scenarios.schema.config import Scenario, load_scenario
+from mmteleop.scenarios.scoring.live_score import replay_log
+from mmteleop.scenarios.scoring.metrics import ConsoleMetrics
+from mmteleop.server.live.process import ServerProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.config import builtin_scenarios, load_scenario
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.schema.config import builtin_scenarios, load_scenario
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 DURATION_S = 150.0
 

@@ -6,7 +6,7 @@ A :class:`Link` is built from a :class:`LinkSpec`: a base one-way delay ``base_s
 plus a fluctuation drawn from one of the :class:`DelayDist` models, an optional loss
 probability and an optional duplication probability. ``Link.transmit(t_send_s)``
 returns the delivery times of one message: none if lost, two if duplicated. The
-table of links between all parties is :class:`server.links.LinkTable`.
+table of links between all parties is :class:`mmteleop.server.links.LinkTable`.
 
 Determinism: each link draws from its own numpy Generators, seeded from the
 table's master seed and a hash of ``(src, dst)``, so a run is a function of the

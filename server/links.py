@@ -1,8 +1,8 @@
 """The table of emulated links between parties (the delays of Eqs. 4-9).
 
-Every ordered pair of parties ``(src, dst)`` has a :class:`~server.link.Link` built
-from a :class:`~server.link.LinkSpec` (delay model, loss, duplication; see
-:mod:`server.link`). :meth:`LinkTable.transmit` gives a message's delivery times;
+Every ordered pair of parties ``(src, dst)`` has a :class:`~mmteleop.server.link.Link` built
+from a :class:`~mmteleop.server.link.LinkSpec` (delay model, loss, duplication; see
+:mod:`mmteleop.server.link`). :meth:`LinkTable.transmit` gives a message's delivery times;
 they need not follow the send order, so messages may reorder. The virtual runner
 (docs/architecture.md, "Two runtimes") delivers them by time.
 
@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mmteleop.errors import ConfigError
-from server.link import Link, LinkSpec, check_seed, link_seed
+from mmteleop.server.link import Link, LinkSpec, check_seed, link_seed
 
 __all__ = ["LinkTable", "delay_trace", "parse_link_key"]
 

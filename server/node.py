@@ -60,7 +60,7 @@ from mmteleop.messages import (
 from mmteleop.parties import NODE_ID, Outgoing
 from mmteleop.probes import DelayProber
 from mmteleop.redundancy import check_copies, repeat
-from server.stateset import StateSet
+from mmteleop.server.stateset import StateSet
 
 RELAY_MEMORY = 1024
 """Shared chunks (origin, sequence id) the node remembers having relayed."""

@@ -9,7 +9,7 @@ up to ``now``. It
   permits (:class:`Permission`) and only for sequences whose ``origin`` is the
   sender (a console cannot act for another); everything else is refused with a
   :class:`Rejection` naming the reason, the arm unaffected;
-* passes accepted sequences to the :class:`~robot_model.executor.Executor`
+* passes accepted sequences to the :class:`~mmteleop.robot_model.executor.Executor`
   (which refuses late, non-finite, out-of-limit, too-fast setpoints);
 * drops the queued setpoints of a console whose permission ends (the arm holds);
 * samples the arm every ``sample_period_s`` and sends the :class:`StateSample` to
@@ -17,11 +17,12 @@ up to ``now``. It
   completed-and-stable (``t'_E``) to its origin;
 * answers delay probes; latches an e-stop until reset.
 
-The arm is any :class:`~robot_model.arm_plant.ArmPlant`: the scenario's engine
-(``plant = "pinocchio"`` or ``"mujoco"``, built by :func:`~robot_model.arm_plant.make_plant`)
-or a real arm's driver passed in as ``plant`` (docs/real_arm.md). Either way its
-joints must be the console's model's (names, order, limits): the site refuses
-another arm at construction, naming the joints (:func:`~robot_model.joint_check.check_joints`).
+The arm is any :class:`~mmteleop.robot_model.arm_plant.ArmPlant`: the scenario's engine
+(``plant = "pinocchio"`` or ``"mujoco"``, built by
+:func:`~mmteleop.robot_model.arm_plant.make_plant`) or a real arm's driver passed in as ``plant``
+(docs/real_arm.md). Either way its joints must be the console's model's (names, order, limits): the
+site refuses another arm at construction, naming the joints
+(:func:`~mmteleop.robot_model.joint_check.check_joints`).
 """
 
 from __future__ import annotations
@@ -48,12 +49,12 @@ from mmteleop.messages import (
 )
 from mmteleop.parties import NODE_ID, Outgoing
 from mmteleop.redundancy import check_copies, repeat
-from robot_model.arm_plant import ArmPlant, make_plant
-from robot_model.executor import ExecKind, Executor, Setpoint
-from robot_model.executor import SetpointRefusal as ExecRejection
-from robot_model.joint_check import check_joints
-from robot_model.plant import PlantConfig
-from robot_model.samples import sample_of
+from mmteleop.robot_model.arm_plant import ArmPlant, make_plant
+from mmteleop.robot_model.executor import ExecKind, Executor, Setpoint
+from mmteleop.robot_model.executor import SetpointRefusal as ExecRejection
+from mmteleop.robot_model.joint_check import check_joints
+from mmteleop.robot_model.plant import PlantConfig
+from mmteleop.robot_model.samples import sample_of
 
 
 class Refusal(NamedTuple):

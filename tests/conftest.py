@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from robot_model.model import ArmModel, load_arm
+from mmteleop.robot_model.model import ArmModel, load_arm
 
 
 @pytest.fixture(scope="session")

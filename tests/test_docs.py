@@ -2,7 +2,7 @@
 
 Every repository path they name (``server/live/estop.py``, ``tests/e2e/``), every
 section they cite (``docs/method.md, "Fusion (Eq. 24)"``), and every module, class or
-function a docstring's Sphinx role names (``:class:`~server.live.estop.EstopLatch```)
+function a docstring's Sphinx role names (``:class:`~mmteleop.server.live.estop.EstopLatch```)
 must exist, so that the docs cannot go stale unseen.
 """
 

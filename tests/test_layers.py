@@ -1,73 +1,81 @@
-"""The layer rule, read from the imports: a module imports only its own layer or below,
-and no two modules import each other (directly or round a loop).
+"""The layer rule, read from the folders and the imports.
 
-The layers (docs/architecture.md, "Layers"), lowest first; a module's layer
-is that of the longest prefix listed:
+A module's folder is its layer (docs/architecture.md, "Layers"); a module imports only
+its own layer or below, no two modules import each other (directly or round a loop),
+the server never imports the console and the console never imports the server.
 
-1. shared pieces: messages, errors, clock, scheduler, delay upkeep, arbiter, grouping;
-2. the arm;
-3. the protocol parties (node, remote site, console agent) and the emulated links;
-4. the scenario schema and what a run records;
-5. the two runtimes and the consoles' UI;
-6. reports, exports and the CLI.
+The layers, lowest first:
+
+1. shared pieces: messages, errors, clock, delay upkeep, arbiter, grouping, the
+   method's shared enums (``mmteleop/``);
+2. the arm (``robot_model/``);
+3. the protocol parties: node, remote site and links (``server/``), the console agent,
+   its rules and operators (``console/agent/``, ``console/rules/``, ``console/operators/``);
+4. the scenario schema and what a run records (``scenarios/schema/``);
+5. the two runtimes and the consoles' UI (``scenarios/virtual/``, ``server/live/``,
+   ``console/app/``);
+6. scoring, reports, recordings and the CLI (``scenarios/scoring/``,
+   ``scenarios/report/``, ``scenarios/recording/``, ``mmteleop/cli/``).
+
+The repository's folders ``console``, ``server``, ``scenarios`` and ``robot_model`` are
+the installed subpackages ``mmteleop.console`` and so on (pyproject.toml, package-dir).
 """
 
 from __future__ import annotations
 
 import ast
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("mmteleop", "robot_model", "server", "console", "scenarios")
+FOLDERS = ("console", "server", "scenarios", "robot_model")
 LAYERS = {
     "mmteleop": 1,
-    "robot_model": 2,
-    "server": 3,
-    "console": 3,
-    "scenarios.config": 4,
-    "scenarios.config_links": 4,
-    "scenarios.config_tables": 4,
-    "scenarios.agents": 4,
-    "scenarios.trace": 4,
-    "scenarios.trace_frozen": 4,
-    "scenarios.runner": 5,
-    "scenarios.warmup": 5,
-    "server.live": 5,
-    "console.client": 5,
-    "console.client_ui": 5,
-    "console.viser_app": 5,
-    "console.scene": 5,
-    "console.status_view": 5,
-    "console.controls": 5,
-    "console.ik": 5,
-    "scenarios": 6,
+    "mmteleop.messages": 1,
+    "mmteleop.robot_model": 2,
+    "mmteleop.console": 3,
+    "mmteleop.console.agent": 3,
+    "mmteleop.console.operators": 3,
+    "mmteleop.console.rules": 3,
+    "mmteleop.server": 3,
+    "mmteleop.scenarios": 4,
+    "mmteleop.scenarios.schema": 4,
+    "mmteleop.console.app": 5,
+    "mmteleop.scenarios.virtual": 5,
+    "mmteleop.server.live": 5,
+    "mmteleop.server.live.routes": 5,
     "mmteleop.cli": 6,
-    "mmteleop.cli_live": 6,
-    "mmteleop.cli_output": 6,
-    "mmteleop.cli_runs": 6,
-    "console.launch": 6,
-    "server.live.cli": 6,
+    "mmteleop.scenarios.recording": 6,
+    "mmteleop.scenarios.report": 6,
+    "mmteleop.scenarios.scoring": 6,
 }
+SPLIT = ("mmteleop.console", "mmteleop.scenarios")  # folders that hold only subpackages
 
 
 def _modules() -> dict[str, Path]:
+    """Dotted name (as installed) -> file, for every module of the project."""
     out = {}
-    for pkg in PACKAGES:
-        for p in (ROOT / pkg).rglob("*.py"):
+    for top in ("mmteleop", *FOLDERS):
+        for p in sorted((ROOT / top).rglob("*.py")):
             parts = list(p.relative_to(ROOT).with_suffix("").parts)
+            if parts[0] != "mmteleop":
+                parts = ["mmteleop", *parts]
+            elif len(parts) > 1 and parts[1] in FOLDERS:
+                continue  # the in-repo link mmteleop/<folder> -> ../<folder>
             if parts[-1] == "__init__":
                 parts = parts[:-1]
             out[".".join(parts)] = p
     return out
 
 
+def _package(module: str, path: Path) -> str:
+    return module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+
+
 def layer_of(module: str) -> int:
-    """The layer of ``module``: that of its longest listed prefix."""
-    best = ""
-    for prefix in LAYERS:
-        if (module == prefix or module.startswith(prefix + ".")) and len(prefix) > len(best):
-            best = prefix
-    return LAYERS[best]
+    """The layer of ``module``: that of its folder (its package)."""
+    path = _modules()[module]
+    return LAYERS[_package(module, path)]
 
 
 def _imports(modules: dict[str, Path]) -> dict[str, set[str]]:
@@ -87,11 +95,20 @@ def _imports(modules: dict[str, Path]) -> dict[str, set[str]]:
     return edges
 
 
-def test_every_module_has_a_layer() -> None:
-    """Each module falls under a listed prefix (a new package needs a place)."""
-    for m in _modules():
-        assert m.split(".")[0] in PACKAGES
-        layer_of(m)
+def test_every_package_has_one_layer() -> None:
+    """Each package is listed once, and each listed package exists."""
+    modules = _modules()
+    packages = {_package(m, p) for m, p in modules.items()}
+    assert packages == set(LAYERS)
+
+
+def test_split_folders_hold_only_subpackages() -> None:
+    """``console/`` and ``scenarios/`` hold subpackages by layer, no loose modules."""
+    loose = [
+        m for m, p in _modules().items()
+        if p.name != "__init__.py" and m.rsplit(".", 1)[0] in SPLIT
+    ]
+    assert not loose, loose
 
 
 def test_no_module_imports_a_higher_layer() -> None:
@@ -101,6 +118,19 @@ def test_no_module_imports_a_higher_layer() -> None:
         for m, targets in _imports(_modules()).items()
         for t in sorted(targets)
         if layer_of(t) > layer_of(m)
+    ]
+    assert not bad, "\n".join(bad)
+
+
+def test_server_and_console_do_not_import_each_other() -> None:
+    """Their shared enums live in ``mmteleop.method``; the CLI composes the two."""
+    bad = [
+        f"{m} imports {t}"
+        for m, targets in _imports(_modules()).items()
+        for t in sorted(targets)
+        for a, b in (("mmteleop.server", "mmteleop.console"),
+                     ("mmteleop.console", "mmteleop.server"))
+        if (m == a or m.startswith(a + ".")) and (t == b or t.startswith(b + "."))
     ]
     assert not bad, "\n".join(bad)
 
@@ -124,3 +154,13 @@ def test_no_import_cycles() -> None:
         if m not in state:
             visit(m, [m])
     assert not cycles, "\n".join(" -> ".join(c) for c in cycles)
+
+
+def test_every_package_is_installed() -> None:
+    """pyproject.toml lists every package, and maps each folder into ``mmteleop``."""
+    tool = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    packages = {_package(m, p) for m, p in _modules().items()}
+    assert set(tool["packages"]) == packages
+    assert tool["package-dir"] == {"mmteleop": "mmteleop"} | {
+        f"mmteleop.{f}": f for f in FOLDERS
+    }

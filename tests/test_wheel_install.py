@@ -6,8 +6,9 @@ installs it into a fresh venv (no system site-packages, no pip of its own), and
 starts ``mmteleop server`` and ``mmteleop console`` from that venv with the scratch
 folder as working directory. The dependencies are the project venv's (a ``.pth``
 path line: its own ``.pth`` hooks are replayed except the editable install's, so
-the checkout is not importable); the test checks that ``mmteleop``, ``server`` and
-``console`` are imported from the fresh venv. Then ``/`` and its script answer 200
+the checkout is not importable); the test checks that ``mmteleop``, ``mmteleop.server`` and
+``mmteleop.console`` are imported from the fresh venv, and that no top-level ``console``,
+``server``, ``scenarios`` or ``robot_model`` is installed. Then ``/`` and its script answer 200
 on the server (package data: ``server/live/static``) and on the console.
 """
 
@@ -26,7 +27,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.live.process import free_port
+from mmteleop.server.live.process import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,8 +79,9 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
 def test_packages_come_from_the_wheel(installed: Path) -> None:
     code = (
-        "import json, mmteleop, server.live.routes.overview as o, console, scenarios.config as c;"
-        "print(json.dumps([mmteleop.__file__, console.__file__, str(o.STATIC),"
+        "import json, mmteleop, mmteleop.server.live.routes.overview as o,"
+        " mmteleop.console.agent.agent as con, mmteleop.scenarios.schema.config as c;"
+        "print(json.dumps([mmteleop.__file__, con.__file__, str(o.STATIC),"
         " sorted(c.builtin_scenarios())]))"
     )
     mm, con, static, shipped = json.loads(subprocess.run(
@@ -87,6 +89,11 @@ def test_packages_come_from_the_wheel(installed: Path) -> None:
         cwd=installed.parent.parent).stdout)  # fmt: skip
     venv = str(installed.parent)
     assert mm.startswith(venv) and con.startswith(venv) and static.startswith(venv)
+    site = Path(mm).parent.parent
+    # One namespace: nothing generic lands beside mmteleop in site-packages.
+    for name in ("console", "server", "scenarios", "robot_model"):
+        assert not (site / name).exists(), name
+        assert (site / "mmteleop" / name / "__init__.py").is_file(), name
     assert not mm.startswith(str(ROOT))
     assert "default" in shipped and "paper/group4" in shipped
 

@@ -4,9 +4,9 @@ The lifespan (no import-time globals) loads the scenario, opens the session log
 (resuming it if it has runs: the session time continues after the last logged
 time, permissions start empty, each arm starts holding at its last logged
 state), creates or reuses the operator tokens, builds the
-:class:`~server.live.engine.LiveEngine` and, on a real-time clock, starts the one
+:class:`~mmteleop.server.live.engine.LiveEngine` and, on a real-time clock, starts the one
 driver task that pumps it when its earliest item is due. With ``foxglove_port`` set,
-every log row also goes to the live Foxglove stream (:mod:`server.live.foxglove_stream`).
+every log row also goes to the live Foxglove stream (:mod:`mmteleop.server.live.foxglove_stream`).
 """
 
 from __future__ import annotations
@@ -29,20 +29,29 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from mmteleop.clock import Clock, WallClock, is_realtime
 from mmteleop.errors import ConfigError, MessageError
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.warmup import warm_up
-from server.live.auth import AuthError, TokenStore, token_hash
-from server.live.driver import drive, on_driver_done
-from server.live.engine import LiveEngine
-from server.live.faults import EngineFailed
-from server.live.gate import Gate
-from server.live.guard import IngressError
-from server.live.reads import FastReads
-from server.live.responses import AUTHENTICATED, COMMANDING, PUBLIC
-from server.live.routes import auth, control, health, overview, session, timesync, tokens, ws
-from server.live.sessionlog import SessionLog
-from server.live.settings import Settings
-from server.live.state import LiveState
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.virtual.warmup import warm_up
+from mmteleop.server.live.auth import AuthError, TokenStore, token_hash
+from mmteleop.server.live.driver import drive, on_driver_done
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.faults import EngineFailed
+from mmteleop.server.live.gate import Gate
+from mmteleop.server.live.guard import IngressError
+from mmteleop.server.live.reads import FastReads
+from mmteleop.server.live.responses import AUTHENTICATED, COMMANDING, PUBLIC
+from mmteleop.server.live.routes import (
+    auth,
+    control,
+    health,
+    overview,
+    session,
+    timesync,
+    tokens,
+    ws,
+)
+from mmteleop.server.live.sessionlog import SessionLog
+from mmteleop.server.live.settings import Settings
+from mmteleop.server.live.state import LiveState
 
 
 def build_state(settings: Settings, clock: Clock) -> LiveState:
@@ -153,7 +162,8 @@ ReadyHook = Callable[[dict[str, str], bool, float], None]
 def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
                on_ready: ReadyHook | None = None) -> FastAPI:  # fmt: skip
     """The live server app. ``clock`` defaults to a :class:`WallClock` (real time), started
-    after the warm-up (:mod:`scenarios.warmup`), which runs before anything is served."""
+    after the warm-up (:mod:`mmteleop.scenarios.virtual.warmup`), which runs before anything is
+    served."""
     settings = settings or Settings()
 
     @asynccontextmanager
@@ -172,8 +182,8 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
         app.state.live = state
         stream = None
         if settings.foxglove_port is not None:  # the live Foxglove stream: log rows, queued
-            from server.live.foxglove_front import OriginPolicy
-            from server.live.foxglove_stream import FoxgloveStream
+            from mmteleop.server.live.foxglove_front import OriginPolicy
+            from mmteleop.server.live.foxglove_stream import FoxgloveStream
 
             try:
                 policy = OriginPolicy.of(settings.foxglove_origins,
@@ -226,7 +236,7 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
     app.include_router(ws.router)
     # Outermost first: CORS headers on every answer, then the Origin allowlist, then
     # the gate (who, how often, how big: before any body is read), then the cached
-    # session reads (server.live.reads.FastReads), then the routes.
+    # session reads (mmteleop.server.live.reads.FastReads), then the routes.
     origins = allowed_origins(settings)
     app.state.allowed_origins = origins  # the WebSocket route checks the same list
     app.add_middleware(FastReads, reads=session.READS)  # cached reads, past the gate

@@ -11,9 +11,9 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 
-from server.live.auth import AuthError, Principal
-from server.live.gate import bearer
-from server.live.state import LiveState
+from mmteleop.server.live.auth import AuthError, Principal
+from mmteleop.server.live.gate import bearer
+from mmteleop.server.live.state import LiveState
 
 
 async def get_state(request: Request) -> LiveState:
@@ -32,7 +32,7 @@ async def get_principal(
 ) -> Principal:
     """The caller from ``Authorization: Bearer <token>``; 401 missing/unknown, 429 flooding.
 
-    The :class:`~server.live.gate.Gate` has checked it (and taken its rate limit)
+    The :class:`~mmteleop.server.live.gate.Gate` has checked it (and taken its rate limit)
     before the body was read; this only picks it up.
     """
     checked = request.scope.get("state", {}).get("principal")

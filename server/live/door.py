@@ -23,7 +23,7 @@ passed to ``uvicorn.Config(http=...)`` by :func:`door_protocol`; it adds
 
 docs/live_server.md ("The door") says why the seam is here. Nothing in this
 module knows tokens: the pools are keyed by what the client presents; whether it
-is valid is the app's :class:`~server.live.gate.Gate`'s business (an unknown
+is valid is the app's :class:`~mmteleop.server.live.gate.Gate`'s business (an unknown
 token gets 401, and the connection is closed with it).
 """
 
@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 if TYPE_CHECKING:
-    from server.live.settings import Settings
+    from mmteleop.server.live.settings import Settings
 
 ANON = "anonymous"
 """The pool of connections that present no bearer token."""

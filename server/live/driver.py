@@ -15,7 +15,7 @@ import asyncio
 import logging
 import math
 
-from server.live.state import LiveState
+from mmteleop.server.live.state import LiveState
 
 logger = logging.getLogger("mmteleop.server")
 

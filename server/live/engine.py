@@ -3,8 +3,8 @@
 Theory of operation
 -------------------
 The engine hosts the sans-IO parties of the server side (the mediation node ``S``
-and one :class:`~server.remote.RemoteSite` per object) exactly as
-:class:`scenarios.runner.VirtualRun` does, and stands in for the network between
+and one :class:`~mmteleop.server.remote.RemoteSite` per object) exactly as
+:class:`mmteleop.scenarios.virtual.runner.VirtualRun` does, and stands in for the network between
 every pair of parties. The consoles are remote: their messages come in through
 :meth:`LiveEngine.ingress` (WebSocket or REST), and messages for them go out
 through a *sink* registered by their socket (:meth:`connect`).
@@ -22,7 +22,7 @@ runner's too), holds three kinds of items:
 
 :meth:`pump` runs every item due at or before ``now`` in time order, each at its own
 due time (so emulated delays are exact in every stamp), records how late it ran
-(lag), and flushes the session log. The asyncio driver in :mod:`server.live.app`
+(lag), and flushes the session log. The asyncio driver in :mod:`mmteleop.server.live.app`
 calls it when the earliest item is due; tests call it after moving a virtual clock.
 
 What the engine adds around the protocol objects (without changing them):
@@ -32,13 +32,13 @@ What the engine adds around the protocol objects (without changing them):
 * e-stop: latched on every arm at once (the server hosts the arms: a local,
   undelayed safety channel), every socket told who pressed it; operation
   requests reaching ``S`` while latched are denied (``estopped``); only
-  :meth:`reset` clears it (the latch and its reset rule: :mod:`server.live.estop`);
+  :meth:`reset` clears it (the latch and its reset rule: :mod:`mmteleop.server.live.estop`);
 * the roles each primary announces are remembered (observers may not command);
 * the ingress authority the guard asks about (who is primary, who may command,
-  grace after a switch or a release): :class:`~server.live.rights.Rights`, fed
+  grace after a switch or a release): :class:`~mmteleop.server.live.rights.Rights`, fed
   from the tables, permissions and releases going by.
 
-The session state document is :func:`server.live.snapshot.session_snapshot`.
+The session state document is :func:`mmteleop.server.live.snapshot.session_snapshot`.
 """
 
 from __future__ import annotations
@@ -52,7 +52,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from console.settings import ArbiterMode
 from mmteleop import wire
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import (
@@ -68,16 +67,17 @@ from mmteleop.messages import (
     StateSample,
     encode,
 )
+from mmteleop.method import ArbiterMode
 from mmteleop.parties import NODE_ID, Party
 from mmteleop.party_events import PartyEvents, PartyTimer
-from scenarios.agents import build_node, build_remote
-from scenarios.config import Scenario
-from server.links import LinkTable
-from server.live.estop import Estop, EstopLatch
-from server.live.faults import EngineFailed, Failure, LagStats
-from server.live.rights import Rights
-from server.live.sessionlog import SessionLog
-from server.live.sockets import Sink, Sockets
+from mmteleop.scenarios.schema.agents import build_node, build_remote
+from mmteleop.scenarios.schema.config import Scenario
+from mmteleop.server.links import LinkTable
+from mmteleop.server.live.estop import Estop, EstopLatch
+from mmteleop.server.live.faults import EngineFailed, Failure, LagStats
+from mmteleop.server.live.rights import Rights
+from mmteleop.server.live.sessionlog import SessionLog
+from mmteleop.server.live.sockets import Sink, Sockets
 
 SERVER_ID = "server"
 """Who the server itself is in the log and in notices (e-stop on failure)."""
@@ -365,7 +365,7 @@ class LiveEngine:
     def ingress(self, console: str, dst: str, msg: BaseMessage, now: float) -> float | None:
         """A checked message from ``console`` for ``dst`` at ``now``; returns the first due time.
 
-        The caller has run :func:`server.live.guard.check`. The message is logged
+        The caller has run :func:`mmteleop.server.live.guard.check`. The message is logged
         (committed) before this returns. Raises :class:`EngineFailed` once the
         scheduler has failed.
         """
@@ -387,7 +387,7 @@ class LiveEngine:
         """Log refused input (committed with the next flush: a refusal acknowledges nothing).
 
         ``raw`` describes the refused input (an excerpt, its size and hash; see
-        :func:`server.live.guard.log_reject`), or None.
+        :func:`mmteleop.server.live.guard.log_reject`), or None.
         """
         self.counts["rejected"] = self.counts.get("rejected", 0) + 1
         self.log.append(now, "reject", src=who, kind=code,
@@ -473,7 +473,7 @@ class LiveEngine:
         """Latch ``by``'s own press on every arm; every console and viewer is told who pressed.
 
         A repeated press by the same party (a duplicated frame, a second click) changes
-        nothing but is logged; the rules: :mod:`server.live.estop`.
+        nothing but is logged; the rules: :mod:`mmteleop.server.live.estop`.
         """
         self.pump(now)
         estop = self.latch.press(by, now, reason)
@@ -502,8 +502,8 @@ class LiveEngine:
         """Clear ``by``'s own e-stop press (a supervisor's clears all); the presses cleared.
 
         A console without a standing press of its own may not reset
-        (:class:`~server.live.estop.ResetRefused`, 403); with no press standing,
-        :class:`~server.live.estop.NothingLatched` (409). The arms stay stopped while
+        (:class:`~mmteleop.server.live.estop.ResetRefused`, 403); with no press standing,
+        :class:`~mmteleop.server.live.estop.NothingLatched` (409). The arms stay stopped while
         any press stands; once none does they keep holding, and motion restarts only
         with new commands under a new grant.
         """

@@ -2,7 +2,7 @@
 
 Writes two tables next to each other:
 
-- ``events``: every row of the log (see :mod:`server.live.sessionlog`);
+- ``events``: every row of the log (see :mod:`mmteleop.server.live.sessionlog`);
 - ``samples``: one row per measured state sample: ``t_m``, ``object``, ``q_0..``,
   ``dq_0..`` [rad, rad/s], ``t_logged`` (what the metrics code scores against).
 """
@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.errors import ConfigError
-from server.live.sessionlog import COLUMNS, SessionLogError, open_readonly
+from mmteleop.server.live.sessionlog import COLUMNS, SessionLogError, open_readonly
 
 FORMATS = ("csv", "parquet")
-"""Table formats (``mmteleop export --format mcap`` is :mod:`scenarios.live_recording`)."""
+"""Table formats (``mmteleop export --format mcap`` is
+:mod:`mmteleop.scenarios.recording.live_recording`)."""
 
 
 def _samples(rows: list[tuple[Any, ...]]) -> tuple[list[str], list[list[Any]]]:

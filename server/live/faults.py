@@ -8,7 +8,7 @@
   the engine stops scheduling, every arm holds, and :class:`EngineFailed` (503)
   answers every call that would need the engine to move.
 
-The e-stop latch is :mod:`server.live.estop`.
+The e-stop latch is :mod:`mmteleop.server.live.estop`.
 """
 
 from __future__ import annotations

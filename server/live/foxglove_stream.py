@@ -3,10 +3,10 @@
 Theory of operation
 -------------------
 The stream serves what the session log records, as it is recorded: every row the
-server appends to its log (:meth:`~server.live.sessionlog.SessionLog.append`) is also
+server appends to its log (:meth:`~mmteleop.server.live.sessionlog.SessionLog.append`) is also
 handed to :meth:`FoxgloveStream.put`, which only puts it on a bounded queue. A
 worker thread takes the rows off the queue, turns them into topics with
-:class:`~server.live.log_channels.LogChannels` (the translation the MCAP export
+:class:`~mmteleop.server.live.log_channels.LogChannels` (the translation the MCAP export
 uses: measured joint states and link frames, commands and their five stamps,
 permission messages, roles, delay rows, refusals, e-stops, events) and logs them
 into a Foxglove SDK context whose sink is the SDK's WebSocket server. So the event
@@ -18,7 +18,7 @@ behind by more than :data:`QUEUE_ROWS` rows, new rows are dropped and counted
 The server is read-only: it advertises channels and nothing else (no client
 publishing, parameters or services), and binds to ``127.0.0.1`` unless told
 otherwise. Who may read it: the port is a front
-(:class:`~server.live.foxglove_front.FoxgloveFront`) that refuses a handshake
+(:class:`~mmteleop.server.live.foxglove_front.FoxgloveFront`) that refuses a handshake
 whose ``Origin`` is not on the allow-list (``foxglove_origins``: loopback pages and
 https://app.foxglove.dev by default) before anything reaches the SDK's server,
 which listens behind it on another loopback port and speaks only TLS with a
@@ -40,9 +40,9 @@ import foxglove
 
 from mmteleop.errors import ConfigError
 from mmteleop.recording import Channels
-from scenarios.config import Scenario
-from server.live.foxglove_front import FoxgloveFront, OriginPolicy, ephemeral_tls
-from server.live.log_channels import LogChannels
+from mmteleop.scenarios.schema.config import Scenario
+from mmteleop.server.live.foxglove_front import FoxgloveFront, OriginPolicy, ephemeral_tls
+from mmteleop.server.live.log_channels import LogChannels
 
 __all__ = ["QUEUE_ROWS", "FoxgloveStream", "LogRowTuple"]
 
@@ -61,7 +61,7 @@ class FoxgloveStream:
         host: Bind address (loopback by default).
         port: TCP port (0: any free port; see :attr:`port`).
         policy: Which browser origins may connect (default: loopback pages and
-            Foxglove's web app, :data:`~server.live.settings.FOXGLOVE_ORIGINS`).
+            Foxglove's web app, :data:`~mmteleop.server.live.settings.FOXGLOVE_ORIGINS`).
 
     Raises:
         ConfigError: The WebSocket server cannot start (e.g. the port is in use).
@@ -70,7 +70,7 @@ class FoxgloveStream:
     def __init__(self, scenario: Scenario, host: str = "127.0.0.1", port: int = 8765,
                  policy: OriginPolicy | None = None) -> None:  # fmt: skip
         if policy is None:
-            from server.live.settings import FOXGLOVE_ORIGINS
+            from mmteleop.server.live.settings import FOXGLOVE_ORIGINS
 
             policy = OriginPolicy.of(FOXGLOVE_ORIGINS)
         self.context = foxglove.Context()

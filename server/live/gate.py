@@ -30,7 +30,7 @@ from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from mmteleop.clock import is_realtime
-from server.live.auth import AuthError, Principal
+from mmteleop.server.live.auth import AuthError, Principal
 
 PUBLIC_PATHS = frozenset({"/health", "/", "/openapi.json", "/docs", "/docs/oauth2-redirect"})
 PUBLIC_PREFIXES = ("/static/",)

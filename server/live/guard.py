@@ -59,8 +59,8 @@ from mmteleop.messages import (
 )
 
 if TYPE_CHECKING:
-    from server.live.engine import LiveEngine
-    from server.live.state import LiveState
+    from mmteleop.server.live.engine import LiveEngine
+    from mmteleop.server.live.state import LiveState
 
 RELAYED_ANSWERS = (Grant, Queued, Deny, Released)
 

@@ -1,6 +1,6 @@
 """Session-log rows as Foxglove topics (the live stream and the MCAP export share it).
 
-:class:`LogChannels` turns one row of the session log (:mod:`server.live.sessionlog`)
+:class:`LogChannels` turns one row of the session log (:mod:`mmteleop.server.live.sessionlog`)
 at a time into messages on :class:`~mmteleop.recording.Channels` (topics listed in
 :mod:`mmteleop.recording`; docs/architecture.md, "Recordings"). It keeps only what
 it needs to join rows (each setpoint's ``t_e`` and ``t_s`` until the arm reports its
@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from mmteleop.recording import ARM_SPACING_M, MEASURED_RGBA, Channels, LinkPose
-from robot_model.model import ArmModel, load_arm
-from scenarios.config import Scenario
+from mmteleop.robot_model.model import ArmModel, load_arm
+from mmteleop.scenarios.schema.config import Scenario
 
 __all__ = ["PERMISSION_KINDS", "ArmDrawing", "LogChannels"]
 

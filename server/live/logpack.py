@@ -2,7 +2,7 @@
 
 The log's bulk is rows the server derives itself: an arm's state sample 20 times
 a second, each sample's copy handed (or dropped) for every console, the probes
-and echoes relayed, what the hosted parties emit. :class:`~server.live.sessionlog.
+and echoes relayed, what the hosted parties emit. :class:`~mmteleop.server.live.sessionlog.
 SessionLog` keeps them in a :class:`Pack` for about a second and stores the pack
 as one ``events`` row (``dir = 'packed'``, ``body`` this module's blob); input
 (``in``), events and refusals stay one row each, committed as before.

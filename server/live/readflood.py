@@ -20,7 +20,7 @@ from typing import Any
 
 import httpx
 
-from server.live.process import ServerProcess
+from mmteleop.server.live.process import ServerProcess
 
 PATHS = ("/session", "/session/delays")
 

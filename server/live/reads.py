@@ -87,11 +87,11 @@ ReadBytes = Callable[[Any, Any], bytes]
 class FastReads:
     """``GET`` of a cached session document, answered right inside the door.
 
-    An ASGI middleware just inside :class:`~server.live.gate.Gate`: the Gate has
+    An ASGI middleware just inside :class:`~mmteleop.server.live.gate.Gate`: the Gate has
     checked the caller's token, its rate limit and its in-flight bound (and CORS and
     the Origin allowlist are outside both), so what is left of a read is the
     document's bytes. Those come from ``reads`` (path -> function; the routes of
-    :mod:`server.live.routes.session` answer the very same bytes), without FastAPI's
+    :mod:`mmteleop.server.live.routes.session` answer the very same bytes), without FastAPI's
     routing, dependency solving, exception layers and response classes: about a
     millisecond of event-loop time per request that a read flood took from the
     scheduler's items (issue 25; figures in docs/performance.md). Anything else goes

@@ -3,7 +3,7 @@
 The sans-IO parties decide permissions (the node's arbiters, or an MM/SS group's
 primary in the system mode; see docs/method.md, "Requests and permission"). The live server
 must also refuse, *on ingress*, what a console may not send at all
-(:mod:`server.live.guard`). :class:`Rights` answers those questions from what the
+(:mod:`mmteleop.server.live.guard`). :class:`Rights` answers those questions from what the
 engine has seen go by:
 
 * the last two group tables, and when the newest became current: a former primary
@@ -23,12 +23,12 @@ import math
 from collections import deque
 from collections.abc import Mapping
 
-from console.settings import ArbiterMode
 from mmteleop.messages import Group, GroupKind, GroupTable, Permission
+from mmteleop.method import ArbiterMode
 from mmteleop.parties import NODE_ID
-from server.links import LinkTable
-from server.node import MediationNode
-from server.remote import RemoteSite
+from mmteleop.server.links import LinkTable
+from mmteleop.server.node import MediationNode
+from mmteleop.server.remote import RemoteSite
 
 GRACE_CAP_S = 5.0
 """Longest node -> console delay bound a grace period honours [s]."""

@@ -39,7 +39,7 @@ Packed rows
 The rows the server derives (``sample``, ``emit``, ``out``, ``drop``,
 ``deliver``: about 95 % of them, the state samples and their copies) are packed
 about once a second into one row, ``dir = 'packed'``, whose body is a compressed
-blob (:mod:`server.live.logpack`): state samples column by column, float64
+blob (:mod:`mmteleop.server.live.logpack`): state samples column by column, float64
 exact. Every reader sees them unpacked, in their order, as before: connections
 from :func:`open_readonly` and :meth:`SessionLog.rows` read a temporary view
 ``events`` over the stored rows (packs left out) and the unpacked ones (with
@@ -66,7 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.errors import MMTeleopError
-from server.live.logpack import Pack, Packer, expand, unzip_body, zip_body
+from mmteleop.server.live.logpack import Pack, Packer, expand, unzip_body, zip_body
 
 COLUMNS = ("id", "t", "wall", "run", "dir", "src", "dst", "kind", "t_due", "body")
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from mmteleop.parties import NODE_ID
 
 if TYPE_CHECKING:
-    from server.live.engine import LiveEngine
+    from mmteleop.server.live.engine import LiveEngine
 
 
 def session_snapshot(engine: LiveEngine, now: float) -> dict[str, Any]:

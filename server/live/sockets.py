@@ -18,7 +18,7 @@ from typing import Any
 
 from mmteleop import wire
 from mmteleop.messages import BaseMessage, DelayEcho, StateSample
-from server.live.sessionlog import SessionLog
+from mmteleop.server.live.sessionlog import SessionLog
 
 Sink = Callable[[str], None]
 """Writes one text frame to a socket (non-blocking)."""

@@ -8,14 +8,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mmteleop.clock import Clock, is_realtime
-from scenarios.config import Scenario
-from server.live.auth import LimiterTable, Principal, RateLimiter, TokenStore
-from server.live.engine import LiveEngine
-from server.live.faults import LagStats
-from server.live.gate import Inflight
-from server.live.reads import ReadCache
-from server.live.sessionlog import SessionLog
-from server.live.settings import Settings
+from mmteleop.scenarios.schema.config import Scenario
+from mmteleop.server.live.auth import LimiterTable, Principal, RateLimiter, TokenStore
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.faults import LagStats
+from mmteleop.server.live.gate import Inflight
+from mmteleop.server.live.reads import ReadCache
+from mmteleop.server.live.sessionlog import SessionLog
+from mmteleop.server.live.settings import Settings
 
 
 class Limits:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from console.agent import ConsoleAgent
-from console.behaviours import make_behaviour
-from console.planning import ACCEL_MAX, SPEED_FRAC, track_many
-from console.settings import AgentSettings
+from mmteleop.console.agent.agent import ConsoleAgent
+from mmteleop.console.agent.settings import AgentSettings
+from mmteleop.console.operators.behaviours import make_behaviour
+from mmteleop.console.rules.planning import ACCEL_MAX, SPEED_FRAC, track_many
 from mmteleop.errors import ConfigError
 from mmteleop.messages import (
     Deny,
@@ -19,8 +19,8 @@ from mmteleop.messages import (
     GroupTable,
     OperationRequest,
 )
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig
 
 
 def agent(cid: str, **cfg: object) -> ConsoleAgent:

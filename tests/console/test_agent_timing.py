@@ -7,10 +7,10 @@ from functools import cache
 import numpy as np
 import pytest
 
-from console.agent import ConsoleAgent
-from console.behaviours import make_behaviour
-from console.settings import AgentSettings
-from console.threshold import MIN_CHANGES
+from mmteleop.console.agent.agent import ConsoleAgent
+from mmteleop.console.agent.settings import AgentSettings
+from mmteleop.console.operators.behaviours import make_behaviour
+from mmteleop.console.rules.threshold import MIN_CHANGES
 from mmteleop.messages import (
     Command,
     CommandSequence,
@@ -23,8 +23,8 @@ from mmteleop.messages import (
     RejectReason,
     StateSample,
 )
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig
 
 PERIOD = 0.05
 

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from console.book import CommandBook, GhostBasis, Held, scan_held
+from mmteleop.console.agent.book import CommandBook, GhostBasis, Held, scan_held
 from mmteleop.messages import StateSample
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig
 
 PERIOD = 0.05
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from console.viser_app import ConsoleApp, check_bind
+from mmteleop.console.app.viser_app import ConsoleApp, check_bind
 from mmteleop.errors import ConfigError
-from server.live.process import free_port
+from mmteleop.server.live.process import free_port
 
 
 @pytest.mark.parametrize("host", ["127.0.0.1", "localhost", "::1", "127.0.0.2"])
@@ -32,7 +32,7 @@ def test_the_flag_binds_with_a_warning(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_up_keeps_the_consoles_on_loopback(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """`up --host 0.0.0.0` binds the server there; the consoles stay on 127.0.0.1."""
-    import console.launch as launch
+    import mmteleop.cli.launch as launch
 
     seen: dict[str, object] = {}
 

@@ -8,14 +8,22 @@ import html
 
 import numpy as np
 
-from console.client import ClientStats
-from console.client_ui import human_agent
-from console.controls import SESSION_X, _axes
-from console.scene import LEGEND, MEASURED, MONITOR, PREDICTED, SHARED, TARGET, legend_js
-from console.status_view import GLOSSARY, fusion_text, status_markdown
+from mmteleop.console.app.client import ClientStats
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.console.app.controls import SESSION_X, _axes
+from mmteleop.console.app.scene import (
+    LEGEND,
+    MEASURED,
+    MONITOR,
+    PREDICTED,
+    SHARED,
+    TARGET,
+    legend_js,
+)
+from mmteleop.console.app.status_view import GLOSSARY, fusion_text, status_markdown
 from mmteleop.grouping import group
 from mmteleop.messages import GroupRole, GroupRoles
-from scenarios.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
 
 
 def _aux_c1() -> object:
@@ -75,7 +83,7 @@ def test_the_camera_frames_one_arm() -> None:
     """A narrower field of view than viser's 75 deg default frames a single arm."""
     import viser
 
-    from console.scene import setup_stage
+    from mmteleop.console.app.scene import setup_stage
 
     srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:

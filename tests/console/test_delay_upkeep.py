@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from console.delay_upkeep import DelayUpkeep
-from console.settings import AgentSettings
-from console.threshold import MIN_CHANGES, ThresholdRule, delay_bound
+from mmteleop.console.agent.delay_upkeep import DelayUpkeep
+from mmteleop.console.agent.settings import AgentSettings
+from mmteleop.console.rules.threshold import MIN_CHANGES, delay_bound
 from mmteleop.estimators import RunningMax
+from mmteleop.method import ThresholdRule
 
 
 @pytest.mark.parametrize("rule", list(ThresholdRule))

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from console.agent import ConsoleAgent
-from console.behaviours import make_behaviour
-from console.permission import PermState
-from console.settings import AgentSettings
+from mmteleop.console.agent.agent import ConsoleAgent
+from mmteleop.console.agent.permission import PermState
+from mmteleop.console.agent.settings import AgentSettings
+from mmteleop.console.operators.behaviours import make_behaviour
 from mmteleop.messages import (
     Command,
     CommandSequence,
@@ -27,8 +27,8 @@ from mmteleop.messages import (
     Released,
     ReleaseReason,
 )
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig
 
 
 def _agent(cid: str = "c1", **cfg: object) -> ConsoleAgent:

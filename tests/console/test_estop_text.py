@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from console.viser_app import estop_text
+from mmteleop.console.app.viser_app import estop_text
 
 
 def test_released_reads_none() -> None:

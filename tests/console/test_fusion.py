@@ -1,4 +1,4 @@
-"""Tests for console.fusion: Eq. 24 on the command grid."""
+"""Tests for mmteleop.console.rules.fusion: Eq. 24 on the command grid."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from console.fusion import fuse, tick_of, time_of_tick
+from mmteleop.console.rules.fusion import fuse, tick_of, time_of_tick
 from mmteleop.errors import ConfigError, ProtocolError
 
 N_JOINTS = 7

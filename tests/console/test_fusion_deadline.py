@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from console.context import PartContext
-from console.fusion_stream import FusionStream
-from console.settings import AgentSettings
+from mmteleop.console.agent.context import PartContext
+from mmteleop.console.agent.fusion_stream import FusionStream
+from mmteleop.console.agent.settings import AgentSettings
 
 REACH_S = 1.0  # [s] how far ahead of execution the fused stream leaves (Timing.fusion_reach)
 

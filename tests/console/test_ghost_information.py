@@ -1,4 +1,4 @@
-"""The ghost's information: the rule (console.information), the status line and the
+"""The ghost's information: the rule (mmteleop.console.agent.information), the status line and the
 drawing (docs/console.md, "The panel"; docs/method.md, "Real links")."""
 
 from __future__ import annotations
@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 import viser
 
-from console.book import Basis, GhostBasis
-from console.client import ClientStats
-from console.client_ui import human_agent
-from console.information import assess
-from console.scene import GHOST_STYLE, ArmDrawing, ghost_style
-from console.status_view import status_markdown
+from mmteleop.console.agent.book import Basis, GhostBasis
+from mmteleop.console.agent.information import assess
+from mmteleop.console.app.client import ClientStats
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.console.app.scene import GHOST_STYLE, ArmDrawing, ghost_style
+from mmteleop.console.app.status_view import status_markdown
 from mmteleop.grouping import group
 from mmteleop.messages import StateSample
-from robot_model.model import ArmModel
-from scenarios.config import load_scenario, resolve_scenario
+from mmteleop.robot_model.model import ArmModel
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
 
 KNOWN = Basis(GhostBasis.KNOWN, 30.0)
 

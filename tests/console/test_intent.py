@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from console.agent import ConsoleAgent
-from console.intent import IntentSource
+from mmteleop.console.agent.agent import ConsoleAgent
+from mmteleop.console.agent.intent import IntentSource
 from mmteleop.messages import Grant, Group, GroupKind, GroupTable, OperationRequest, Release
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig
 from tests.console.test_agent_timing import sample, steady
 
 

@@ -1,4 +1,4 @@
-"""The console page's gate (console/page_gate.py, docs/security.md "Console pages").
+"""The console page's gate (console/app/page_gate.py, docs/security.md "Console pages").
 
 First the gate's decisions on their own, then a real gated viser server (a scene
 node and a button, as a console has) against raw WebSocket clients that forge
@@ -19,7 +19,7 @@ import websockets
 import zstandard
 from websockets.exceptions import InvalidStatus
 
-from console.page_gate import (
+from mmteleop.console.app.page_gate import (
     PageGate,
     allowed_netlocs,
     env_allowed,
@@ -272,7 +272,7 @@ def test_a_viser_that_bypasses_the_seam_is_not_served(monkeypatch: pytest.Monkey
 def test_the_console_takes_origins_from_its_option_and_the_environment(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from console.viser_app import ConsoleApp
+    from mmteleop.console.app.viser_app import ConsoleApp
 
     monkeypatch.setenv("MMTELEOP_CONSOLE_ORIGINS", "https://proxy.example.org")
     app = ConsoleApp("http://127.0.0.1:9", "c1", "t", port=0, allowed_origins=("10.0.0.5:81",))
@@ -283,7 +283,7 @@ def test_the_console_takes_origins_from_its_option_and_the_environment(
 def test_a_bad_console_origin_option_is_named_by_the_command() -> None:
     from typer.testing import CliRunner
 
-    from mmteleop.cli import app as cli_app
+    from mmteleop.cli.main import app as cli_app
 
     res = CliRunner().invoke(
         cli_app,

@@ -1,11 +1,11 @@
-"""The permission life cycle's table (console/permission.py)."""
+"""The permission life cycle's table (console/agent/permission.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from console.permission import TRANSITIONS, PermEvent, Permission, PermState
-from console.settings import DENY_BACKOFF_S, REQUEST_RETRY_S
+from mmteleop.console.agent.permission import TRANSITIONS, PermEvent, Permission, PermState
+from mmteleop.console.agent.settings import DENY_BACKOFF_S, REQUEST_RETRY_S
 from mmteleop.errors import ProtocolError
 
 

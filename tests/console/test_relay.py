@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from console.agent import ConsoleAgent
-from console.permission import PermState
+from mmteleop.console.agent.agent import ConsoleAgent
+from mmteleop.console.agent.permission import PermState
 from mmteleop.messages import (
     Command,
     CommandSequence,
     OperationRequest,
     Release,
 )
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.plant import PlantConfig
 from tests.console.test_agent_timing import grant, home, mm_table, run_timers, sample, sent_to
 from tests.console.test_agent_timing import steady as steady_link
 from tests.console.test_intent import AtRest

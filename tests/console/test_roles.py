@@ -1,5 +1,5 @@
-"""Tests for console.roles: Eqs. 20-22 and 27 (Eqs. 12 and 23 run in console.timing:
-tests/console/test_timing.py)."""
+"""Tests for mmteleop.console.rules.roles: Eqs. 20-22 and 27 (Eqs. 12 and 23 run in
+mmteleop.console.agent.timing: tests/console/test_timing.py)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from console.roles import assign_roles, assign_roles_system, classify
-from console.threshold import (
+from mmteleop.console.rules.roles import assign_roles, assign_roles_system, classify
+from mmteleop.console.rules.threshold import (
     admissible_k_p,
     k_p_bounds,
     k_p_bounds_system,
@@ -266,7 +266,8 @@ def test_floor_does_not_lift_k_p_past_eq_22() -> None:
 def test_paper_rule_has_no_floor_and_the_margin_rule_bounds_the_uplink() -> None:
     """The paper's rule is Eq. 21 alone; the margin rule never lets tau_T below the
     recent uplink delays plus DRIFT_FACTOR typical changes."""
-    from console.threshold import DRIFT_FACTOR, ThresholdRule, delay_bound, threshold_floor
+    from mmteleop.console.rules.threshold import DRIFT_FACTOR, delay_bound, threshold_floor
+    from mmteleop.method import ThresholdRule
 
     assert threshold_floor(ThresholdRule.PAPER, 3.0, 2.0, 0.5) == 0.0
     assert threshold_floor(ThresholdRule.MARGIN, 3.0, 2.8, 0.5) == pytest.approx(

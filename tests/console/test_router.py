@@ -12,17 +12,17 @@ from collections.abc import Mapping
 import numpy as np
 import pytest
 
-from console.book import CommandBook
-from console.context import PartContext
-from console.counts import AgentCounts
-from console.delay_upkeep import DelayUpkeep
-from console.feedback import Feedback, ReAnchor, Stamped
-from console.group_view import GroupView
-from console.operator import HumanAgent
-from console.planner import Planned
-from console.sent_log import SentLog
-from console.settings import AgentSettings
-from console.timing import Timing
+from mmteleop.console.agent.book import CommandBook
+from mmteleop.console.agent.context import PartContext
+from mmteleop.console.agent.counts import AgentCounts
+from mmteleop.console.agent.delay_upkeep import DelayUpkeep
+from mmteleop.console.agent.feedback import Feedback, ReAnchor, Stamped
+from mmteleop.console.agent.group_view import GroupView
+from mmteleop.console.agent.planner import Planned
+from mmteleop.console.agent.sent_log import SentLog
+from mmteleop.console.agent.settings import AgentSettings
+from mmteleop.console.agent.timing import Timing
+from mmteleop.console.operators.operator import HumanAgent
 from mmteleop.estimators import RunningMax
 from mmteleop.messages import (
     ExecutionReport,
@@ -31,7 +31,7 @@ from mmteleop.messages import (
     RejectReason,
     StateSample,
 )
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.plant import PlantConfig
 from tests.console.test_agent_timing import (
     PERIOD,
     agent,

@@ -1,9 +1,9 @@
-"""What a console sent (console/sent_log.py): refusals back to ticks, late answers to
+"""What a console sent (console/agent/sent_log.py): refusals back to ticks, late answers to
 send times, both bounded."""
 
 from __future__ import annotations
 
-from console.sent_log import SentLog
+from mmteleop.console.agent.sent_log import SentLog
 
 
 def test_refusals_map_back_to_ticks() -> None:

@@ -2,7 +2,7 @@
 
 * the console panel: badge, answer and status say it; nothing may be sent;
 * the overview page's clock (``clockText`` in server/live/static/overview.js);
-* the terminal of ``up`` (:func:`console.launch.announce_end`);
+* the terminal of ``up`` (:func:`mmteleop.cli.launch.announce_end`);
 * ``up --loop`` (scripts/up): tests/scenarios/test_looping.py.
 """
 
@@ -17,12 +17,12 @@ from pathlib import Path
 import httpx
 import pytest
 
-from console.client import ClientStats
-from console.client_ui import human_agent
-from console.controls import ConsolePanel
-from console.launch import announce_end
-from console.status_view import panel_view
-from scenarios.config import load_scenario, resolve_scenario
+from mmteleop.cli.launch import announce_end
+from mmteleop.console.app.client import ClientStats
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.console.app.controls import ConsolePanel
+from mmteleop.console.app.status_view import panel_view
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
 
 JS = Path(__file__).resolve().parents[2] / "server" / "live" / "static" / "overview.js"
 

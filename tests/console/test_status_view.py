@@ -9,16 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from console.client import ClientStats
-from console.client_ui import OperatorClient, human_agent
-from console.launch import parse_scripted
-from console.status_view import clock_text, panel_view, status_markdown
+from mmteleop.cli.launch import parse_scripted
+from mmteleop.console.app.client import ClientStats
+from mmteleop.console.app.client_ui import OperatorClient, human_agent
+from mmteleop.console.app.status_view import clock_text, panel_view, status_markdown
 from mmteleop.errors import ConfigError
 from mmteleop.grouping import group
 from mmteleop.messages import encode
-from scenarios.agents import build_agent, scripted_intent
-from scenarios.config import load_scenario, resolve_scenario
-from server.live.process import ServerProcess
+from mmteleop.scenarios.schema.agents import build_agent, scripted_intent
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.server.live.process import ServerProcess
 
 HANDOVER = Path(__file__).resolve().parents[1] / "e2e" / "handover.toml"
 

@@ -1,4 +1,4 @@
-"""The timing rules that run (console.timing.Timing): Eqs. 12 and 23.
+"""The timing rules that run (mmteleop.console.agent.timing.Timing): Eqs. 12 and 23.
 
 These are the only codes of Eqs. 12 and 23: the planner and the plan preview call
 :meth:`Timing.lead`; docs/method.md, "Roles and execution times inside an MM/SS
@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import pytest
 
-from console.agent import ConsoleAgent
-from console.behaviours import make_behaviour
-from console.settings import SM_K_P, AgentSettings
+from mmteleop.console.agent.agent import ConsoleAgent
+from mmteleop.console.agent.settings import SM_K_P, AgentSettings
+from mmteleop.console.operators.behaviours import make_behaviour
 from mmteleop.messages import Group, GroupKind, GroupRoles, GroupTable
-from robot_model.model import load_arm
-from robot_model.plant import PlantConfig
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import PlantConfig
 
 # The paper's group 4 (Table 1/2): c1 primary, uplink 2.75 s, c1->c2 3 s, c1->c3 6 s.
 G4_TAU_PU_S = 2.75

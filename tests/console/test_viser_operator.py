@@ -6,14 +6,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from console.client_ui import human_agent
-from console.ik import solve_ik
-from console.operator import HumanBehaviour
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.console.app.ik import solve_ik
+from mmteleop.console.operators.operator import HumanBehaviour
 from mmteleop.errors import ConfigError
 from mmteleop.grouping import group
 from mmteleop.messages import GroupTable, OperationRequest
-from robot_model.model import ArmModel
-from scenarios.config import load_scenario
+from mmteleop.robot_model.model import ArmModel
+from mmteleop.scenarios.schema.config import load_scenario
 
 SCENARIO = "tests/e2e/handover.toml"
 

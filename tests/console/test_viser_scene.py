@@ -10,8 +10,15 @@ import numpy as np
 import pytest
 import viser
 
-from console.scene import AXIS_COLORS, ArmDrawing, Trail, add_marker, mesh_parts, setup_stage
-from robot_model.model import ArmModel
+from mmteleop.console.app.scene import (
+    AXIS_COLORS,
+    ArmDrawing,
+    Trail,
+    add_marker,
+    mesh_parts,
+    setup_stage,
+)
+from mmteleop.robot_model.model import ArmModel
 from tests.server.live.conftest import auth, open_live
 
 
@@ -33,7 +40,7 @@ def test_low_poly_meshes_are_small(panda: ArmModel) -> None:
 def test_coarsened_meshes_keep_their_outline(panda: ArmModel) -> None:
     """Coarsening (low-poly arms) cuts the triangles to about a third and moves no
     bound of a joint's mesh by more than the grid cell; the fingers' boxes stay whole."""
-    from console.scene import LOW_POLY_CELL_M, joint_meshes
+    from mmteleop.console.app.scene import LOW_POLY_CELL_M, joint_meshes
 
     full = joint_meshes("panda", "collision")
     coarse = joint_meshes("panda", "collision", LOW_POLY_CELL_M)
@@ -57,7 +64,7 @@ def test_low_poly_page_hides_the_idle_background_pass(
     quad, in an element whose image fails to load (its ``onerror`` runs the script)."""
     import html
 
-    from console import scene
+    from mmteleop.console.app import scene
 
     handle = scene.hide_idle_background(server)
     assert "onerror=" in handle.content
@@ -105,7 +112,7 @@ def test_ghost_style_changes_only_when_its_basis_does(
     server: viser.ViserServer, panda: ArmModel
 ) -> None:
     """The ghost's colour follows what it rests on; an unchanged style sends nothing."""
-    from console.scene import GHOST_STYLE
+    from mmteleop.console.app.scene import GHOST_STYLE
 
     d = ArmDrawing(server, "t3/ghost", "panda", opacity=0.35, low_poly=True)
     d.set_style(*GHOST_STYLE["own_plan"])
@@ -118,8 +125,8 @@ def test_ghost_style_changes_only_when_its_basis_does(
 
 def test_known_ahead_is_negative_while_the_ghost_is_unsure() -> None:
     """The basis plot: seconds of known commands ahead, or minus the time on stand-ins."""
-    from console.book import Basis, GhostBasis
-    from console.viser_app import known_ahead
+    from mmteleop.console.agent.book import Basis, GhostBasis
+    from mmteleop.console.app.viser_app import known_ahead
 
     assert known_ahead(Basis(GhostBasis.KNOWN, 12.5), 10.0) == pytest.approx(2.5)
     assert known_ahead(Basis(GhostBasis.OWN_PLAN, 8.0, 8.05), 10.0) == pytest.approx(-1.95)

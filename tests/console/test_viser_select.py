@@ -8,12 +8,12 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from console.client_ui import human_agent
-from console.operator import HumanAgent, HumanBehaviour
-from console.viser_app import ConsoleApp
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.console.operators.operator import HumanAgent, HumanBehaviour
 from mmteleop.grouping import group
 from mmteleop.messages import Grant
-from scenarios.config import load_scenario
+from mmteleop.scenarios.schema.config import load_scenario
 
 SCENARIO = "scenarios/fig2_mmms.toml"
 

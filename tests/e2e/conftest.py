@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from console.viser_app import ConsoleApp
-from server.live.process import ServerProcess
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.server.live.process import ServerProcess
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE / "handover.toml"

@@ -13,8 +13,8 @@ from typing import Any
 
 import pytest
 
-from console.operator import HumanAgent
-from server.live.sessionlog import open_readonly
+from mmteleop.console.operators.operator import HumanAgent
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.e2e.conftest import ARTIFACTS, LiveSystem
 
 pytestmark = pytest.mark.browser
@@ -60,7 +60,8 @@ def test_console_page_loads_with_webgl_and_gui(pages: dict[str, Any]) -> None:
         assert page.get_by_role("button", name=name, exact=True).count() == 1, name
     assert page.get_by_role("slider").count() == 7
     page.get_by_text("Console c1").wait_for()
-    # the low-poly page hides viser's idle background quad (console.scene's page script)
+    # the low-poly page hides viser's idle background quad (mmteleop.console.app.scene's page
+    # script)
     page.wait_for_function(
         """() => {
           const s = window.__viserMutable && window.__viserMutable.scene;
@@ -132,7 +133,7 @@ def test_slider_and_send_produce_a_logged_command(
 def test_the_ghost_says_what_it_rests_on(pages: dict[str, Any], live_system: LiveSystem) -> None:
     """c1 alone operates g1: its ghost rests on known commands (blue, a status line and
     the label say so, the basis plot is there); c2 monitors g1 without a ghost."""
-    from console.scene import GHOST_STYLE
+    from mmteleop.console.app.scene import GHOST_STYLE
 
     page = pages["c1"]
     page.get_by_text("rests on: all commands known").first.wait_for(timeout=10_000)

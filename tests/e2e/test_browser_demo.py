@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from console.viser_app import ConsoleApp
-from scenarios.agents import scripted_intent
-from scenarios.config import load_scenario, resolve_scenario
-from server.live.process import ServerProcess
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.scenarios.schema.agents import scripted_intent
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.server.live.process import ServerProcess
 from tests.e2e.conftest import LiveSystem, running_consoles
 
 pytestmark = pytest.mark.browser

@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 
-from console.scene import GHOST_STYLE
+from mmteleop.console.app.scene import GHOST_STYLE
 from tests.e2e.conftest import LiveSystem
 
 pytestmark = pytest.mark.browser

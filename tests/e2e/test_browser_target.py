@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from console.operator import HumanAgent
-from console.viser_app import ConsoleApp
-from robot_model.model import load_arm
-from server.live.process import ServerProcess
-from server.live.sessionlog import open_readonly
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.console.operators.operator import HumanAgent
+from mmteleop.robot_model.model import load_arm
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.e2e.conftest import HERE, LiveSystem, running_consoles
 
 pytestmark = pytest.mark.browser
@@ -114,7 +114,7 @@ def test_send_changes_only_the_edited_joint(browser: Any, live: LiveSystem) -> N
     held = b.current.copy()  # the target c1 holds after the grant: the arm where it is
     goal = _last_goal(log, "g1")
     # Asking moves nothing: the held target is the arm's goal (to the console's rest
-    # tolerance, console.settings.REST_TOL_RAD, within which it sends nothing).
+    # tolerance, mmteleop.console.agent.settings.REST_TOL_RAD, within which it sends nothing).
     assert np.abs(held - goal).max() < 1e-3, f"held {held.round(4)}, goal {goal.round(4)}"
     home = np.asarray(load_arm(a.objects["g1"].arm).home)
     assert np.abs(held - home).max() > 0.1, "the arm should have left home in sub-task 0"

@@ -38,8 +38,8 @@ from viser import _messages as vm
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from console.viser_app import ConsoleApp
-from server.live.sessionlog import open_readonly
+from mmteleop.console.app.viser_app import ConsoleApp
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, LiveSystem, ensure_chromium
 
 EVIL_IP = "127.0.0.2"  # the foreign page's server: another loopback address

@@ -26,8 +26,8 @@ from typing import Any
 import pytest
 import trustme
 
-from server.live.process import ServerProcess
-from server.live.sessionlog import open_readonly
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.e2e.conftest import SCENARIO
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]

@@ -7,7 +7,7 @@ import inspect
 import pytest
 from typer.testing import CliRunner
 
-from mmteleop.cli import app
+from mmteleop.cli.main import app
 
 COMMANDS = (
     "up",
@@ -41,7 +41,7 @@ def test_the_command_list_has_one_line_per_command() -> None:
 @pytest.mark.parametrize("name", ["explain", "export", "score"])
 def test_each_paragraph_of_a_command_help_is_one_line(name: str) -> None:
     """Every paragraph of the docstring appears whole on one line of ``--help``."""
-    from mmteleop import cli
+    from mmteleop.cli import main as cli
 
     doc = inspect.cleandoc(getattr(cli, name).__doc__)
     text = _help(name)

@@ -7,8 +7,8 @@ import pytest
 
 from mmteleop.messages import Command, CommandSequence, DelayProbe, Release
 from mmteleop.redundancy import CRITICAL_KINDS, check_copies, repeat
-from robot_model.executor import Executor
-from robot_model.plant import Plant, PlantConfig
+from mmteleop.robot_model.executor import Executor
+from mmteleop.robot_model.plant import Plant, PlantConfig
 
 
 def _chunk(q0: list[float] | None = None) -> CommandSequence:

@@ -6,19 +6,19 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from robot_model import controller as ctl
-from robot_model import plant as plant_module
-from robot_model.arms import available_arms
-from robot_model.chain import chain_arrays
-from robot_model.chain_kernels import (
+from mmteleop.robot_model import controller as ctl
+from mmteleop.robot_model import plant as plant_module
+from mmteleop.robot_model.arms import available_arms
+from mmteleop.robot_model.chain import chain_arrays
+from mmteleop.robot_model.chain_kernels import (
     aba_kernel,
     rnea_kernel,
     rnea_many_kernel,
     run_ticks_kernel,
 )
-from robot_model.dynamics import Mismatch, nominal_dynamics, true_dynamics
-from robot_model.model import load_arm
-from robot_model.plant import Plant, PlantConfig, controller_params
+from mmteleop.robot_model.dynamics import Mismatch, nominal_dynamics, true_dynamics
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.plant import Plant, PlantConfig, controller_params
 
 REL_TOL = 1e-9
 N_STATES = 25

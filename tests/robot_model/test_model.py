@@ -7,8 +7,8 @@ import pinocchio as pin
 import pytest
 
 from mmteleop.errors import ConfigError, UnknownArmError
-from robot_model.arms import available_arms, robots_dir
-from robot_model.model import ArmModel, load_arm
+from mmteleop.robot_model.arms import available_arms, robots_dir
+from mmteleop.robot_model.model import ArmModel, load_arm
 
 
 def test_robots_dir_is_found_in_the_installed_package() -> None:

@@ -17,16 +17,16 @@ import pinocchio as pin
 import pytest
 
 from mmteleop.errors import ConfigError
-from robot_model import controller as ctl
-from robot_model.arm_plant import make_plant
-from robot_model.dynamics import Mismatch, nominal_dynamics, true_dynamics
-from robot_model.error_bound import error_gain
-from robot_model.executor import ExecKind, Executor
-from robot_model.joint_check import ModelMismatchError
-from robot_model.model import load_arm
-from robot_model.mujoco_model import compile_arm, joint_table
-from robot_model.mujoco_plant import MujocoPlant, SimulationError
-from robot_model.plant import Plant, PlantConfig, PlantEngine
+from mmteleop.robot_model import controller as ctl
+from mmteleop.robot_model.arm_plant import make_plant
+from mmteleop.robot_model.dynamics import Mismatch, nominal_dynamics, true_dynamics
+from mmteleop.robot_model.error_bound import error_gain
+from mmteleop.robot_model.executor import ExecKind, Executor
+from mmteleop.robot_model.joint_check import ModelMismatchError
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.mujoco_model import compile_arm, joint_table
+from mmteleop.robot_model.mujoco_plant import MujocoPlant, SimulationError
+from mmteleop.robot_model.plant import Plant, PlantConfig, PlantEngine
 
 
 def quiet(**kw: object) -> PlantConfig:

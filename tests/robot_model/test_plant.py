@@ -13,10 +13,10 @@ from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
 from mmteleop.messages import RejectReason
-from robot_model.dynamics import Mismatch, true_dynamics
-from robot_model.executor import ExecKind, Executor
-from robot_model.model import ArmModel
-from robot_model.plant import Plant, PlantConfig
+from mmteleop.robot_model.dynamics import Mismatch, true_dynamics
+from mmteleop.robot_model.executor import ExecKind, Executor
+from mmteleop.robot_model.model import ArmModel
+from mmteleop.robot_model.plant import Plant, PlantConfig
 
 
 def quiet_config(**kw: object) -> PlantConfig:
@@ -287,7 +287,7 @@ def test_bad_mismatch_is_refused() -> None:
 def test_ramp_ticks_is_numpys_formula(r: np.ndarray, goal: np.ndarray, vmax: np.ndarray) -> None:
     """The ramp length from Python floats equals numpy's per-joint max exactly (the
     plant's ramps, and so every run, must not change with how it is computed)."""
-    from robot_model.controller import ramp_ticks
+    from mmteleop.robot_model.controller import ramp_ticks
 
     dt, period = 1e-3, 50
     want = max(period, math.ceil(float((np.abs(goal - r) / vmax).max()) / dt - 1e-9))

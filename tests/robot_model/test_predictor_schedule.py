@@ -6,10 +6,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robot_model.dynamics import Mismatch
-from robot_model.plant import Plant, PlantConfig
-from robot_model.predictor import FastPredictor
-from robot_model.predictor_data import Schedule
+from mmteleop.robot_model.dynamics import Mismatch
+from mmteleop.robot_model.plant import Plant, PlantConfig
+from mmteleop.robot_model.predictor import FastPredictor
+from mmteleop.robot_model.predictor_data import Schedule
 
 NQ = 2
 
@@ -99,8 +99,8 @@ def test_batched_replace_equals_one_by_one() -> None:
 def test_pruning_old_setpoints_changes_no_prediction(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A long stream of setpoints and measurements: the predictor drops executed
     setpoints (bounded schedule) and predicts exactly what an unpruned one does."""
-    import robot_model.predictor as pred_mod
-    from robot_model.executor import Executor
+    import mmteleop.robot_model.predictor as pred_mod
+    from mmteleop.robot_model.executor import Executor
 
     cfg = PlantConfig()
     plant = Plant(cfg)

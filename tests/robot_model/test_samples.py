@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from mmteleop.messages import StateSample
-from robot_model.plant import Measurement, Plant, PlantConfig
-from robot_model.samples import measurement_of, sample_of
+from mmteleop.robot_model.plant import Measurement, Plant, PlantConfig
+from mmteleop.robot_model.samples import measurement_of, sample_of
 
 
 def _measured() -> Measurement:

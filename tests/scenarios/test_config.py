@@ -1,4 +1,4 @@
-"""Tests of the scenario file schema and loader (scenarios.config)."""
+"""Tests of the scenario file schema and loader (mmteleop.scenarios.schema.config)."""
 
 from __future__ import annotations
 
@@ -13,11 +13,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from console.settings import ArbiterMode, ShareRoute
 from mmteleop.errors import ConfigError
 from mmteleop.messages import SubtaskSchedule
-from robot_model.dynamics import Mismatch
-from scenarios.config import (
+from mmteleop.method import ArbiterMode, ShareRoute
+from mmteleop.robot_model.dynamics import Mismatch
+from mmteleop.scenarios.schema.config import (
     SCENARIO_DIR,
     Scenario,
     builtin_scenarios,
@@ -25,8 +25,8 @@ from scenarios.config import (
     parse_scenario,
     resolve_scenario,
 )
-from server.link import DelayDist, LinkSpec
-from server.links import LinkTable
+from mmteleop.server.link import DelayDist, LinkSpec
+from mmteleop.server.links import LinkTable
 
 SHIPPED = sorted(SCENARIO_DIR.rglob("*.toml"))
 PAPER = SCENARIO_DIR / "paper"
@@ -114,8 +114,8 @@ def test_shipped_plant_configs_build(path: Path) -> None:
 
 def test_shipped_files_are_package_data() -> None:
     """Every shipped TOML matches a [tool.setuptools.package-data] pattern."""
-    pyproject = tomllib.loads((SCENARIO_DIR.parent / "pyproject.toml").read_text())
-    patterns = pyproject["tool"]["setuptools"]["package-data"]["scenarios"]
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["mmteleop.scenarios"]
     for path in SHIPPED:
         rel = path.relative_to(SCENARIO_DIR).as_posix()
         assert any(fnmatch(rel, p) and rel.count("/") == p.count("/") for p in patterns), rel

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from mmteleop.errors import ConfigError
-from scenarios.config import parse_scenario
+from mmteleop.scenarios.schema.config import parse_scenario
 
 
 def _scenario(links: dict[str, Any]) -> dict[str, Any]:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from scenarios.agents import build_node, build_remote
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.config_tables import LOSSY_COPIES
-from scenarios.lossy import with_loss
+from mmteleop.scenarios.schema.agents import build_node, build_remote
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.schema.config_tables import LOSSY_COPIES
+from mmteleop.scenarios.scoring.lossy import with_loss
 
 
 def _group4():  # type: ignore[no-untyped-def]

@@ -6,11 +6,11 @@ from pathlib import Path
 
 from rich.console import Console
 
-from scenarios.audit_io import budget_table, load_audit, write_audit
-from scenarios.budget import audit_run
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.lossy import with_loss
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.audit_io import budget_table, load_audit, write_audit
+from mmteleop.scenarios.scoring.budget import audit_run
+from mmteleop.scenarios.scoring.lossy import with_loss
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 
 def _text(table: object) -> str:

@@ -36,10 +36,10 @@ import pytest
 
 from mmteleop.messages import BaseMessage, Deny, Grant, OperationRequest, Queued, Release, Released
 from mmteleop.parties import Party
-from scenarios.agents import build_agent, build_node
-from scenarios.config import Scenario, load_scenario, resolve_scenario
-from scenarios.lossy import with_loss
-from scenarios.runner import VirtualRun, _Deliver
+from mmteleop.scenarios.schema.agents import build_agent, build_node
+from mmteleop.scenarios.schema.config import Scenario, load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.lossy import with_loss
+from mmteleop.scenarios.virtual.runner import VirtualRun, _Deliver
 
 pytestmark = pytest.mark.slow
 

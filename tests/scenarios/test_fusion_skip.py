@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import pytest
 
-from scenarios.budget import audit_run
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.lossy import with_loss
-from scenarios.metrics import compute_metrics
-from scenarios.oracle import Fate
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.budget import audit_run
+from mmteleop.scenarios.scoring.lossy import with_loss
+from mmteleop.scenarios.scoring.metrics import compute_metrics
+from mmteleop.scenarios.scoring.oracle import Fate
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 pytestmark = pytest.mark.slow
 

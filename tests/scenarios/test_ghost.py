@@ -2,7 +2,7 @@
 
 Bounds come from the spec (the paper's level: every period's mean below 10 mdeg, peaks
 below 2.5 deg, late commands below 1 %) or from the physics (the model-mismatch
-bound of :mod:`robot_model.error_bound`), never from a run's output.
+bound of :mod:`mmteleop.robot_model.error_bound`), never from a run's output.
 """
 
 from __future__ import annotations
@@ -12,14 +12,14 @@ from functools import cache
 import numpy as np
 import pytest
 
-from console.planning import ACCEL_MAX, SPEED_FRAC
-from robot_model.error_bound import mismatch_error_bound
-from robot_model.model import load_arm
-from scenarios.budget import Cause, RunAudit, audit_run
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.metrics import RunMetrics, compute_metrics
-from scenarios.oracle import Fate
-from scenarios.runner import VirtualRun
+from mmteleop.console.rules.planning import ACCEL_MAX, SPEED_FRAC
+from mmteleop.robot_model.error_bound import mismatch_error_bound
+from mmteleop.robot_model.model import load_arm
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.budget import Cause, RunAudit, audit_run
+from mmteleop.scenarios.scoring.metrics import RunMetrics, compute_metrics
+from mmteleop.scenarios.scoring.oracle import Fate
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 SHORT_S = 240.0  # each of the three sub-task windows lasts 80 s
 PAPER = [f"paper/group{i}" for i in range(1, 8)]

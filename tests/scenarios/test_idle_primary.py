@@ -9,14 +9,14 @@ from functools import cache
 
 import numpy as np
 
-from console.client import ClientStats
-from console.client_ui import human_agent
-from console.operator import HumanAgent
-from console.permission import PermState
-from console.status_view import panel_view
+from mmteleop.console.agent.permission import PermState
+from mmteleop.console.app.client import ClientStats
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.console.app.status_view import panel_view
+from mmteleop.console.operators.operator import HumanAgent
 from mmteleop.messages import CommandSequence
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 DURATION_S = 150.0  # the default's windows scaled: c2 0-50 s, c3 50-100 s, c1 100-150 s
 

@@ -25,13 +25,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from console import information
-from console.book import Held
-from console.information import Information
-from console.scene import GHOST_STYLE, ghost_style
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.lossy import with_loss
-from scenarios.runner import VirtualRun
+from mmteleop.console.agent import information
+from mmteleop.console.agent.book import Held
+from mmteleop.console.agent.information import Information
+from mmteleop.console.app.scene import GHOST_STYLE, ghost_style
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.lossy import with_loss
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 pytestmark = pytest.mark.slow
 

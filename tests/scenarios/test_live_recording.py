@@ -1,4 +1,4 @@
-"""A live session log as a Foxglove recording (``scenarios/live_recording.py``,
+"""A live session log as a Foxglove recording (``scenarios/recording/live_recording.py``,
 ``mmteleop export LOG --format mcap``, ``mmteleop score LOG --mcap FILE``), read back
 with the ``mcap`` reader and held to the log.
 
@@ -20,15 +20,15 @@ import pytest
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from mmteleop.cli import app
+from mmteleop.cli.main import app
 from mmteleop.messages import OperationRequest
 from mmteleop.recording import read_frame_ids, read_joint_states
-from scenarios.config import load_scenario
-from scenarios.live_recording import write_log_mcap
-from scenarios.live_score import replay_log
-from server.live.engine import LiveEngine
-from server.live.log_channels import PERMISSION_KINDS
-from server.live.sessionlog import SessionLog, SessionLogError, open_readonly
+from mmteleop.scenarios.recording.live_recording import write_log_mcap
+from mmteleop.scenarios.schema.config import load_scenario
+from mmteleop.scenarios.scoring.live_score import replay_log
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.log_channels import PERMISSION_KINDS
+from mmteleop.server.live.sessionlog import SessionLog, SessionLogError, open_readonly
 from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 
 ESTOP_AT_S, ASK_AT_S, RESET_AT_S, DURATION_S = 6.0, 6.2, 6.5, 10.0

@@ -1,4 +1,4 @@
-"""Scoring a live session from its log (``scenarios/live_score.py``, ``mmteleop score``).
+"""Scoring a live session from its log (``scenarios/scoring/live_score.py``, ``mmteleop score``).
 
 The log comes from a real live engine (node, arm, emulated links, session log)
 with three real console agents attached as sockets, all under one virtual clock
@@ -20,13 +20,13 @@ import pytest
 from typer.testing import CliRunner
 
 from mmteleop.checks import FloatArray
-from mmteleop.cli import app
+from mmteleop.cli.main import app
 from mmteleop.errors import ConfigError
-from scenarios.config import load_scenario
-from scenarios.live_score import replay_log
-from scenarios.metrics import RunMetrics
-from server.live.engine import LiveEngine
-from server.live.sessionlog import SessionLog, SessionLogError, copy_log, open_readonly
+from mmteleop.scenarios.schema.config import load_scenario
+from mmteleop.scenarios.scoring.live_score import replay_log
+from mmteleop.scenarios.scoring.metrics import RunMetrics
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.sessionlog import SessionLog, SessionLogError, copy_log, open_readonly
 from tests.server.live.conftest import SCENARIO
 from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 

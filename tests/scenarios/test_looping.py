@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from console.behaviours import make_behaviour
+from mmteleop.console.operators.behaviours import make_behaviour
 from mmteleop.messages import Assignment, SubtaskSchedule
-from robot_model.model import load_arm
-from scenarios.config import load_scenario, parse_scenario, resolve_scenario
-from scenarios.looping import repeating, unrolled, write_looped
-from scenarios.runner import VirtualRun
+from mmteleop.robot_model.model import load_arm
+from mmteleop.scenarios.schema.config import load_scenario, parse_scenario, resolve_scenario
+from mmteleop.scenarios.schema.looping import repeating, unrolled, write_looped
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 OLD_CYCLES = 144  # the old loop's horizon: 24 h of the default scenario's 600 s cycles
 TEN_YEARS_S = 10 * 365 * 86400.0
@@ -170,7 +170,7 @@ def test_a_node_woken_late_switches_once_to_the_current_window() -> None:
     """A resumed looped session's time went on through the downtime (server/live/app.py):
     the node's first timer, a week of edges later, makes one switch to the window of
     now, not one per edge passed (3,026 of them, each a table to every console)."""
-    from scenarios.agents import build_node
+    from mmteleop.scenarios.schema.agents import build_node
 
     sc = repeating(load_scenario(resolve_scenario("default")))
     node = build_node(sc)

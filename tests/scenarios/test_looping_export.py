@@ -3,8 +3,8 @@
 A looped scenario (``up --loop``) is no shipped file: the server stores the scenario it
 runs in the log (``scenario_json``, server/live/app.py), and ``mmteleop export --format
 mcap`` and ``score`` read it from there, unrolled to the log's end
-(:func:`scenarios.looping.unrolled`). The session below is the real server state
-(:func:`server.live.app.build_state`) on the live tests' 10 s MM/SS scenario, looped,
+(:func:`mmteleop.scenarios.schema.looping.unrolled`). The session below is the real server state
+(:func:`mmteleop.server.live.app.build_state`) on the live tests' 10 s MM/SS scenario, looped,
 with its scripted consoles in-process, run 1.5 cycles; the scenario files are deleted
 before the export.
 """
@@ -16,12 +16,12 @@ from pathlib import Path
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from mmteleop.cli import app
+from mmteleop.cli.main import app
+from mmteleop.scenarios.schema.config import load_scenario
+from mmteleop.scenarios.schema.looping import write_looped
+from mmteleop.scenarios.scoring.live_score import replay_log
+from mmteleop.server.live.app import build_state
 from mmteleop.vtime import VirtualClock
-from scenarios.config import load_scenario
-from scenarios.live_score import replay_log
-from scenarios.looping import write_looped
-from server.live.app import build_state
 from tests.server.live.conftest import settings_for
 from tests.server.live.inprocess import InProcessConsoles, short_mmss_scenario
 

@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from mmteleop.errors import ConfigError
-from scenarios.metrics import ConsoleMetrics, RunMetrics, compute_metrics
-from scenarios.metrics_io import metrics_tables, metrics_text, write_metrics
-from scenarios.peaks import find_peaks
-from scenarios.trace import ConsoleSample, Trace
-from scenarios.trace_frozen import RAD_TO_MDEG, FrozenTrace, Period, load_npz
+from mmteleop.scenarios.schema.trace import ConsoleSample, Trace
+from mmteleop.scenarios.schema.trace_frozen import RAD_TO_MDEG, FrozenTrace, Period, load_npz
+from mmteleop.scenarios.scoring.metrics import ConsoleMetrics, RunMetrics, compute_metrics
+from mmteleop.scenarios.scoring.metrics_io import metrics_tables, metrics_text, write_metrics
+from mmteleop.scenarios.scoring.peaks import find_peaks
 
 DT_S = 0.05
 NQ = 7

@@ -3,14 +3,14 @@
 Announcing roles without a present but not yet measured member gave a ``tau_T`` too
 short for it: in paper group 5 (R <= 1 for every console) c3's mean |E| over 120 s was
 360 mdeg, with a 15 deg peak. The paper's finding 1 (flat: every period's mean below
-10 mdeg, scenarios/findings.py) must hold for every console.
+10 mdeg, scenarios/report/findings.py) must hold for every console.
 """
 
 from __future__ import annotations
 
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.metrics import compute_metrics
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.metrics import compute_metrics
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 FLAT_MDEG = 10.0  # the paper's flat level, 1e-2 deg (finding 1)
 

@@ -12,11 +12,11 @@ from typing import Any
 
 import pytest
 
-from console.book import Basis, GhostBasis
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.lossy import with_loss
-from scenarios.metrics import compute_metrics
-from scenarios.runner import VirtualRun
+from mmteleop.console.agent.book import Basis, GhostBasis
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.lossy import with_loss
+from mmteleop.scenarios.scoring.metrics import compute_metrics
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 pytestmark = pytest.mark.slow
 

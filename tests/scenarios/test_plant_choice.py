@@ -11,17 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from console.planning import ACCEL_MAX, SPEED_FRAC
+from mmteleop.console.rules.planning import ACCEL_MAX, SPEED_FRAC
 from mmteleop.errors import ConfigError
-from robot_model.error_bound import mismatch_error_bound
-from robot_model.model import load_arm
-from robot_model.mujoco_plant import MujocoPlant
-from robot_model.plant import Plant, PlantEngine
-from scenarios.budget import Cause, audit_run
-from scenarios.config import Scenario, builtin_scenarios, parse_scenario
-from scenarios.metrics import compute_metrics
-from scenarios.oracle import Fate
-from scenarios.runner import VirtualRun
+from mmteleop.robot_model.error_bound import mismatch_error_bound
+from mmteleop.robot_model.model import load_arm
+from mmteleop.robot_model.mujoco_plant import MujocoPlant
+from mmteleop.robot_model.plant import Plant, PlantEngine
+from mmteleop.scenarios.schema.config import Scenario, builtin_scenarios, parse_scenario
+from mmteleop.scenarios.scoring.budget import Cause, audit_run
+from mmteleop.scenarios.scoring.metrics import compute_metrics
+from mmteleop.scenarios.scoring.oracle import Fate
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 SHORT_S = 120.0  # three 40 s sub-task windows
 
@@ -84,7 +84,7 @@ def test_a_mujoco_arm_going_unstable_ends_simulate_with_a_named_error(
     scenario and MuJoCo's complaint, exit code 1, no traceback."""
     from typer.testing import CliRunner
 
-    from mmteleop.cli import app
+    from mmteleop.cli.main import app
 
     apply = MujocoPlant.apply_setpoint
 

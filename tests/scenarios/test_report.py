@@ -12,28 +12,27 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from console.settings import ShareRoute
-from console.threshold import ThresholdRule
-from mmteleop.cli import app
+from mmteleop.cli.main import app
 from mmteleop.errors import ConfigError
 from mmteleop.estimators import EstimatorPolicy
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.executors import (
+from mmteleop.method import ShareRoute, ThresholdRule
+from mmteleop.scenarios.report.executors import (
     LocalPoolExecutor,
     RayExecutor,
     SerialExecutor,
     make_executor,
     ray_available,
 )
-from scenarios.findings import FLAT_LEVEL_MDEG, check_flat, rank_correlation
-from scenarios.jobs import RunJob, RunOutcome, arrival_metrics, run_job
-from scenarios.metrics import RunMetrics, compute_metrics
-from scenarios.paper_tables import PAPER_ROWS, paper_row
-from scenarios.report import FIGURE_FILES, TABLE_FILES
-from scenarios.report_config import ReportConfig
-from scenarios.report_md_tables import md_cell
-from scenarios.runner import VirtualRun
-from scenarios.sweeps import fastest_route, ratio_sweep, route_sweep, team_sweep
+from mmteleop.scenarios.report.findings import FLAT_LEVEL_MDEG, check_flat, rank_correlation
+from mmteleop.scenarios.report.jobs import RunJob, RunOutcome, arrival_metrics, run_job
+from mmteleop.scenarios.report.paper_tables import PAPER_ROWS, paper_row
+from mmteleop.scenarios.report.report import FIGURE_FILES, TABLE_FILES
+from mmteleop.scenarios.report.report_config import ReportConfig
+from mmteleop.scenarios.report.report_md_tables import md_cell
+from mmteleop.scenarios.report.sweeps import fastest_route, ratio_sweep, route_sweep, team_sweep
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.metrics import RunMetrics, compute_metrics
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 PAPER_S = 24.0  # shortened paper runs [s]
 SWEEP_S = 16.0  # shortened sweep runs [s]
@@ -232,7 +231,7 @@ def test_report_config_rejects_bad_durations() -> None:
 def test_budget_table_is_the_runs_audit(report_dir: Path) -> None:
     """Every console of the paper runs has a budget row, equal to its run's audit.json;
     the causes add up to its mean |E|."""
-    from scenarios.audit_io import load_audit
+    from mmteleop.scenarios.scoring.audit_io import load_audit
 
     rows = _rows(report_dir / "table_budget.csv")
     assert len(rows) == 21
@@ -259,7 +258,7 @@ def test_rule_table_compares_both_rules_on_the_same_scenario(report_dir: Path) -
 
 def test_variants_change_only_what_they_say() -> None:
     """The reference runs of findings 3-4 and the paper-rule runs keep seed and delays."""
-    from scenarios.report import variant
+    from mmteleop.scenarios.report.report import variant
 
     sc = load_scenario(resolve_scenario("paper/group6"))
     shared = variant(sc, all_sharing=True)
@@ -273,8 +272,8 @@ def test_disturbance_is_judged_against_the_all_sharing_run(
 ) -> None:
     """A Type-2 run equal to its all-sharing reference disturbs nobody (finding 3 does
     not hold, finding 4 holds); ten times its error everywhere disturbs everyone."""
-    from scenarios.findings import check_nonsharing_disturbs, check_sharing_spares
-    from scenarios.trace_frozen import Period
+    from mmteleop.scenarios.report.findings import check_nonsharing_disturbs, check_sharing_spares
+    from mmteleop.scenarios.schema.trace_frozen import Period
 
     base = serial_outcomes[0].metrics
     periods = (Period(0.0, 1.0, "c1"), Period(1.0, 2.0, "c2"), Period(2.0, 3.0, "c3"))
@@ -304,8 +303,8 @@ def test_summary_rows_as_json_and_csv() -> None:
     """--format json|csv prints the same summary rows for scripts."""
     import json
 
-    from mmteleop.cli_output import OutputFormat
-    from mmteleop.cli_runs import rows_text
+    from mmteleop.cli.output import OutputFormat
+    from mmteleop.cli.runs import rows_text
 
     rows = [{"group": 1, "console": "c1", "E_abs_mdeg": 0.5}]
     assert json.loads(rows_text(rows, OutputFormat.json)) == rows
@@ -318,7 +317,7 @@ def test_summary_rows_as_json_and_csv() -> None:
 def test_no_build_up_at_all_counts_as_bounded(serial_outcomes: list[RunOutcome]) -> None:
     """Finding 2 with no excursion anywhere at R > 1: it holds, and says nothing built up;
     with an unsettled peak it does not."""
-    from scenarios.findings import check_buildups
+    from mmteleop.scenarios.report.findings import check_buildups
 
     base = serial_outcomes[0].metrics
     calm = dataclasses.replace(
@@ -341,7 +340,7 @@ def test_no_mujoco_leaves_out_the_plant_runs(
 ) -> None:
     """``report --no-mujoco`` runs no paper group on a MuJoCo arm (the default runs all
     seven beside the Pinocchio ones); everything else is the same."""
-    import scenarios.report as report_module
+    import mmteleop.scenarios.report.report as report_module
 
     seen: list[ReportConfig] = []
 

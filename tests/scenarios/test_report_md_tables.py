@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from markdown_it import MarkdownIt
 
-from scenarios.report_md_tables import md_table, rule_markdown
+from mmteleop.scenarios.report.report_md_tables import md_table, rule_markdown
 
 
 def _cells(md: str, tag: str) -> list[str]:

@@ -1,4 +1,5 @@
-"""The report's section "Real links" (scenarios.report_real_links), on short runs."""
+"""The report's section "Real links" (mmteleop.scenarios.report.report_real_links), on short
+runs."""
 
 from __future__ import annotations
 
@@ -9,11 +10,9 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from mmteleop.cli import app
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.lossy import LossPoint
-from scenarios.report_config import ReportConfig
-from scenarios.report_real_links import (
+from mmteleop.cli.main import app
+from mmteleop.scenarios.report.report_config import ReportConfig
+from mmteleop.scenarios.report.report_real_links import (
     DUPLICATES,
     LOSSES,
     QUICK_LOSSES,
@@ -21,6 +20,8 @@ from scenarios.report_real_links import (
     target_misses,
     write_real_links,
 )
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.lossy import LossPoint
 
 pytestmark = pytest.mark.slow
 
@@ -80,7 +81,7 @@ def test_quick_runs_the_sweep_on_every_scenario_at_fewer_points(
     """``report --quick`` runs "Real links" at 5 % and 10 % loss with 2 % duplicates,
     its runs as long as the sweeps'; ``--no-real-links`` leaves it out; the full
     report runs every point."""
-    import scenarios.report as report_module
+    import mmteleop.scenarios.report.report as report_module
 
     seen: list[ReportConfig] = []
 

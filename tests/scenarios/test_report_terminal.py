@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from rich.console import Console
 
-from mmteleop.cli_runs import findings_text, summary_table
-from scenarios.findings import HOLDS, Finding
+from mmteleop.cli.runs import findings_text, summary_table
+from mmteleop.scenarios.report.findings import HOLDS, Finding
 
 ROW: dict[str, object] = {
     "group": 1, "console": "c1", "shares": True, "R": 0.5, "E_abs_mdeg": 1.25,

@@ -8,10 +8,10 @@ from typing import cast
 
 from typer.testing import CliRunner
 
-from mmteleop.cli import app
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.metrics import RunMetrics
-from scenarios.run_notes import longest_loop_s, no_commands_note
+from mmteleop.cli.main import app
+from mmteleop.scenarios.report.run_notes import longest_loop_s, no_commands_note
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.metrics import RunMetrics
 
 
 def test_group4_shortened_to_60_s_says_why_its_table_is_zero(tmp_path: Path) -> None:

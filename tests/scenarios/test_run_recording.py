@@ -10,10 +10,10 @@ import pytest
 from mcap.reader import make_reader
 
 from mmteleop.messages import CommandSequence
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.run_recording import write_run_mcap
-from scenarios.runner import VirtualRun
-from scenarios.trace_frozen import FrozenTrace
+from mmteleop.scenarios.recording.run_recording import write_run_mcap
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.schema.trace_frozen import FrozenTrace
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 
 @cache
@@ -80,7 +80,7 @@ def test_simulate_cli_writes_the_recording(tmp_path: Path) -> None:
     """``mmteleop simulate ... --mcap FILE`` writes it beside the metrics."""
     from typer.testing import CliRunner
 
-    from mmteleop.cli import app
+    from mmteleop.cli.main import app
 
     path = tmp_path / "g1.mcap"
     result = CliRunner().invoke(app, ["simulate", "paper/group1", "--duration", "10",

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mmteleop.messages import Command, CommandSequence, Rejection, RejectReason
-from scenarios.config import builtin_scenarios, load_scenario, resolve_scenario
-from scenarios.metrics import RunMetrics, compute_metrics
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.schema.config import builtin_scenarios, load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.metrics import RunMetrics, compute_metrics
+from mmteleop.scenarios.virtual.runner import VirtualRun
 
 
 @cache
@@ -152,7 +152,7 @@ def test_every_shipped_scenario_runs(name: str) -> None:
 
 def test_primary_arbitration_runs_the_group_without_the_node() -> None:
     """MM/SS system mode (Eqs. 25-27): the primary grants and tells the arm; the node does not."""
-    from scenarios.config import parse_scenario
+    from mmteleop.scenarios.schema.config import parse_scenario
 
     sc = load_scenario(resolve_scenario("paper/group1"))
     data = sc.model_dump(mode="json")
@@ -170,7 +170,7 @@ def test_primary_arbitration_runs_the_group_without_the_node() -> None:
 def test_primary_arbitration_needs_a_single_shared_object() -> None:
     """arbiter = 'primary' on a multi-arm scenario is refused with the reason."""
     from mmteleop.errors import ConfigError
-    from scenarios.config import parse_scenario
+    from mmteleop.scenarios.schema.config import parse_scenario
 
     data = load_scenario(resolve_scenario("fig2_mmms")).model_dump(mode="json")
     data["method"]["arbiter"] = "primary"
@@ -180,7 +180,7 @@ def test_primary_arbitration_needs_a_single_shared_object() -> None:
 
 def test_sm_console_releases_when_its_sequence_is_complete_and_stable() -> None:
     """The release: the operator at rest releases after t'_E, and asks again later."""
-    from scenarios.config import parse_scenario
+    from mmteleop.scenarios.schema.config import parse_scenario
 
     data = {
         "name": "sm-release",

@@ -1,12 +1,12 @@
-"""The warm-up runs every code path a session will (scenarios/warmup.py)."""
+"""The warm-up runs every code path a session will (scenarios/virtual/warmup.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from scenarios.config import builtin_scenarios, load_scenario
-from scenarios.runner import VirtualRun
-from scenarios.warmup import warm_up_seconds
+from mmteleop.scenarios.schema.config import builtin_scenarios, load_scenario
+from mmteleop.scenarios.virtual.runner import VirtualRun
+from mmteleop.scenarios.virtual.warmup import warm_up_seconds
 
 
 @pytest.mark.parametrize("name", ["default", "paper/group1"])

@@ -1,4 +1,4 @@
-"""The test adapter of the real-arm seam: an :class:`~robot_model.arm_plant.ArmPlant` whose
+"""The test adapter of the real-arm seam: an :class:`~mmteleop.robot_model.arm_plant.ArmPlant` whose
 arm runs in another process behind a socket, on its own clock (docs/real_arm.md).
 
 :class:`SocketArm` is what a driver over a vendor SDK looks like to the remote site:
@@ -29,10 +29,10 @@ import numpy.typing as npt
 
 from mmteleop.checks import FloatArray, readonly
 from mmteleop.errors import ProtocolError
+from mmteleop.robot_model.joint_check import JointTable
+from mmteleop.robot_model.model import ArmModel, load_arm
+from mmteleop.robot_model.plant import ControllerState, Measurement, PlantConfig
 from mmteleop.timesync import OffsetEstimator
-from robot_model.joint_check import JointTable
-from robot_model.model import ArmModel, load_arm
-from robot_model.plant import ControllerState, Measurement, PlantConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 SYNC_EXCHANGES = 8  # exchanges at connection; one more with every run

@@ -1,7 +1,7 @@
 """A stand-in for a real arm: a plant in its own process, behind a socket, on its own clock.
 
 Run by :mod:`tests.server.socket_arm` (``python socket_arm_device.py CONFIG_JSON``): it
-builds the plant of the configuration (``robot_model.arm_plant.make_plant``), listens
+builds the plant of the configuration (``mmteleop.robot_model.arm_plant.make_plant``), listens
 on 127.0.0.1 (a free port, printed on the first line of stdout), serves one
 connection and exits when it closes. Requests and replies are one JSON object per
 line (docs/real_arm.md, "The test adapter").
@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from robot_model.arm_plant import ArmPlant, make_plant
-from robot_model.controller import Gains
-from robot_model.dynamics import Mismatch
-from robot_model.plant import PlantConfig, PlantEngine
+from mmteleop.robot_model.arm_plant import ArmPlant, make_plant
+from mmteleop.robot_model.controller import Gains
+from mmteleop.robot_model.dynamics import Mismatch
+from mmteleop.robot_model.plant import PlantConfig, PlantEngine
 
 
 def plant_config(d: dict[str, Any]) -> PlantConfig:

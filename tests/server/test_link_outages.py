@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 
 from mmteleop.errors import ConfigError
-from server.link import DelayDist, Link, LinkSpec, Outage, OutageMode, link_seed
-from server.links import LinkTable
+from mmteleop.server.link import DelayDist, Link, LinkSpec, Outage, OutageMode, link_seed
+from mmteleop.server.links import LinkTable
 
 LOSSY = LinkSpec(base_s=2.0, fluct_s=0.5, dist=DelayDist.UNIFORM, loss=0.05, duplicate=0.02)
 TIMES = [0.05 * k for k in range(2000)]  # 100 s of sends at 20 Hz

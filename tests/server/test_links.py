@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mmteleop.errors import ConfigError, ProtocolError
-from server.link import DelayDist, Link, LinkSpec, link_seed
-from server.links import LinkTable, delay_trace, parse_link_key
+from mmteleop.server.link import DelayDist, Link, LinkSpec, link_seed
+from mmteleop.server.links import LinkTable, delay_trace, parse_link_key
 
 UNIFORM = LinkSpec(base_s=6.0, fluct_s=2.0, dist=DelayDist.UNIFORM)
 WALK = LinkSpec(base_s=6.0, fluct_s=2.0, dist=DelayDist.RANDOM_WALK, walk_step_s=0.2)

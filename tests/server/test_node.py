@@ -16,7 +16,7 @@ from mmteleop.messages import (
     StateSample,
     SubtaskSchedule,
 )
-from server.node import MediationNode, NodeConfig
+from mmteleop.server.node import MediationNode, NodeConfig
 
 CONSOLES = ["c1", "c2", "c3", "c4"]
 OBJECTS = ["g1", "g2", "g3", "g4"]

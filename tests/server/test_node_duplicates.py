@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from mmteleop.messages import Command, CommandSequence, Grant, OperationRequest, Release
-from server.node import MediationNode, NodeConfig
+from mmteleop.server.node import MediationNode, NodeConfig
 from tests.server.test_node import CONSOLES, OBJECTS, fig2_schedule
 
 

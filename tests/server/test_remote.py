@@ -17,8 +17,8 @@ from mmteleop.messages import (
     RejectReason,
     StateSample,
 )
-from robot_model.plant import PlantConfig
-from server.remote import RemoteSite
+from mmteleop.robot_model.plant import PlantConfig
+from mmteleop.server.remote import RemoteSite
 
 CONFIG = PlantConfig(gravity=False)
 DT = CONFIG.dt

@@ -20,10 +20,10 @@ from mmteleop.messages import (
     Permission,
     StateSample,
 )
-from robot_model.joint_check import JointTable, ModelMismatchError
-from robot_model.mujoco_plant import MujocoPlant
-from robot_model.plant import Plant, PlantConfig, PlantEngine
-from server.remote import RemoteSite
+from mmteleop.robot_model.joint_check import JointTable, ModelMismatchError
+from mmteleop.robot_model.mujoco_plant import MujocoPlant
+from mmteleop.robot_model.plant import Plant, PlantConfig, PlantEngine
+from mmteleop.server.remote import RemoteSite
 from tests.server.socket_arm import SocketArm
 
 MUJOCO = PlantConfig(gravity=False, engine=PlantEngine.MUJOCO, seed=5)

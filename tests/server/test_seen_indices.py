@@ -5,7 +5,7 @@ from __future__ import annotations
 import random
 import tracemalloc
 
-from robot_model.executor import SeenIndices
+from mmteleop.robot_model.executor import SeenIndices
 
 
 def test_seen_indices_answer_as_a_set_does() -> None:

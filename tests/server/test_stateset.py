@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from mmteleop.messages import PredictedTrajectory, StateSample
-from server.stateset import StateSet
+from mmteleop.server.stateset import StateSet
 
 
 def measured(t: float, q0: float = 1.0, obj: str = "g1") -> StateSample:

@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from server.live.deps import PrincipalDep, StateDep
+from mmteleop.server.live.deps import PrincipalDep, StateDep
 
 router = APIRouter(prefix="/auth", tags=["auth"])
 

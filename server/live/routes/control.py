@@ -1,7 +1,7 @@
 """``/consoles/{console_id}``: requests, releases and commands; ``/safety``: e-stop and reset.
 
 Everything an operator does over REST enters the system exactly like a message
-from its console's socket: checked (:mod:`server.live.guard`), logged, then sent
+from its console's socket: checked (:mod:`mmteleop.server.live.guard`), logged, then sent
 over the console's emulated links. Answers (grants, rejections) come back over
 the console's WebSocket; the REST answer says where the message went and when it
 is due there.
@@ -19,13 +19,13 @@ from mmteleop.errors import MMTeleopError
 from mmteleop.messages import BaseMessage, CommandSequence, GroupKind, OperationRequest, Release
 from mmteleop.messages.base import PartyId, check_unique
 from mmteleop.parties import NODE_ID
-from server.live import guard
-from server.live.auth import Role
-from server.live.deps import OperatorDep, SafetyDep, StateDep
-from server.live.estop import ResetRefused
-from server.live.faults import EngineFailed
-from server.live.guard import IngressError
-from server.live.state import LiveState
+from mmteleop.server.live import guard
+from mmteleop.server.live.auth import Role
+from mmteleop.server.live.deps import OperatorDep, SafetyDep, StateDep
+from mmteleop.server.live.estop import ResetRefused
+from mmteleop.server.live.faults import EngineFailed
+from mmteleop.server.live.guard import IngressError
+from mmteleop.server.live.state import LiveState
 
 T = TypeVar("T")
 router = APIRouter(prefix="/consoles/{console_id}", tags=["control"])

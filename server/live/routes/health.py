@@ -17,7 +17,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse
 
 from mmteleop.ownership import CHALLENGE_PATTERN, health_proof, tokens_digest
-from server.live.deps import StateDep
+from mmteleop.server.live.deps import StateDep
 
 router = APIRouter(tags=["health"])
 

@@ -1,7 +1,7 @@
 """``/``: the supervisor's overview page; ``/overview/consoles``: where the consoles are.
 
 The page (``server/live/static/overview.html`` with its script and style, package data of
-:mod:`server.live` found with :mod:`importlib.resources`, so it is served from an
+:mod:`mmteleop.server.live` found with :mod:`importlib.resources`, so it is served from an
 installed wheel as from the checkout) is the only thing
 served without a token: it holds no data. It asks for a token (kept in the
 browser's session storage, or taken from the URL *fragment* ``#token=...``, which
@@ -22,9 +22,9 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import Response
 from pydantic import BaseModel, Field
 
-from server.live.deps import OperatorDep, PrincipalDep
+from mmteleop.server.live.deps import OperatorDep, PrincipalDep
 
-STATIC = files("server.live") / "static"
+STATIC = files("mmteleop.server.live") / "static"
 """The page's files: package data (``[tool.setuptools.package-data]``)."""
 _FILES = {"overview.js": "text/javascript", "overview.css": "text/css"}
 

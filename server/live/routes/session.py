@@ -1,9 +1,9 @@
 """``/session``: scenario and session state (parties, groups, ζ, queues, delays, schedule).
 
-Documents come from the read cache (:mod:`server.live.reads`): built at most every
+Documents come from the read cache (:mod:`mmteleop.server.live.reads`): built at most every
 ``read_period_s`` of session time however many ask, answered as JSON bytes. Each
 document's bytes are made by one function of :data:`READS`; the routes below are
-what the API documents, while :class:`server.live.reads.FastReads` answers the same
+what the API documents, while :class:`mmteleop.server.live.reads.FastReads` answers the same
 functions' bytes before FastAPI's routing (docs/live_server.md, "Reads").
 """
 
@@ -15,11 +15,11 @@ from typing import Any
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 
-from server.live.auth import Principal
-from server.live.deps import PrincipalDep, StateDep
-from server.live.reads import FOREVER, json_response, to_json, turn
-from server.live.snapshot import session_snapshot
-from server.live.state import LiveState
+from mmteleop.server.live.auth import Principal
+from mmteleop.server.live.deps import PrincipalDep, StateDep
+from mmteleop.server.live.reads import FOREVER, json_response, to_json, turn
+from mmteleop.server.live.snapshot import session_snapshot
+from mmteleop.server.live.state import LiveState
 
 router = APIRouter(prefix="/session", tags=["session"], default_response_class=JSONResponse)
 
@@ -123,7 +123,7 @@ async def session(state: StateDep, who: PrincipalDep) -> Response:
 
 @router.get("/scenario", summary="The scenario the server runs", response_model=None)
 async def scenario(state: StateDep, who: PrincipalDep) -> Response:
-    """The scenario as JSON (parse with ``scenarios.config.parse_scenario``)."""
+    """The scenario as JSON (parse with ``mmteleop.scenarios.schema.config.parse_scenario``)."""
     return await _answer("/session/scenario", state, who)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 from pydantic import BaseModel, Field
 
-from server.live.deps import PrincipalDep, StateDep
+from mmteleop.server.live.deps import PrincipalDep, StateDep
 
 router = APIRouter(prefix="/time", tags=["time"])
 

@@ -15,9 +15,9 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from server.live.auth import AuthError, Principal, Role
-from server.live.deps import PrincipalDep, StateDep
-from server.live.state import LiveState
+from mmteleop.server.live.auth import AuthError, Principal, Role
+from mmteleop.server.live.deps import PrincipalDep, StateDep
+from mmteleop.server.live.state import LiveState
 
 router = APIRouter(prefix="/tokens", tags=["tokens"])
 

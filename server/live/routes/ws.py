@@ -23,13 +23,13 @@ from pydantic import ValidationError
 from mmteleop import wire
 from mmteleop.errors import MessageError, MMTeleopError
 from mmteleop.messages import decode
+from mmteleop.server.live import guard
+from mmteleop.server.live.auth import AuthError, Principal, RateLimiter, Role
+from mmteleop.server.live.estop import ResetRefused
+from mmteleop.server.live.faults import EngineFailed
+from mmteleop.server.live.guard import IngressError, log_reject
+from mmteleop.server.live.state import LiveState
 from mmteleop.wire import CLIENT_FRAME, AuthFrame, EstopFrame, ResetFrame, SendFrame, SyncFrame
-from server.live import guard
-from server.live.auth import AuthError, Principal, RateLimiter, Role
-from server.live.estop import ResetRefused
-from server.live.faults import EngineFailed
-from server.live.guard import IngressError, log_reject
-from server.live.state import LiveState
 
 router = APIRouter(tags=["websocket"])
 

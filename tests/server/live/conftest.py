@@ -13,10 +13,10 @@ import pytest
 import pytest_asyncio
 from fastapi import FastAPI
 
+from mmteleop.server.live.app import create_app
+from mmteleop.server.live.settings import Settings
+from mmteleop.server.live.state import LiveState
 from mmteleop.vtime import VirtualClock
-from server.live.app import create_app
-from server.live.settings import Settings
-from server.live.state import LiveState
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = HERE / "live_mmss.toml"

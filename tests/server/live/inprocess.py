@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.messages import BaseMessage, decode
-from scenarios.agents import build_agent
-from scenarios.config import Scenario
-from server.live import guard
-from server.live.engine import LiveEngine
+from mmteleop.scenarios.schema.agents import build_agent
+from mmteleop.scenarios.schema.config import Scenario
+from mmteleop.server.live import guard
+from mmteleop.server.live.engine import LiveEngine
 from tests.server.live.conftest import SCENARIO
 
 
@@ -27,8 +27,9 @@ class InProcessConsoles:
 
     Args:
         engine: the live engine (its clock is whatever times the caller passes).
-        scenario: builds one scripted agent per console (:func:`scenarios.agents.build_agent`).
-        checked: pass every outgoing message through the ingress guard first, as the
+        scenario: builds one scripted agent per console
+        (:func:`mmteleop.scenarios.schema.agents.build_agent`). checked: pass every outgoing message
+        through the ingress guard first, as the
             server's sockets do; refusals are counted in ``refused``.
     """
 
@@ -100,7 +101,7 @@ def short_mmss_scenario(folder: Path) -> Path:
     """The live tests' MM/SS scenario shortened to 10 s (a sub-task switch at 5 s)."""
     text = SCENARIO.read_text()
     # Probes five times a second, so the margin rule has its few changes of each link
-    # (console.threshold.MIN_CHANGES) early in the shortened 5 s windows.
+    # (mmteleop.console.rules.threshold.MIN_CHANGES) early in the shortened 5 s windows.
     edits = [("duration_s = 20.0", "duration_s = 10.0"), ("t_end = 10.0", "t_end = 5.0"),
              ("t_start = 10.0", "t_start = 5.0"), ("t_end = 20.0", "t_end = 10.0"),
              ("[method]", "[method]\nprobe_period_s = 0.2")]  # fmt: skip

@@ -23,16 +23,16 @@ import httpx
 import pytest
 from websockets.asyncio.client import connect
 
-from console.client import ScriptedClient
-from console.primary import TAU_T_CHANGE_S
-from console.roles import assign_roles
 from mmteleop import wire
-from scenarios.config import load_scenario
-from scenarios.live_score import replay_log
-from scenarios.metrics import RunMetrics, compute_metrics
-from scenarios.simulate import simulate
-from server.live.process import ServerProcess, free_port
-from server.live.sessionlog import open_readonly
+from mmteleop.console.agent.primary import TAU_T_CHANGE_S
+from mmteleop.console.app.client import ScriptedClient
+from mmteleop.console.rules.roles import assign_roles
+from mmteleop.scenarios.report.simulate import simulate
+from mmteleop.scenarios.schema.config import load_scenario
+from mmteleop.scenarios.scoring.live_score import replay_log
+from mmteleop.scenarios.scoring.metrics import RunMetrics, compute_metrics
+from mmteleop.server.live.process import ServerProcess, free_port
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow
@@ -270,7 +270,7 @@ def _ghost_mdeg(metrics: RunMetrics) -> dict[str, float]:
 
 def _rule(primary: str, row: dict[str, Any]) -> Any:
     """Eqs. 20-22 for the delays in ``primary``'s row, with k_p "auto" (Eq. 22's upper
-    bound, as console.primary chooses it)."""
+    bound, as mmteleop.console.agent.primary chooses it)."""
     tau_p, tau_pu = row["to_consoles"], row["to_objects"]["g1"]
     k_auto = 1.0 + max(max(tau_p.values()), 1e-3) / tau_pu
     return assign_roles(primary, [primary, *tau_p], tau_p, tau_pu, k_auto)
@@ -292,7 +292,8 @@ async def test_real_links_roles_t_e_and_ghost_against_emulated(tmp_path: Path) -
     1. the probes measure the proxy's delay on every path of c1 (to the arm and to the
        other consoles), within the offset estimates' error bounds and what a direct
        socket measures in the same run;
-    2. each primary's roles and tau_T are what Eqs. 20-22 (console.roles.assign_roles,
+    2. each primary's roles and tau_T are what Eqs. 20-22
+    (mmteleop.console.rules.roles.assign_roles,
        k_p "auto": Eq. 22's upper bound) give for the delays it measured, and tau_T
        follows the proxy: about 2 x DELAY_S with the far primary c1, DELAY_S with c2;
     3. the primary's commands are stamped t_e = t_send + tau_T (Eq. 23) and reach the

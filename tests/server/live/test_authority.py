@@ -10,11 +10,11 @@ import pytest
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
-from mmteleop.cli import app as cli_app
+from mmteleop.cli.main import app as cli_app
 from mmteleop.messages import Grant
-from server.live import guard
-from server.live.guard import IngressError
-from server.live.settings import Settings
+from mmteleop.server.live import guard
+from mmteleop.server.live.guard import IngressError
+from mmteleop.server.live.settings import Settings
 from tests.server.live.conftest import Live, auth, open_live
 
 

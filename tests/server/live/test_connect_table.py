@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from mmteleop.server.live.app import build_state
 from mmteleop.vtime import VirtualClock
-from server.live.app import build_state
 from tests.server.live.conftest import settings_for
 
 

@@ -9,8 +9,8 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from server.live.process import ServerProcess
-from server.live.sessionlog import open_readonly
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow

@@ -17,8 +17,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from scenarios.config import resolve_scenario
-from server.live.process import ServerProcess
+from mmteleop.scenarios.schema.config import resolve_scenario
+from mmteleop.server.live.process import ServerProcess
 
 pytestmark = pytest.mark.slow
 

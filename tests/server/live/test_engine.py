@@ -9,9 +9,9 @@ import pytest
 
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import Command, CommandSequence, DelayProbe, OperationRequest, decode
+from mmteleop.server.live.app import build_state
+from mmteleop.server.live.estop import ResetRefused
 from mmteleop.vtime import VirtualClock
-from server.live.app import build_state
-from server.live.estop import ResetRefused
 from tests.server.live.conftest import Live, settings_for
 
 

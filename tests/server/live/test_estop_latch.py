@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from server.live.estop import EstopLatch, NothingLatched, ResetRefused
+from mmteleop.server.live.estop import EstopLatch, NothingLatched, ResetRefused
 
 
 def test_each_press_latches_on_its_own() -> None:

@@ -12,10 +12,10 @@ import pytest
 from mmteleop.clock import Clock, WallClock, is_realtime
 from mmteleop.errors import ConfigError
 from mmteleop.messages import OperationRequest
+from mmteleop.server.live.app import build_state
+from mmteleop.server.live.auth import AuthError, TokenStore
+from mmteleop.server.live.export import export_log
 from mmteleop.vtime import VirtualClock
-from server.live.app import build_state
-from server.live.auth import AuthError, TokenStore
-from server.live.export import export_log
 from tests.server.live.conftest import settings_for
 
 

@@ -22,9 +22,9 @@ from websockets.exceptions import InvalidStatus
 from websockets.typing import Subprotocol
 
 from mmteleop.errors import ConfigError
-from server.live.foxglove_front import OriginPolicy
-from server.live.process import ServerProcess, free_port
-from server.live.settings import FOXGLOVE_ORIGINS
+from mmteleop.server.live.foxglove_front import OriginPolicy
+from mmteleop.server.live.process import ServerProcess, free_port
+from mmteleop.server.live.settings import FOXGLOVE_ORIGINS
 from tests.server.live.conftest import SCENARIO
 
 SUBPROTOCOL = Subprotocol("foxglove.sdk.v1")

@@ -18,7 +18,7 @@ import httpx
 import websockets
 
 from mmteleop.recording import read_joint_states
-from server.live.process import ServerProcess, free_port
+from mmteleop.server.live.process import ServerProcess, free_port
 from tests.server.live.conftest import SCENARIO
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30's server selects

@@ -18,9 +18,9 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from scenarios.config import resolve_scenario
-from server.live.process import ServerProcess
-from server.live.sessionlog import open_readonly
+from mmteleop.scenarios.schema.config import resolve_scenario
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.sessionlog import open_readonly
 
 pytestmark = pytest.mark.slow
 

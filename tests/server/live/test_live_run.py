@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from console.client import ScriptedClient
-from server.live.process import ServerProcess
-from server.live.sessionlog import open_readonly
+from mmteleop.console.app.client import ScriptedClient
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow

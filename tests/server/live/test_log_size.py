@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from console.client_ui import human_agent
-from scenarios.config import load_scenario, resolve_scenario
-from scenarios.live_recording import write_log_mcap
-from scenarios.live_score import replay_log
-from server.live.engine import LiveEngine
-from server.live.export import export_log
-from server.live.sessionlog import PACK_S, SessionLog, copy_log, open_readonly
+from mmteleop.console.app.client_ui import human_agent
+from mmteleop.scenarios.recording.live_recording import write_log_mcap
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.scenarios.scoring.live_score import replay_log
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.export import export_log
+from mmteleop.server.live.sessionlog import PACK_S, SessionLog, copy_log, open_readonly
 from tests.server.live.inprocess import InProcessConsoles
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"

@@ -11,9 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from mmteleop.messages import GroupRole
-from scenarios.config import load_scenario, resolve_scenario
-from server.live.engine import LiveEngine
-from server.live.sessionlog import SessionLog
+from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.sessionlog import SessionLog
 from tests.server.live.inprocess import InProcessConsoles
 
 

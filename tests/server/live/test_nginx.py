@@ -24,10 +24,10 @@ import httpx
 import pytest
 import trustme
 
-from console.client import ScriptedClient
+from mmteleop.console.app.client import ScriptedClient
+from mmteleop.server.live.process import ServerProcess, free_port
+from mmteleop.server.live.sessionlog import open_readonly
 from mmteleop.tls import Trust
-from server.live.process import ServerProcess, free_port
-from server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow

@@ -28,12 +28,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-from scenarios.config import Scenario, load_scenario, parse_scenario, resolve_scenario
-from scenarios.metrics import compute_metrics
-from scenarios.runner import VirtualRun
-from scenarios.trace import ConsoleSample, Trace
-from server.live.engine import LiveEngine
-from server.live.sessionlog import SessionLog
+from mmteleop.scenarios.schema.config import (
+    Scenario,
+    load_scenario,
+    parse_scenario,
+    resolve_scenario,
+)
+from mmteleop.scenarios.schema.trace import ConsoleSample, Trace
+from mmteleop.scenarios.scoring.metrics import compute_metrics
+from mmteleop.scenarios.virtual.runner import VirtualRun
+from mmteleop.server.live.engine import LiveEngine
+from mmteleop.server.live.sessionlog import SessionLog
 from tests.server.live.inprocess import InProcessConsoles
 
 pytestmark = pytest.mark.slow

@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scenarios.lossy import with_loss
-from scenarios.metrics import compute_metrics
-from scenarios.runner import VirtualRun
+from mmteleop.scenarios.scoring.lossy import with_loss
+from mmteleop.scenarios.scoring.metrics import compute_metrics
+from mmteleop.scenarios.virtual.runner import VirtualRun
 from tests.server.live.test_parity import _live, _scenario
 
 pytestmark = pytest.mark.slow

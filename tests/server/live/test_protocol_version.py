@@ -20,11 +20,11 @@ with warnings.catch_warnings():  # Starlette 1.x prefers httpx2; httpx is what w
     warnings.simplefilter("ignore", StarletteDeprecationWarning)
     from starlette.testclient import TestClient
 
-from console.client import ClientError, ScriptedClient
 from mmteleop import wire
+from mmteleop.console.app.client import ClientError, ScriptedClient
+from mmteleop.server.live.app import create_app
+from mmteleop.server.live.process import ServerProcess, free_port
 from mmteleop.vtime import VirtualClock
-from server.live.app import create_app
-from server.live.process import ServerProcess, free_port
 from tests.server.live.conftest import SCENARIO, TOKENS, settings_for
 
 OTHER = wire.PROTOCOL_VERSION + 1
@@ -96,7 +96,7 @@ def test_cli_client_and_server_of_different_versions(tmp_path: Path) -> None:
     """A real server process of another version; ``mmteleop scripted`` prints one line."""
     patched = [sys.executable, "-c",
                f"import sys, mmteleop.wire as w; w.PROTOCOL_VERSION = {OTHER}; "
-               "from mmteleop.cli import main; sys.argv[0] = 'mmteleop'; main()"]  # fmt: skip
+               "from mmteleop.cli.main import main; sys.argv[0] = 'mmteleop'; main()"]  # fmt: skip
     server = ServerProcess(SCENARIO, tmp_path / "s.sqlite", program=patched)
     try:
         run = subprocess.run(

@@ -15,12 +15,12 @@ from pathlib import Path
 import httpx
 import pytest
 
-from scenarios.config import resolve_scenario
-from server.live.process import ServerProcess
-from server.live.readflood import run
-from server.live.reads import ReadCache
-from server.live.routes import session as session_routes
-from server.live.routes.session import READS
+from mmteleop.scenarios.schema.config import resolve_scenario
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.readflood import run
+from mmteleop.server.live.reads import ReadCache
+from mmteleop.server.live.routes import session as session_routes
+from mmteleop.server.live.routes.session import READS
 from tests.server.live.conftest import Live, auth
 
 

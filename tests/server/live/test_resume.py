@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from console.client import Backoff
+from mmteleop.console.app.client import Backoff
 from mmteleop.messages import DelayEcho
-from server.live.process import ServerProcess
+from mmteleop.server.live.process import ServerProcess
 from tests.server.live.conftest import SCENARIO, Live, auth
 
 
@@ -116,7 +116,7 @@ def test_a_scripted_client_reconnects_after_a_restart_and_stops_on_sigint(
 
 def _count(log: Path, src: str, run: int | None = None) -> int:
     """Messages from ``src`` in the log (of run ``run``): probes, rows, requests..."""
-    from server.live.sessionlog import open_readonly
+    from mmteleop.server.live.sessionlog import open_readonly
 
     try:
         db = open_readonly(log)
@@ -137,7 +137,7 @@ def _count(log: Path, src: str, run: int | None = None) -> int:
 
 def test_lag_figures_are_windowed_beside_the_max_since_start() -> None:
     """A start-up peak stays in max_since_start_s but not in the recent window's max."""
-    from server.live.faults import LagStats
+    from mmteleop.server.live.faults import LagStats
 
     lag = LagStats(window_s=10.0)
     lag.add(0.0, 5.3, 0.02)  # a first-start stall

@@ -3,7 +3,7 @@
 Every operation gets generated requests (valid and invalid), sent with an operator
 token: no answer may be a 5xx, every answer's status must be documented for its
 operation, and every body must match the documented schema (the refusals' too:
-:class:`server.live.responses.ErrorBody`). Bounded to about a minute.
+:class:`mmteleop.server.live.responses.ErrorBody`). Bounded to about a minute.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import uvicorn
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import CHECKS
 
-from server.live.app import create_app
+from mmteleop.server.live.app import create_app
 from tests.server.live.conftest import TOKENS, settings_for
 
 pytestmark = pytest.mark.slow

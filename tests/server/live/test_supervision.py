@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from mmteleop.clock import WallClock
-from robot_model.mujoco_plant import MujocoPlant
-from server.live.app import create_app
+from mmteleop.robot_model.mujoco_plant import MujocoPlant
+from mmteleop.server.live.app import create_app
 from tests.server.live.conftest import SCENARIO, Live, auth, open_live, settings_for
 
 READS = [
@@ -147,7 +147,7 @@ async def test_shutdown_writes_a_stop_row_after_a_failure(tmp_path: Path) -> Non
     async with open_live(tmp_path) as lv:
         lv.state.engine.fail(RuntimeError("x"), "test")
         log_path = lv.state.settings.log_path
-    from server.live.sessionlog import open_readonly
+    from mmteleop.server.live.sessionlog import open_readonly
 
     db = open_readonly(log_path)
     (body,) = db.execute("SELECT body FROM events WHERE kind = 'stop'").fetchone()

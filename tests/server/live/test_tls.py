@@ -21,12 +21,12 @@ import httpx
 import pytest
 import trustme
 
-from console.client import ClientError, ScriptedClient
+from mmteleop.cli.serve import check_exposure, server_tls
+from mmteleop.console.app.client import ClientError, ScriptedClient
 from mmteleop.errors import ConfigError
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.sessionlog import open_readonly
 from mmteleop.tls import CA_ENV, Trust, fingerprint
-from server.live.cli import check_exposure, server_tls
-from server.live.process import ServerProcess
-from server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow
@@ -183,7 +183,7 @@ def test_browser_console_joins_over_tls(tls: TlsServer, monkeypatch: pytest.Monk
     """A console app (viser page, watched: the scenario's behaviour operates it) joins the
     TLS server with its trust from the environment, commands and gets the arm's states,
     and registers its page on the overview over TLS."""
-    from console.viser_app import ConsoleApp
+    from mmteleop.console.app.viser_app import ConsoleApp
     from tests.e2e.conftest import running_consoles
 
     monkeypatch.setenv(CA_ENV, str(tls.ca_file))

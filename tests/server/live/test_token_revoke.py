@@ -16,8 +16,8 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from mmteleop import wire
-from server.live.process import ServerProcess
-from server.live.routes.tokens import REVOKED_CLOSE
+from mmteleop.server.live.process import ServerProcess
+from mmteleop.server.live.routes.tokens import REVOKED_CLOSE
 from tests.server.live.conftest import SCENARIO
 
 

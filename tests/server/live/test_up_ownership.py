@@ -26,10 +26,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from console.launch import wait_own_server
+from mmteleop.cli.launch import wait_own_server
 from mmteleop.errors import MMTeleopError
 from mmteleop.ownership import NONCE_ENV, new_challenge, new_nonce
-from server.live.process import ServerProcess, free_port
+from mmteleop.server.live.process import ServerProcess, free_port
 from tests.server.live.conftest import SCENARIO
 
 READY = "Ctrl-C stops everything."

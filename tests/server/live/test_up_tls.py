@@ -24,8 +24,8 @@ import httpx
 import pytest
 import trustme
 
-from server.live.process import free_port
-from server.live.sessionlog import open_readonly
+from mmteleop.server.live.process import free_port
+from mmteleop.server.live.sessionlog import open_readonly
 from tests.server.live.conftest import SCENARIO
 
 pytestmark = pytest.mark.slow

@@ -17,8 +17,8 @@ with warnings.catch_warnings():  # Starlette 1.x prefers httpx2; httpx is what w
     warnings.simplefilter("ignore", StarletteDeprecationWarning)
     from starlette.testclient import TestClient
 
+from mmteleop.server.live.app import create_app
 from mmteleop.vtime import VirtualClock
-from server.live.app import create_app
 from tests.server.live.conftest import TOKENS, auth, settings_for
 
 HOME = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]

@@ -1,0 +1,4 @@
+"""Recordings of runs and live sessions (MCAP).
+
+Layer 6 of docs/architecture.md, "Layers".
+"""
