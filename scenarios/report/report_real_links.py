@@ -11,7 +11,7 @@ docs/method.md, "Real links". On the default scenario and the paper's groups 1-5
   ``|E|``, worst period mean, ``E_p``, share of ticks run otherwise than commanded,
   share of time on known commands and its largest fall against ideal links, and
   messages and bytes per second against ideal links with ``copies = 1`` (today's
-  protocol); a verdict per scenario against the issue's targets
+  protocol); a verdict per scenario against the real-link targets
   (:func:`target_misses`);
 - the outages (group 4): one run per kind of 60 s outage (an auxiliary dark, the
   primary's uplink dark, a console's downlink dark), with the redundancy on; a figure
@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 SCENARIOS = ("default", *(f"paper/group{g}" for g in range(1, 6)))
-"""The scenarios of the sweep: the issue's targets name the default and groups 1-5."""
+"""The scenarios of the sweep: the real-link targets name the default and groups 1-5."""
 LOSSES = (0.0, 0.01, 0.03, 0.05, 0.10, 0.20)
 DUPLICATES = (0.01, 0.02)
 QUICK_LOSSES = (0.05, 0.10)  # the 5 % target and the 10 % one
@@ -75,8 +75,8 @@ TOL = 1e-12
 
 
 def target_misses(p: LossPoint, ideal: LossPoint) -> list[str]:
-    """The issue's targets that ``p`` misses (empty: all met; the 50 mdeg aim for
-    ``E_p`` is not a target). Up to 5 % loss and 2 % duplicates: every period mean
+    """The real-link targets (docs/method.md, "Real links") that ``p`` misses
+    (empty: all met; the 50 mdeg aim for ``E_p`` is not a target). Up to 5 % loss and 2 % duplicates: every period mean
     <= 10 mdeg, ``E_p`` <= 2.5 deg, <= 0.1 % of ticks off, every console's share on
     known commands within 2 points of ``ideal``, <= 2x messages/s and bytes/s. Up to
     10 % loss: every period mean <= 50 mdeg. Beyond: none (20 % asks only for an

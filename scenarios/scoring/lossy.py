@@ -138,7 +138,7 @@ def run_point(
 def ideal_point(sc: Scenario, *, duration_s: float, seed: int | None = None) -> LossPoint:
     """``sc`` on ideal links with ``copies = 1`` (today's protocol), judged on the
     consoles with ``R <= 1`` in this very run: the set every lossy run is judged on,
-    fixed before loss is added (issue "Real links", Targets)."""
+    fixed before loss is added (docs/method.md, "Real links")."""
     lossy = with_loss(sc, 0.0, 0.0, copies=1)
     return _score(sc.name, lossy, 0.0, 0.0, 1, duration_s, seed, None, r_max=1.0)
 

@@ -2,7 +2,7 @@
 
 Every ``GET /session...`` used to build its document from the engine and have
 FastAPI encode it, on the event loop that also stamps and delivers messages: a
-flood of reads delayed the scheduler's items (issue 25: lag p99 326 -> 2 399 ms).
+flood of reads delayed the scheduler's items (lag p99 326 -> 2 399 ms).
 :class:`ReadCache` builds each document at most once per ``period_s`` of session
 time, however many read it, and the routes answer with its JSON bytes directly
 (no response model, no ``jsonable_encoder``). A document is then up to
@@ -94,7 +94,7 @@ class FastReads:
     :mod:`mmteleop.server.live.routes.session` answer the very same bytes), without FastAPI's
     routing, dependency solving, exception layers and response classes: about a
     millisecond of event-loop time per request that a read flood took from the
-    scheduler's items (issue 25; figures in docs/performance.md). Anything else goes
+    scheduler's items (figures in docs/performance.md). Anything else goes
     on to the app.
     """
 
