@@ -77,10 +77,10 @@ TOL = 1e-12
 def target_misses(p: LossPoint, ideal: LossPoint) -> list[str]:
     """The real-link targets (docs/method.md, "Real links") that ``p`` misses
     (empty: all met; the 50 mdeg aim for ``E_p`` is not a target). Up to 5 % loss
-    and 2 % duplicates: every period mean <= 10 mdeg, ``E_p`` <= 2.5 deg, <= 0.1 % of ticks off, every console's share on
-    known commands within 2 points of ``ideal``, <= 2x messages/s and bytes/s. Up to
-    10 % loss: every period mean <= 50 mdeg. Beyond: none (20 % asks only for an
-    honest status)."""
+    and 2 % duplicates: every period mean <= 10 mdeg, ``E_p`` <= 2.5 deg, <= 0.1 %
+    of ticks off, every console's share on known commands within 2 points of
+    ``ideal``, <= 2x messages/s and bytes/s. Up to 10 % loss: every period mean
+    <= 50 mdeg. Beyond: none (20 % asks only for an honest status)."""
     out: list[str] = []
     if not p.consoles:
         return out  # nothing judged (a run too short for any console to be scored)
