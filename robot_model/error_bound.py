@@ -52,12 +52,19 @@ import numpy as np
 import pinocchio as pin
 
 from mmteleop.checks import FloatArray
+from mmteleop.errors import ConfigError
 from mmteleop.robot_model import controller as ctl
 from mmteleop.robot_model.dynamics import Dynamics, nominal_dynamics, true_dynamics
 from mmteleop.robot_model.model import load_arm
 from mmteleop.robot_model.plant import PlantConfig, PlantEngine
 
-__all__ = ["ErrorBound", "a_des_bound", "error_gain", "mismatch_error_bound"]
+__all__ = [
+    "ErrorBound",
+    "a_des_bound",
+    "error_gain",
+    "mismatch_error_bound",
+    "schedule_error_bound",
+]
 
 NOISE_SIGMAS = 4.0  # the measurement noise enters as this many standard deviations
 
@@ -186,3 +193,48 @@ def mismatch_error_bound(
         z = a @ z
     per_joint = gain * d_max + noise
     return ErrorBound(per_joint, float(per_joint.mean()), gain, a_max, d_max)
+
+
+def schedule_error_bound(
+    config: PlantConfig, q0: FloatArray, goals: FloatArray, *, hold_s: float = 1.0
+) -> FloatArray:
+    """Per-joint bound of ``|e_j|`` [rad] for one known schedule (module docstring).
+
+    The same bound ``||g||_1 * sup|d|`` as :func:`mismatch_error_bound`, with ``sup|d|``
+    taken along this schedule's own motion instead of sampled over the workspace: the
+    arm starts at rest at ``q0`` (no noise) and the setpoints ``goals`` (n, nq) apply
+    one per command period, each a ramp of one period (no ramp may need stretching).
+    The nominal closed loop is followed exactly in error coordinates
+    (``q = r + e``, ``dq = s + e'``, ``a_des = -Kp e - Kd e' + Ki w``), and ``d`` is
+    evaluated at every tick of it and of ``hold_s`` after the last ramp. ``d`` is taken
+    on the nominal motion, not the true one: they differ by ``e`` itself, a second-order
+    change of ``d``.
+    """
+    arm = load_arm(config.arm)
+    goals = np.asarray(goals, dtype=np.float64)
+    q0 = arm.check_q(q0, "q0")
+    if goals.ndim != 2 or goals.shape[1] != arm.nq:
+        raise ConfigError(f"goals must be (n, {arm.nq}), got shape {goals.shape}")
+    n = config.period_ticks
+    slopes = np.diff(np.vstack([q0, goals]), axis=0) / config.period_s
+    if (np.abs(slopes) > np.asarray(arm.limits.velocity)).any():
+        raise ConfigError("a ramp of the schedule exceeds the velocity limit (it would stretch)")
+    nom = nominal_dynamics(arm, gravity=config.gravity)
+    true = true_dynamics(arm, config.mismatch, config.seed, gravity=config.gravity)
+    a = np.asarray(ctl.error_transition(config.gains, config.dt))
+    kp, kd, ki = config.gains.kp, config.gains.kd, config.gains.ki
+    z = np.zeros((3, arm.nq))
+    r = q0.copy()
+    s_prev = np.zeros(arm.nq)
+    d_max = np.zeros(arm.nq)
+    rows = [*slopes, *[np.zeros(arm.nq)] * max(1, round(hold_s / config.period_s))]
+    for s in rows:
+        z[1] -= s - s_prev  # the slope of r jumps: e' = dq - s jumps by the opposite
+        s_prev = s
+        for _ in range(n):
+            acc = -kp * z[0] - kd * z[1] + ki * z[2]
+            d = _disturbance(nom, true, r + z[0], s + z[1], acc)
+            d_max = np.maximum(d_max, np.abs(d))
+            z = a @ z
+            r = r + s * config.dt
+    return error_gain(config.gains, config.dt) * d_max

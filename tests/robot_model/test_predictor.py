@@ -7,6 +7,7 @@ import pytest
 
 from mmteleop.errors import ConfigError
 from mmteleop.robot_model.dynamics import Mismatch
+from mmteleop.robot_model.error_bound import schedule_error_bound
 from mmteleop.robot_model.executor import Executor
 from mmteleop.robot_model.plant import Plant, PlantConfig
 from mmteleop.robot_model.predictor import FastPredictor
@@ -74,16 +75,27 @@ def test_reference_predictor_is_the_nominal_plant(exact_cfg: PlantConfig) -> Non
 
 
 def test_error_under_default_mismatch_is_bounded_and_reported(record_property: object) -> None:
-    """With the default mismatch the open-loop 20 s prediction error stays below 0.1 deg."""
+    """With the default mismatch the open-loop 20 s prediction error of each joint stays
+    inside the model-mismatch bound of this very schedule
+    (:func:`~mmteleop.robot_model.error_bound.schedule_error_bound`: the closed loop's
+    peak-to-peak gain times the largest disturbance the nominal/true model gap causes
+    along the sweep), and is not zero (the mismatch is there)."""
     cfg = PlantConfig(noise_q=0.0, noise_dq=0.0)
-    items = sweep(np.array(Plant(cfg).q), 0.2, 20.0)
+    home = np.array(Plant(cfg).q)
+    items = sweep(home, 0.2, 20.0)
     times = np.arange(0.0, 20.3, 0.05)
     truth = run_plant(cfg, items, times)
     pred = anchored(cfg, items).predict(times)
+    err = np.abs(pred.q - truth).max(axis=0)  # per joint [rad]
+    bound = schedule_error_bound(cfg, home, np.array([q for _, q in items]))
     err_mdeg = np.degrees(np.abs(pred.q - truth)) * 1e3
     record_property("max_error_mdeg", float(err_mdeg.max()))  # type: ignore[operator]
     record_property("mean_error_mdeg", float(err_mdeg.mean()))  # type: ignore[operator]
-    assert 0.0 < err_mdeg.max() < 100.0
+    record_property("bound_mdeg", np.degrees(bound * 1e3).round(1).tolist())  # type: ignore[operator]
+    assert (err > 0.0).all()
+    assert (err <= bound).all(), (
+        f"error {np.degrees(err) * 1e3} mdeg > bound {np.degrees(bound) * 1e3} mdeg"
+    )
 
 
 def test_consistent_measurement_updates_without_rebuild(exact_cfg: PlantConfig) -> None:
