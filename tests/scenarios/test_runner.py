@@ -7,7 +7,10 @@ from functools import cache
 import numpy as np
 import pytest
 
+from mmteleop.console.rules.planning import ACCEL_MAX, SPEED_FRAC
 from mmteleop.messages import Command, CommandSequence, Rejection, RejectReason
+from mmteleop.robot_model.error_bound import mismatch_error_bound
+from mmteleop.robot_model.model import load_arm
 from mmteleop.scenarios.schema.config import builtin_scenarios, load_scenario, resolve_scenario
 from mmteleop.scenarios.scoring.metrics import RunMetrics, compute_metrics
 from mmteleop.scenarios.virtual.runner import VirtualRun
@@ -102,8 +105,7 @@ def test_execution_times_follow_eq_12() -> None:
     tau_T = c4.tau_T("g4")
     tau_u = c4.delays.get("c4", "g4")
     assert tau_T is not None and tau_u is not None
-    assert tau_T == pytest.approx(1.5 * tau_u)
-    assert tau_T >= tau_u  # Eq. 12: the threshold covers the uplink estimate
+    assert tau_T == pytest.approx(1.5 * tau_u)  # k_p = 1.5: it covers the uplink estimate
 
 
 def test_primary_rotates_at_subtask_boundaries() -> None:
@@ -119,25 +121,53 @@ def metrics_periods(metrics: RunMetrics) -> list:  # type: ignore[type-arg]
     return list(metrics.periods)
 
 
+def model_bound_mdeg(run: VirtualRun) -> float:
+    """The bound of ``|e|`` (mean over joints) when every command is known: the model
+    mismatch of the run's arm under the planner's speed and acceleration bounds, plus
+    the sensor noise (:func:`~mmteleop.robot_model.error_bound.mismatch_error_bound`)."""
+    cfg = run.scenario.plant_config(run.scenario.object_ids[0])
+    speed = SPEED_FRAC * np.asarray(load_arm(cfg.arm).limits.velocity)
+    return mismatch_error_bound(cfg, speed=speed, accel=ACCEL_MAX).mean_mdeg
+
+
 def test_group4_errors_stay_at_the_papers_level_far_below_the_baselines() -> None:
     """With every console sharing, each console's mean error stays at the paper's level
-    (< 10 mdeg, its peak < 2.5 deg) and far below the naive and no-sharing baselines."""
-    _, metrics = finished("paper/group4", 240.0)
+    (< 10 mdeg, its peak < 2.5 deg) and far below the naive and no-sharing baselines.
+
+    The physics allows far less than the spec's 2.5 deg peak: every console shares, so
+    every command that runs reaches every console before it executes (Eq. 23's lead),
+    and the ghost's error is then only what the nominal model gets wrong plus the sensor
+    noise. Its peak stays inside the model-mismatch bound (``mismatch_error_bound``,
+    ``||g||_1 * sup|d|`` over the states the planner's motion can reach; about 0.1 deg
+    for the default 5 % mass / 30 % friction spread), a 25-fold tighter bound."""
+    run, metrics = finished("paper/group4", 240.0)
+    bound = model_bound_mdeg(run)
+    assert bound < 2500.0 / 10  # the bound is the tighter one by far
     for c in metrics.consoles:
         assert c.e_abs_mdeg is not None and c.naive_e_abs_mdeg is not None
         assert c.noshare_e_abs_mdeg is not None
         assert c.e_abs_mdeg < 10.0 and c.e_p_mdeg is not None and c.e_p_mdeg < 2500.0
+        assert c.e_p_mdeg <= bound, f"{c.console}: E_p {c.e_p_mdeg:.1f} > {bound:.1f} mdeg"
         assert c.e_abs_mdeg < c.naive_e_abs_mdeg / 20 and c.e_abs_mdeg < c.noshare_e_abs_mdeg / 20
         assert c.fused + c.sent > 0
 
 
 def test_group6_non_sharing_primary_disturbs_the_sharing_consoles() -> None:
-    """While c3 (not using the method) is primary, c1's and c2's errors rise."""
-    _, metrics = finished("paper/group6", 300.0)
+    """While c3 (not using the method) is primary, c1's and c2's errors rise beyond what
+    the model mismatch can cause: before, with sharing primaries c1 and c2, every
+    command is known and each period's mean error stays inside the model-mismatch bound
+    (``mismatch_error_bound``); in c3's period the commands c1 and c2 do not know take
+    their mean error above it. c3 knows its own commands throughout and stays inside."""
+    run, metrics = finished("paper/group6", 300.0)
+    assert [p.primary for p in metrics_periods(metrics)] == ["c1", "c2", "c3"]
+    bound = model_bound_mdeg(run)
     for cid in ("c1", "c2"):
         e_ma = metrics.console(cid).e_ma_abs_mdeg
-        assert e_ma[0] is not None and e_ma[2] is not None
-        assert e_ma[2] > 5 * e_ma[0]
+        assert e_ma[0] is not None and e_ma[1] is not None and e_ma[2] is not None
+        assert e_ma[0] <= bound and e_ma[1] <= bound, f"{cid}: {e_ma} vs {bound:.1f}"
+        assert e_ma[2] > bound, f"{cid}: {e_ma} vs {bound:.1f}"
+    c3 = metrics.console("c3")
+    assert c3.e_p_mdeg is not None and c3.e_p_mdeg <= bound
 
 
 @pytest.mark.parametrize("name", sorted(builtin_scenarios()))
