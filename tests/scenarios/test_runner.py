@@ -95,6 +95,7 @@ def test_acting_for_another_console_is_refused() -> None:
         commands=[Command(index=0, q=g4.plant.q.tolist(), t_e=now + 5.0)],
     )
     ((_, rej),) = g4.handle(seq, "c1", now)
+    assert isinstance(rej, Rejection)
     assert rej.reason is RejectReason.NO_PERMISSION and "acts only for itself" in rej.detail
 
 
@@ -117,7 +118,7 @@ def test_primary_rotates_at_subtask_boundaries() -> None:
     assert [p.primary for p in metrics_periods(metrics)] == ["c1", "c2", "c3"]
 
 
-def metrics_periods(metrics: RunMetrics) -> list:  # type: ignore[type-arg]
+def metrics_periods(metrics: RunMetrics) -> list:
     return list(metrics.periods)
 
 
