@@ -202,7 +202,21 @@ def test_restart_on_the_same_log_resumes_safely(tmp_path: Path) -> None:
 
 
 async def test_no_permission_commands_are_refused_before_any_state_changes(live: Live) -> None:
-    """Sanity of may_command: without a grant c2 may not command the arm."""
+    """Without a grant c2 may not command the arm: its sequence is refused with the
+    reason, nothing is queued and the arm does not move."""
+    box = live.attach("c2")
     live.advance(0.5)
-    assert not live.state.engine.rights.may_command("c2", "g1", 0.5)
-    assert isinstance(CommandSequence, type)
+    eng = live.state.engine
+    assert not eng.rights.may_command("c2", "g1", 0.5)
+    arm = eng.remotes["g1"]
+    q0 = arm.plant.q.copy()
+    q = [float(x) for x in q0]
+    q[1] += 0.3
+    cmds = [Command(index=i, q=q, t_e=1.5 + 0.05 * i) for i in range(20)]
+    seq = CommandSequence(seq_id="c2-x", origin="c2", object_id="g1", commands=cmds, shared=False)
+    eng.ingress("c2", "g1", seq, 0.5)
+    live.advance(4.0)
+    assert arm.queued == 0
+    assert abs(arm.plant.q - q0).max() < 1e-3  # held: no 0.3 rad move
+    (rej,) = delivered(box, "rejection")
+    assert rej["msg"]["reason"] == "no_permission" and rej["msg"]["seq_id"] == "c2-x"
