@@ -98,6 +98,20 @@ def test_error_under_default_mismatch_is_bounded_and_reported(record_property: o
     )
 
 
+def test_schedule_bound_is_zero_without_mismatch_and_refuses_bad_schedules(
+    exact_cfg: PlantConfig,
+) -> None:
+    """No model gap, no disturbance: the bound is 0. A schedule of the wrong shape, or
+    one whose ramps the controller would stretch (outside the bound's model), is refused."""
+    home = np.array(Plant(exact_cfg).q)
+    goals = np.array([q for _, q in sweep(home, 0.2, 1.0)])
+    assert np.abs(schedule_error_bound(exact_cfg, home, goals, hold_s=0.1)).max() < 1e-12
+    with pytest.raises(ConfigError, match=r"goals must be \(n, 7\), got shape \(7,\)"):
+        schedule_error_bound(exact_cfg, home, home)
+    with pytest.raises(ConfigError, match="exceeds the velocity limit"):
+        schedule_error_bound(exact_cfg, home, np.array([home + 1.0]))
+
+
 def test_consistent_measurement_updates_without_rebuild(exact_cfg: PlantConfig) -> None:
     """A measurement whose controller state matches the schedule costs no rebuild and
     gives the same prediction as a fresh predictor anchored on it."""
