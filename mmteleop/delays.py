@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from types import MappingProxyType
-from typing import Any
+from typing import Any, Protocol
 
 from mmteleop.checks import finite
 from mmteleop.delay_drift import DriftHistory
@@ -42,7 +42,7 @@ from mmteleop.estimators import (
 )
 from mmteleop.probes import ProbeResult
 
-__all__ = ["DARK_GAP_S", "ConsoleRow", "DelayKind", "DelayMatrix", "DelayStat"]
+__all__ = ["DARK_GAP_S", "ConsoleRow", "DelayKind", "DelayMatrix", "DelayStat", "DelayView"]
 
 DARK_GAP_S = 5.0
 """[s] a pair with no arrival for this long was dark (probes come every second and
@@ -119,6 +119,17 @@ class _Pair:
 
 
 _STATISTICS = ("estimate", "mean", "last")
+
+
+class DelayView(Protocol):
+    """What a reader of a :class:`DelayMatrix` may do: read, never observe (the view
+    a console agent gives its UI and the runtimes)."""
+
+    def stat(self, src: str, dst: str, now: float | None = None) -> DelayStat | None: ...
+
+    def get(self, src: str, dst: str, now: float | None = None) -> float | None: ...
+
+    def console_row(self, console: str, now: float | None = None) -> ConsoleRow: ...
 
 
 class DelayMatrix:

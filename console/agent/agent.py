@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
+from types import MappingProxyType
 
 from mmteleop.arbiter import ArbiterEvent
 from mmteleop.checks import FloatArray
@@ -49,7 +50,7 @@ from mmteleop.console.agent.sent_log import SentLog
 from mmteleop.console.agent.settings import REQUEST_POLL_S, AgentSettings
 from mmteleop.console.agent.timing import Timing
 from mmteleop.console.operators.behaviours import Behaviour
-from mmteleop.delays import DelayMatrix
+from mmteleop.delays import DelayView
 from mmteleop.errors import MMTeleopError
 from mmteleop.estimators import DelayEstimator, RunningMax
 from mmteleop.messages import (
@@ -195,14 +196,14 @@ class ConsoleAgent:
         return self.permission.relaying
 
     @property
-    def delays(self) -> DelayMatrix:
-        """This console's delay matrix."""
+    def delays(self) -> DelayView:
+        """This console's delay estimates, read-only (its links upkeep owns the matrix)."""
         return self.links.matrix
 
     @property
-    def aux_late(self) -> Counter[str]:
-        """Primary: late auxiliary setpoints by origin."""
-        return self.fusion.counts.late
+    def aux_late(self) -> Mapping[str, int]:
+        """Primary: late auxiliary setpoints by origin (read-only)."""
+        return MappingProxyType(self.fusion.counts.late)
 
     def tau_T(self, obj: str | None = None) -> float | None:
         """The delay threshold this console uses now [s] (``None``: not known yet)."""

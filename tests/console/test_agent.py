@@ -95,7 +95,7 @@ def test_auxiliary_execution_time_includes_the_primarys_processing() -> None:
     a = agent("c2", primary_processing_s=0.02, threshold="paper")
     a.handle(mm_table(), "S", 0.1)
     a.handle(roles(tau_T=7.5), "c1", 1.0)
-    a.delays.observe_delay("c2", "c1", 0.3, 1.0)
+    a.links.matrix.observe_delay("c2", "c1", 0.3, 1.0)
     assert a.timing.lead(7.5) == pytest.approx(7.82)
     p = agent("c1", primary_processing_s=0.02)
     p.handle(mm_table(), "S", 0.1)

@@ -92,7 +92,7 @@ def steady(a: ConsoleAgent, dst: str, delay: float, now: float = 0.1) -> None:
     n, gap = MIN_CHANGES + 2, delay + 0.01  # each one sent after the one before was known
     for i in range(n):
         known = now - gap * (n - 1 - i)
-        a.delays.observe_delay(a.id, dst, delay, known, sent_at=known - delay)
+        a.links.matrix.observe_delay(a.id, dst, delay, known, sent_at=known - delay)
 
 
 def run_timers(a: ConsoleAgent, t0: float, t1: float) -> list:

@@ -66,7 +66,7 @@ def test_the_status_line_follows_the_agent(panda: ArmModel) -> None:
     sc = load_scenario(resolve_scenario("default"))
     agent = human_agent(sc, "c1")
     agent.handle(group(sc.schedule().assignments[0], sc.console_ids, sc.object_ids), "S", 0.0)
-    agent.delays.observe_delay("g1", "c1", 1.0, 1.0)
+    agent.links.matrix.observe_delay("g1", "c1", 1.0, 1.0)
     agent.handle(_sample(1.0, [float(v) for v in panda.home]), "g1", 2.0)
     dt = agent.settings.sample_period_s
     stats = ClientStats()

@@ -216,3 +216,10 @@ def test_plan_preview_starts_at_the_planners_first_tick() -> None:
     k0 = h.planner.first_tick(0.2, tau_T)
     assert plan.t_e[0] == pytest.approx(k0 * PERIOD)
     assert plan.t_e[0] - 0.2 >= tau_T - 1e-9  # sent now, it runs no earlier than tau_T
+
+
+def test_the_agent_shows_its_late_auxiliaries_read_only() -> None:
+    """The UI and the runtimes read ``aux_late``; only the fused stream counts them."""
+    a = primary_with_roles(tau_pu=2.0, tau_pq=3.0)
+    with pytest.raises(TypeError):
+        a.aux_late["c2"] = 1  # type: ignore[index]

@@ -51,7 +51,7 @@ def test_status_names_ghost_clock_and_delays_in_seconds() -> None:
     assert "offset to the server -0.2 ms ± 0.3 ms" in md
     assert "**delays**: to g1 - · from g1 - · **loop tau_T -** · consoles c2 -, c3 - · node -" in md
     for src, dst, d in (("c1", "g1", 1.5), ("g1", "c1", 2.04), ("c1", "c2", 0.3)):
-        agent.delays.observe_delay(src, dst, d, 4.0)
+        agent.links.matrix.observe_delay(src, dst, d, 4.0)
     md = status_markdown(agent, 4.0, agent.basis(4.0), stats, loop_hz=31.6)
     assert "to g1 1.50 s · from g1 2.04 s" in md and "consoles c2 0.30 s, c3 -" in md, md
     assert "loop 32 Hz" in md

@@ -61,7 +61,7 @@ def test_auxiliary_tick_reaches_the_primary_by_its_send_time(aux: str, tau_py_s:
     a = agent(aux, primary_processing_s=DT_P_S)
     a.handle(table(GroupKind.MM_SS), "S", 0.1)
     a.handle(g4_roles(), "c1", 1.0)
-    a.delays.observe_delay(aux, "c1", tau_py_s, 1.0)
+    a.links.matrix.observe_delay(aux, "c1", tau_py_s, 1.0)
     lead = a.timing.lead(TAU_T_S)
     assert lead == pytest.approx(TAU_T_S + DT_P_S + tau_py_s)
     t_e = 100.0
@@ -93,7 +93,7 @@ def test_single_console_uses_eq_12_over_its_uplink(k_p: float | None) -> None:
     a = agent("c1") if k_p is None else agent("c1", k_p=k_p)
     a.handle(table(GroupKind.SM_SS), "S", 0.1)
     assert a.timing.tau_T("g1") is None  # the uplink is not measured yet
-    a.delays.observe_delay("c1", "g1", G4_TAU_PU_S, 1.0)
+    a.links.matrix.observe_delay("c1", "g1", G4_TAU_PU_S, 1.0)
     tau_T = a.timing.tau_T("g1")
     assert tau_T == pytest.approx((k_p or SM_K_P) * G4_TAU_PU_S)
     assert tau_T is not None and tau_T >= G4_TAU_PU_S
