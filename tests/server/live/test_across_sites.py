@@ -376,8 +376,8 @@ async def test_real_links_roles_t_e_and_ghost_against_emulated(tmp_path: Path) -
     le = _ghost_mdeg(replay_log(emulated.log, sc, warmup_s=SCORE_FROM_S).metrics)
     print(f"mean |E| [mdeg] virtual {v}, real links {lr}, emulated links {le}")
     # The group's ratio, mean |E| over its consoles: one console's own error swings
-    # level and its group's (c1 with real links 0.07-7.4 mdeg, virtual 0.24), so a
-    # per-console ratio measures that swing, not the links.
+    # run to run between its low level and its group's (c1 with real links 0.07-7.4 mdeg,
+    # virtual 0.24), so a per-console ratio measures that swing, not the links.
     def group(m: dict[str, float]) -> float:
         return sum(m[c] for c in OFFSETS) / len(OFFSETS)
 
