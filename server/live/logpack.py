@@ -40,7 +40,11 @@ ZMAGIC = b"MMZ1"
 """A stored row's body compressed on its own (bodies of at least ``ZIP_MIN`` bytes)."""
 ZIP_MIN = 512
 REF_MIN = 96
-"""A packed body this long that repeats a recent stored row's body is kept as a reference."""
+"""A packed body this long that repeats a recent stored row's body is kept as a reference;
+so is an input row's (a fused chunk that goes to the arm and to the node is logged once)."""
+RMAGIC = b"MMR1"
+"""A stored input row's body that is the body of an earlier stored row: ``RMAGIC`` and
+that row's id (decimal). Readers resolve it (the SQL function ``mm_ref``)."""
 
 
 def is_packed(row: Row) -> bool:
@@ -105,6 +109,13 @@ def unzip_body(body: Any) -> Any:
             obj[key] = [{name: v[j] for name, v in cols} for j in range(m)]
         return json.dumps(obj, separators=(",", ":"))
     return body
+
+def ref_of(body: Any) -> int | None:
+    """The id a stored body refers to (the SQL function ``mm_ref``), or None."""
+    if isinstance(body, bytes) and body[:4] == RMAGIC:
+        return int(body[4:])
+    return None
+
 
 Row = tuple[float, float, int, str, str | None, str | None, str | None, float | None, Any]
 """``(t, wall, run, dir, src, dst, kind, t_due, body)`` as appended."""
@@ -260,12 +271,17 @@ class Packer:
             self.store(row)
 
     def store(self, row: Row) -> None:
-        self._store(row)
         body = row[8]
         if isinstance(body, str) and len(body) >= REF_MIN:
-            self._recent[body] = self.next_id
-            if len(self._recent) > 256:
-                self._recent.popitem(last=False)
+            rid = self._recent.get(body) if row[3] == "in" else None
+            if rid is not None:  # input repeating a stored body: logged once, referred to
+                self._recent.move_to_end(body)
+                row = (*row[:8], RMAGIC + str(rid).encode())
+            else:
+                self._recent[body] = self.next_id
+                if len(self._recent) > 256:
+                    self._recent.popitem(last=False)
+        self._store(row)
         self.next_id += 1
         self._sub = 0
 

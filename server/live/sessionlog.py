@@ -66,7 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from mmteleop.errors import MMTeleopError
-from mmteleop.server.live.logpack import Pack, Packer, expand, unzip_body, zip_body
+from mmteleop.server.live.logpack import Pack, Packer, expand, ref_of, unzip_body, zip_body
 
 COLUMNS = ("id", "t", "wall", "run", "dir", "src", "dst", "kind", "t_due", "body")
 
@@ -93,10 +93,33 @@ CREATE TEMP TABLE IF NOT EXISTS unpacked (
     t_due REAL, body TEXT
 );
 CREATE TEMP VIEW IF NOT EXISTS events AS
-    SELECT id, t, wall, run, dir, src, dst, kind, t_due, mm_body(body) AS body
-    FROM main.events WHERE dir != 'packed'
+    {stored}
     UNION ALL SELECT * FROM temp.unpacked;
 """
+_STORED = (
+    "SELECT e.id, e.t, e.wall, e.run, e.dir, e.src, e.dst, e.kind, e.t_due, "
+    "COALESCE((SELECT mm_body(r.body) FROM main.events r WHERE r.id = mm_ref(e.body)), "
+    "mm_body(e.body)) AS body FROM main.events e WHERE e.dir != 'packed'"
+)
+"""The rows stored one by one, as appended: bodies unzipped, references resolved."""
+_UNPACKED = _UNPACKED.format(stored=_STORED)
+
+
+def body_functions(db: sqlite3.Connection) -> None:
+    """The SQL functions the readers' queries use: ``mm_body`` and ``mm_ref``."""
+    db.create_function("mm_body", 1, unzip_body, deterministic=True)
+    db.create_function("mm_ref", 1, ref_of, deterministic=True)
+
+
+def stored_body(db: sqlite3.Connection, rid: int) -> str | None:
+    """The body of stored row ``rid`` as appended (a reference resolved), or None."""
+    row = db.execute("SELECT body FROM main.events WHERE id = ?", (rid,)).fetchone()
+    if row is None:
+        return None
+    ref = ref_of(row[0])
+    return stored_body(db, ref) if ref is not None and ref != rid else unzip_body(row[0])
+
+
 PACK_S = 2.0
 """Derived rows are packed over this long [s] (session time, and wall time at flush)."""
 
@@ -104,13 +127,12 @@ PACK_S = 2.0
 def unpack_into(db: sqlite3.Connection, after_id: float = 0) -> float:
     """Unpack the packs with ids above ``after_id`` into the connection's temporary view
     ``events`` (created if missing); returns the last pack's id."""
-    db.create_function("mm_body", 1, unzip_body, deterministic=True)
+    body_functions(db)
     db.executescript(_UNPACKED)
     last = after_id
 
     def lookup(rid: int) -> str | None:
-        row = db.execute("SELECT body FROM main.events WHERE id = ?", (rid,)).fetchone()
-        return None if row is None else unzip_body(row[0])
+        return stored_body(db, rid)
 
     packs = db.execute(
         "SELECT id, run, body FROM main.events WHERE dir = 'packed' AND id > ? ORDER BY id",
@@ -186,7 +208,7 @@ class SessionLog:
         next_id = self._db.execute("SELECT MAX(id) FROM main.events").fetchone()[0]
         self._packer = Packer(int(next_id or 0) + 1, self._batch.append, PACK_S)
         self._unpacked_upto: float = 0
-        self._db.create_function("mm_body", 1, unzip_body, deterministic=True)
+        body_functions(self._db)
         self._synchronous = synchronous
         self._writer: _Writer | None = None
         self.flushed_seq = 0  # batches handed to the writer thread
@@ -351,13 +373,11 @@ class SessionLog:
         return int(self._db.execute(sql, params).fetchone()[0])
 
     def _lookup(self, rid: int) -> str | None:
-        row = self._db.execute("SELECT body FROM main.events WHERE id = ?", (rid,)).fetchone()
-        return None if row is None else unzip_body(row[0])
+        return stored_body(self._db, rid)
 
     def _source(self, derived: bool) -> str:
         if not derived:
-            return ("(SELECT id, t, wall, run, dir, src, dst, kind, t_due, mm_body(body) AS body "
-                    "FROM main.events WHERE dir != 'packed')")  # fmt: skip
+            return f"({_STORED})"
         self._unpacked_upto = unpack_into(self._db, self._unpacked_upto)
         return "temp.events"
 

@@ -22,6 +22,7 @@ from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
 from mmteleop.scenarios.scoring.live_score import replay_log
 from mmteleop.server.live.engine import LiveEngine
 from mmteleop.server.live.export import export_log
+from mmteleop.server.live.logpack import unzip_body
 from mmteleop.server.live.sessionlog import PACK_S, SessionLog, copy_log, open_readonly
 from tests.server.live.inprocess import InProcessConsoles
 
@@ -35,14 +36,6 @@ def _old_log(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="42.9 MB per simulated hour, 3 % over 1 GB a day: consoles present from 0 s no "
-    "longer get the group table resent while the node's copy is on its way (exact parity "
-    "with the virtual runner), and the primary c2 then sends its fused chunks in 111 "
-    "smaller pieces a minute instead of 58; the real demo's soak logs 16 MB/h "
-    "(docs/live_server.md). Open: log each fused chunk once for both its destinations.",
-)
 def test_a_simulated_demo_hour_fits_the_daily_budget(tmp_path: Path) -> None:
     """``up default --scripted c2,c3`` in-process: the consoles' agents as ``up`` builds
     them (c2, c3 play the scenario's behaviours, c1 waits for a person), 10 to 70 s."""
@@ -118,3 +111,34 @@ def test_an_old_log_exports_the_same_packed(old_and_packed: tuple[Path, Path],
 def _messages(path: Path) -> list[tuple[str, int, bytes]]:
     with path.open("rb") as f:
         return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+
+
+def test_an_input_body_sent_to_two_parties_is_stored_once(tmp_path: Path) -> None:
+    """A fused chunk goes to the arm and to the node with one body: the second input row
+    stores a reference to the first, every reader gets the body back (the rows one by
+    one, and a pack whose sample repeats it), and a plain copy holds it twice again."""
+    chunk = json.dumps({"type": "command_sequence", "setpoints": [[0.1 * k] * 6
+                                                                 for k in range(40)]})  # fmt: skip
+    log = SessionLog(tmp_path / "refs.sqlite")
+    log.append(1.0, "in", src="c2", dst="S", kind="command_sequence", body=chunk)
+    log.append(1.0, "in", src="c2", dst="g1", kind="command_sequence", body=chunk)
+    log.append(1.5, "out", src="g1", dst="c3", kind="command_sequence", body=chunk)
+    log.append(2.0, "in", src="c3", dst="S", kind="delay_row", body="x" * 200)
+    log.flush()
+    db = open_readonly(tmp_path / "refs.sqlite", unpack=False)
+    stored = db.execute("SELECT dst, LENGTH(body) FROM main.events WHERE dir = 'in' "
+                        "ORDER BY id").fetchall()  # fmt: skip
+    db.close()
+    sizes = dict(stored)
+    assert sizes["g1"] < 16 < sizes["S"]  # the g1 row is a reference
+    for derived in (False, True):
+        got = [(r.dst, r.body) for r in log.rows("src IN ('c2', 'g1')", derived=derived)]
+        want = [("S", chunk), ("g1", chunk)] + ([("c3", chunk)] if derived else [])
+        assert got == want
+    log.close()
+    plain = copy_log(tmp_path / "refs.sqlite", tmp_path / "plain.sqlite", pack=False)
+    db = open_readonly(plain, unpack=False)
+    bodies = db.execute("SELECT body FROM main.events WHERE kind = 'command_sequence' "
+                        "ORDER BY id").fetchall()  # fmt: skip
+    db.close()
+    assert [unzip_body(b) for (b,) in bodies] == [chunk] * 3  # each row holds it whole
