@@ -29,10 +29,8 @@ it into the viser server's handshake.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import hmac
 import inspect
-import ipaddress
 import os
 import secrets
 import threading
@@ -43,10 +41,10 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from mmteleop.errors import ConfigError
+from mmteleop.hosts import allowed_netlocs, parse_allowed
 
 KEY_PATH = "/k/"  # the printed URL's path: /k/<secret>/ (the page and its WebSocket)
 ORIGINS_ENV = "MMTELEOP_CONSOLE_ORIGINS"  # extra allowed origins / hosts, comma-separated
-WILDCARD_BINDS = ("", "0.0.0.0", "::")
 # On viser's own responses: no other page may frame the console (clickjacking), and no
 # request the page makes tells another site its address (which holds the secret).
 PAGE_HEADERS = (
@@ -66,87 +64,10 @@ class Answer:
     body: bytes
 
 
-def _netloc(host: str, port: int | None) -> str:
-    """``host:port`` as a ``Host`` header spells it (IPv6 in brackets), lower case."""
-    h = host.strip().lower()
-    if ":" in h and not h.startswith("["):
-        h = f"[{h}]"
-    return h if port is None else f"{h}:{port}"
-
-
-def _is_loopback(host: str) -> bool:
-    if host.lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def parse_allowed(entries: Iterable[str]) -> tuple[frozenset[str], frozenset[str]]:
-    """Configured extras -> (allowed ``Host`` values, allowed ``Origin`` values).
-
-    An entry is an origin (``https://console.example.org``, ``http://10.0.0.5:8081``):
-    that origin and its ``host[:port]`` as ``Host``; or a bare ``host[:port]``: that
-    ``Host`` and both its ``http://`` and ``https://`` origins.
-
-    Raises:
-        ConfigError: an entry with a path, query, credentials or no host (named).
-    """
-    hosts: set[str] = set()
-    origins: set[str] = set()
-    for raw in entries:
-        entry = raw.strip()
-        if not entry:
-            continue
-        has_scheme = "://" in entry
-        u = urlsplit(entry if has_scheme else f"http://{entry}")
-        bad = (
-            u.scheme not in ("http", "https")
-            or not u.hostname
-            or u.path not in ("", "/")
-            or u.query
-            or u.fragment
-            or u.username is not None
-            or any(c.isspace() for c in entry)
-        )
-        try:
-            port = u.port
-        except ValueError:
-            bad = True
-        if bad:
-            raise ConfigError(
-                f"allowed console origin {raw!r} is not an origin (http[s]://host[:port]) "
-                "or a host[:port]"
-            )
-        netloc = _netloc(u.hostname or "", port)
-        hosts.add(netloc)
-        schemes = (u.scheme,) if has_scheme else ("http", "https")
-        origins.update(f"{s}://{netloc}" for s in schemes)
-    return frozenset(hosts), frozenset(origins)
-
-
 def env_allowed(environ: Mapping[str, str] | None = None) -> tuple[str, ...]:
     """The extras in ``MMTELEOP_CONSOLE_ORIGINS`` (comma-separated)."""
     env = os.environ if environ is None else environ
     return tuple(x.strip() for x in env.get(ORIGINS_ENV, "").split(",") if x.strip())
-
-
-@functools.lru_cache(maxsize=64)
-def allowed_netlocs(bind_host: str, port: int) -> frozenset[str]:
-    """The ``Host`` values a console bound to ``bind_host``:``port`` answers to.
-
-    A loopback bind: the bind address and ``127.0.0.1``, ``localhost``, ``[::1]``.
-    A wildcard bind (``0.0.0.0``, ``::``) also serves loopback, so the same, plus
-    the wildcard itself as printed; its other addresses must be configured. Any
-    other bind: that address only.
-    """
-    names = {bind_host}
-    if _is_loopback(bind_host) or bind_host in WILDCARD_BINDS:
-        names |= {"127.0.0.1", "localhost", "::1"}
-    # On port 80 browsers leave the port out of Host and Origin.
-    ports: tuple[int | None, ...] = (port, None) if port == 80 else (port,)
-    return frozenset(_netloc(h, p) for h in names for p in ports)
 
 
 def _header(headers: Mapping[str, str] | Iterable[tuple[str, str]], name: str) -> list[str]:

@@ -29,6 +29,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from mmteleop.clock import Clock, WallClock, is_realtime
 from mmteleop.errors import ConfigError, MessageError
+from mmteleop.hosts import host_allowed, parse_allowed
 from mmteleop.scenarios.schema.config import load_scenario, resolve_scenario
 from mmteleop.scenarios.virtual.warmup import warm_up
 from mmteleop.server.live.auth import AuthError, TokenStore, token_hash
@@ -52,6 +53,7 @@ from mmteleop.server.live.routes import (
 from mmteleop.server.live.sessionlog import SessionLog
 from mmteleop.server.live.settings import Settings
 from mmteleop.server.live.state import LiveState
+from mmteleop.server.live.turns import TurnTaking
 
 
 def build_state(settings: Settings, clock: Clock) -> LiveState:
@@ -126,24 +128,61 @@ def build_state(settings: Settings, clock: Clock) -> LiveState:
     return LiveState(settings, scenario, clock, offset, log, engine, tokens)
 
 
-class OriginCheck:
-    """Refuse HTTP requests whose ``Origin`` is not on the allowlist (403)."""
+class HostAndOrigin:
+    """Refuse a request whose ``Host`` this server does not serve, or whose ``Origin`` is
+    not on the allowlist (403, before anything else; WebSocket upgrades too).
 
-    def __init__(self, app: ASGIApp, allowed: list[str]) -> None:
+    ``Host``: :func:`mmteleop.hosts.host_allowed` with the bind address, the port the
+    request came in on, ``hosts`` (the allowed origins' hosts and ``allowed_hosts``).
+    A page of another site that reaches the server under a name of its own (DNS
+    rebinding) is refused even before its token would be (docs/security.md).
+    """
+
+    def __init__(self, app: ASGIApp, allowed: list[str], bind_host: str,
+                 hosts: frozenset[str]) -> None:  # fmt: skip
         self.app = app
         self.allowed = set(allowed)
+        self.bind_host = bind_host
+        self.hosts = hosts
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http":
-            origin = dict(scope["headers"]).get(b"origin")
-            if origin is not None and origin.decode("latin-1") not in self.allowed:
-                resp = JSONResponse(
-                    {"code": "origin", "detail": f"origin {origin.decode()!r} is not allowed"},
-                    status_code=403,
-                )
-                await resp(scope, receive, send)
+        if scope["type"] in ("http", "websocket"):
+            headers = dict(scope["headers"])
+            host = headers.get(b"host")
+            server = scope.get("server") or (None, 0)
+            port = int(server[1] or 0)
+            if not host_allowed(host.decode("latin-1") if host else None, self.bind_host,
+                                port, self.hosts):  # fmt: skip
+                shown = host.decode("latin-1") if host else "(none)"
+                await _forbid(scope, receive, send, "host",
+                              f"Host {shown!r} is not a name this server answers to; add it "
+                              "to MMTELEOP_ALLOWED_HOSTS if it is one")  # fmt: skip
+                return
+            origin = headers.get(b"origin")
+            if (scope["type"] == "http" and origin is not None
+                    and origin.decode("latin-1") not in self.allowed):  # fmt: skip
+                await _forbid(scope, receive, send, "origin",
+                              f"origin {origin.decode()!r} is not allowed")  # fmt: skip
                 return
         await self.app(scope, receive, send)
+
+
+async def _forbid(scope: Scope, receive: Receive, send: Send, code: str, detail: str) -> None:
+    if scope["type"] == "websocket":  # refused before the upgrade: the client sees 403
+        await send({"type": "websocket.close", "code": 1008, "reason": detail[:120]})
+        return
+    resp = JSONResponse({"code": code, "detail": detail}, status_code=403)
+    await resp(scope, receive, send)
+
+
+def server_hosts(settings: Settings, origins: list[str]) -> frozenset[str]:
+    """The ``Host`` values allowed beyond the bind address and loopback names: the hosts
+    of the allowed origins (a proxy's public name) and ``allowed_hosts``."""
+    hosts: set[str] = set(parse_allowed(settings.allowed_hosts, "allowed host")[0])
+    for origin in origins:
+        with contextlib.suppress(ConfigError):  # CORS takes any string; no host in it
+            hosts |= parse_allowed([origin])[0]
+    return frozenset(hosts)
 
 
 def allowed_origins(settings: Settings) -> list[str]:
@@ -234,20 +273,23 @@ def create_app(settings: Settings | None = None, clock: Clock | None = None, *,
     for r in (control.router, control.safety):
         app.include_router(r, responses={**AUTHENTICATED, **COMMANDING})
     app.include_router(ws.router)
-    # Outermost first: CORS headers on every answer, then the Origin allowlist, then
+    # Outermost first: a turn between the scheduler's items (mmteleop.server.live.turns),
+    # CORS headers on every answer, then Host and the Origin allowlist, then
     # the gate (who, how often, how big: before any body is read), then the cached
     # session reads (mmteleop.server.live.reads.FastReads), then the routes.
     origins = allowed_origins(settings)
     app.state.allowed_origins = origins  # the WebSocket route checks the same list
     app.add_middleware(FastReads, reads=session.READS)  # cached reads, past the gate
     app.add_middleware(Gate, limit=settings.body_max_bytes)
-    app.add_middleware(OriginCheck, allowed=origins)
+    app.add_middleware(HostAndOrigin, allowed=origins, bind_host=settings.host,
+                       hosts=server_hosts(settings, origins))  # fmt: skip
     app.add_middleware(
         CORSMiddleware,
         allow_origins=origins,
         allow_methods=["GET", "POST"],
         allow_headers=["Authorization", "Content-Type"],
     )
+    app.add_middleware(TurnTaking, extra=session.rebuild_cost)  # outermost: a gap first
 
     @app.exception_handler(AuthError)
     async def _auth(_: Request, err: AuthError) -> JSONResponse:

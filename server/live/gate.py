@@ -61,6 +61,10 @@ async def _refuse(send: Send, scope: Scope, receive: Receive, status: int, code:
                   hold_s: float = 0.0) -> None:  # fmt: skip
     if hold_s > 0:  # a client over its rate waits for its answer: a flood costs no CPU
         await asyncio.sleep(hold_s)
+        turns = getattr(getattr(getattr(scope.get("app"), "state", None), "live", None),
+                        "turns", None)  # fmt: skip
+        if turns is not None:  # the answer, too, runs between the scheduler's items
+            await turns.take(turns.party(scope))
     resp = JSONResponse({"code": code, "detail": detail}, status_code=status, headers=headers)
     await resp(scope, receive, send)
 

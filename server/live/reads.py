@@ -12,17 +12,15 @@ per-request parts (the time base, who asks) are always fresh.
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import Response
 from starlette.types import ASGIApp, Receive, Scope, Send
-
-from mmteleop.clock import is_realtime
 
 
 def to_json(obj: Any) -> bytes:
@@ -38,15 +36,28 @@ def json_response(body: bytes) -> Response:
 class ReadCache:
     """Documents by name, each rebuilt at most once per ``period_s`` [s] of session time.
 
-    Nothing here reads a clock: the caller passes the session time.
+    The caller passes the session time; ``timer`` (CPU-side, for the build times
+    only) measures how long each build took, so that a read that will rebuild can
+    book that much loop time (:meth:`rebuild_cost_s`, :mod:`mmteleop.server.live.turns`).
     """
 
-    def __init__(self, period_s: float) -> None:
+    def __init__(self, period_s: float, timer: Callable[[], float] = time.perf_counter) -> None:
         if not period_s >= 0:
             raise ValueError(f"period_s must be >= 0 s, got {period_s!r}")
         self.period_s = period_s
-        self._docs: dict[str, tuple[float, int, Any]] = {}
+        self._timer = timer
+        self._docs: dict[str, tuple[float, int, Any, float]] = {}  # at, version, doc, period
+        self._cost: dict[str, float] = {}  # name -> how long its last build took [s]
         self.builds = 0
+
+    def _fresh(self, entry: tuple[float, int, Any, float], now: float, version: int) -> bool:
+        return entry[1] == version and 0 <= now - entry[0] < entry[3]
+
+    def rebuild_cost_s(self, now: float, version: int) -> float:
+        """How long rebuilding every stale document took last time [s]: what a read now
+        may spend beyond answering (an over-estimate: one read rebuilds what it needs)."""
+        return sum(self._cost.get(name, 0.0) for name, e in self._docs.items()
+                   if not self._fresh(e, now, version))  # fmt: skip
 
     def get(self, name: str, now: float, build: Callable[[], Any],
             period_s: float | None = None, version: int = 0) -> Any:  # fmt: skip
@@ -57,27 +68,16 @@ class ReadCache:
         period = self.period_s if period_s is None else period_s
         if hit is not None and hit[1] == version and 0 <= now - hit[0] < period:
             return hit[2]
+        t0 = self._timer()
         doc = build()
+        self._cost[name] = self._timer() - t0
         self.builds += 1
-        self._docs[name] = (now, version, doc)
+        self._docs[name] = (now, version, doc, period)
         return doc
 
 
 FOREVER = math.inf
 """A period for documents that never change while the server runs (the scenario)."""
-
-
-async def turn(state: Any, gap_s: float = 0.004, tries: int = 5) -> None:
-    """Wait (a few item periods at most) until the engine's next item is ``gap_s`` away:
-    a read then runs between the scheduler's items, not in front of one (real time only:
-    on a virtual clock nothing moves while a read waits)."""
-    if not is_realtime(state.clock):
-        return
-    for _ in range(tries):
-        gap = state.engine.next_due() - state.now()
-        if gap >= gap_s:
-            return
-        await asyncio.sleep(max(gap, 0.0) + 0.0005)
 
 
 ReadBytes = Callable[[Any, Any], bytes]
@@ -108,7 +108,6 @@ class FastReads:
             state = getattr(getattr(scope.get("app"), "state", None), "live", None)
             who = scope.get("state", {}).get("principal")
             if state is not None and who is not None:
-                await turn(state)
                 body = fn(state, who)
                 await send({"type": "http.response.start", "status": 200,
                             "headers": [(b"content-type", b"application/json"),

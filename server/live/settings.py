@@ -67,6 +67,11 @@ class Settings(BaseSettings):
         default_factory=lambda: list(DEFAULT_ORIGINS),
         description="Browser origins allowed for REST (CORS) and WebSockets.",
     )
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="Host values (host[:port]) the server answers to besides its bind address, "
+        "any loopback name and the allowed origins' hosts: its names on a network.",
+    )
     rest_rate_per_s: float = Field(
         default=20.0, gt=0, le=1e4, description="REST requests per second of one token."
     )

@@ -16,6 +16,7 @@ from mmteleop.server.live.gate import Inflight
 from mmteleop.server.live.reads import ReadCache
 from mmteleop.server.live.sessionlog import SessionLog
 from mmteleop.server.live.settings import Settings
+from mmteleop.server.live.turns import TurnRule, Turns
 
 
 class Limits:
@@ -51,6 +52,7 @@ class LiveState:
     sockets: dict[str, set[Any]] = field(default_factory=dict)  # token name -> Connections
     limits: Limits = field(init=False)
     reads: ReadCache = field(init=False)  # session documents, rebuilt at a bounded rate
+    turns: Turns = field(init=False)  # HTTP work in the gaps between the engine's items
     delivery: LagStats = field(default_factory=LagStats)  # written to a socket - t_due
     driver: asyncio.Task[None] | None = None
     wake: asyncio.Future[None] | None = None
@@ -65,6 +67,7 @@ class LiveState:
         self.limits = Limits(self.settings)
         # On a virtual clock (tests, replays) every read is built afresh.
         self.reads = ReadCache(self.settings.read_period_s if is_realtime(self.clock) else 0.0)
+        self.turns = Turns(self, TurnRule())
 
     def limiter(self, p: Principal) -> RateLimiter:
         """The REST rate limiter of principal ``p``."""

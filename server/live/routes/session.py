@@ -17,7 +17,7 @@ from fastapi.responses import JSONResponse, Response
 
 from mmteleop.server.live.auth import Principal
 from mmteleop.server.live.deps import PrincipalDep, StateDep
-from mmteleop.server.live.reads import FOREVER, json_response, to_json, turn
+from mmteleop.server.live.reads import FOREVER, json_response, to_json
 from mmteleop.server.live.snapshot import session_snapshot
 from mmteleop.server.live.state import LiveState
 
@@ -110,8 +110,15 @@ READS: dict[str, Callable[[LiveState, Principal], bytes]] = {
 is answered by its route: it is the time base itself, never cached)."""
 
 
+def rebuild_cost(state: LiveState, scope: Any) -> float:
+    """Loop time [s] a ``GET /session...`` now may spend rebuilding stale documents (its
+    turn books it: mmteleop.server.live.turns); 0 for any other request."""
+    if scope.get("method") != "GET" or scope.get("path") not in READS:
+        return 0.0
+    return state.reads.rebuild_cost_s(state.now(), state.engine.counts["in"])
+
+
 async def _answer(path: str, state: LiveState, who: Principal) -> Response:
-    await turn(state)
     return json_response(READS[path](state, who))
 
 

@@ -70,7 +70,7 @@ async def open_live(tmp_path: Path, **over: Any) -> AsyncIterator[Live]:
     app = create_app(settings_for(tmp_path, **over), clock)
     async with app.router.lifespan_context(app):
         transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://testserver") as http:
+        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1:8000") as http:
             yield Live(app, clock, app.state.live, http)
 
 

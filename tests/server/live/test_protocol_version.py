@@ -32,7 +32,8 @@ OTHER = wire.PROTOCOL_VERSION + 1
 
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[TestClient]:
-    app = create_app(settings_for(tmp_path, emulate_delays=False), VirtualClock())
+    app = create_app(settings_for(tmp_path, emulate_delays=False, allowed_hosts=["testserver"]),
+                     VirtualClock())  # Starlette's client names itself testserver
     with TestClient(app) as c:
         yield c
 

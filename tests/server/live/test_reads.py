@@ -42,24 +42,36 @@ def test_a_document_is_built_once_per_period_however_many_read_it() -> None:
 
 
 @pytest.fixture
-def srv(tmp_path: Path) -> Iterator[ServerProcess]:
-    s = ServerProcess(resolve_scenario("paper/group4"), tmp_path / "r.sqlite",
-                      env={"MMTELEOP_OBSERVERS": '["o1"]'})  # fmt: skip
+def servers(tmp_path: Path) -> Iterator[tuple[ServerProcess, ServerProcess]]:
+    env = {"MMTELEOP_OBSERVERS": '["o1"]'}
+    s = ServerProcess(resolve_scenario("paper/group4"), tmp_path / "r.sqlite", env=env)
     try:
-        yield s
+        d = ServerProcess(resolve_scenario("paper/group4"), tmp_path / "d.sqlite", env=env)
+    except BaseException:
+        s.stop()
+        raise
+    try:
+        yield s, d
     finally:
         s.stop()
+        d.stop()
 
 
 @pytest.mark.slow
-def test_a_read_flood_leaves_the_scheduler_on_time(srv: ServerProcess) -> None:
-    """Two cycles of 11 s quiet, 11 s of 8 clients reading /session and /session/delays.
+def test_a_read_flood_leaves_the_scheduler_on_time(
+    servers: tuple[ServerProcess, ServerProcess],
+) -> None:
+    """Two cycles of 11 s quiet, 11 s of 8 clients reading /session and /session/delays
+    from a decoy server, 11 s of the same clients reading from the measured one.
 
-    Target (the benchmark): flood p99 <= 1.2 x quiet p99. Here: <= 2 x + 100 ms, for a
-    machine shared with other work (before: 326 -> 2 399 ms in the issue, 7x).
+    Target (the benchmark): flood p99 <= 1.2 x decoy p99. Here: <= 2 x + 5 ms, for a
+    machine shared with other work (before the read cache: 326 -> 2 399 ms in the
+    issue, 7x).
     """
-    quiet, flood = run(srv, cycles=2, phase_s=11.0, threads=8)
-    assert flood <= 2.0 * quiet + 0.1, (quiet, flood)
+    quiet, flood, decoy = run(servers[0], cycles=2, phase_s=11.0, threads=8,
+                              decoy=servers[1])  # fmt: skip
+    assert decoy is not None
+    assert flood <= 2.0 * decoy + 0.005, (quiet, decoy, flood)
 
 
 @pytest.mark.asyncio

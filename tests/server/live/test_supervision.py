@@ -121,7 +121,7 @@ async def test_the_driver_is_supervised_on_the_wall_clock(tmp_path: Path) -> Non
     async with app.router.lifespan_context(app):
         state = app.state.live
         transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://t") as http:
+        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1:8000") as http:
             await asyncio.sleep(0.3)
             h = (await http.get("/health")).json()
             assert h["status"] == "ok" and h["lag"]["items"] > 10

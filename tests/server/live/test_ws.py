@@ -29,7 +29,8 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
     """The app without emulated delays (deliveries happen at once), virtual clock at 0.5 s."""
     clock = VirtualClock()
     app = create_app(
-        settings_for(tmp_path, emulate_delays=False, ws_burst=50, ws_rate_per_s=10.0), clock
+        settings_for(tmp_path, emulate_delays=False, ws_burst=50, ws_rate_per_s=10.0,
+                     allowed_hosts=["testserver"]), clock  # Starlette's client name
     )
     with TestClient(app) as c:
         clock.advance_to(0.5)
