@@ -89,6 +89,8 @@ RETRYABLE = (OSError, ConnectionClosed, TimeoutError, InvalidHandshake, httpx.Tr
 """Connection failures worth retrying (not a refused token)."""
 SESSION_LASTED_S = 10.0
 """[s] a session this long resets the reconnect backoff."""
+ACK_LINGER_S = 3.0
+"""How long a run that reached its end waits for the answers to its last frames [s]."""
 
 
 @dataclass
@@ -342,6 +344,8 @@ class ScriptedClient:
                     self._last_now = at
                     await self._on_deliver(frame, at)
                 await self._timer_loop(end)
+                if self.now() >= end:  # the run's end, not a stop (Ctrl-C waits for nothing)
+                    await self._await_acks(ACK_LINGER_S)
             finally:
                 self._ws = None
                 reader.cancel()
@@ -355,6 +359,18 @@ class ScriptedClient:
                     pass
         finally:
             await ws_cm.__aexit__(None, None, None)
+
+    def _unanswered(self) -> int:
+        """Frames sent that got neither an ack nor an error yet."""
+        return sum(self.stats.sent.values()) - self.stats.acked - len(self.stats.errors)
+
+    async def _await_acks(self, timeout_s: float) -> None:
+        """At the end of a run: wait (``timeout_s`` [s] at most) for the answers to what
+        was sent last; the server acks a frame once its log row is committed, which on
+        a loaded host can take longer than the last frames take to be sent."""
+        deadline = time.monotonic() + timeout_s
+        while self._ws is not None and self._unanswered() > 0 and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
 
     async def _timer_loop(self, end: float) -> None:
         agent = self.agent
