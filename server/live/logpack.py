@@ -3,7 +3,7 @@
 The log's bulk is rows the server derives itself: an arm's state sample 20 times
 a second, each sample's copy handed (or dropped) for every console, the probes
 and echoes relayed, what the hosted parties emit. :class:`~mmteleop.server.live.sessionlog.
-SessionLog` keeps them in a :class:`Pack` for about a second and stores the pack
+SessionLog` keeps them in a :class:`Pack` for 5 s (``PACK_S``) and stores the pack
 as one ``events`` row (``dir = 'packed'``, ``body`` this module's blob); input
 (``in``), events and refusals stay one row each, committed as before.
 
@@ -123,7 +123,7 @@ Row = tuple[float, float, int, str, str | None, str | None, str | None, float | 
 
 @dataclass
 class Pack:
-    """The derived rows of about a second, waiting to be stored as one row."""
+    """The derived rows of ``PACK_S`` seconds, waiting to be stored as one row."""
 
     run: int
     rows: list[Row] = field(default_factory=list)

@@ -38,7 +38,7 @@ Packed rows
 -----------
 The rows the server derives (``sample``, ``emit``, ``out``, ``drop``,
 ``deliver``: about 95 % of them, the state samples and their copies) are packed
-about once a second into one row, ``dir = 'packed'``, whose body is a compressed
+every ``PACK_S`` (5 s) into one row, ``dir = 'packed'``, whose body is a compressed
 blob (:mod:`mmteleop.server.live.logpack`): state samples column by column, float64
 exact. Every reader sees them unpacked, in their order, as before: connections
 from :func:`open_readonly` and :meth:`SessionLog.rows` read a temporary view
@@ -46,8 +46,8 @@ from :func:`open_readonly` and :meth:`SessionLog.rows` read a temporary view
 ids between their neighbours' ids). Logs written before packing have no packs
 and read as they always did. Input (``in``), events and refusals are never
 packed: what acknowledges input still waits for its own row's commit; derived
-rows reach the disk within about a second and a commit (a ``kill -9`` loses at
-most the last second of them).
+rows reach the disk within ``PACK_S`` and a commit (a ``kill -9`` loses at most
+the last 5 s of them).
 """
 
 from __future__ import annotations
@@ -120,8 +120,10 @@ def stored_body(db: sqlite3.Connection, rid: int) -> str | None:
     return stored_body(db, ref) if ref is not None and ref != rid else unzip_body(row[0])
 
 
-PACK_S = 2.0
-"""Derived rows are packed over this long [s] (session time, and wall time at flush)."""
+PACK_S = 5.0
+"""Derived rows are packed over this long [s] (session time, and wall time at flush). 5 s
+rather than 2 s: the default demo's log is 7 % smaller (docs/live_server.md, "The session
+log stays small"), and a ``kill -9`` loses at most the last 5 s of derived rows."""
 
 
 def unpack_into(db: sqlite3.Connection, after_id: float = 0) -> float:

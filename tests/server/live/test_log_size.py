@@ -78,7 +78,7 @@ def test_an_old_log_scores_the_same_packed(old_and_packed: tuple[Path, Path]) ->
     db = open_readonly(packed, unpack=False)
     n_packs = db.execute("SELECT COUNT(*) FROM events WHERE dir = 'packed'").fetchone()[0]
     db.close()
-    assert n_packs >= int(4.0 / PACK_S)  # the copy is packed (4 s of session)
+    assert n_packs >= max(1, int(4.0 / PACK_S))  # the copy is packed (4 s of session)
     assert packed.stat().st_size < old.stat().st_size / 2
 
 

@@ -25,7 +25,7 @@ from mmteleop.cli.serve import check_exposure, server_tls
 from mmteleop.console.app.client import ClientError, ScriptedClient
 from mmteleop.errors import ConfigError
 from mmteleop.server.live.process import ServerProcess
-from mmteleop.server.live.sessionlog import open_readonly
+from mmteleop.server.live.sessionlog import PACK_S, open_readonly
 from mmteleop.tls import CA_ENV, Trust, fingerprint
 from tests.server.live.conftest import SCENARIO
 
@@ -91,10 +91,15 @@ async def test_scripted_consoles_join_over_tls(tls: TlsServer) -> None:
     clients = [ScriptedClient(tls.url, c, tls.server.tokens[c], duration_s=until, trust=t)
                for c, t in trusts.items()]  # fmt: skip
     stats = await asyncio.wait_for(asyncio.gather(*(c.run() for c in clients)), 120.0)
-    await asyncio.sleep(0.5)
-    db = open_readonly(tls.server.log)
-    executed = db.execute("SELECT COUNT(*) FROM events WHERE dir = 'emit' AND src = 'g1' "
-                          "AND kind = 'execution_report'").fetchone()[0]  # fmt: skip
+    executed = 0
+    for _ in range(int(PACK_S / 0.5) + 4):  # derived rows reach the disk once packed
+        await asyncio.sleep(0.5)
+        db = open_readonly(tls.server.log)
+        executed = db.execute("SELECT COUNT(*) FROM events WHERE dir = 'emit' AND src = 'g1' "
+                              "AND kind = 'execution_report'").fetchone()[0]  # fmt: skip
+        db.close()
+        if executed:
+            break
     assert executed > 0
     for c, st in zip(trusts, stats, strict=True):
         assert st.connects >= 1 and st.sent["operation_request"] >= 1, (c, st)

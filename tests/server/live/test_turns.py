@@ -6,11 +6,13 @@ app on a real-time clock.
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import pytest
 
-from mmteleop.server.live.turns import TurnBook, TurnRule
+from mmteleop.clock import WallClock
+from mmteleop.server.live.turns import TurnBook, TurnRule, Turns
 
 RULE = TurnRule(cost_s=0.002, margin_s=0.001, max_wait_s=0.05, tick_s=0.0005)
 
@@ -80,3 +82,57 @@ def test_a_rule_refuses_times_that_are_not_positive() -> None:
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="cost_s"):
             TurnRule(cost_s=bad)
+
+
+class _Engine:
+    def __init__(self) -> None:
+        self.due = math.inf
+
+    def next_due(self) -> float:
+        return self.due
+
+
+class _State:
+    """What :class:`Turns` reads of the server: a real-time clock and the engine's next item."""
+
+    def __init__(self) -> None:
+        self.clock = WallClock()
+        self.engine = _Engine()
+
+    def now(self) -> float:
+        return self.clock.now
+
+
+@pytest.mark.asyncio
+async def test_a_request_before_an_item_runs_only_after_it() -> None:
+    """On a real clock: an item 0.5 ms away holds a request back; once the engine's next
+    item is far (the item ran), the request runs; a request in a wide gap runs at once."""
+    state = _State()
+    turns = Turns(state, RULE)
+    state.engine.due = state.now() + 0.0005
+    order: list[str] = []
+
+    async def request(name: str, party: str) -> None:
+        await turns.take(party)
+        order.append(name)
+
+    held = asyncio.create_task(request("held", "o1"))
+    await asyncio.sleep(0.02)
+    assert order == [] and turns.book.waiting == 1  # the item is (still) due first
+    state.engine.due = state.now() + 1.0  # it ran; the next one is a second away
+    await asyncio.wait_for(held, 1.0)
+    await asyncio.wait_for(request("free", "c2"), 0.1)
+    assert order == ["held", "free"]
+
+
+@pytest.mark.asyncio
+async def test_a_cancelled_request_leaves_no_waiter_behind() -> None:
+    state = _State()
+    turns = Turns(state, RULE)
+    state.engine.due = state.now() + 0.0005
+    task = asyncio.create_task(turns.take("o1"))
+    await asyncio.sleep(0.005)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert turns.book.waiting == 0
