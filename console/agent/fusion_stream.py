@@ -29,6 +29,7 @@ from mmteleop.method import ShareRoute
 from mmteleop.parties import Outgoing
 
 TAKEN_MEMORY = 256  # auxiliary sequences whose indices are remembered (copies ignored)
+TAKEN_INDICES = 6000  # of one sequence, the latest indices remembered (5 min at 20 Hz)
 
 
 @dataclass(slots=True)
@@ -111,6 +112,9 @@ class FusionStream:
                 self.counts.duplicates += 1
                 continue
             taken.add(key)
+            if len(taken) > 2 * TAKEN_INDICES:  # a long sequence: keep its latest indices
+                floor = c.index - TAKEN_INDICES
+                taken.intersection_update({k for k in taken if k[0] > floor})
             k = round(c.t_e / period)
             if self._sent_tick is not None and k <= self._sent_tick:
                 self.counts.late[src] += 1

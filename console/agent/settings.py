@@ -14,6 +14,8 @@ __all__ = [
     "REST_LOOKAHEAD_S",
     "REST_TOL_RAD",
     "ROLES_PERIOD_S",
+    "SENT_INDEX_MEMORY",
+    "SENT_KEEP_S",
     "SENT_MEMORY",
     "SM_K_P",
     "AgentSettings",
@@ -73,3 +75,5 @@ REST_TOL_RAD = 1e-4  # [rad] and stays this close to the arm's goal
 REQUEST_RETRY_S = 10.0  # [s] ask again if no answer came (answers may take a loop delay)
 DENY_BACKOFF_S = 3.0  # [s] a deny pushes the next ask this much past REQUEST_RETRY_S
 SENT_MEMORY = 4096  # sequences whose send times and ticks are kept (LATE answers, refusals)
+SENT_KEEP_S = 300.0  # [s] a sequence last sent longer ago is forgotten (answers take round trips)
+SENT_INDEX_MEMORY = 6000  # setpoints of one sequence kept (5 min at 20 Hz), the latest

@@ -16,6 +16,7 @@ import pytest
 
 from mmteleop.console.agent.agent import ConsoleAgent
 from mmteleop.console.agent.book import Held
+from mmteleop.console.agent.fusion_stream import TAKEN_INDICES
 from mmteleop.messages import Command, CommandSequence
 from tests.console.test_agent_timing import PERIOD, home, primary_with_roles
 
@@ -151,3 +152,20 @@ def test_a_new_table_drops_what_was_buffered() -> None:
     p.fusion.take_own([200], own([200]), 1.0)
     p.fusion.reset()
     assert p.fusion.deadline(1.0) is None and p.fusion.send_ready(1.0) == []
+
+
+def test_a_long_auxiliary_sequence_keeps_only_its_latest_indices() -> None:
+    """An auxiliary that keeps one sequence going for hours: the copies it may still
+    send are of its latest setpoints, so the primary remembers only those (before: every
+    index of the sequence, 20 a second for as long as it lasted); a copy of a recent
+    chunk is still ignored."""
+    p, _ = primary()
+    n = 3 * TAKEN_INDICES
+    for first in range(0, n, 20):
+        p.fusion.take_aux(aux(list(range(100 + first, 120 + first)), first=first), "c2", 1.0)
+    (taken,) = p.fusion._taken.values()
+    assert len(taken) <= 2 * TAKEN_INDICES + 20
+    before = p.fusion.counts.duplicates
+    last = list(range(100 + n - 20, 100 + n))
+    p.fusion.take_aux(aux(last, first=n - 20), "c2", 1.1)
+    assert p.fusion.counts.duplicates == before + 20

@@ -4,6 +4,7 @@ send times, both bounded."""
 from __future__ import annotations
 
 from mmteleop.console.agent.sent_log import SentLog
+from mmteleop.console.agent.settings import SENT_INDEX_MEMORY, SENT_KEEP_S
 
 
 def test_refusals_map_back_to_ticks() -> None:
@@ -36,3 +37,26 @@ def test_memory_is_bounded_and_keeps_sequences_still_in_use() -> None:
     assert log.ticks_of("long", 0) == [1]
     assert log.ticks_of("f0", None) == [] and log.ticks_of("f9", None) == [19]
     assert log.sent_time("f0", 0) is None and log.sent_time("f9", 0) == 9.0
+
+
+def test_two_hours_of_fused_chunks_and_one_long_sequence_keep_bounded_memory() -> None:
+    """A primary sends a fused chunk (a sequence of its own) twice a second, and a person
+    keeps one sequence going at 20 Hz: after two hours the log holds the last
+    SENT_KEEP_S of chunks and the last SENT_INDEX_MEMORY setpoints of the long one, and
+    still answers for what was just sent (before: 4 096 chunks, 144 000 setpoints)."""
+    log = SentLog()
+    t = 0.0
+    for n in range(2 * 3600 * 2):  # 2 h, a chunk every 0.5 s
+        t = n * 0.5
+        log.planned(f"F{n}", 0, [10 * n + k for k in range(10)])
+        log.sent(f"F{n}", 0, t)
+        log.planned("person", 10 * n, [10 * n + k for k in range(10)])
+        log.sent("person", 10 * n, t)
+    assert len(log._ticks) <= SENT_KEEP_S / 0.5 + 2
+    assert len(log._sent_at) <= SENT_KEEP_S / 0.5 + 2
+    assert len(log._ticks["person"]) == SENT_INDEX_MEMORY
+    assert len(log._sent_at["person"]) <= SENT_INDEX_MEMORY
+    last = 2 * 3600 * 2 - 1
+    assert log.ticks_of(f"F{last}", 3) == [10 * last + 3] and log.sent_time(f"F{last}", 0) == t
+    assert log.sent_time("person", 10 * last + 5) == t
+    assert log.ticks_of("F0", None) == [] and log.sent_time("F0", 0) is None  # long gone
