@@ -15,9 +15,10 @@ The target (flood <= 1.2 x without one) is taken against the decoy phases: there
 the machine is as busy as in a flood (the clients' process, a server answering
 them), and only whether the reads reach the measured server differs, which is
 what reads cost the scheduler. On a 2-core machine a CPU-bound process at
-``nice 19`` alone moves the lag p99 by about 1.2x (docs/performance.md, "Reads"),
-so the ratio to the quiet phases measures the machine as much as the server; it is
-printed too. The clients run at ``nice 19`` for the same reason.
+``nice 19`` alone moves the lag p99 by about 1.2x, so the ratio to the quiet
+phases measures the machine as much as the server (docs/live_server.md,
+"Reads off the critical path"); it is printed too. The clients run at ``nice 19``
+for the same reason.
 
 Run: ``.venv/bin/python benchmarks/bench_reads.py [--cycles 4] [--phase 12]``
 """

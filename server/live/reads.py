@@ -94,7 +94,7 @@ class FastReads:
     :mod:`mmteleop.server.live.routes.session` answer the very same bytes), without FastAPI's
     routing, dependency solving, exception layers and response classes: about a
     millisecond of event-loop time per request that a read flood took from the
-    scheduler's items (figures in docs/performance.md). Anything else goes
+    scheduler's items (figures in docs/live_server.md). Anything else goes
     on to the app.
     """
 

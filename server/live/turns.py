@@ -3,8 +3,9 @@
 The engine's items (deliveries, arm steps, node decisions) and every HTTP request
 share one event loop. asyncio runs a timer only once the callbacks ahead of it
 have run, so a request that is being parsed, checked and answered when an item
-falls due makes that item late by what is left of the request: under a read
-flood the scheduler's lag p99 grew by half (docs/performance.md, "Reads").
+falls due makes that item late by what is left of the request, and a read that
+rebuilds a session document (up to a few ms) by that much more
+(docs/live_server.md, "Reads off the critical path").
 
 :class:`TurnBook` gives each HTTP request a *turn*: a slot of ``cost_s`` of loop
 time that ends at least ``margin_s`` before the engine's next item. A request
@@ -46,7 +47,7 @@ class TurnRule:
 
     Attributes:
         cost_s: loop time one request is expected to take [s] (a cached read, a
-            refusal or ``/health``: 0.3-0.7 ms of server CPU, docs/performance.md).
+            refusal or ``/health``: 0.3-0.7 ms of server CPU, docs/live_server.md).
         margin_s: what a turn leaves free before the engine's next item [s].
         max_wait_s: after this long without any turn, one runs without a gap [s].
         tick_s: how soon a queue without a gap is looked at again [s].
