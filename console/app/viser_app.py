@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import ipaddress
 import sys
 import time
 from collections import deque
@@ -63,6 +62,7 @@ from mmteleop.console.app.scene import (
 from mmteleop.console.app.status_view import arm_label, known_ahead, panel_view
 from mmteleop.console.operators.operator import HumanAgent, HumanBehaviour, Plan
 from mmteleop.errors import ConfigError
+from mmteleop.hosts import is_loopback_name
 from mmteleop.messages import GroupRole
 from mmteleop.robot_model.model import load_arm
 
@@ -102,16 +102,6 @@ class _ObjectView:
     monitor: bool = False
 
 
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` is a loopback address (or ``localhost``)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to anything
-
-
 def check_bind(host: str, allow_remote: bool) -> None:
     """Refuse to serve a console page beyond loopback unless explicitly allowed.
 
@@ -122,7 +112,7 @@ def check_bind(host: str, allow_remote: bool) -> None:
     ``mmteleop console`` on each operator's own machine, on loopback, joining the
     server over the network. ``allow_remote`` binds anyway, with a warning.
     """
-    if is_loopback(host):
+    if is_loopback_name(host):
         return
     if not allow_remote:
         raise ConfigError(

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import ipaddress
 import json
 import os
 import signal
@@ -18,21 +17,12 @@ from pydantic import ValidationError
 
 from mmteleop.console.app.client import ClientStats, ScriptedClient
 from mmteleop.errors import ConfigError, MMTeleopError
+from mmteleop.hosts import is_loopback_name
 from mmteleop.ownership import parent_fd, watch_parent
 from mmteleop.server.live.app import create_app
 from mmteleop.server.live.door import door_protocol, limits_of
 from mmteleop.server.live.settings import Settings
 from mmteleop.tls import Trust
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` is a loopback address or ``localhost`` (a wildcard is not)."""
-    if host.lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve anywhere
 
 
 def server_tls(certfile: Path | None, keyfile: Path | None) -> bool:
@@ -57,8 +47,8 @@ def check_exposure(host: str, foxglove_host: str | None, tls: bool, allow_insecu
     Foxglove stream has no TLS of its own (docs/deployment.md, "TLS"), so a
     non-loopback ``--foxglove-host`` needs the flag too.
     """
-    plain = [] if tls or is_loopback(host) else [f"the server on {host} (no TLS)"]
-    if foxglove_host is not None and not is_loopback(foxglove_host):
+    plain = [] if tls or is_loopback_name(host) else [f"the server on {host} (no TLS)"]
+    if foxglove_host is not None and not is_loopback_name(foxglove_host):
         plain.append(f"the Foxglove stream on {foxglove_host} (never TLS)")
     if not plain:
         return
