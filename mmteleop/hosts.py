@@ -111,8 +111,8 @@ def host_allowed(host: str | None, bind_host: str, port: int, extra: frozenset[s
     if h in extra or h in allowed_netlocs(bind_host, port):
         return True
     try:
-        name = urlsplit(f"//{h}").hostname
-        urlsplit(f"//{h}").port  # noqa: B018 -- a malformed port raises
+        parts = urlsplit(f"//{h}")
+        name, _ = parts.hostname, parts.port  # a malformed port raises
     except ValueError:
         return False
     return name is not None and is_loopback_name(name)

@@ -66,7 +66,7 @@ class ReadCache:
         after its own call sees what the call did)."""
         hit = self._docs.get(name)
         period = self.period_s if period_s is None else period_s
-        if hit is not None and hit[1] == version and 0 <= now - hit[0] < period:
+        if hit is not None and self._fresh(hit, now, version):
             return hit[2]
         t0 = self._timer()
         doc = build()

@@ -33,6 +33,7 @@ from typing import Any, Generic, TypeVar
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from mmteleop.clock import is_realtime
+from mmteleop.server.live.auth import AuthError
 from mmteleop.server.live.gate import bearer
 
 T = TypeVar("T")
@@ -180,7 +181,7 @@ class Turns:
             if k == b"authorization":
                 try:
                     return str(self.state.tokens.check(bearer(v.decode("latin-1"))).name)
-                except Exception:  # an unknown or malformed token: the anonymous queue
+                except AuthError:  # an unknown or malformed token: the anonymous queue
                     return ANON_TURNS
         return ANON_TURNS
 
