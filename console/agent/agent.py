@@ -343,7 +343,7 @@ class ConsoleAgent:
                 self.fusion.re_anchor()
             return []
         if isinstance(msg, ExecutionReport):
-            stamped = self.feedback.on_report(msg)
+            stamped = self.feedback.on_report(msg, now)
             if stamped is not None:
                 self.planner.stamp_stable(stamped.object_id, stamped.seq_id, stamped.index)
             return []

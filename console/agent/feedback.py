@@ -20,7 +20,7 @@ returns, and the agent dispatches it (docs/architecture.md).
 
 from __future__ import annotations
 
-from collections import Counter, OrderedDict
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -29,8 +29,10 @@ import numpy as np
 
 from mmteleop.checks import FloatArray
 from mmteleop.console.agent.context import PartContext
+from mmteleop.console.agent.settings import SENT_KEEP_S
 from mmteleop.messages import CommandSequence, ExecutionReport, Rejection, RejectReason, StateSample
 from mmteleop.method import ShareRoute
+from mmteleop.recent import Recent
 from mmteleop.robot_model.plant import PlantConfig
 
 ARRIVAL_GRID_TOL = 1e-6  # [grid steps] a sample time this close to the grid is on it
@@ -82,17 +84,16 @@ class Feedback:
         # Keep arrivals only for samples taken on this grid [s] (None: every sample);
         # a scorer that reads a coarser grid spares the predictions it would drop.
         self.arrival_grid_s: float | None = None
-        # Refusals and reports taken, to ignore their copies (bounded: the oldest go).
-        self._seen: OrderedDict[tuple[object, ...], None] = OrderedDict()
+        # Refusals and reports taken, to ignore their copies (the last SENT_KEEP_S of
+        # them, at most SEEN_MEMORY: copies come within a delay spread).
+        self._seen: Recent[tuple[object, ...], None] = Recent(SENT_KEEP_S, SEEN_MEMORY)
 
-    def _copy(self, key: tuple[object, ...], kind: str) -> bool:
-        """Whether ``key`` was taken already (a duplicate); else remember it."""
+    def _copy(self, key: tuple[object, ...], kind: str, now: float) -> bool:
+        """Whether ``key`` was taken already (a duplicate); else remember it at ``now``."""
         if key in self._seen:
             self.counts.duplicates[kind] += 1
             return True
-        self._seen[key] = None
-        if len(self._seen) > SEEN_MEMORY:
-            self._seen.popitem(last=False)
+        self._seen.touch(key, now, lambda: None)
         return False
 
     def on_sample(self, s: StateSample, now: float, *, record: bool = True) -> None:
@@ -152,7 +153,7 @@ class Feedback:
         A copy (same refuser, sequence, index, reason and time) changes nothing: it
         would count twice and re-anchor the next chunk again."""
         key = ("rej", rej.rejected_by, rej.seq_id, rej.index, rej.reason, rej.t_s)
-        if self._copy(key, "rejection"):
+        if self._copy(key, "rejection", now):
             return None
         self.counts.rejected += 1
         late = rej.reason is RejectReason.LATE
@@ -166,10 +167,10 @@ class Feedback:
             self._book.forget(obj, self._sent.ticks_of(rej.seq_id, rej.index), now)
         return ReAnchor() if late or rej.reason is RejectReason.TOO_FAST else None
 
-    def on_report(self, rep: ExecutionReport) -> Stamped | None:
+    def on_report(self, rep: ExecutionReport, now: float) -> Stamped | None:
         """The arm stamped a setpoint complete and stable (``t'_E``): returned as
         :class:`Stamped`, for the planner; a copy is ignored (``None``)."""
-        if self._copy(("rep", rep.object_id, rep.seq_id, rep.index), "execution_report"):
+        if self._copy(("rep", rep.object_id, rep.seq_id, rep.index), "execution_report", now):
             return None
         self.counts.stable += 1
         return Stamped(rep.object_id, rep.seq_id, rep.index)

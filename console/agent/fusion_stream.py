@@ -13,7 +13,7 @@ consoles. Auxiliary setpoints for a tick already sent are late.
 
 from __future__ import annotations
 
-from collections import Counter, OrderedDict, defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -22,13 +22,16 @@ import numpy as np
 from mmteleop.checks import FloatArray
 from mmteleop.console.agent.book import Held
 from mmteleop.console.agent.context import PartContext
+from mmteleop.console.agent.settings import SENT_KEEP_S
 from mmteleop.console.rules.fusion import fuse
 from mmteleop.console.rules.planning import make_command, track_many
 from mmteleop.messages import Command, CommandSequence
 from mmteleop.method import ShareRoute
 from mmteleop.parties import Outgoing
+from mmteleop.recent import Recent
 
 TAKEN_MEMORY = 256  # auxiliary sequences whose indices are remembered (copies ignored)
+TAKEN_KEEP_S = SENT_KEEP_S  # [s] one not heard of for longer is forgotten (copies come sooner)
 TAKEN_INDICES = 6000  # of one sequence, the latest indices remembered (5 min at 20 Hz)
 
 
@@ -58,8 +61,11 @@ class FusionStream:
         self._own: dict[int, FloatArray] = {}
         self._aux: dict[str, dict[int, FloatArray]] = defaultdict(dict)
         self._aux_seen: dict[str, float] = {}
-        # (origin, seq_id) -> (index, t_e) taken, to ignore copies (the oldest go).
-        self._taken: OrderedDict[tuple[str, str], set[tuple[int, float]]] = OrderedDict()
+        # (origin, seq_id) -> (index, t_e) taken, to ignore copies: a sequence not
+        # heard of for TAKEN_KEEP_S is forgotten, and the least recent beyond TAKEN_MEMORY.
+        self._taken: Recent[tuple[str, str], set[tuple[int, float]]] = Recent(
+            TAKEN_KEEP_S, TAKEN_MEMORY
+        )
         self._sent_tick: int | None = None  # the latest tick sent
         self._fused_no = 0
         self._fq: FloatArray | None = None  # the last fused setpoint sent, and its rate
@@ -101,11 +107,7 @@ class FusionStream:
         """An auxiliary's setpoints (Eq. 23: auxiliary commands go to the primary)."""
         period = self._settings.command_period_s
         self._aux_seen[src] = now
-        taken = self._taken.get((src, seq.seq_id))
-        if taken is None:
-            taken = self._taken[(src, seq.seq_id)] = set()
-            if len(self._taken) > TAKEN_MEMORY:
-                self._taken.popitem(last=False)
+        taken = self._taken.touch((src, seq.seq_id), now, set)
         for c in seq.commands:
             key = (c.index, c.t_e)
             if key in taken:  # a copy: neither a new setpoint nor a late one
@@ -214,7 +216,7 @@ class FusionStream:
                 self.counts.fused += 1
             contributors.update(who)
             fused.append(make_command(i, fq[i], k * period, now))
-        self._sent.planned(sid, 0, ticks)
+        self._sent.planned(sid, 0, ticks, now)
         self._fq_tick = ticks[-1]
         seq = CommandSequence(
             seq_id=sid,

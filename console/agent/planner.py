@@ -222,7 +222,7 @@ class Planner:
         fuses_here = view.leads_mm and cfg.uses_method
         first_index = ps.seq_index
         tick_list = ks.tolist()
-        self._sent.planned(seq_id, first_index, tick_list)
+        self._sent.planned(seq_id, first_index, tick_list, now)
         ps.seq_index += len(tick_list)
         ps.last_q, ps.last_v = qs[-1], vs[-1]
         ps.next_tick = k1 + 1

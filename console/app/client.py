@@ -35,7 +35,7 @@ import json
 import logging
 import random
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -91,6 +91,14 @@ SESSION_LASTED_S = 10.0
 """[s] a session this long resets the reconnect backoff."""
 ACK_LINGER_S = 3.0
 """How long a run that reached its end waits for the answers to its last frames [s]."""
+STATS_KEEP = 100
+"""Errors, notices and reconnect waits kept in :class:`ClientStats`, the latest (all
+are counted): a console that runs for days, or a server that sends notices without
+end, must not grow the process."""
+
+
+def _latest() -> deque[Any]:
+    return deque(maxlen=STATS_KEEP)
 
 
 @dataclass
@@ -101,13 +109,14 @@ class ClientStats:
     setpoints_sent: int = 0  # commands inside the command sequences sent
     received: Counter[str] = field(default_factory=Counter)
     acked: int = 0
-    errors: list[dict[str, Any]] = field(default_factory=list)
-    notices: list[dict[str, Any]] = field(default_factory=list)
+    errors: deque[dict[str, Any]] = field(default_factory=_latest)  # the latest STATS_KEEP
+    error_count: int = 0  # all of them: error frames and deliveries the agent refused
+    notices: deque[dict[str, Any]] = field(default_factory=_latest)  # the latest STATS_KEEP
     connects: int = 0
     offset_s: float | None = None  # session time minus this process's monotonic clock [s]
     sync_error_s: float | None = None  # its bound: half the exchange's round trip [s]
     wall_offset_s: float | None = None  # the server's wall clock minus this machine's [s]
-    reconnect_waits: list[float] = field(default_factory=list)  # backoff delays used [s]
+    reconnect_waits: deque[float] = field(default_factory=_latest)  # backoff delays [s], latest
     warm_up_s: float | None = None  # time spent compiling and loading before connecting
 
 
@@ -362,7 +371,7 @@ class ScriptedClient:
 
     def _unanswered(self) -> int:
         """Frames sent that got neither an ack nor an error yet."""
-        return sum(self.stats.sent.values()) - self.stats.acked - len(self.stats.errors)
+        return sum(self.stats.sent.values()) - self.stats.acked - self.stats.error_count
 
     async def _await_acks(self, timeout_s: float) -> None:
         """At the end of a run: wait (``timeout_s`` [s] at most) for the answers to what
@@ -406,6 +415,7 @@ class ScriptedClient:
             logger.warning("%s: %s from %s refused: %s", self.console_id, kind_of(msg),
                            frame["src"], err)  # fmt: skip
             self.stats.errors.append({"type": "agent", "kind": kind_of(msg), "detail": str(err)})
+            self.stats.error_count += 1
             return
         await self._send_all(outs)
 
@@ -436,5 +446,6 @@ class ScriptedClient:
                     fut.set_result((frame["t1"], frame["t2"], frame["t3"], t4))
             elif kind == "error":
                 self.stats.errors.append(frame)
+                self.stats.error_count += 1
             elif kind == "notice":
                 self.stats.notices.append(frame)

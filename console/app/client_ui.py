@@ -23,12 +23,19 @@ import contextlib
 import json
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import httpx
 
-from mmteleop.console.app.client import RETRYABLE, Backoff, ClientError, ScriptedClient
+from mmteleop.console.app.client import (
+    RETRYABLE,
+    STATS_KEEP,
+    Backoff,
+    ClientError,
+    ScriptedClient,
+)
 from mmteleop.console.operators.operator import HumanAgent
 from mmteleop.errors import MMTeleopError
 from mmteleop.messages import decode
@@ -56,7 +63,7 @@ class OperatorClient(ScriptedClient):
         self.scripted = scripted
         self.ready = asyncio.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
-        self.actions_sent: list[str] = []  # kinds of messages sent by GUI actions
+        self.actions_sent: deque[str] = deque(maxlen=STATS_KEEP)  # kinds sent by GUI actions
         self.failure: BaseException | None = None
 
     @property

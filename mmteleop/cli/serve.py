@@ -168,8 +168,8 @@ def run_scripted(url: str, operator: str, token: str, behaviour: str | None,
         stats = client.stats
     print(json.dumps({"console": operator, "sent": dict(stats.sent),
                       "setpoints_sent": stats.setpoints_sent, "acked": stats.acked,
-                      "received": dict(stats.received), "errors": len(stats.errors),
-                      "notices": stats.notices, "connects": stats.connects,
+                      "received": dict(stats.received), "errors": stats.error_count,
+                      "notices": list(stats.notices), "connects": stats.connects,
                       "reconnect_waits_s": [round(d, 3) for d in stats.reconnect_waits],
                       "warm_up_s": stats.warm_up_s,
                       "offset_s": stats.offset_s}))  # fmt: skip

@@ -169,9 +169,10 @@ def test_a_delivery_the_agent_refuses_is_reported_not_fatal(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     c, _ = session(monkeypatch, welcome(), [deliver(table(), "S")], RecordingAgent(refuse=True))
-    assert c.stats.errors == [
+    assert list(c.stats.errors) == [
         {"type": "agent", "kind": "group_table", "detail": "stamps from before a restart"}
     ]
+    assert c.stats.error_count == 1
     assert c.stats.connects == 1
 
 

@@ -16,7 +16,7 @@ import pytest
 
 from mmteleop.console.agent.agent import ConsoleAgent
 from mmteleop.console.agent.book import Held
-from mmteleop.console.agent.fusion_stream import TAKEN_INDICES
+from mmteleop.console.agent.fusion_stream import TAKEN_INDICES, TAKEN_KEEP_S
 from mmteleop.messages import Command, CommandSequence
 from tests.console.test_agent_timing import PERIOD, home, primary_with_roles
 
@@ -169,3 +169,20 @@ def test_a_long_auxiliary_sequence_keeps_only_its_latest_indices() -> None:
     last = list(range(100 + n - 20, 100 + n))
     p.fusion.take_aux(aux(last, first=n - 20), "c2", 1.1)
     assert p.fusion.counts.duplicates == before + 20
+
+
+def test_auxiliary_sequences_not_heard_of_for_a_while_are_forgotten() -> None:
+    """An auxiliary that starts a new sequence every 5 s for an hour: copies of a chunk
+    come within a delay spread, so the primary keeps what it took of the sequences
+    heard of in the last TAKEN_KEEP_S (before: the last 256 sequences, whatever their
+    age, each up to 2 x TAKEN_INDICES setpoints); a copy of the latest one is still
+    ignored."""
+    p, _ = primary()
+    t = 0.0
+    for n in range(720):
+        t = 5.0 * n
+        p.fusion.take_aux(aux([100 + n], sid=f"c2-{n}"), "c2", t)
+    assert len(p.fusion._taken) <= TAKEN_KEEP_S / 5.0 + 1
+    before = p.fusion.counts.duplicates
+    p.fusion.take_aux(aux([100 + 719], sid="c2-719"), "c2", t + 1.0)
+    assert p.fusion.counts.duplicates == before + 1

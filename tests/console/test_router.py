@@ -108,8 +108,8 @@ def test_a_refusal_returns_re_anchor_only_when_late_or_too_fast(
 
 def test_a_report_returns_what_was_stamped_once() -> None:
     fb = Feedback(context(), {"g1": PlantConfig(gravity=False)})
-    assert fb.on_report(report(5)) == Stamped("g1", "c1-1", 5)
-    assert fb.on_report(report(5)) is None
+    assert fb.on_report(report(5), 1.0) == Stamped("g1", "c1-1", 5)
+    assert fb.on_report(report(5), 1.1) is None
     assert fb.counts.stable == 1 and fb.counts.duplicates["execution_report"] == 1
 
 

@@ -84,7 +84,7 @@ def test_request_control_is_granted(pages: dict[str, Any], live_system: LiveSyst
         cl = live_system.apps["c1"].client
         raise AssertionError(
             f"{a.last_answer} {cl.actions_sent} {a.group} {a.want_control} "
-            f"{cl.stats.errors[-3:]} {cl.connected} {dict(cl.stats.received)}"
+            f"{list(cl.stats.errors)[-3:]} {cl.connected} {dict(cl.stats.received)}"
         ) from err
     page.get_by_text("holding control").wait_for(timeout=5_000)
     assert _agent(live_system, "c1").holding

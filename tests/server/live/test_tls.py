@@ -154,7 +154,7 @@ async def test_client_refusal_is_final_not_retried(tls: TlsServer) -> None:
                        trust=Trust(ca_file=tls.other_ca_file))  # fmt: skip
     with pytest.raises(ClientError, match="certificate was refused"):
         await asyncio.wait_for(c.run(), 30.0)
-    assert c.stats.connects == 0 and c.stats.reconnect_waits == []
+    assert c.stats.connects == 0 and len(c.stats.reconnect_waits) == 0
 
 
 def test_exposure_rules(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
