@@ -34,6 +34,7 @@ import contextlib
 import json
 import logging
 import random
+import ssl
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -150,6 +151,12 @@ class ScriptedClient:
         self.url = url.rstrip("/")
         # https/wss: the system store, a CA file or a pin (mmteleop.tls; default from the env)
         self.ssl = (trust or Trust.of()).for_url(self.url)
+        # Given no context, httpx builds one and loads a CA bundle into it for every
+        # client it makes: 20-55 ms of this loop per REST call (GET /health once a
+        # second), on the loop that stamps this console's messages. One context, built
+        # here; for http:// a client context without any CA (no TLS can happen, and if
+        # it did it would fail closed).
+        self._http_tls = self.ssl or ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
         self.clock: Callable[[], float] = time.monotonic  # this machine's clock [s]
         self.console_id = console_id
         self.token = token
@@ -234,7 +241,7 @@ class ScriptedClient:
              timeout: float = 5.0) -> httpx.AsyncClient:  # fmt: skip
         """An HTTP client for the server, with this client's TLS trust."""
         return httpx.AsyncClient(base_url=self.url, headers=headers, timeout=timeout,
-                                 verify=self.ssl if self.ssl is not None else True)  # fmt: skip
+                                 verify=self._http_tls)  # fmt: skip
 
     def refuse_tls(self, err: BaseException) -> None:
         """A TLS failure in ``err``'s chain ends the client: one line, never retried."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import ssl
 from typing import Any
 
 import pytest
@@ -211,3 +212,29 @@ def test_ws_url(url: str, ws: str) -> None:
 def test_ws_url_refuses_another_scheme() -> None:
     with pytest.raises(ClientError, match="must start with http:// or https://, got 'ftp://h'"):
         ws_url("ftp://h")
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:9", "https://127.0.0.1:9"])
+def test_rest_calls_reuse_one_tls_context(monkeypatch: pytest.MonkeyPatch, url: str) -> None:
+    """Each REST call (``GET /health`` once a second per console) makes an httpx client.
+    Given no context, httpx built one and loaded its CA bundle for every client: 20-55
+    ms on the console's loop, once per call (measured on this host). The client builds
+    its context once; making clients loads no CA store again."""
+    loads = 0
+    real = ssl.SSLContext.load_verify_locations
+
+    def counting(self: ssl.SSLContext, *args: Any, **kwargs: Any) -> None:
+        nonlocal loads
+        loads += 1
+        real(self, *args, **kwargs)
+
+    c = ScriptedClient(url, "c1", "token")
+    monkeypatch.setattr(ssl.SSLContext, "load_verify_locations", counting)
+
+    async def make_clients() -> None:
+        for _ in range(5):
+            async with c.http():
+                pass
+
+    asyncio.run(make_clients())
+    assert loads == 0
