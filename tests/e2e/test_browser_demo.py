@@ -117,6 +117,11 @@ def test_the_ghost_leads_the_measured_arm_while_scripts_move_it(
     label = str(demo.call(lambda: demo.apps["c1"].label("g1")))
     assert re.search(r"measured [1-9]\d*\.\d s ago", label), label
     shot = SCREENSHOT if os.environ.get("MMTELEOP_UPDATE_DOCS") else tmp_path / SCREENSHOT.name
+    # Headless chromium renders in software, and viser says so in a notification that
+    # a person can close, as here: the picture shows the console, not this host.
+    page.evaluate(
+        "document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())"
+    )
     page.wait_for_timeout(300)
     page.screenshot(path=str(shot))
     assert shot.stat().st_size > 10_000
