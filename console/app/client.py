@@ -120,6 +120,12 @@ class ClientStats:
     reconnect_waits: deque[float] = field(default_factory=_latest)  # backoff delays [s], latest
     warm_up_s: float | None = None  # time spent compiling and loading before connecting
 
+    def error(self, entry: dict[str, Any]) -> None:
+        """One error (a frame of the server's, or a delivery the agent refused): kept
+        among the latest, counted always."""
+        self.errors.append(entry)
+        self.error_count += 1
+
 
 def ws_url(http_url: str) -> str:
     """``http://h:p`` -> ``ws://h:p/ws``."""
@@ -421,8 +427,7 @@ class ScriptedClient:
         except MMTeleopError as err:  # one bad message (e.g. stamps across a restart)
             logger.warning("%s: %s from %s refused: %s", self.console_id, kind_of(msg),
                            frame["src"], err)  # fmt: skip
-            self.stats.errors.append({"type": "agent", "kind": kind_of(msg), "detail": str(err)})
-            self.stats.error_count += 1
+            self.stats.error({"type": "agent", "kind": kind_of(msg), "detail": str(err)})
             return
         await self._send_all(outs)
 
@@ -452,7 +457,6 @@ class ScriptedClient:
                 if fut is not None and not fut.done():
                     fut.set_result((frame["t1"], frame["t2"], frame["t3"], t4))
             elif kind == "error":
-                self.stats.errors.append(frame)
-                self.stats.error_count += 1
+                self.stats.error(frame)
             elif kind == "notice":
                 self.stats.notices.append(frame)
