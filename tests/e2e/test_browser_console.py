@@ -154,13 +154,18 @@ def test_the_arm_label_is_page_text_not_canvas_pixels(
     box = page.locator('[data-testid="scene-label"]')
     box.first.wait_for(state="visible", timeout=10_000)
     assert box.count() == 1 and "fixedDpr=0.5" in page.url
-    text = str(live_system.call(lambda: app.label("g1")))
-    assert text.startswith("g1")
+    # The label's ages tick on, and the page shows a text a moment after the console
+    # sets it: the page's text must be one the console has set, read around it.
+    said = {str(live_system.call(lambda: app.label("g1")))}
+    assert all(t.startswith("g1") for t in said)
     end = time.monotonic() + 5
-    while box.first.inner_text() != text and time.monotonic() < end:
-        text = str(live_system.call(lambda: app.label("g1")))  # the label's age ticks on
-        time.sleep(0.1)
-    assert box.first.inner_text() == text
+    shown = box.first.inner_text()
+    while shown not in said and time.monotonic() < end:
+        said.add(str(live_system.call(lambda: app.label("g1"))))
+        shown = box.first.inner_text()
+        said.add(str(live_system.call(lambda: app.label("g1"))))
+        time.sleep(0.05)
+    assert shown in said, (shown, sorted(said))
     # on the canvas, where the arm's base (the scene origin) projects
     where = page.evaluate(
         """() => {
