@@ -156,8 +156,9 @@ def test_the_arm_label_is_page_text_not_canvas_pixels(
     assert box.count() == 1 and "fixedDpr=0.5" in page.url
     # The label's ages tick on, and the page shows a text a moment after the console
     # sets it: the page's text must be one the console has set, read around it.
-    said = {str(live_system.call(lambda: app.label("g1")))}
-    assert all(t.startswith("g1") for t in said)
+    first = str(live_system.call(lambda: app.label("g1")))
+    assert first.startswith("g1")
+    said = {first}
     end = time.monotonic() + 5
     shown = box.first.inner_text()
     while shown not in said and time.monotonic() < end:
